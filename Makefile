@@ -1,0 +1,35 @@
+# Two commands do all set-up on a fresh machine: `make demo` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench node clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	# torch first, pinned to the CPU wheel on this machine's disk (never a CUDA build)
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test]'
+	touch $(STAMP)
+
+tests/ts/node_modules/.installed: tests/ts/package-lock.json
+	cd tests/ts && npm ci --no-audit --no-fund --loglevel=error
+	touch $@
+
+node: tests/ts/node_modules/.installed
+
+demo: $(STAMP)
+	$(BIN)/det record --source sim --speed L2 --seed 0 -o logs/demo/session.mcap --force
+	$(BIN)/det inject logs/demo/session.mcap --kind occlusion --interval 60:90 -o logs/demo/occlusion.mcap --force
+	$(BIN)/det info logs/demo/occlusion.mcap
+
+test: $(STAMP) node
+	$(BIN)/pytest
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_log.py
+
+clean:
+	rm -rf $(VENV) tests/ts/node_modules

@@ -1,0 +1,3 @@
+from dettools.cli import main
+
+main()

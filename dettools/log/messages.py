@@ -1,0 +1,129 @@
+"""Encoding and decoding of the messages dettools writes (see docs/log-format.md).
+
+Images are foxglove.CompressedImage (protobuf) so Foxglove's Image panel shows them; scalar
+series and intervals are JSON messages with a jsonschema from schemas/, which Foxglove's Plot
+and Raw Messages panels read directly.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from importlib import resources
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from dettools import topics
+
+_NS = 1_000_000_000
+
+
+def stamp(t_ns: int) -> dict:
+    """Foxglove time {sec, nsec} from Unix-epoch nanoseconds."""
+    return {"sec": int(t_ns // _NS), "nsec": int(t_ns % _NS)}
+
+
+def unstamp(t: dict) -> int:
+    return int(t["sec"]) * _NS + int(t["nsec"])
+
+
+def json_schema(name: str) -> bytes:
+    """The jsonschema of one of our own message types, as shipped in schemas/."""
+    return (resources.files("dettools.schemas") / f"{name}.json").read_bytes()
+
+
+def image_schema() -> bytes:
+    """FileDescriptorSet of foxglove.CompressedImage, as MCAP protobuf schemas carry it."""
+    return build_file_descriptor_set(CompressedImage).SerializeToString()
+
+
+# --- angles ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Angle:
+    t_ns: int
+    angle_deg: float
+    frame: int | None = None
+
+    def encode(self) -> bytes:
+        msg = {"timestamp": stamp(self.t_ns), "angle_deg": float(self.angle_deg)}
+        if self.frame is not None:
+            msg["frame"] = int(self.frame)
+        return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def decode_angle(data: bytes) -> Angle:
+    msg = json.loads(data)
+    return Angle(unstamp(msg["timestamp"]), float(msg["angle_deg"]), msg.get("frame"))
+
+
+# --- intervals ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Interval:
+    """Frames [start_frame, end_frame): start_frame is the first anomalous frame (the paper's
+    S), end_frame the first valid frame after it (the paper's E in its (S_A, E_A) pairs: (60, 90)
+    is 30 frames, 1 s at 30 FPS)."""
+
+    start_frame: int
+    end_frame: int
+    start_ns: int
+    end_ns: int
+    kind: str
+    detail: dict = field(default_factory=dict)
+
+    def encode(self) -> bytes:
+        msg = {
+            "timestamp": stamp(self.start_ns),
+            "start": stamp(self.start_ns),
+            "end": stamp(self.end_ns),
+            "start_frame": int(self.start_frame),
+            "end_frame": int(self.end_frame),
+            "kind": self.kind,
+            "detail": self.detail,
+        }
+        return json.dumps(msg, separators=(",", ":")).encode()
+
+    def overlaps(self, other: "Interval") -> bool:
+        return self.start_frame < other.end_frame and other.start_frame < self.end_frame
+
+
+def decode_interval(data: bytes) -> Interval:
+    m = json.loads(data)
+    return Interval(
+        int(m["start_frame"]),
+        int(m["end_frame"]),
+        unstamp(m["start"]),
+        unstamp(m["end"]),
+        str(m["kind"]),
+        dict(m.get("detail") or {}),
+    )
+
+
+# --- images ---------------------------------------------------------------------------------
+def encode_image(t_ns: int, bgr: np.ndarray, quality: int) -> bytes:
+    """JPEG-encode a BGR uint8 image (H, W, 3) into a serialized foxglove.CompressedImage."""
+    ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:  # only for degenerate arrays; our own frames always encode
+        raise ValueError("JPEG encoding failed")
+    return image_message(t_ns, jpeg.tobytes())
+
+
+def image_message(t_ns: int, jpeg: bytes) -> bytes:
+    msg = CompressedImage(frame_id=topics.CAMERA_FRAME_ID, data=jpeg, format="jpeg")
+    msg.timestamp.FromNanoseconds(t_ns)
+    return msg.SerializeToString()
+
+
+def decode_image(data: bytes) -> np.ndarray | None:
+    """BGR uint8 image (H, W, 3) from a serialized foxglove.CompressedImage; None if the
+    payload does not decode (the caller names the file and frame)."""
+    try:
+        msg = CompressedImage.FromString(data)
+    except Exception:  # protobuf raises DecodeError and friends; any failure means "bad payload"
+        return None
+    buf = np.frombuffer(msg.data, np.uint8)
+    if buf.size == 0:
+        return None
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)

@@ -1,0 +1,185 @@
+"""LogReader: opens an MCAP log, checks it is whole, and gives the records and our decoded types.
+
+Every failure of the underlying reader becomes a LogError naming the file and the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+
+from dettools import topics
+from dettools.errors import LogError
+from dettools.log import messages
+
+MAGIC = b"\x89MCAP0\r\n"
+# What a damaged file can make mcap-python raise besides McapError (struct unpacking, bad zstd
+# frames, bad UTF-8 in strings, absurd lengths).
+_READ_ERRORS = (McapError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError)
+
+
+class LogReader:
+    """Read one log. A context manager; the file stays open until `close()`."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise LogError(self.path, "no such file" if not self.path.exists() else "not a file")
+        self._file = open(self.path, "rb")
+        try:
+            if self._file.read(8) != MAGIC:
+                raise LogError(self.path, "not an MCAP file (bad magic)")
+            self._file.seek(0)
+            self._reader = make_reader(self._file, validate_crcs=True)
+            try:
+                self.summary = self._reader.get_summary()
+            except _READ_ERRORS as e:
+                raise LogError(self.path, f"truncated or damaged MCAP ({type(e).__name__}); `det recover` may salvage it") from None
+            if self.summary is None or self.summary.statistics is None:
+                raise LogError(self.path, "MCAP has no summary (truncated or not finished); `det recover` may salvage it")
+        except BaseException:
+            self._file.close()
+            raise
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "LogReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- summary --------------------------------------------------------------------------
+    @property
+    def header(self):
+        return self._reader.get_header()
+
+    def channels(self) -> dict[str, Channel]:
+        """Channels by topic (the first channel of a topic, if several share it)."""
+        out: dict[str, Channel] = {}
+        for ch in sorted(self.summary.channels.values(), key=lambda c: c.id):
+            out.setdefault(ch.topic, ch)
+        return out
+
+    def schema_name(self, channel: Channel) -> str:
+        s = self.summary.schemas.get(channel.schema_id)
+        return s.name if s else ""
+
+    def count(self, topic: str) -> int:
+        counts = self.summary.statistics.channel_message_counts
+        return sum(counts.get(c.id, 0) for c in self.summary.channels.values() if c.topic == topic)
+
+    @property
+    def start_ns(self) -> int:
+        return self.summary.statistics.message_start_time
+
+    @property
+    def end_ns(self) -> int:
+        return self.summary.statistics.message_end_time
+
+    def require(self, topic: str, schema_name: str) -> Channel:
+        """The channel of `topic`, checked to carry `schema_name`, or a LogError saying why not."""
+        ch = self.channels().get(topic)
+        if ch is None:
+            have = ", ".join(sorted(self.channels())) or "none"
+            raise LogError(self.path, f"no {topic} channel (channels: {have})")
+        if self.schema_name(ch) != schema_name:
+            raise LogError(self.path, f"{topic} has schema {self.schema_name(ch)!r}, expected {schema_name!r}")
+        if self.count(topic) == 0:
+            raise LogError(self.path, f"{topic} has no messages")
+        return ch
+
+    # --- records --------------------------------------------------------------------------
+    def messages(self, topics_: list[str] | None = None, log_time_order: bool = False) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """(schema, channel, message) records; file order by default (fastest, and the order
+        a copy should keep)."""
+        try:
+            yield from self._reader.iter_messages(topics=topics_, log_time_order=log_time_order)
+        except _READ_ERRORS as e:
+            raise LogError(self.path, f"damaged MCAP while reading messages ({type(e).__name__}: {str(e)[:80]})") from None
+
+    def attachments(self):
+        try:
+            return list(self._reader.iter_attachments())
+        except _READ_ERRORS as e:
+            raise LogError(self.path, f"damaged attachment ({type(e).__name__})") from None
+
+    def metadata(self) -> list[tuple[str, dict]]:
+        try:
+            return [(m.name, dict(m.metadata)) for m in self._reader.iter_metadata()]
+        except _READ_ERRORS as e:
+            raise LogError(self.path, f"damaged metadata ({type(e).__name__})") from None
+
+    def session(self) -> dict:
+        """The session description record written by record/import ({} if absent)."""
+        for name, data in self.metadata():
+            if name == topics.META_SESSION:
+                return data
+        return {}
+
+    def passes(self) -> list[dict]:
+        out = []
+        for name, data in self.metadata():
+            if name == topics.META_PASS:
+                d = dict(data)
+                if topics.PROV_PARAMETERS in d:
+                    try:
+                        d[topics.PROV_PARAMETERS] = json.loads(d[topics.PROV_PARAMETERS])
+                    except ValueError:
+                        pass
+                out.append(d)
+        return out
+
+    def attachment(self, name: str) -> bytes | None:
+        for att in self.attachments():
+            if att.name == name:
+                return att.data
+        return None
+
+    # --- decoded views ----------------------------------------------------------------------
+    def frame_times(self, topic: str = topics.CAMERA_IMAGE) -> np.ndarray:
+        """log_time (ns, int64) of every frame of `topic`, in frame order."""
+        self.require(topic, topics.SCHEMA_IMAGE)
+        return np.array([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], np.int64)
+
+    def frames(self, topic: str = topics.CAMERA_IMAGE) -> Iterator[tuple[int, Message, np.ndarray]]:
+        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order."""
+        self.require(topic, topics.SCHEMA_IMAGE)
+        for i, (_, _, m) in enumerate(self.messages([topic], log_time_order=True)):
+            img = messages.decode_image(m.data)
+            if img is None:
+                raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
+            yield i, m, img
+
+    def angles(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
+        """(t_ns int64, angle_deg float64) of an angle topic, in log-time order."""
+        self.require(topic, topics.SCHEMA_ANGLE)
+        t, a = [], []
+        for _, _, m in self.messages([topic], log_time_order=True):
+            try:
+                ang = messages.decode_angle(m.data)
+            except (ValueError, KeyError, TypeError):
+                raise LogError(self.path, f"{topic} has a message that is not a dettools.Angle") from None
+            t.append(m.log_time)
+            a.append(ang.angle_deg)
+        return np.array(t, np.int64), np.array(a, np.float64)
+
+    def intervals(self, topic: str) -> list[messages.Interval]:
+        """Intervals on `topic` ([] when the topic is absent)."""
+        if topic not in self.channels():
+            return []
+        out = []
+        for _, _, m in self.messages([topic], log_time_order=True):
+            try:
+                out.append(messages.decode_interval(m.data))
+            except (ValueError, KeyError, TypeError):
+                raise LogError(self.path, f"{topic} has a message that is not a dettools.Interval") from None
+        return out

@@ -1,0 +1,205 @@
+"""LogWriter: writes a new MCAP log atomically, registering schemas and channels on first write.
+
+A pass never modifies its input: it opens a LogWriter on a new path, copies every record of the
+input through it (`copy`, `copy_attachments_and_metadata`), and adds its own channels. The file
+is written under a temporary name beside the target and renamed into place by `finish()`; an
+exception inside `with LogWriter(...)` removes the temporary file, so no partial output is left.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+from mcap.records import Channel, Message, Schema
+from mcap.writer import CompressionType, Writer
+
+from dettools import __version__, topics
+from dettools.errors import DetError, OutputError
+from dettools.log import messages
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+@dataclass(frozen=True)
+class SchemaSpec:
+    name: str
+    encoding: str  # schema encoding: "protobuf" or "jsonschema"
+    data: bytes
+    message_encoding: str  # "protobuf" or "json"
+
+
+@cache
+def schema_spec(name: str) -> SchemaSpec:
+    """The schema of one of the message types dettools writes, by its schema name."""
+    if name == topics.SCHEMA_IMAGE:
+        return SchemaSpec(name, topics.ENCODING_PROTOBUF, messages.image_schema(), topics.ENCODING_PROTOBUF)
+    return SchemaSpec(name, topics.ENCODING_JSONSCHEMA, messages.json_schema(name), topics.ENCODING_JSON)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            h.update(block)
+    return h.hexdigest()
+
+
+def provenance(tool: str, parameters: dict, inputs: list[str | Path] = ()) -> dict[str, str]:
+    """Channel metadata recording which tool made a channel, with what, from which file."""
+    meta = {
+        topics.PROV_TOOL: tool,
+        topics.PROV_VERSION: __version__,
+        topics.PROV_PARAMETERS: json.dumps(parameters, sort_keys=True, default=str),
+    }
+    if inputs:
+        meta[topics.PROV_INPUT] = ",".join(Path(p).name for p in inputs)
+        meta[topics.PROV_INPUT_SHA256] = ",".join(file_sha256(p) for p in inputs)
+    return meta
+
+
+class LogWriter:
+    """Write one MCAP log. Use as a context manager; `finish()` is idempotent.
+
+    provenance: channel metadata given to every channel this writer creates (copied channels
+    keep their own). inputs: files this log is derived from; the output may not be one of them.
+    expected_bytes: free space to insist on before starting (the input's size, for a pass).
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        force: bool = False,
+        provenance: dict[str, str] | None = None,
+        inputs: list[str | Path] = (),
+        expected_bytes: int = 0,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+    ):
+        self.path = Path(path)
+        if self.path.exists() and not force:
+            raise OutputError(self.path, "already exists (use --force to overwrite)")
+        if self.path.is_dir():
+            raise OutputError(self.path, "is a directory")
+        for p in inputs:
+            if self.path.exists() and Path(p).exists() and os.path.samefile(p, self.path):
+                raise OutputError(self.path, "is the input file; a pass never modifies its input")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        free = shutil.disk_usage(self.path.parent).free
+        if free < expected_bytes * 1.5 + (16 << 20):
+            raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
+        self._provenance = dict(provenance or {})
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._file = open(self._tmp, "wb")
+        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._mcap.start(profile=topics.PROFILE, library=f"dettools/{__version__}; mcap-python")
+        self._schema_ids: dict[tuple[str, str, bytes], int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
+        self._copied: dict[int, int] = {}  # input channel id -> our channel id
+        self._done = False
+
+    # --- channels -------------------------------------------------------------------------
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        if not name:  # schemaless channel (schema id 0 in MCAP)
+            return 0
+        key = (name, encoding, data)
+        if key not in self._schema_ids:
+            self._schema_ids[key] = self._mcap.register_schema(name=name, encoding=encoding, data=data)
+        return self._schema_ids[key]
+
+    def _channel(self, topic: str, schema_name: str, schema_id: int, message_encoding: str, metadata: dict) -> int:
+        if topic in self._channels:
+            cid, have = self._channels[topic]
+            if have != schema_name:
+                raise DetError(f"{self.path}: topic {topic} has type {have}; cannot write {schema_name} to it")
+            return cid
+        cid = self._mcap.register_channel(topic=topic, message_encoding=message_encoding, schema_id=schema_id, metadata=metadata)
+        self._channels[topic] = (cid, schema_name)
+        return cid
+
+    def has_topic(self, topic: str) -> bool:
+        return topic in self._channels
+
+    # --- writing our own messages ---------------------------------------------------------
+    def write(self, topic: str, schema_name: str, data: bytes, log_time: int, sequence: int = 0, publish_time: int | None = None) -> None:
+        """Write one serialized message; the channel is created with this writer's provenance
+        on first use, and refuses a second type later."""
+        spec = schema_spec(schema_name)
+        if topic not in self._channels:
+            sid = self._schema_id(spec.name, spec.encoding, spec.data)
+            self._channel(topic, spec.name, sid, spec.message_encoding, self._provenance)
+        cid = self._channel(topic, spec.name, 0, spec.message_encoding, {})
+        self._mcap.add_message(cid, log_time=log_time, data=data, publish_time=log_time if publish_time is None else publish_time, sequence=sequence)
+
+    def write_angle(self, topic: str, a: messages.Angle) -> None:
+        self.write(topic, topics.SCHEMA_ANGLE, a.encode(), a.t_ns, sequence=a.frame or 0)
+
+    def write_interval(self, topic: str, iv: messages.Interval) -> None:
+        self.write(topic, topics.SCHEMA_INTERVAL, iv.encode(), iv.start_ns)
+
+    def write_image(self, topic: str, t_ns: int, data: bytes, frame: int) -> None:
+        """data: a serialized foxglove.CompressedImage; frame: its index, kept as the sequence."""
+        self.write(topic, topics.SCHEMA_IMAGE, data, t_ns, sequence=frame)
+
+    def add_metadata(self, name: str, data: dict) -> None:
+        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_pass(self, provenance: dict[str, str]) -> None:
+        """Record that a pass ran on this log (det info lists these)."""
+        self.add_metadata(topics.META_PASS, {**provenance, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+
+    def add_attachment(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
+        self._mcap.add_attachment(create_time=log_time, log_time=log_time, name=name, media_type=media_type, data=data)
+
+    # --- copying an input log forward -----------------------------------------------------
+    def copy(self, schema: Schema | None, channel: Channel, message: Message, topic: str | None = None) -> None:
+        """Copy one message record unchanged (data, log_time, publish_time, sequence), with its
+        channel's schema and metadata. `topic` renames the channel (inject moves the clean
+        frames aside this way)."""
+        cid = self._copied.get(channel.id)
+        if cid is None:
+            sid = self._schema_id(schema.name, schema.encoding, schema.data) if schema else 0
+            cid = self._channel(topic or channel.topic, schema.name if schema else "", sid, channel.message_encoding, dict(channel.metadata))
+            self._copied[channel.id] = cid
+        self._mcap.add_message(cid, log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence)
+
+    def copy_attachments_and_metadata(self, reader) -> None:
+        for att in reader.attachments():
+            self._mcap.add_attachment(create_time=att.create_time, log_time=att.log_time, name=att.name, media_type=att.media_type, data=att.data)
+        for name, data in reader.metadata():
+            self._mcap.add_metadata(name, dict(data))
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def finish(self) -> Path:
+        """Write the summary, fsync, and rename the temporary file onto the target."""
+        if not self._done:
+            self._mcap.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            os.replace(self._tmp, self.path)
+            self._done = True
+        return self.path
+
+    def abort(self) -> None:
+        """Drop the temporary file; the target is left as it was."""
+        if not self._done:
+            self._file.close()
+            self._tmp.unlink(missing_ok=True)
+            self._done = True
+
+    def __enter__(self) -> "LogWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.finish()
+        else:
+            self.abort()

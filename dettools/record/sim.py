@@ -1,0 +1,125 @@
+"""`det record --source sim`: the built-in simulated session (camera + IMU), seeded and reproducible.
+
+The same configuration gives a byte-identical log: the clock is a fixed session epoch plus
+simulated time (Foxglove wants Unix-epoch nanoseconds), and every random choice comes from
+one numpy Generator seeded by `seed`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dettools import topics
+from dettools.errors import check
+from dettools.log import messages
+from dettools.log.writer import LogWriter, provenance
+from dettools.record.operator import SPEEDS, Human, ImuModel, OperatorConfig, block_angle
+from dettools.record.scene import Scene
+
+SESSION_EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: t = 0 of a sim session
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    speed: str = "L2"  # the paper's L1-L4: gamma 0.002, 0.01, 0.03 (sine), L4 random waypoints
+    gamma: float | None = None  # overrides the speed's gamma (cycles per frame); implies a sine
+    amplitude_deg: float = 20.0  # the paper's A
+    seconds: float = 5.0  # the paper's clips: 5 s, T = 150 frames at 30 FPS
+    fps: float = 30.0
+    width: int = 720
+    height: int = 720
+    imu_rate_hz: float = 100.0
+    imu_noise_deg: float = 0.15
+    jpeg_quality: int = 90
+    seed: int = 0
+    epoch_ns: int = SESSION_EPOCH_NS
+
+    def __post_init__(self):
+        check(self.speed in SPEEDS, "speed", f"one of {', '.join(SPEEDS)}", self.speed)
+        check(self.gamma is None or 0 < self.gamma < 0.5, "gamma", "in (0, 0.5) cycles per frame", self.gamma)
+        check(0 < self.seconds <= 24 * 3600, "seconds", "in (0, 86400]", self.seconds)
+        check(0 < self.fps <= 240, "fps", "in (0, 240]", self.fps)
+        check(64 <= self.width <= 4096 and 64 <= self.height <= 4096, "width/height", "in [64, 4096] pixels", (self.width, self.height))
+        check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "in [1, 100]", self.jpeg_quality)
+        check(self.seed >= 0, "seed", ">= 0", self.seed)
+        check(self.epoch_ns >= 0, "epoch_ns", ">= 0", self.epoch_ns)
+
+    @property
+    def operator(self) -> OperatorConfig:
+        if self.gamma is not None:
+            return OperatorConfig("sine", self.gamma, self.amplitude_deg, self.fps)
+        g = SPEEDS[self.speed]
+        return OperatorConfig("random" if g is None else "sine", g or 0.01, self.amplitude_deg, self.fps)
+
+    @property
+    def frames(self) -> int:
+        return int(round(self.seconds * self.fps))
+
+
+def simulate(cfg: SimConfig):
+    """Draw a session: (scene, human, frame times s, block yaw at frames, centre offsets,
+    flicker, IMU times s, IMU angles), all from cfg.seed."""
+    rng = np.random.default_rng(cfg.seed)
+    scene = Scene.draw(rng, cfg.width, cfg.height)
+    human = Human.draw(rng)
+    t_sim, theta = block_angle(cfg.operator, human, cfg.seconds, rng)
+    tf = np.arange(cfg.frames) / cfg.fps
+    theta_f = np.interp(tf, t_sim, theta)
+    # the hand sways the block a little (OU, a few pixels) and the room light flickers (~1%)
+    a = np.exp(-1.0 / (cfg.fps * 0.8))
+    sway = np.zeros((cfg.frames, 2))
+    for i in range(1, cfg.frames):
+        sway[i] = a * sway[i - 1] + rng.normal(0, 3.0 * scene.scale * np.sqrt(1 - a * a), 2)
+    flicker = 1 + 0.01 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * tf + rng.uniform(0, 6.3)) + rng.normal(0, 0.003, cfg.frames)
+    imu = ImuModel(cfg.imu_rate_hz, cfg.imu_noise_deg)
+    ti, ai = imu.sample(t_sim, theta, cfg.seconds, rng)
+    return scene, human, tf, theta_f, sway, flicker, ti, ai
+
+
+def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None) -> dict:
+    """Write a simulated session to `out`. progress: optional callable(frames_done, frames_total)."""
+    scene, human, tf, theta_f, sway, flicker, ti, ai = simulate(cfg)
+    params = asdict(cfg)
+    ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
+    with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8) as w:
+        k = 0
+        for i in range(cfg.frames):
+            t_ns = ns(tf[i])
+            while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
+                w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
+                k += 1
+            frame = scene.render(float(theta_f[i]), sway[i], float(flicker[i]), noise=i)
+            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=i)
+            if progress:
+                progress(i + 1, cfg.frames)
+        for k in range(k, len(ti)):
+            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
+        ok, png = cv2.imencode(".png", scene.background())
+        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", png.tobytes(), cfg.epoch_ns)
+        op = cfg.operator
+        session = {
+            "source": "sim",
+            "speed": cfg.speed if cfg.gamma is None else "custom",
+            "trajectory": op.trajectory,
+            "gamma": op.gamma if op.trajectory == "sine" else "",
+            "amplitude_deg": cfg.amplitude_deg,
+            "seed": cfg.seed,
+            "width": cfg.width,
+            "height": cfg.height,
+            "fps": cfg.fps,
+            "frames": cfg.frames,
+            "seconds": cfg.seconds,
+            "imu_rate_hz": cfg.imu_rate_hz,
+            "imu_noise_deg": cfg.imu_noise_deg,
+            "jpeg_quality": cfg.jpeg_quality,
+            "human.delay_s": round(human.delay_s, 4),
+            "human.tau_s": round(human.tau_s, 4),
+            "human.tremor_deg": round(human.tremor_deg, 4),
+            **scene.describe(),
+        }
+        w.add_metadata(topics.META_SESSION, session)
+    return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}

@@ -1,0 +1,55 @@
+"""Topic, schema and metadata names: the single source of truth, matching docs/log-format.md."""
+
+# --- topics written by record / import -------------------------------------------------------
+CAMERA_IMAGE = "/camera/image"  # foxglove.CompressedImage, JPEG; MCAP sequence = frame index
+IMU_ANGLE = "/imu/angle"  # dettools.Angle, the block's yaw from the IMU (ground truth)
+
+# --- written by inject ------------------------------------------------------------------------
+TRUTH_ANOMALY = "/truth/anomaly"  # dettools.Interval, one message per injected interval
+TRUTH_CAMERA_IMAGE = "/truth/camera/image"  # the clean frames, moved here unchanged by inject
+
+# --- written by later passes (named here so every stage agrees) ------------------------------
+FDD_INTERVALS = "/fdd/intervals"  # dettools.Interval
+FDD_SCORE = "/fdd/score"  # dettools.FddScore, per frame
+ANGLE_CAMERA = "/angle/camera"  # dettools.Angle tracked on the raw frames
+
+
+def repaired_image(method: str) -> str:
+    """Topic of the frames repaired by `method` (foxglove.CompressedImage)."""
+    return f"/camera/repaired/{method}"
+
+
+def angle(method: str) -> str:
+    """Topic of the angle after repair by `method`, in the IMU's convention (dettools.Angle)."""
+    return f"/angle/{method}"
+
+
+def robot_angle(target: str) -> str:
+    """Topic of the block angle of the robot replay driven by `target` (dettools.Angle)."""
+    return f"/robot/{target}/angle"
+
+
+# --- schema names ---------------------------------------------------------------------------
+SCHEMA_IMAGE = "foxglove.CompressedImage"  # protobuf, from foxglove-schemas-protobuf
+SCHEMA_ANGLE = "dettools.Angle"  # jsonschema, schemas/dettools.Angle.json
+SCHEMA_INTERVAL = "dettools.Interval"  # jsonschema, schemas/dettools.Interval.json
+
+# --- encodings ----------------------------------------------------------------------------
+ENCODING_PROTOBUF = "protobuf"
+ENCODING_JSON = "json"
+ENCODING_JSONSCHEMA = "jsonschema"
+
+# --- MCAP metadata records and attachments --------------------------------------------------
+PROFILE = ""  # no ROS profile: plain MCAP with protobuf and JSON channels
+META_SESSION = "dettools.session"  # source, trajectory, gamma, seed, resolution, fps, ...
+META_PASS = "dettools.pass"  # one record per pass that ran: tool, version, parameters, input hash
+ATTACHMENT_BACKGROUND = "background.png"  # the empty scene (no hand, no block), when known
+
+# --- channel metadata keys (provenance) -----------------------------------------------------
+PROV_TOOL = "tool"
+PROV_VERSION = "version"
+PROV_PARAMETERS = "parameters"  # JSON object
+PROV_INPUT = "input"  # input file name
+PROV_INPUT_SHA256 = "input_sha256"
+
+CAMERA_FRAME_ID = "camera"  # coordinate frame of the camera images (Foxglove frame_id)
