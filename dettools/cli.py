@@ -28,3 +28,205 @@ class _Group(click.Group):
 def main():
     """dettools: record, corrupt, detect, track, repair, replay and report on MCAP logs of
     vision-based telemanipulation (after the DET paper)."""
+
+
+# --- shared pieces ---------------------------------------------------------------------------
+class IntervalType(click.ParamType):
+    """S:E frames, S the first anomalous frame, E the first valid one after it."""
+
+    name = "S:E"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        try:
+            s, e = (int(v) for v in str(value).split(":"))
+        except ValueError:
+            self.fail(f"{value!r} is not S:E (two frame numbers, e.g. 60:90)", param, ctx)
+        if not 0 <= s < e:
+            self.fail(f"{value!r}: need 0 <= S < E", param, ctx)
+        return s, e
+
+
+class _Progress:
+    """A rich progress bar on stderr; call it with (done, total). It appears at the first call,
+    so an error found before any work is the only line printed."""
+
+    def __init__(self, description: str):
+        self._desc = description
+        self._p = self._task = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._p is not None:
+            self._p.stop()
+
+    def __call__(self, done: int, total: int | None = None):
+        if self._p is None:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=Console(stderr=True))
+            self._task = self._p.add_task(self._desc, total=None)
+            self._p.start()
+        self._p.update(self._task, completed=done, total=total if total and total > 0 else None)
+
+
+def _output_option(f):
+    f = click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")(f)
+    return click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The log to write (a new file).")(f)
+
+
+def _parse_time(value: str | None) -> int | None:
+    """--start-time: ISO 8601 (2026-01-01T12:00:00Z) or Unix seconds -> Unix ns."""
+    if value is None:
+        return None
+    from datetime import datetime
+
+    try:
+        return int(round(float(value) * 1e9))
+    except ValueError:
+        pass
+    try:
+        return int(datetime.fromisoformat(value.replace("Z", "+00:00")).timestamp() * 1e9)
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is neither ISO 8601 nor Unix seconds", param_hint="--start-time") from None
+
+
+# --- record ----------------------------------------------------------------------------------
+@main.command()
+@click.option("--source", default="sim", show_default=True, help="'sim' (the built-in simulated session) or camera:INDEX|camera:VIDEO_FILE.")
+@click.option("--imu", "imu", default=None, help="Live IMU: serial:/dev/ttyUSB0[@BAUD], udp:PORT or csv:FILE (docs/imu-protocol.md).")
+@click.option("--seconds", type=float, default=None, help="Length. Sim: 5 s if not given. Camera: until Ctrl-C if not given.")
+@click.option("--speed", type=click.Choice(["L1", "L2", "L3", "L4"]), default="L2", show_default=True, help="Sim: the paper's operator speeds (gamma 0.002, 0.01, 0.03; L4 random waypoints).")
+@click.option("--gamma", type=float, default=None, help="Sim: sine frequency in cycles per frame (overrides --speed).")
+@click.option("--amplitude", type=float, default=20.0, show_default=True, help="Sim: the paper's A, in degrees.")
+@click.option("--fps", type=float, default=None, help="Frame rate (sim: 30; camera: request this rate).")
+@click.option("--width", type=int, default=None, help="Frame width (sim: 720; camera: request this width).")
+@click.option("--height", type=int, default=None, help="Frame height (sim: 720; camera: request this height).")
+@click.option("--imu-rate", type=float, default=100.0, show_default=True, help="Sim: IMU rate in Hz.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Sim: seeds the scene, the operator and the IMU noise.")
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), default=90, show_default=True)
+@_output_option
+def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, imu_rate, seed, jpeg_quality, out, force):
+    """Record a session (camera frames + IMU angle) into a new MCAP log.
+
+    \b
+    Examples:
+      det record --source sim --speed L4 --seed 3 -o logs/l4.mcap
+      det record --source camera:0 --imu serial:/dev/ttyUSB0 --seconds 60 -o logs/live.mcap
+      det record --source camera:clip.mp4 --imu udp:9870 -o logs/from_file.mcap
+    """
+    if source == "sim":
+        from dettools.record.sim import SimConfig, record_sim
+
+        if imu:
+            raise click.BadParameter("the sim source simulates its own IMU; drop --imu", param_hint="--imu")
+        cfg = SimConfig(speed=speed, gamma=gamma, amplitude_deg=amplitude, seconds=seconds or 5.0, fps=fps or 30.0,
+                        width=width or 720, height=height or 720, imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed)
+        with _Progress("record sim") as p:
+            r = record_sim(cfg, out, force=force, progress=p)
+        click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples")
+        return
+    if not source.startswith("camera:"):
+        raise click.BadParameter(f"{source!r}: expected 'sim' or camera:INDEX|camera:FILE", param_hint="--source")
+    from dettools.record.live import LiveConfig, record_live
+
+    cfg = LiveConfig(camera=source, imu=imu, seconds=seconds, jpeg_quality=jpeg_quality, width=width, height=height, fps=fps)
+    with _Progress("record (Ctrl-C stops)") as p:
+        r = record_live(cfg, out, force=force, progress=lambda n: p(n, None))
+    click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples" + (f", {r['imu_bad_lines']} bad IMU lines skipped" if r.get("imu_bad_lines") else ""))
+
+
+# --- import ----------------------------------------------------------------------------------
+@main.command("import")
+@click.argument("video", type=click.Path())
+@click.option("--imu", type=click.Path(dir_okay=False), default=None, help="IMU CSV with header timestamp_s,angle_deg.")
+@click.option("--imu-offset", type=float, default=0.0, show_default=True, help="Seconds added to the CSV's timestamps to put them on the video's clock (video t=0 at its first frame).")
+@click.option("--fps", type=float, default=None, help="Frame rate (required for a folder of images; overrides a video's).")
+@click.option("--start-time", default=None, help="Log time of the first frame: ISO 8601 or Unix seconds (default 2026-01-01T00:00:00Z).")
+@click.option("--background", type=click.Path(dir_okay=False), default=None, help="Image of the empty scene, attached for the out-of-frame anomaly.")
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), default=90, show_default=True)
+@_output_option
+def import_(video, imu, imu_offset, fps, start_time, background, jpeg_quality, out, force):
+    """Import an existing recording: a video (or a folder of images) and an IMU CSV.
+
+    \b
+    Examples:
+      det import session.mp4 --imu imu.csv --imu-offset -0.25 -o logs/session.mcap
+      det import frames/ --fps 30 --imu imu.csv -o logs/frames.mcap
+    """
+    from pathlib import Path
+
+    from dettools.record.importer import ImportConfig, import_recording
+    from dettools.record.sim import SESSION_EPOCH_NS
+
+    t0 = _parse_time(start_time)
+    cfg = ImportConfig(video=Path(video), imu=Path(imu) if imu else None, imu_offset_s=imu_offset, fps=fps,
+                       start_ns=SESSION_EPOCH_NS if t0 is None else t0, jpeg_quality=jpeg_quality,
+                       background=Path(background) if background else None)
+    with _Progress("import") as p:
+        r = import_recording(cfg, out, force=force, progress=p)
+    click.echo(f"wrote {out}: {r['frames']} frames at {r['fps']:g} FPS, {r['imu_samples']} IMU samples")
+
+
+# --- info ------------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print JSON (for scripts).")
+def info(log, as_json):
+    """Describe a log: duration, channels (counts, rates, schemas), session, passes, intervals.
+
+    \b
+    Examples:
+      det info logs/demo/occlusion.mcap
+      det info logs/demo/occlusion.mcap --json | jq '.intervals'
+    """
+    from dettools.info import info as describe
+    from dettools.info import render
+
+    d = describe(log)
+    if as_json:
+        import json
+
+        click.echo(json.dumps(d, indent=2))
+    else:
+        from rich.console import Console
+
+        render(d, Console())
+
+
+# --- inject ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--kind", required=True, type=click.Choice(["occlusion", "lighting", "noise", "out-of-frame"]))
+@click.option("--interval", type=IntervalType(), default=None, help="Frames S:E, S the first anomalous frame, E the first valid one after. Default 60:90 (the paper's 1 s).")
+@click.option("--duration", type=click.Choice(["0.5", "1", "1.5"]), default=None, help="The paper's intervals: 0.5 -> 68:83, 1 -> 60:90, 1.5 -> 52:97.")
+@click.option("--strength", type=float, default=None, help="Occlusion opacity (1); lighting brightness factor (0.15); noise final density (0.5); out-of-frame distance (1 = fully out).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Shape, colour and direction of the anomaly.")
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), default=None, help="Quality of the re-encoded frames (default: the session's).")
+@_output_option
+def inject(log, kind, interval, duration, strength, seed, jpeg_quality, out, force):
+    """Inject one of the DET paper's four anomalies into a new log.
+
+    The interval goes to /truth/anomaly (ground truth for scoring detection); the clean frames
+    are kept on /truth/camera/image.
+
+    \b
+    Examples:
+      det inject logs/demo/session.mcap --kind occlusion -o logs/demo/occlusion.mcap
+      det inject in.mcap --kind noise --duration 1.5 -o noisy.mcap
+      det inject in.mcap --kind lighting --interval 10:40 --strength 0.1 -o dark.mcap
+    """
+    from dettools.inject import PAPER_INTERVALS, InjectConfig
+    from dettools.inject import inject as run
+
+    if interval and duration:
+        raise click.BadParameter("give --interval or --duration, not both", param_hint="--duration")
+    s, e = interval or PAPER_INTERVALS[float(duration or 1.0)]
+    cfg = InjectConfig(kind=kind, start_frame=s, end_frame=e, strength=strength, seed=seed, jpeg_quality=jpeg_quality)
+    with _Progress(f"inject {kind}") as p:
+        iv = run(log, cfg, out, force=force, progress=p)
+    click.echo(f"wrote {out}: {kind} on frames {iv.start_frame}:{iv.end_frame}")
