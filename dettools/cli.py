@@ -204,7 +204,7 @@ def info(log, as_json):
 @click.option("--kind", required=True, type=click.Choice(["occlusion", "lighting", "noise", "out-of-frame"]))
 @click.option("--interval", type=IntervalType(), default=None, help="Frames S:E, S the first anomalous frame, E the first valid one after. Default 60:90 (the paper's 1 s).")
 @click.option("--duration", type=click.Choice(["0.5", "1", "1.5"]), default=None, help="The paper's intervals: 0.5 -> 68:83, 1 -> 60:90, 1.5 -> 52:97.")
-@click.option("--strength", type=float, default=None, help="Occlusion opacity (1); lighting brightness factor (0.15); noise final density (0.5); out-of-frame distance (1 = fully out).")
+@click.option("--strength", type=float, default=None, help="Occlusion opacity (1); lighting brightness factor (0.05); noise final density (0.5); out-of-frame distance (1 = fully out).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Shape, colour and direction of the anomaly.")
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), default=None, help="Quality of the re-encoded frames (default: the session's).")
 @_output_option

@@ -30,9 +30,11 @@ from dettools.log.writer import LogWriter, provenance
 KINDS = ("occlusion", "lighting", "noise", "out-of-frame")
 # The paper's (S_A, E_A) for anomalies of 0.5, 1 and 1.5 s in a 150-frame clip at 30 FPS.
 PAPER_INTERVALS = {0.5: (68, 83), 1.0: (60, 90), 1.5: (52, 97)}
-# strength, per kind: occlusion opacity; lighting brightness factor (0.15 = 85% darker);
+# strength, per kind: occlusion opacity; lighting brightness factor (0.05 = 95% darker);
 # noise final salt-and-pepper density; out-of-frame how far out (1 = fully out of frame).
-DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.15, "noise": 0.5, "out-of-frame": 1.0}
+# ArUco still reads a marker at 10% brightness (measured on sim logs, 240 and 720 px); at 6% it
+# no longer does, so the lighting default is 5%: the paper says this anomaly loses the marker.
+DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0}
 
 
 @dataclass(frozen=True)

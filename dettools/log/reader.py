@@ -22,7 +22,7 @@ from dettools.log import messages
 MAGIC = b"\x89MCAP0\r\n"
 # What a damaged file can make mcap-python raise besides McapError (struct unpacking, bad zstd
 # frames, bad UTF-8 in strings, absurd lengths).
-_READ_ERRORS = (McapError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError)
+_READ_ERRORS = (McapError, OSError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError)
 
 
 class LogReader:

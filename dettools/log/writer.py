@@ -95,7 +95,7 @@ class LogWriter:
         free = shutil.disk_usage(self.path.parent).free
         if free < expected_bytes * 1.5 + (16 << 20):
             raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
-        self._provenance = dict(provenance or {})
+        self.provenance = dict(provenance or {})
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         self._file = open(self._tmp, "wb")
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
@@ -134,7 +134,7 @@ class LogWriter:
         spec = schema_spec(schema_name)
         if topic not in self._channels:
             sid = self._schema_id(spec.name, spec.encoding, spec.data)
-            self._channel(topic, spec.name, sid, spec.message_encoding, self._provenance)
+            self._channel(topic, spec.name, sid, spec.message_encoding, self.provenance)
         cid = self._channel(topic, spec.name, 0, spec.message_encoding, {})
         self._mcap.add_message(cid, log_time=log_time, data=data, publish_time=log_time if publish_time is None else publish_time, sequence=sequence)
 

@@ -184,4 +184,5 @@ def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, pr
             "imu_samples": int(imu_ns.size),
             "jpeg_quality": cfg.jpeg_quality,
         })
+        w.add_pass(w.provenance)
     return {"path": str(out), "frames": n, "imu_samples": int(imu_ns.size), "fps": fps}

@@ -122,4 +122,5 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
             **scene.describe(),
         }
         w.add_metadata(topics.META_SESSION, session)
+        w.add_pass(w.provenance)
     return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}

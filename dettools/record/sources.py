@@ -111,7 +111,7 @@ class CameraSource(Source):
         # a file is paced by us; a device (an index, or a path such as /dev/video0) paces itself
         self.is_file = isinstance(self.target, Path) and not self.target.is_char_device()
         self._cap: cv2.VideoCapture | None = None
-        self._next_s = 0.0  # monotonic time at which the next file frame is due
+        self._next_s = -math.inf  # monotonic time at which the next file frame is due
 
     def connect(self) -> None:
         if self.is_file and not self.target.is_file():
@@ -128,7 +128,7 @@ class CameraSource(Source):
         fps = cap.get(cv2.CAP_PROP_FPS)
         self.fps = fps if fps and math.isfinite(fps) and fps > 0 else (self.fps or 30.0)  # some files do not say
         self._cap = cap
-        self._next_s = time.monotonic()
+        self._next_s = -math.inf  # the first frame starts the schedule
 
     def read(self) -> tuple[int, np.ndarray] | None:
         """(t_ns, BGR frame (H, W, 3) uint8), stamped when the frame is delivered; None when

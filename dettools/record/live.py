@@ -1,0 +1,170 @@
+"""`det record --source camera:...`: a live session from a camera and, optionally, an IMU.
+
+    det record --source camera:0 --imu serial:/dev/ttyUSB0 -o logs/s1.mcap
+    det record --source camera:0 --imu udp:9000 --seconds 10 -o logs/s2.mcap
+    det record --source camera:clip.mp4 --imu csv:imu.csv -o logs/rerecorded.mcap
+
+Both streams are stamped on one Clock (sources.py), so they share a time base, in Unix-epoch
+nanoseconds. The recording stops at --seconds, at the end of a video file, on Ctrl-C or on
+SIGTERM, and in each case the log is finished: summary and index written, renamed into place.
+A second Ctrl-C abandons the recording and leaves nothing at the output path.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections import deque
+from contextlib import contextmanager, nullcontext
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from dettools import topics
+from dettools.errors import InputError, check
+from dettools.log import messages
+from dettools.log.writer import LogWriter, provenance
+from dettools.record.sources import CameraSource, Clock, parse_camera, parse_imu
+
+_NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    source: str = "camera:0"  # camera:INDEX (a device) or camera:VIDEO_FILE (played at its FPS)
+    imu: str | None = None  # serial:PORT[@BAUD], udp:[HOST:]PORT or csv:FILE; None: camera only
+    seconds: float | None = None  # None: until Ctrl-C, SIGTERM or the end of a video file
+    jpeg_quality: int = 90
+    width: int | None = None  # requests to a camera device (None: its default); a file plays as it is
+    height: int | None = None
+    fps: float | None = None
+
+    def __post_init__(self):
+        parse_camera(self.source)  # raises ConfigError for a malformed spec
+        if self.imu is not None:
+            parse_imu(self.imu, Clock())  # the spec only: nothing is opened until connect()
+        check(self.seconds is None or self.seconds > 0, "seconds", "> 0 (or None: until Ctrl-C)", self.seconds)
+        check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "in [1, 100]", self.jpeg_quality)
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            check(v is None or 16 <= v <= 8192, name, "in [16, 8192] pixels (or None)", v)
+        check(self.fps is None or 0 < self.fps <= 1000, "fps", "in (0, 1000] (or None)", self.fps)
+
+
+@contextmanager
+def _stop_on_signals(stop: list[str]):
+    """Turn the first Ctrl-C (SIGINT) and SIGTERM into a request to stop, appended to `stop`,
+    so the loop ends between two writes and the log can be finished. An exception raised in
+    the middle of a write could leave the MCAP writer half-way through a record. A second
+    Ctrl-C raises KeyboardInterrupt as usual: the way out if a device hangs."""
+    if threading.current_thread() is not threading.main_thread():  # only it may set handlers
+        yield
+        return
+
+    def handler(signum, _frame):
+        stop.append(signal.Signals(signum).name)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)  # None: set outside Python
+
+
+def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=None) -> dict:
+    """Record from the camera (and IMU) into `out` until a stop (see the module docstring).
+    progress: optional callable(frames_so_far), called after each frame.
+
+    Returns the summary: path, frames, imu_samples, imu_bad_lines, seconds, fps (measured),
+    stopped_by ("seconds", "end of video", "camera stopped", "SIGINT", "SIGTERM" or
+    "imu failed: ..."). InputError if a device cannot be opened or the camera gives no frame;
+    then nothing is left at `out`."""
+    clock = Clock()
+    camera = CameraSource(cfg.source, clock, cfg.width, cfg.height, cfg.fps)
+    imu = parse_imu(cfg.imu, clock) if cfg.imu else None
+    stop: list[str] = []  # filled by the signal handler
+    frames = imu_samples = 0
+    first_ns = last_ns = 0
+    shape = (0, 0)
+    pending: deque[tuple[int, float]] = deque()  # IMU samples not yet written, oldest first
+
+    # Only this thread writes; the IMU's reader thread only fills its queue.
+    with _stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg))) as w:
+
+        def write_imu(before_ns: float) -> None:
+            nonlocal imu_samples
+            while pending and pending[0][0] < before_ns:
+                t_ns, angle = pending.popleft()
+                w.write_angle(topics.IMU_ANGLE, messages.Angle(t_ns, angle))
+                imu_samples += 1
+
+        with camera, imu or nullcontext():
+            while True:
+                # 1. stop requested by a signal?
+                if stop:
+                    stopped_by = stop[0]
+                    break
+                # 2. the next frame, stamped on delivery (blocks for up to a frame period)
+                got = camera.read()
+                if got is None:
+                    stopped_by = "end of video" if camera.is_file else "camera stopped"
+                    break
+                t_ns, frame = got
+                if frames == 0:
+                    first_ns, shape = t_ns, frame.shape[:2]
+                elif cfg.seconds is not None and t_ns - first_ns >= cfg.seconds * _NS:
+                    stopped_by = "seconds"
+                    break
+                # 3. the IMU samples stamped before this frame, then the frame: the file stays in
+                # log-time order, as a streaming reader (Foxglove without the index) wants it
+                if imu is not None:
+                    pending.extend(imu.read())
+                    write_imu(t_ns)
+                w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=frames)
+                frames, last_ns = frames + 1, t_ns
+                if progress:
+                    progress(frames)
+                if imu is not None and imu.error is not None:
+                    stopped_by = f"imu failed: {imu.error}"
+                    break
+        if frames == 0:
+            raise InputError(cfg.source, f"the camera gave no frame (stopped by: {stopped_by})")
+        # the IMU is closed now: write the samples that arrived up to the stop
+        if imu is not None:
+            pending.extend(imu.read())
+            write_imu(float("inf"))
+
+        # as for sim, seconds = frames / fps: the span of the stamps plus one frame period
+        fps = (frames - 1) * _NS / (last_ns - first_ns) if frames > 1 and last_ns > first_ns else camera.fps
+        seconds = frames / fps
+        bad_lines = imu.bad_lines if imu is not None else 0
+        w.add_metadata(
+            topics.META_SESSION,
+            {
+                "source": "camera",
+                "camera": cfg.source,
+                "imu": cfg.imu or "",
+                "start_time": datetime.fromtimestamp(first_ns / _NS, timezone.utc).isoformat(timespec="milliseconds"),
+                "width": shape[1],
+                "height": shape[0],
+                "fps": round(fps, 3),  # measured from the frame stamps
+                "fps_nominal": round(camera.fps, 3),  # what the device or file says
+                "frames": frames,
+                "seconds": round(seconds, 3),
+                "jpeg_quality": cfg.jpeg_quality,
+                "imu_samples": imu_samples,
+                "imu_bad_lines": bad_lines,
+                "stopped_by": stopped_by,
+            },
+        )
+    return {
+        "path": str(out),
+        "frames": frames,
+        "imu_samples": imu_samples,
+        "imu_bad_lines": bad_lines,
+        "seconds": seconds,
+        "fps": fps,
+        "stopped_by": stopped_by,
+    }

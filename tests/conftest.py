@@ -1,0 +1,32 @@
+"""Shared fixtures: small simulated sessions with known answers (seeded, so stable)."""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import pytest
+
+from dettools.record.sim import SimConfig, record_sim
+
+# Small but real: 100 frames (the paper's default interval 60:90 fits), 240 x 240 pixels.
+SMALL = dict(seconds=100 / 30, width=240, height=240)
+
+
+@pytest.fixture(scope="session")
+def sim_log(tmp_path_factory) -> Path:
+    """A 100-frame L2 session (gamma 0.01), seed 0."""
+    out = tmp_path_factory.mktemp("sim") / "session.mcap"
+    record_sim(SimConfig(speed="L2", seed=0, **SMALL), out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sim_log_l4(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim4") / "l4.mcap"
+    record_sim(SimConfig(speed="L4", seed=5, **SMALL), out)
+    return out
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

@@ -1,0 +1,104 @@
+"""The log I/O layer: atomic writes, refusals, copying records forward unchanged."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from dettools import topics
+from dettools.errors import DetError, LogError, OutputError
+from dettools.log import Angle, Interval, LogReader, LogWriter, decode_angle, decode_interval
+from dettools.log.reader import MAGIC
+
+
+def test_angle_and_interval_round_trip():
+    a = Angle(1_767_225_600_123_456_789, -12.5, frame=7)
+    assert decode_angle(a.encode()) == a
+    iv = Interval(60, 90, 2_000_000_000, 3_000_000_000, "occlusion", {"seed": 1})
+    assert decode_interval(iv.encode()) == iv
+    assert json.loads(iv.encode())["timestamp"] == {"sec": 2, "nsec": 0}
+
+
+def test_writer_is_atomic_and_leaves_nothing_on_error(tmp_path):
+    out = tmp_path / "x.mcap"
+    with pytest.raises(RuntimeError):
+        with LogWriter(out) as w:
+            w.write_angle(topics.IMU_ANGLE, Angle(1, 1.0))
+            raise RuntimeError("boom")
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_refuses_overwrite_and_type_change(tmp_path):
+    out = tmp_path / "x.mcap"
+    with LogWriter(out) as w:
+        w.write_angle(topics.IMU_ANGLE, Angle(1, 1.0))
+        with pytest.raises(DetError, match="has type dettools.Angle"):
+            w.write_interval(topics.IMU_ANGLE, Interval(0, 1, 1, 2, "x"))
+        w.finish()
+        w.finish()  # idempotent
+    with pytest.raises(OutputError, match="already exists"):
+        LogWriter(out)
+    with LogWriter(out, force=True) as w:
+        w.write_angle(topics.IMU_ANGLE, Angle(5, 2.0))
+    with LogReader(out) as r:
+        t, a = r.angles(topics.IMU_ANGLE)
+        assert list(t) == [5] and list(a) == [2.0]
+
+
+def test_writer_refuses_to_write_over_its_input(tmp_path, sim_log):
+    with pytest.raises(OutputError, match="is the input"):
+        LogWriter(sim_log, force=True, inputs=[sim_log])
+
+
+def test_copy_keeps_every_record_including_foreign_channels(tmp_path):
+    """A channel written by another tool (its own schema, publish_time, sequence, metadata),
+    an attachment and a metadata record survive a copy unchanged."""
+    src = tmp_path / "foreign.mcap"
+    with open(src, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="other-tool")
+        sid = w.register_schema("other.Thing", "jsonschema", b'{"type":"object"}')
+        cid = w.register_channel("/other/thing", "json", sid, {"owner": "them"})
+        raw = w.register_channel("/other/raw", "application/octet-stream", 0)
+        for i in range(5):
+            w.add_message(cid, log_time=100 + i, publish_time=50 + i, sequence=1000 + i, data=json.dumps({"i": i}).encode())
+        w.add_message(raw, log_time=200, publish_time=200, data=b"\x00\x01")
+        w.add_attachment(1, 2, "notes.txt", "text/plain", b"hello")
+        w.add_metadata("their.meta", {"k": "v"})
+        w.finish()
+    out = tmp_path / "copy.mcap"
+    with LogReader(src) as r, LogWriter(out) as w:
+        for schema, channel, msg in r.messages():
+            w.copy(schema, channel, msg)
+        w.copy_attachments_and_metadata(r)
+    with open(src, "rb") as a, open(out, "rb") as b:
+        ra, rb = make_reader(a), make_reader(b)
+        ma = [(c.topic, c.metadata, s.name if s else None, m.log_time, m.publish_time, m.sequence, m.data) for s, c, m in ra.iter_messages()]
+        mb = [(c.topic, c.metadata, s.name if s else None, m.log_time, m.publish_time, m.sequence, m.data) for s, c, m in rb.iter_messages()]
+        assert ma == mb
+        assert [(x.name, x.data) for x in rb.iter_attachments()] == [("notes.txt", b"hello")]
+        assert [(x.name, x.metadata) for x in rb.iter_metadata()] == [("their.meta", {"k": "v"})]
+
+
+def test_reader_errors_name_the_file(tmp_path, sim_log):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"hello world, not an mcap")
+    with pytest.raises(LogError, match=r"bad.mcap: not an MCAP file"):
+        LogReader(bad)
+    trunc = tmp_path / "trunc.mcap"
+    trunc.write_bytes(sim_log.read_bytes()[: sim_log.stat().st_size // 2])
+    with pytest.raises(LogError, match=r"trunc.mcap: .*(truncated|summary)"):
+        LogReader(trunc)
+    magic_only = tmp_path / "magic.mcap"
+    magic_only.write_bytes(MAGIC)
+    with pytest.raises(LogError, match="magic.mcap"):
+        LogReader(magic_only)
+    with pytest.raises(LogError, match="no such file"):
+        LogReader(tmp_path / "missing.mcap")
+    with LogReader(sim_log) as r:
+        with pytest.raises(LogError, match=r"no /fdd/score channel \(channels: /camera/image, /imu/angle\)"):
+            r.require(topics.FDD_SCORE, topics.SCHEMA_ANGLE)
