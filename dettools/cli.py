@@ -6,9 +6,15 @@ Heavy imports (cv2, torch) happen inside the commands, so `det --help` stays fas
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
+
+# FFmpeg inside OpenCV prints its own complaints ("moov atom not found") to stderr; we report a
+# bad video ourselves in one line, so keep it quiet unless the user asks for its logs.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from dettools import __version__
 from dettools.errors import DetError

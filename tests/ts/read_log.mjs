@@ -132,6 +132,7 @@ async function main(argv) {
     const channels = [...reader.channelsById.values()].sort((a, b) => a.id - b.id);
     const countsByChannel = new Map(channels.map((c) => [c.id, 0]));
     const decoders = new Map();
+    const decodedByChannel = new Map();
     const decoded = {};
     let total = 0;
     let startTime;
@@ -147,18 +148,20 @@ async function main(argv) {
       if (startTime === undefined || message.logTime < startTime) startTime = message.logTime;
       if (endTime === undefined || message.logTime > endTime) endTime = message.logTime;
 
-      if (!(channel.topic in decoded)) {
-        if (!decoders.has(channel.id)) {
-          decoders.set(channel.id, makeDecoder(channel, reader.schemasById.get(channel.schemaId)));
+      // decode every message, as Foxglove's panels would, and keep the first as a sample
+      if (!decoders.has(channel.id)) {
+        decoders.set(channel.id, makeDecoder(channel, reader.schemasById.get(channel.schemaId)));
+      }
+      const decode = decoders.get(channel.id);
+      if (decode != undefined) {
+        let value;
+        try {
+          value = decode(message.data);
+        } catch (err) {
+          throw new Error(`decoding a message of ${channel.topic}: ${err?.message ?? err}`);
         }
-        const decode = decoders.get(channel.id);
-        if (decode != undefined) {
-          try {
-            decoded[channel.topic] = decode(message.data);
-          } catch (err) {
-            throw new Error(`decoding first message of ${channel.topic}: ${err?.message ?? err}`);
-          }
-        }
+        decodedByChannel.set(channel.id, (decodedByChannel.get(channel.id) ?? 0) + 1);
+        if (!(channel.topic in decoded)) decoded[channel.topic] = value;
       }
     }
 
@@ -184,6 +187,7 @@ async function main(argv) {
         schemaName: reader.schemasById.get(c.schemaId)?.name ?? null,
         metadata: mapToObject(c.metadata),
         messageCount: countsByChannel.get(c.id) ?? 0,
+        decodedCount: decodedByChannel.get(c.id) ?? 0,
       })),
       metadata,
       attachments,

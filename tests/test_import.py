@@ -1,0 +1,99 @@
+"""det import: a video or an image folder plus an IMU CSV on an offset clock."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from dettools import topics
+from dettools.errors import InputError
+from dettools.log import LogReader
+from dettools.record.importer import ImportConfig, import_recording, read_imu_csv
+from dettools.record.sim import SESSION_EPOCH_NS
+
+
+def make_video(path, n=20, fps=15.0, size=(64, 48)):
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    for i in range(n):
+        img = np.full((size[1], size[0], 3), i * 10, np.uint8)
+        cv2.putText(img, str(i), (5, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2)
+        vw.write(img)
+    vw.release()
+    return path
+
+
+def write_csv(path, rows, header="timestamp_s,angle_deg"):
+    path.write_text(header + "\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def test_video_and_offset_imu(tmp_path):
+    video = make_video(tmp_path / "clip.avi")
+    csv = write_csv(tmp_path / "imu.csv", [f"{10 + i * 0.05:.3f},{i * 0.5}" for i in range(30)])
+    out = tmp_path / "out.mcap"
+    # the IMU clock reads 10 s at the video's first frame
+    r = import_recording(ImportConfig(video, csv, imu_offset_s=-10.0), out)
+    assert r["frames"] == 20 and r["fps"] == pytest.approx(15.0)
+    with LogReader(out) as log:
+        ft = log.frame_times()
+        assert len(ft) == 20 and ft[0] == SESSION_EPOCH_NS
+        np.testing.assert_allclose(np.diff(ft), 1e9 / 15, atol=1)
+        t, a = log.angles(topics.IMU_ANGLE)
+        assert t[0] == SESSION_EPOCH_NS and t[1] - t[0] == 50_000_000
+        np.testing.assert_allclose(a, np.arange(30) * 0.5)
+        imgs = [img for _, _, img in log.frames()]
+        assert abs(int(imgs[5][40, 60, 0]) - 50) < 8  # frame 5 is grey level 50: order kept
+        assert log.session()["source"] == "import"
+        assert [p["tool"] for p in log.passes()] == ["det import"]
+
+
+def test_image_folder_in_natural_order(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    for i in (1, 2, 10):
+        cv2.imwrite(str(d / f"f{i}.png"), np.full((32, 32, 3), i * 20, np.uint8))
+    out = tmp_path / "o.mcap"
+    import_recording(ImportConfig(d, fps=10), out)
+    with LogReader(out) as log:
+        vals = [int(img[0, 0, 0]) for _, _, img in log.frames()]
+    assert [abs(v - e) < 5 for v, e in zip(vals, (20, 40, 200))] == [True] * 3
+    with pytest.raises(InputError, match="give --fps"):
+        import_recording(ImportConfig(d), tmp_path / "p.mcap")
+
+
+@pytest.mark.parametrize(
+    "rows,header,match",
+    [
+        (["0.0,1.0", "0.1,nan"], "timestamp_s,angle_deg", r"imu.csv: line 3: angle_deg is not a finite number \(nan\)"),
+        (["0.0,1.0", "0.2,1.0", "0.1,2.0"], "timestamp_s,angle_deg", r"imu.csv: line 4: timestamp_s goes backwards"),
+        (["0.0,1.0", "0.0,1.0"], "timestamp_s,angle_deg", r"line 3: timestamp_s goes backwards or repeats"),
+        (["0.0,1.0"], "time,angle", r"imu.csv: header must start with timestamp_s,angle_deg"),
+        (["0.0,abc"], "timestamp_s,angle_deg", r"imu.csv: line 2: not numbers"),
+        ([], "timestamp_s,angle_deg", r"imu.csv: no IMU samples"),
+    ],
+)
+def test_bad_csv_is_named_with_its_line_and_nothing_is_written(tmp_path, rows, header, match):
+    csv = write_csv(tmp_path / "imu.csv", rows, header)
+    video = make_video(tmp_path / "clip.avi", n=3)
+    with pytest.raises(InputError, match=match):
+        import_recording(ImportConfig(video, csv), tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["clip.avi", "imu.csv"]
+
+
+def test_unreadable_video(tmp_path):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"\x00" * 1000)
+    with pytest.raises(InputError, match=r"bad.mp4: cannot be read as a video"):
+        import_recording(ImportConfig(bad), tmp_path / "out.mcap")
+    with pytest.raises(InputError, match="no such file"):
+        import_recording(ImportConfig(tmp_path / "none.mp4"), tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_read_imu_csv_accepts_extra_columns_and_blank_lines(tmp_path):
+    p = tmp_path / "i.csv"
+    p.write_text("timestamp_s,angle_deg,temp\n0.0,1.5,20\n\n0.01,1.6,20\n")
+    t, a = read_imu_csv(p)
+    assert list(t) == [0.0, 0.01] and list(a) == [1.5, 1.6]
