@@ -1,0 +1,105 @@
+"""Benchmarks of the log spine (issue 2). Figures are ratios against a reference measured in the
+same run, because these machines are noisy.
+
+    .venv/bin/python benchmarks/bench_log.py        (or: make bench)
+
+- record: a 5 s 720x720 sim session, frames/s, against real time (30 FPS);
+- import: a 150-frame 720x720 MJPG video, frames/s, against decoding the same video with
+  OpenCV alone (the raw JPEG decode every import must pay);
+- write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
+  writer writing the same payloads (both fsync at the end).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+from mcap.writer import Writer
+from rich.console import Console
+from rich.table import Table
+
+from dettools import topics
+from dettools.log import LogReader, LogWriter
+from dettools.log.messages import image_schema
+from dettools.record.importer import ImportConfig, import_recording
+from dettools.record.sim import SimConfig, record_sim
+
+
+def best_of(n, fn):
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def main():
+    tmp = Path(tempfile.mkdtemp(prefix="detbench-"))
+    rows = []
+
+    # 1. record
+    cfg = SimConfig(seconds=5.0, width=720, height=720, seed=0)
+    log = tmp / "sim.mcap"
+    t = best_of(2, lambda: record_sim(cfg, log, force=True))
+    fps = cfg.frames / t
+    rows.append(("record sim 5 s 720p", f"{fps:.1f} frames/s", "real time (30 frames/s)", f"{fps / cfg.fps:.2f}x"))
+
+    # 2. import a 150-frame video
+    video = tmp / "clip.avi"
+    with LogReader(log) as r:
+        frames = [img for _, _, img in r.frames()]
+        payloads = [(m.log_time, m.data) for _, _, m in r.messages([topics.CAMERA_IMAGE], log_time_order=True)]
+    vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, (720, 720))
+    for img in frames:
+        vw.write(img)
+    vw.release()
+
+    def decode_only():
+        cap = cv2.VideoCapture(str(video))
+        while cap.read()[0]:
+            pass
+        cap.release()
+
+    t_dec = best_of(3, decode_only)
+    t_imp = best_of(3, lambda: import_recording(ImportConfig(video), tmp / "imp.mcap", force=True))
+    rows.append(("import 150-frame video", f"{150 / t_imp:.1f} frames/s", f"OpenCV decode alone ({150 / t_dec:.0f} frames/s)", f"{t_dec / t_imp:.2f}x"))
+
+    # 3. write throughput, same payloads
+    mb = sum(len(d) for _, d in payloads) / 1e6
+
+    def ours():
+        with LogWriter(tmp / "w1.mcap", force=True) as w:
+            for i, (t_ns, d) in enumerate(payloads):
+                w.write_image(topics.CAMERA_IMAGE, t_ns, d, frame=i)
+
+    def plain():
+        with open(tmp / "w2.mcap", "wb") as f:
+            w = Writer(f)
+            w.start()
+            sid = w.register_schema(topics.SCHEMA_IMAGE, "protobuf", image_schema())
+            cid = w.register_channel(topics.CAMERA_IMAGE, "protobuf", sid)
+            for i, (t_ns, d) in enumerate(payloads):
+                w.add_message(cid, log_time=t_ns, publish_time=t_ns, sequence=i, data=d)
+            w.finish()
+            f.flush()
+            os.fsync(f.fileno())  # LogWriter fsyncs before its atomic rename: same durability
+
+    t_plain = best_of(5, plain)
+    t_ours = best_of(5, ours)
+    rows.append(("write JPEG payloads", f"{mb / t_ours:.0f} MB/s", f"plain mcap writer ({mb / t_plain:.0f} MB/s)", f"{t_plain / t_ours:.2f}x"))
+
+    table = Table(title="dettools benchmarks (ratio > 1: faster than the reference)")
+    for c in ("benchmark", "measured", "reference", "ratio"):
+        table.add_column(c)
+    for r in rows:
+        table.add_row(*r)
+    Console(width=120).print(table)
+
+
+if __name__ == "__main__":
+    main()
