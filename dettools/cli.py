@@ -140,10 +140,11 @@ def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, im
         raise click.BadParameter(f"{source!r}: expected 'sim' or camera:INDEX|camera:FILE", param_hint="--source")
     from dettools.record.live import LiveConfig, record_live
 
-    cfg = LiveConfig(camera=source, imu=imu, seconds=seconds, jpeg_quality=jpeg_quality, width=width, height=height, fps=fps)
+    cfg = LiveConfig(source=source, imu=imu, seconds=seconds, jpeg_quality=jpeg_quality, width=width, height=height, fps=fps)
     with _Progress("record (Ctrl-C stops)") as p:
         r = record_live(cfg, out, force=force, progress=lambda n: p(n, None))
-    click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples" + (f", {r['imu_bad_lines']} bad IMU lines skipped" if r.get("imu_bad_lines") else ""))
+    bad = f", {r['imu_bad_lines']} bad IMU lines skipped" if r.get("imu_bad_lines") else ""
+    click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples{bad} (stopped by {r['stopped_by']})")
 
 
 # --- import ----------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ from dettools.record.sim import SESSION_EPOCH_NS
 def make_video(path, n=20, fps=15.0, size=(64, 48)):
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
     for i in range(n):
-        img = np.full((size[1], size[0], 3), i * 10, np.uint8)
+        img = np.full((size[1], size[0], 3), (i * 10) % 256, np.uint8)
         cv2.putText(img, str(i), (5, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2)
         vw.write(img)
     vw.release()

@@ -9,6 +9,7 @@ exception inside `with LogWriter(...)` removes the temporary file, so no partial
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -24,6 +25,7 @@ from dettools import __version__, topics
 from dettools.errors import DetError, OutputError
 from dettools.log import messages
 
+_SERIAL = itertools.count()  # temporary names stay unique within a process
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -96,7 +98,7 @@ class LogWriter:
         if free < expected_bytes * 1.5 + (16 << 20):
             raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
         self.provenance = dict(provenance or {})
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{next(_SERIAL)}.tmp")
         self._file = open(self._tmp, "wb")
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._mcap.start(profile=topics.PROFILE, library=f"dettools/{__version__}; mcap-python")
@@ -131,11 +133,15 @@ class LogWriter:
     def write(self, topic: str, schema_name: str, data: bytes, log_time: int, sequence: int = 0, publish_time: int | None = None) -> None:
         """Write one serialized message; the channel is created with this writer's provenance
         on first use, and refuses a second type later."""
-        spec = schema_spec(schema_name)
-        if topic not in self._channels:
+        known = self._channels.get(topic)
+        if known is None:
+            spec = schema_spec(schema_name)
             sid = self._schema_id(spec.name, spec.encoding, spec.data)
-            self._channel(topic, spec.name, sid, spec.message_encoding, self.provenance)
-        cid = self._channel(topic, spec.name, 0, spec.message_encoding, {})
+            cid = self._channel(topic, spec.name, sid, spec.message_encoding, self.provenance)
+        elif known[1] != schema_name:
+            raise DetError(f"{self.path}: topic {topic} has type {known[1]}; cannot write {schema_name} to it")
+        else:
+            cid = known[0]
         self._mcap.add_message(cid, log_time=log_time, data=data, publish_time=log_time if publish_time is None else publish_time, sequence=sequence)
 
     def write_angle(self, topic: str, a: messages.Angle) -> None:
@@ -149,7 +155,7 @@ class LogWriter:
         self.write(topic, topics.SCHEMA_IMAGE, data, t_ns, sequence=frame)
 
     def add_metadata(self, name: str, data: dict) -> None:
-        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._mcap.add_metadata(name, {str(k): "" if v is None else str(v) for k, v in data.items()})
 
     def add_pass(self, provenance: dict[str, str]) -> None:
         """Record that a pass ran on this log (det info lists these)."""
@@ -180,20 +186,30 @@ class LogWriter:
     def finish(self) -> Path:
         """Write the summary, fsync, and rename the temporary file onto the target."""
         if not self._done:
-            self._mcap.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            os.replace(self._tmp, self.path)
+            try:
+                self._mcap.finish()
+                self._file.flush()
+                os.fsync(self._file.fileno())
+                self._file.close()
+                os.replace(self._tmp, self.path)
+            except BaseException:
+                self.abort()
+                raise
             self._done = True
+            # make the rename itself durable
+            fd = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
         return self.path
 
     def abort(self) -> None:
         """Drop the temporary file; the target is left as it was."""
         if not self._done:
+            self._done = True
             self._file.close()
             self._tmp.unlink(missing_ok=True)
-            self._done = True
 
     def __enter__(self) -> "LogWriter":
         return self

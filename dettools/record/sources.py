@@ -111,7 +111,7 @@ class CameraSource(Source):
         # a file is paced by us; a device (an index, or a path such as /dev/video0) paces itself
         self.is_file = isinstance(self.target, Path) and not self.target.is_char_device()
         self._cap: cv2.VideoCapture | None = None
-        self._next_s = -math.inf  # monotonic time at which the next file frame is due
+        self._next_s: float | None = None  # monotonic time at which the next file frame is due
 
     def connect(self) -> None:
         if self.is_file and not self.target.is_file():
@@ -128,7 +128,7 @@ class CameraSource(Source):
         fps = cap.get(cv2.CAP_PROP_FPS)
         self.fps = fps if fps and math.isfinite(fps) and fps > 0 else (self.fps or 30.0)  # some files do not say
         self._cap = cap
-        self._next_s = -math.inf  # the first frame starts the schedule
+        self._next_s = None
 
     def read(self) -> tuple[int, np.ndarray] | None:
         """(t_ns, BGR frame (H, W, 3) uint8), stamped when the frame is delivered; None when
@@ -137,15 +137,15 @@ class CameraSource(Source):
         if not ok or frame is None:
             return None
         if self.is_file:
-            # deliver at the file's rate: frame i is due i / fps after the first (a schedule, so
-            # sleep overshoot does not add up); after a stall longer than a frame the schedule
-            # restarts rather than rushing frames out to catch up
-            period, now = 1.0 / self.fps, time.monotonic()
-            if now > self._next_s + period:
+            # deliver at the file's rate: frame i is due i / fps after the first. A schedule,
+            # not a sleep of one period, so sleep overshoot does not add up; a frame that is
+            # late (the loop was slow) goes out at once, so the file keeps its rate overall
+            now = time.monotonic()
+            if self._next_s is None:  # the first frame starts the schedule
                 self._next_s = now
             if self._next_s > now:
                 time.sleep(self._next_s - now)
-            self._next_s += period
+            self._next_s += 1.0 / self.fps
         return self.clock.now_ns(), frame
 
     def disconnect(self) -> None:
@@ -249,7 +249,8 @@ class SerialImu(ImuSource):
 
     def _open(self) -> None:
         try:
-            self._serial = serial.Serial(self.port, self.baud, timeout=_POLL_S)
+            # exclusive: two readers of one port would each get pieces of every line
+            self._serial = serial.Serial(self.port, self.baud, timeout=_POLL_S, exclusive=True)
         except (serial.SerialException, ValueError) as e:
             raise InputError(self.spec, f"cannot open serial port ({e})") from None
 
