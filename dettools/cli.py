@@ -237,3 +237,113 @@ def inject(log, kind, interval, duration, strength, seed, jpeg_quality, out, for
     with _Progress(f"inject {kind}") as p:
         iv = run(log, cfg, out, force=force, progress=p)
     click.echo(f"wrote {out}: {kind} on frames {iv.start_frame}:{iv.end_frame}")
+
+
+# --- detect ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--preset", type=click.Choice(["default", "paper"]), default="default", show_default=True, help="'paper': B=50, T=100, P=1000, k=3, first-frame baseline, grey levels (Algorithm 1 as written).")
+@click.option("--border", "-B", type=int, default=None, help="B: edge mask width, pixels of a 720-pixel frame [default 50].")
+@click.option("--threshold", "-T", type=int, default=None, help="T: grey-level difference that counts [default 10; paper 100].")
+@click.option("--pixels", "-P", type=int, default=None, help="P: differing mask pixels that make an anomaly, at 720x720 [default 1000].")
+@click.option("-k", "k", type=int, default=None, help="k: consecutive frames without the marker [default 3].")
+@click.option("--tolerance", type=float, default=None, help="Shift (pixels at 720) that explains a change away [default 8; paper 0].")
+@click.option("--image-topic", default="/camera/image", show_default=True)
+@click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
+@click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
+@_output_option
+def detect(log, preset, border, threshold, pixels, k, tolerance, image_topic, dictionary, marker_id, out, force):
+    """Frame-Difference Detection (the DET paper's Algorithm 1): write the anomalous intervals,
+    the per-frame score and image annotations.
+
+    \b
+    Examples:
+      det detect logs/demo/occlusion.mcap -o logs/demo/fdd.mcap
+      det detect in.mcap --preset paper -o fdd_paper.mcap
+      det detect in.mcap -T 20 -P 1500 -o fdd.mcap
+    """
+    from dettools.detect import detect as run
+    from dettools.detect import with_options
+
+    cfg = with_options(preset, border=border, threshold=threshold, pixels=pixels, k=k, tolerance_px=tolerance, dictionary=dictionary, marker_id=marker_id)
+    with _Progress("detect") as p:
+        found = run(log, cfg, out, force=force, image_topic=image_topic, progress=p)
+    click.echo(f"wrote {out}: " + (", ".join(f"{iv.start_frame}:{iv.end_frame} {iv.kind}" for iv in found) or "no anomaly"))
+
+
+# --- track -----------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--image-topic", default="/camera/image", show_default=True, help="Camera topic to read; /camera/repaired/M writes /angle/M.")
+@click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
+@click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
+@_output_option
+def track(log, image_topic, dictionary, marker_id, out, force):
+    """Track the marker angle with ArUco, aligned (sign, offset) to the IMU on valid frames.
+
+    \b
+    Examples:
+      det track logs/demo/fdd.mcap -o logs/demo/tracked.mcap
+      det track repaired.mcap --image-topic /camera/repaired/diffusion -o tracked.mcap
+    """
+    from dettools.track import TrackConfig
+    from dettools.track import track as run
+
+    with _Progress("track") as p:
+        r = run(log, TrackConfig(dictionary=dictionary, marker_id=marker_id), out, force=force, image_topic=image_topic, progress=p)
+    res = "" if r["residual_deg"] is None else f", residual {r['residual_deg']:.2f} deg on {r['fit_frames']} frames"
+    click.echo(f"wrote {out}: {r['topic']} on {r['found']}/{r['frames']} frames, sign {r['sign']:+d}, offset {r['offset_deg']:.2f} deg{res}")
+
+
+# --- repair ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(["linear", "spline", "fft", "smoothing-spline", "kalman", "gp"]), help="Repeat for several; each writes /angle/<method>.")
+@_output_option
+def repair(log, methods, out, force):
+    """Fill the detected anomalous intervals of the tracked angle with a baseline.
+
+    \b
+    Examples:
+      det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
+      det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
+    """
+    import tempfile
+    from pathlib import Path
+
+    from dettools.repair.angles import repair_angles
+
+    # one method after another through temporary files; only the last is renamed to OUT
+    with tempfile.TemporaryDirectory(dir=Path(out).parent if Path(out).parent.exists() else None) as tmp:
+        src = log
+        for i, m in enumerate(methods):
+            dest = out if i == len(methods) - 1 else Path(tmp) / f"{i}.mcap"
+            r = repair_angles(src, m, dest, force=force)
+            click.echo(f"{m}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
+            src = dest
+    click.echo(f"wrote {out}")
+
+
+# --- report ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("logs", nargs=-1, required=True, type=click.Path())
+@click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv and metrics.json.")
+def report(logs, out):
+    """RMSE, SSI and ESI of every angle method on every injected window, and FDD detection scores.
+
+    \b
+    Examples:
+      det report logs/demo/repaired.mcap
+      det report logs/exp/*.mcap -o reports/exp
+    """
+    import glob
+    from pathlib import Path
+
+    from rich.console import Console
+
+    from dettools.report import report as run
+
+    paths = sorted({Path(p) for pat in logs for p in (glob.glob(pat) or [pat])})
+    run(paths, Path(out) if out else None, Console())
+    if out:
+        click.echo(f"wrote {out}/report.md, metrics.csv, metrics.json")

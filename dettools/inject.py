@@ -45,6 +45,7 @@ class InjectConfig:
     strength: float | None = None  # None: DEFAULT_STRENGTH[kind]
     seed: int = 0  # shape, colour and direction of the anomaly
     jpeg_quality: int | None = None  # None: the session's quality, else 90
+    color: tuple[int, int, int] | None = None  # occlusion: BGR of the polygon (None: drawn from seed)
 
     def __post_init__(self):
         check(self.kind in KINDS, "kind", f"one of {', '.join(KINDS)}", self.kind)
@@ -53,6 +54,7 @@ class InjectConfig:
         check(s is None or 0 < s <= 1, "strength", "in (0, 1]", s)
         check(self.seed >= 0, "seed", ">= 0", self.seed)
         check(self.jpeg_quality is None or 1 <= self.jpeg_quality <= 100, "jpeg_quality", "in [1, 100]", self.jpeg_quality)
+        check(self.color is None or (len(self.color) == 3 and all(0 <= c <= 255 for c in self.color)), "color", "three values in [0, 255] (B, G, R)", self.color)
 
     @property
     def level(self) -> float:
@@ -78,6 +80,8 @@ class _Occlusion:
         self.edge = int(rng.integers(4))  # 0 left, 1 top, 2 right, 3 bottom
         self.width = rng.uniform(0.3, 0.45) * min(h, w)
         self.color = tuple(float(c) for c in rng.uniform(15, 200, 3))
+        if cfg.color is not None:
+            self.color = tuple(float(c) for c in cfg.color)
         self.jag = rng.uniform(-0.15, 0.15, 6)  # irregular outline
         self.offset = rng.uniform(-0.12, 0.12) * min(h, w)  # off-centre path
         self.opacity = cfg.level

@@ -11,6 +11,7 @@ TRUTH_CAMERA_IMAGE = "/truth/camera/image"  # the clean frames, moved here uncha
 # --- written by later passes (named here so every stage agrees) ------------------------------
 FDD_INTERVALS = "/fdd/intervals"  # dettools.Interval
 FDD_SCORE = "/fdd/score"  # dettools.FddScore, per frame
+FDD_ANNOTATIONS = "/fdd/annotations"  # foxglove.ImageAnnotations: edge mask and marker outline
 ANGLE_CAMERA = "/angle/camera"  # dettools.Angle tracked on the raw frames
 
 
@@ -33,6 +34,8 @@ def robot_angle(target: str) -> str:
 SCHEMA_IMAGE = "foxglove.CompressedImage"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_ANGLE = "dettools.Angle"  # jsonschema, schemas/dettools.Angle.json
 SCHEMA_INTERVAL = "dettools.Interval"  # jsonschema, schemas/dettools.Interval.json
+SCHEMA_FDD_SCORE = "dettools.FddScore"  # jsonschema, schemas/dettools.FddScore.json
+SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-schemas-protobuf
 
 # --- encodings ----------------------------------------------------------------------------
 ENCODING_PROTOBUF = "protobuf"

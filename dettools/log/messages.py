@@ -14,6 +14,8 @@ from importlib import resources
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from dettools import topics
@@ -35,9 +37,16 @@ def json_schema(name: str) -> bytes:
     return (resources.files("dettools.schemas") / f"{name}.json").read_bytes()
 
 
+PROTOBUF_TYPES = {topics.SCHEMA_IMAGE: CompressedImage, topics.SCHEMA_ANNOTATIONS: ImageAnnotations}
+
+
+def proto_schema(name: str) -> bytes:
+    """FileDescriptorSet of a Foxglove protobuf type, as MCAP protobuf schemas carry it."""
+    return build_file_descriptor_set(PROTOBUF_TYPES[name]).SerializeToString()
+
+
 def image_schema() -> bytes:
-    """FileDescriptorSet of foxglove.CompressedImage, as MCAP protobuf schemas carry it."""
-    return build_file_descriptor_set(CompressedImage).SerializeToString()
+    return proto_schema(topics.SCHEMA_IMAGE)
 
 
 # --- angles ---------------------------------------------------------------------------------
@@ -127,3 +136,25 @@ def decode_image(data: bytes) -> np.ndarray | None:
     if buf.size == 0:
         return None
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+# --- FDD per-frame score and image annotations ------------------------------------------------
+def fdd_score(t_ns: int, frame: int, d: int, impulses: int, roi: bool, anomalous: bool) -> bytes:
+    msg = {"timestamp": stamp(t_ns), "frame": int(frame), "d": int(d), "impulses": int(impulses), "roi": bool(roi), "anomalous": bool(anomalous)}
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def annotations(t_ns: int, loops: list[tuple[np.ndarray, tuple[float, float, float, float], float]]) -> bytes:
+    """foxglove.ImageAnnotations of closed polylines: (points (N, 2) pixels, RGBA 0-1, thickness).
+    The timestamp must be exactly the image's for Foxglove to draw it on that image."""
+    msg = ImageAnnotations()
+    for pts, rgba, thickness in loops:
+        p = msg.points.add()
+        p.timestamp.FromNanoseconds(t_ns)
+        p.type = PointsAnnotation.LINE_LOOP
+        for x, y in np.asarray(pts, float):
+            q = p.points.add()
+            q.x, q.y = float(x), float(y)
+        p.outline_color.r, p.outline_color.g, p.outline_color.b, p.outline_color.a = rgba
+        p.thickness = float(thickness)
+    return msg.SerializeToString()

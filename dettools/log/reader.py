@@ -98,11 +98,11 @@ class LogReader:
         return ch
 
     # --- records --------------------------------------------------------------------------
-    def messages(self, topics_: list[str] | None = None, log_time_order: bool = False) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def messages(self, topics_: list[str] | None = None, log_time_order: bool = False, reverse: bool = False) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """(schema, channel, message) records; file order by default (fastest, and the order
-        a copy should keep)."""
+        a copy should keep); reverse: latest first (log-time order only)."""
         try:
-            yield from self._reader.iter_messages(topics=topics_, log_time_order=log_time_order)
+            yield from self._reader.iter_messages(topics=topics_, log_time_order=log_time_order or reverse, reverse=reverse)
         except _READ_ERRORS as e:
             raise LogError(self.path, f"damaged MCAP while reading messages ({type(e).__name__}: {str(e)[:80]})") from None
 
@@ -150,10 +150,12 @@ class LogReader:
         self.require(topic, topics.SCHEMA_IMAGE)
         return np.array([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], np.int64)
 
-    def frames(self, topic: str = topics.CAMERA_IMAGE) -> Iterator[tuple[int, Message, np.ndarray]]:
-        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order."""
+    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message, np.ndarray]]:
+        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed)."""
         self.require(topic, topics.SCHEMA_IMAGE)
-        for i, (_, _, m) in enumerate(self.messages([topic], log_time_order=True)):
+        n = self.count(topic)
+        for j, (_, _, m) in enumerate(self.messages([topic], log_time_order=True, reverse=reverse)):
+            i = n - 1 - j if reverse else j
             img = messages.decode_image(m.data)
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")

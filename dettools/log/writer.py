@@ -40,8 +40,8 @@ class SchemaSpec:
 @cache
 def schema_spec(name: str) -> SchemaSpec:
     """The schema of one of the message types dettools writes, by its schema name."""
-    if name == topics.SCHEMA_IMAGE:
-        return SchemaSpec(name, topics.ENCODING_PROTOBUF, messages.image_schema(), topics.ENCODING_PROTOBUF)
+    if name in messages.PROTOBUF_TYPES:
+        return SchemaSpec(name, topics.ENCODING_PROTOBUF, messages.proto_schema(name), topics.ENCODING_PROTOBUF)
     return SchemaSpec(name, topics.ENCODING_JSONSCHEMA, messages.json_schema(name), topics.ENCODING_JSON)
 
 
@@ -130,6 +130,13 @@ class LogWriter:
         return topic in self._channels
 
     # --- writing our own messages ---------------------------------------------------------
+    def declare(self, topic: str, schema_name: str) -> None:
+        """Create `topic` now, even if no message follows: an empty /fdd/intervals says
+        detection ran and found nothing, which an absent channel cannot."""
+        if topic not in self._channels:
+            spec = schema_spec(schema_name)
+            self._channel(topic, spec.name, self._schema_id(spec.name, spec.encoding, spec.data), spec.message_encoding, self.provenance)
+
     def write(self, topic: str, schema_name: str, data: bytes, log_time: int, sequence: int = 0, publish_time: int | None = None) -> None:
         """Write one serialized message; the channel is created with this writer's provenance
         on first use, and refuses a second type later."""

@@ -35,6 +35,8 @@ class SimConfig:
     imu_rate_hz: float = 100.0
     imu_noise_deg: float = 0.15
     jpeg_quality: int = 90
+    wander_px: float = 0.0  # the operator moves the block about (1 sigma, pixels of a 720 frame)
+    light_drift: float = 0.0  # the room light changes by this fraction over the session
     seed: int = 0
     epoch_ns: int = SESSION_EPOCH_NS
 
@@ -46,6 +48,8 @@ class SimConfig:
         check(64 <= self.width <= 4096 and 64 <= self.height <= 4096, "width/height", "in [64, 4096] pixels", (self.width, self.height))
         check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "in [1, 100]", self.jpeg_quality)
         check(self.seed >= 0, "seed", ">= 0", self.seed)
+        check(0 <= self.wander_px <= 200, "wander_px", "in [0, 200] pixels", self.wander_px)
+        check(-0.9 <= self.light_drift <= 2, "light_drift", "in [-0.9, 2]", self.light_drift)
         check(self.epoch_ns >= 0, "epoch_ns", ">= 0", self.epoch_ns)
 
     @property
@@ -75,6 +79,17 @@ def simulate(cfg: SimConfig):
     for i in range(1, cfg.frames):
         sway[i] = a * sway[i - 1] + rng.normal(0, 3.0 * scene.scale * np.sqrt(1 - a * a), 2)
     flicker = 1 + 0.01 * np.sin(2 * np.pi * rng.uniform(0.3, 1.0) * tf + rng.uniform(0, 6.3)) + rng.normal(0, 0.003, cfg.frames)
+    if cfg.wander_px:
+        # the operator moves the block about, smoothly as a hand does: three slow sinusoids per
+        # axis (periods 5-12 s, random phases; up to ~4 px/frame at 720 px), wander_px standard deviation in all
+        per = rng.uniform(5.0, 12.0, (3, 2))
+        ph = rng.uniform(0, 2 * np.pi, (3, 2))
+        amp = cfg.wander_px * scene.scale * np.sqrt(2.0 / 3.0)
+        sway = sway + (amp * np.sin(2 * np.pi * tf[:, None, None] / per[None] + ph[None])).sum(axis=1)
+        # near the edges, not over them: the whole marker stays in view at any yaw
+        room = np.array([cfg.width, cfg.height]) / 2 - 0.75 * scene.block_px
+        sway = np.clip(sway, -room, room)
+    flicker = flicker * (1 + cfg.light_drift * tf / max(cfg.seconds, 1e-9))
     imu = ImuModel(cfg.imu_rate_hz, cfg.imu_noise_deg)
     ti, ai = imu.sample(t_sim, theta, cfg.seconds, rng)
     return scene, human, tf, theta_f, sway, flicker, ti, ai

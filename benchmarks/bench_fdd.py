@@ -1,0 +1,121 @@
+"""FDD detection benchmark (issue 3): 40 sim logs with one injected 1 s anomaly (10 of each
+kind, intruders and lighting of varied contrast) and 20 clean logs (the hand wandering near the
+frame's edges, the light drifting), scored for the default settings and for --preset paper.
+
+    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--out logs/bench/fdd]
+
+Logs are generated once into --out and reused. Prints, per kind and preset: logs whose single
+detected interval has IoU >= 0.9 with the injected one, the mean IoU, the start and end errors
+(frames), and the false intervals on the clean logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from dettools import topics
+from dettools.detect import PRESETS, detect
+from dettools.inject import InjectConfig, inject
+from dettools.log import LogReader
+from dettools.metrics import false_intervals, match_intervals
+from dettools.record.sim import SimConfig, record_sim
+
+KINDS = ["occlusion", "lighting", "noise", "out-of-frame"]
+SPEEDS = ["L1", "L2", "L3", "L4"]
+
+
+def plan() -> list[dict]:
+    jobs = []
+    for k, kind in enumerate(KINDS):
+        for j in range(10):
+            seed = 100 + 10 * k + j
+            rng = np.random.default_rng(seed)
+            inj = {"kind": kind, "start_frame": 60, "end_frame": 90, "seed": seed}
+            if kind == "occlusion" and j % 2 == 0:
+                inj["low_contrast"] = int(rng.uniform(12, 35))  # grey levels from the table's colour
+            if kind == "lighting":
+                inj["strength"] = float(np.round(rng.uniform(0.03, 0.4), 3))
+            if kind == "noise":
+                inj["strength"] = float(np.round(rng.uniform(0.2, 0.6), 3))
+            jobs.append({"name": f"{kind}-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed}, "inject": inj})
+    for j in range(20):
+        seed = 500 + j
+        drift = float(np.round(np.random.default_rng(seed).uniform(-0.2, 0.2), 3))
+        jobs.append({"name": f"clean-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed, "wander_px": 110.0, "light_drift": drift}, "inject": None})
+    return jobs
+
+
+def _make(job: dict, out: Path) -> Path:
+    raw = out / f"{job['name']}.raw.mcap"
+    final = out / f"{job['name']}.mcap"
+    if final.exists():
+        return final
+    record_sim(SimConfig(**job["sim"]), raw, force=True)
+    if job["inject"] is None:
+        raw.rename(final)
+        return final
+    inj = dict(job["inject"])
+    low = inj.pop("low_contrast", None)
+    if low is not None:  # a dark sleeve over a dark table: the polygon close to the table's colour
+        with LogReader(raw) as r:
+            plate = cv2.imdecode(np.frombuffer(r.attachment(topics.ATTACHMENT_BACKGROUND), np.uint8), cv2.IMREAD_COLOR)
+        inj["color"] = tuple(int(np.clip(c - low, 0, 255)) for c in plate.reshape(-1, 3).mean(axis=0))
+    inject(raw, InjectConfig(**inj), final, force=True)
+    raw.unlink()
+    return final
+
+
+def _score(args) -> dict:
+    job, path, preset = args
+    out = path.with_name(f"{path.stem}.{preset}.fdd.mcap")
+    found = detect(path, PRESETS[preset], out, force=True)
+    out.unlink()
+    with LogReader(path) as r:
+        truth = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.TRUTH_ANOMALY)]
+    f = [(iv.start_frame, iv.end_frame) for iv in found]
+    m = match_intervals(truth, f)
+    return {"name": job["name"], "kind": job["inject"]["kind"] if job["inject"] else "clean", "preset": preset,
+            "found": f, "reasons": [iv.kind for iv in found], "match": m, "false": false_intervals(truth, f)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=Path("logs/bench/fdd"))
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    jobs = plan()
+    with ProcessPoolExecutor(a.jobs) as ex:
+        paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
+        tasks = [(j, p, preset) for preset in PRESETS for j, p in zip(jobs, paths)]
+        results = list(track(ex.map(_score, tasks), total=len(tasks), description="detect"))
+    (a.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
+    table = Table(title="FDD on 40 anomalous (1 s, frames 60:90) and 20 clean 720p sim logs")
+    for c in ("preset", "kind", "logs", "one interval, IoU>=0.9", "mean IoU", "start err", "end err", "false intervals"):
+        table.add_column(c, justify="left" if c in ("preset", "kind") else "right")
+    for preset in PRESETS:
+        for kind in KINDS + ["clean"]:
+            rs = [r for r in results if r["preset"] == preset and r["kind"] == kind]
+            if kind == "clean":
+                table.add_row(preset, kind, str(len(rs)), "", "", "", "", str(sum(len(r["found"]) for r in rs)))
+                continue
+            ok = sum(1 for r in rs if len(r["found"]) == 1 and r["match"][0]["iou"] >= 0.9)
+            ious = [r["match"][0]["iou"] for r in rs]
+            se = [r["match"][0]["start_error"] for r in rs if r["match"][0]["start_error"] is not None]
+            ee = [r["match"][0]["end_error"] for r in rs if r["match"][0]["end_error"] is not None]
+            table.add_row(preset, kind, str(len(rs)), f"{ok}/{len(rs)}", f"{np.mean(ious):.3f}",
+                          f"{np.mean(se):+.1f}" if se else "-", f"{np.mean(ee):+.1f}" if ee else "-", str(sum(r["false"] for r in rs)))
+    Console(width=130).print(table)
+
+
+if __name__ == "__main__":
+    main()

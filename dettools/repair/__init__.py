@@ -1,0 +1,2 @@
+"""Stage 5, repair: fill the anomalous intervals, in angle space (baselines.py) or, later, in
+pixels (the diffusion model)."""

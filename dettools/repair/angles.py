@@ -1,0 +1,59 @@
+"""`det repair --method linear|spline|fft|smoothing-spline|kalman|gp`: fill the detected
+anomalous intervals of the tracked angle (/angle/camera) and write /angle/<method>.
+
+Valid samples are frames with a tracked angle outside every /fdd/intervals interval. Every
+frame gets a message on /angle/<method>: the tracked angle where valid, the method's fill
+elsewhere (inside the intervals and where the marker was not found)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from dettools import topics
+from dettools.errors import ConfigError, InputError
+from dettools.log import messages
+from dettools.log.reader import LogReader
+from dettools.log.writer import LogWriter, provenance
+from dettools.repair.baselines import METHODS
+
+
+def repair_angles(log: str | Path, method: str, out: str | Path, force: bool = False) -> dict:
+    if method not in METHODS:
+        raise ConfigError("method", f"one of {', '.join(METHODS)}", method)
+    dest = topics.angle(method)
+    with LogReader(log) as r:
+        if topics.FDD_INTERVALS not in r.channels():
+            raise InputError(log, f"no {topics.FDD_INTERVALS}: run `det detect` first")
+        r.require(topics.ANGLE_CAMERA, topics.SCHEMA_ANGLE)
+        if dest in r.channels():
+            raise InputError(log, f"already has {dest}")
+        times = r.frame_times()
+        n = len(times)
+        t_cam, a_cam = r.angles(topics.ANGLE_CAMERA)
+        angle = np.full(n, np.nan)
+        index = {int(t): i for i, t in enumerate(times)}
+        for t, a in zip(t_cam, a_cam):
+            if int(t) in index:
+                angle[index[int(t)]] = a
+        valid = ~np.isnan(angle)
+        for iv in r.intervals(topics.FDD_INTERVALS):
+            valid[iv.start_frame : min(iv.end_frame, n)] = False
+        if valid.sum() < 4:
+            raise InputError(log, f"only {int(valid.sum())} valid tracked frames: too few to fill from")
+        ts = (times - times[0]) / 1e9
+        filled = angle.copy()
+        if (~valid).any():
+            filled[~valid] = METHODS[method](ts[valid], angle[valid], ts[~valid])
+        prov = provenance("det repair", {"method": method, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}, [log])
+        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+            i = 0
+            for schema, channel, msg in r.messages(log_time_order=True):
+                w.copy(schema, channel, msg)
+                if channel.topic == topics.CAMERA_IMAGE:
+                    w.write_angle(dest, messages.Angle(msg.log_time, float(filled[i]), frame=i))
+                    i += 1
+            w.copy_attachments_and_metadata(r)
+            w.add_pass(prov)
+    return {"topic": dest, "filled": int((~valid).sum()), "valid": int(valid.sum())}

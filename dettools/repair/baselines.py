@@ -1,0 +1,167 @@
+"""Low-dimensional baselines: fill the missing samples of an angle series from the valid ones.
+
+Every function takes (t_known, y_known, t_missing) in seconds and degrees and returns the
+estimate at t_missing. `spline` and `fft` are the DET paper's; the others are what a careful
+reviewer asks for, each tuned on the log's own valid samples (never on the truth).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.interpolate import CubicSpline, make_smoothing_spline
+
+
+def linear(t, y, tq):
+    return np.interp(tq, t, y)
+
+
+def spline(t, y, tq):
+    """The paper's cubic spline: interpolating, C2, through every valid sample (not-a-knot ends)."""
+    return CubicSpline(t, y)(tq)
+
+
+def smoothing_spline(t, y, tq):
+    """A cubic smoothing spline, its smoothing chosen by generalised cross-validation (scipy)."""
+    return make_smoothing_spline(t, y)(tq)
+
+
+def _band_limited(x0: np.ndarray, known: np.ndarray, bins: int, iterations: int) -> np.ndarray:
+    """Gerchberg-Papoulis: keep the `bins` lowest frequencies, put the known samples back, repeat."""
+    x = x0.copy()
+    for _ in range(iterations):
+        f = np.fft.rfft(x)
+        f[bins:] = 0
+        x = np.fft.irfft(f, len(x))
+        x[known] = x0[known]
+    return x
+
+
+def fft(t, y, tq, bins: int | None = None, iterations: int = 50):
+    """The paper's DFT/IDFT fill on the frame grid: the missing entries start at the mean of
+    the valid ones, the spectrum is low-passed to `bins` frequencies and inverted, and (ours,
+    Gerchberg-Papoulis) the known samples are put back and this repeated `iterations` times;
+    iterations = 1 is the paper's single pass. bins=None: chosen by hiding blocks of valid
+    samples as long as the gap and scoring the fill on them."""
+    grid = np.concatenate([t, tq])
+    order = np.argsort(grid)
+    vals = np.concatenate([y, np.full(len(tq), np.mean(y))])[order]
+    known = np.concatenate([np.ones(len(t), bool), np.zeros(len(tq), bool)])[order]
+    if bins is None:
+        bins = _choose_bins(vals, known, iterations)
+    x = _band_limited(vals, known, bins, iterations)
+    out = np.empty(len(grid))
+    out[order] = x
+    return out[len(t):]
+
+
+def _choose_bins(vals, known, iterations, candidates=(2, 3, 4, 6, 8, 12, 16, 24)):
+    n = len(vals)
+    gap = int(np.count_nonzero(~known))
+    idx = np.flatnonzero(known)
+    trials = []
+    for c in np.linspace(0.2, 0.8, 4):  # hide blocks of the same length elsewhere
+        a = int(c * n) - gap // 2
+        hide = np.zeros(n, bool)
+        hide[max(a, 0) : max(a, 0) + max(gap, 3)] = True
+        hide &= known
+        if hide.sum() >= 3 and (known & ~hide).sum() > 4:
+            trials.append(hide)
+    if not trials or len(idx) < 8:
+        return candidates[len(candidates) // 2]
+    best, best_err = None, np.inf
+    for b in candidates:
+        if b >= n // 2:
+            break
+        err = 0.0
+        for hide in trials:
+            k2 = known & ~hide
+            v = vals.copy()
+            v[hide | ~known] = vals[k2].mean()
+            x = _band_limited(v, k2, b, iterations)
+            err += np.mean((x[hide] - vals[hide]) ** 2)
+        if err < best_err:
+            best, best_err = b, err
+    return best
+
+
+def kalman(t, y, tq):
+    """Rauch-Tung-Striebel smoother with a constant-acceleration model (filterpy); the process
+    noise q and the measurement noise r maximise the likelihood of the valid samples."""
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
+
+    grid = np.concatenate([t, tq])
+    order = np.argsort(grid)
+    z = np.concatenate([y, np.full(len(tq), np.nan)])[order]
+    dt = float(np.median(np.diff(grid[order]))) if len(grid) > 1 else 1 / 30
+
+    def run(q, r):
+        kf = KalmanFilter(dim_x=3, dim_z=1)  # state (theta, omega, alpha)
+        kf.F = np.array([[1, dt, dt * dt / 2], [0, 1, dt], [0, 0, 1]])
+        kf.H = np.array([[1.0, 0.0, 0.0]])
+        kf.Q = Q_discrete_white_noise(3, dt, q)
+        kf.R *= r
+        kf.x = np.array([y[0], 0.0, 0.0])
+        kf.P = np.diag([max(r, 1.0), 1e3, 1e5])
+        mus, covs, ll = [], [], 0.0
+        for v in z:
+            kf.predict()
+            if not np.isnan(v):  # a gap: predict only
+                kf.update(v)
+                ll += kf.log_likelihood
+            mus.append(kf.x.copy())
+            covs.append(kf.P.copy())
+        return ll, kf, np.array(mus), np.array(covs)
+
+    grid_qr = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
+    q, r = max(grid_qr, key=lambda qr: run(*qr)[0])
+    _, kf, mus, covs = run(q, r)
+    xs, _, _, _ = kf.rts_smoother(mus, covs)
+    out = np.empty(len(grid))
+    out[order] = xs[:, 0]
+    return out[len(t):]
+
+
+def gp(t, y, tq, restarts: int = 3, seed: int = 0):
+    """Gaussian process (scikit-learn) with hyperparameters fitted on the valid samples: a
+    Matern 5/2 kernel, and a quasi-periodic kernel (periodic x RBF) whose period starts at the
+    FFT peak of the valid samples; the one with the higher log marginal likelihood fills."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
+
+    span = float(t.max() - t.min()) or 1.0
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    grid = np.arange(t.min(), t.max() + dt / 2, dt)
+    yg = np.interp(grid, t, y) - np.mean(y)
+    spec = np.abs(np.fft.rfft(yg))
+    freqs = np.fft.rfftfreq(len(grid), dt)
+    k = int(np.argmax(spec[1:]) + 1) if len(spec) > 1 else 1
+    period = float(np.clip(1.0 / max(freqs[k], 1e-3), 4 * dt, 4 * span))
+    kernels = [
+        ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0)),
+        ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, period, (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span))
+        + WhiteKernel(0.1, (1e-4, 10.0)),
+    ]
+    best = None
+    for kern in kernels:
+        g = GaussianProcessRegressor(kern, normalize_y=True, n_restarts_optimizer=restarts, random_state=seed)
+        with warnings.catch_warnings():  # hyperparameters at a bound are a fit, not an error
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            g.fit(t[:, None], y)
+        lml = g.log_marginal_likelihood_value_
+        if best is None or lml > best[0]:
+            best = (lml, g)
+    return best[1].predict(np.asarray(tq)[:, None])
+
+
+METHODS = {
+    "linear": linear,
+    "spline": spline,
+    "fft": fft,
+    "smoothing-spline": smoothing_spline,
+    "kalman": kalman,
+    "gp": gp,
+}

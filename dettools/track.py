@@ -1,0 +1,131 @@
+"""Stage 4, track: the marker's angle read by ArUco on a camera topic, in the IMU's convention.
+
+Convention (docs/log-format.md): angles are the block's yaw in degrees, counter-clockwise seen
+from above, unwrapped. ArUco gives the marker's yaw on screen (`vision.Marker.angle_deg`); the
+camera may see it mirrored (a camera mounted upside down, a mirror, an IMU mounted with its axis
+down) and the marker is never glued on at exactly zero, so
+
+    angle = sign * marker_yaw + offset,   sign in {+1, -1}
+
+with sign and offset fitted by least squares against the IMU on valid frames (marker found, not
+in a detected anomaly interval). Without an IMU, sign = +1 and offset = 0: the raw marker yaw.
+Frames where no marker is found have no message: never a made-up value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dettools import topics, vision
+from dettools.errors import InputError, check
+from dettools.log import messages
+from dettools.log.reader import LogReader
+from dettools.log.writer import LogWriter, provenance
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    dictionary: str | None = None  # None: autodetect
+    marker_id: int | None = None  # None: the one seen most often
+
+    def __post_init__(self):
+        if self.dictionary is not None:
+            try:
+                vision.dictionary(self.dictionary)
+            except ValueError:
+                check(False, "dictionary", "an OpenCV ArUco dictionary name such as DICT_4X4_50", self.dictionary)
+        check(self.marker_id is None or self.marker_id >= 0, "marker_id", ">= 0", self.marker_id)
+
+
+def output_topic(image_topic: str) -> str:
+    """/camera/image -> /angle/camera; /camera/repaired/<m> -> /angle/<m>."""
+    prefix = "/camera/repaired/"
+    if image_topic.startswith(prefix):
+        return topics.angle(image_topic[len(prefix):])
+    return topics.ANGLE_CAMERA if image_topic == topics.CAMERA_IMAGE else topics.angle(image_topic.strip("/").replace("/", "_"))
+
+
+def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float]:
+    """(sign, offset, rms residual) minimising |sign * yaw + offset - imu| over paired samples."""
+    best = None
+    for sign in (1, -1):
+        r = imu - sign * yaw
+        offset = float(np.mean(r))
+        rms = float(np.sqrt(np.mean((r - offset) ** 2)))
+        if best is None or rms < best[2]:
+            best = (sign, offset, rms)
+    return best
+
+
+def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, str | None, int | None]:
+    """(frame times ns, unwrapped marker yaw deg with NaN where not found, dictionary, id)."""
+    times = r.frame_times(topic)
+    n = len(times)
+    dictionary, marker_id = cfg.dictionary, cfg.marker_id
+    if dictionary is None:
+        pick = set(np.linspace(0, n - 1, min(15, n)).astype(int).tolist())
+        sample = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for i, _, img in r.frames(topic) if i in pick]
+        found = vision.autodetect(sample)
+        if found is None:
+            raise InputError(r.path, f"no ArUco marker found on {topic} (tried {', '.join(vision.AUTODETECT)}); give --dictionary")
+        dictionary = found[0]
+        marker_id = found[1] if marker_id is None else marker_id
+    det = vision.make_detector(dictionary)
+    yaw = np.full(n, np.nan)
+    for i, _, img in r.frames(topic):
+        m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
+        if m is not None:
+            yaw[i] = m.angle_deg
+        if progress:
+            progress(i + 1, n)
+    ok = ~np.isnan(yaw)
+    # unwrap across the detected frames: consecutive detections differ by less than 180 deg
+    yaw[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))
+    return times, yaw, dictionary, marker_id
+
+
+def valid_mask(r: LogReader, n: int) -> np.ndarray:
+    """Frames outside every detected anomaly interval (/fdd/intervals); all if none detected."""
+    valid = np.ones(n, bool)
+    for iv in r.intervals(topics.FDD_INTERVALS):
+        valid[iv.start_frame : min(iv.end_frame, n)] = False
+    return valid
+
+
+def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = False, image_topic: str = topics.CAMERA_IMAGE, progress=None) -> dict:
+    """Write `out`: `log` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
+    dest = output_topic(image_topic)
+    with LogReader(log) as r:
+        r.require(image_topic, topics.SCHEMA_IMAGE)
+        if dest in r.channels():
+            raise InputError(log, f"already has {dest}")
+        times, yaw, dictionary, marker_id = marker_yaws(r, image_topic, cfg, progress)
+        n = len(times)
+        ok = ~np.isnan(yaw)
+        if not ok.any():
+            raise InputError(log, f"the marker ({dictionary}, id {marker_id}) is never found on {image_topic}")
+        fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0}
+        if topics.IMU_ANGLE in r.channels():
+            ti, ai = r.angles(topics.IMU_ANGLE)
+            pair = ok & valid_mask(r, n) & (times >= ti[0]) & (times <= ti[-1])
+            if pair.sum() >= 3:
+                sign, offset, rms = fit_sign_offset(yaw[pair], np.interp(times[pair], ti, ai))
+                fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum())}
+        angle = fit["sign"] * yaw + fit["offset_deg"]
+        params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
+        prov = provenance("det track", params, [log])
+        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+            i = 0
+            for schema, channel, msg in r.messages(log_time_order=True):
+                w.copy(schema, channel, msg)
+                if channel.topic == image_topic:
+                    if ok[i]:
+                        w.write_angle(dest, messages.Angle(msg.log_time, float(angle[i]), frame=i))
+                    i += 1
+            w.copy_attachments_and_metadata(r)
+            w.add_pass(prov)
+    return {**fit, "topic": dest, "frames": n, "found": int(ok.sum()), "dictionary": dictionary, "marker_id": marker_id}

@@ -1,0 +1,73 @@
+"""ArUco marker detection shared by the detect and track stages (below both in the pipeline).
+
+Angle from corners: OpenCV returns a marker's corners clockwise on screen from its top-left.
+The angle of the top edge (corner 0 -> corner 1) measured counter-clockwise on screen, with the
+image's downward rows flipped, is the marker's yaw seen from above for a camera looking down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+# Dictionaries tried when none is given, most common first (the sim uses the first two).
+AUTODETECT = ["DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"]
+
+
+def dictionary(name: str):
+    code = getattr(cv2.aruco, name, None)
+    if code is None or not name.startswith("DICT_"):
+        raise ValueError(f"unknown ArUco dictionary {name!r}")
+    return cv2.aruco.getPredefinedDictionary(code)
+
+
+def make_detector(name: str) -> cv2.aruco.ArucoDetector:
+    params = cv2.aruco.DetectorParameters()
+    # sub-pixel corners: the angle error drops from ~1 deg to a few tenths at 100+ px markers
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    return cv2.aruco.ArucoDetector(dictionary(name), params)
+
+
+@dataclass(frozen=True)
+class Marker:
+    id: int
+    corners: np.ndarray  # (4, 2) float32, pixels, clockwise on screen from the marker's top-left
+
+    @property
+    def angle_deg(self) -> float:
+        """Counter-clockwise yaw of the top edge seen from above, in (-180, 180]."""
+        d = self.corners[1] - self.corners[0]
+        return float(np.degrees(np.arctan2(-d[1], d[0])))
+
+    @property
+    def center(self) -> np.ndarray:
+        return self.corners.mean(axis=0)
+
+
+def detect(detector: cv2.aruco.ArucoDetector, gray: np.ndarray, marker_id: int | None = None) -> Marker | None:
+    """The marker `marker_id` (or the largest one found) in a grayscale image, or None."""
+    corners, ids, _ = detector.detectMarkers(gray)
+    if ids is None or len(ids) == 0:  # OpenCV 5 returns an empty array, 4 returned None
+        return None
+    found = [Marker(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
+    if marker_id is not None:
+        found = [m for m in found if m.id == marker_id]
+    if not found:
+        return None
+    return max(found, key=lambda m: cv2.contourArea(m.corners))
+
+
+def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[str, int] | None:
+    """(dictionary name, marker id) seen most often in `grays`, or None if no marker is seen."""
+    counts: dict[tuple[str, int], int] = {}
+    for name in names:
+        det = make_detector(name)
+        for g in grays:
+            m = detect(det, g)
+            if m is not None:
+                counts[(name, m.id)] = counts.get((name, m.id), 0) + 1
+        if counts and max(counts.values()) >= max(1, len(grays) // 2):
+            break  # good enough: later dictionaries are rarer, and each try costs a pass
+    return max(counts, key=counts.get) if counts else None

@@ -1,0 +1,62 @@
+"""Angle-space baselines: exactness where it is owed, accuracy on sinusoids, and the pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dettools import topics
+from dettools.detect import DEFAULT, detect
+from dettools.errors import InputError
+from dettools.inject import InjectConfig, inject
+from dettools.log import LogReader
+from dettools.repair.angles import repair_angles
+from dettools.repair.baselines import METHODS
+from dettools.track import TrackConfig, track
+
+T = np.arange(150) / 30
+GAP = (T >= 2) & (T < 3)
+
+
+def test_linear_and_spline_are_exact_where_they_must_be():
+    ramp = 3 * T - 1
+    np.testing.assert_allclose(METHODS["linear"](T[~GAP], ramp[~GAP], T[GAP]), ramp[GAP], atol=1e-9)
+    cubic = T**3 - 2 * T
+    np.testing.assert_allclose(METHODS["spline"](T[~GAP], cubic[~GAP], T[GAP]), cubic[GAP], atol=1e-6)
+
+
+@pytest.mark.parametrize("method,tol", [("smoothing-spline", 1.0), ("kalman", 1.0), ("gp", 1.0), ("fft", 3.0), ("spline", 6.0), ("linear", 1.0)])
+def test_slow_sinusoid_with_noise(method, tol):
+    """L1 (gamma = 0.002 per frame) with 0.5 deg noise and a 1 s gap."""
+    truth = 20 * np.sin(2 * np.pi * 0.002 * np.arange(150))
+    y = truth + np.random.default_rng(0).normal(0, 0.5, 150)
+    est = METHODS[method](T[~GAP], y[~GAP], T[GAP])
+    assert np.sqrt(np.mean((est - truth[GAP]) ** 2)) < tol
+
+
+def test_stronger_baselines_beat_the_papers_on_a_faster_sine():
+    truth = 20 * np.sin(2 * np.pi * 0.01 * np.arange(150))
+    y = truth + np.random.default_rng(1).normal(0, 0.5, 150)
+    err = {m: np.sqrt(np.mean((f(T[~GAP], y[~GAP], T[GAP]) - truth[GAP]) ** 2)) for m, f in METHODS.items()}
+    assert min(err["gp"], err["kalman"]) < min(err["spline"], err["fft"])
+
+
+def test_repair_pass_fills_every_frame(sim_log, tmp_path):
+    src, fdd, tr, out = (tmp_path / f"{n}.mcap" for n in ("i", "f", "t", "r"))
+    inject(sim_log, InjectConfig("occlusion", 60, 90, seed=1), src)
+    detect(src, DEFAULT, fdd)
+    track(fdd, TrackConfig(), tr)
+    with pytest.raises(InputError, match="no /fdd/intervals: run `det detect` first"):
+        repair_angles(src, "gp", tmp_path / "x.mcap")
+    res = repair_angles(tr, "gp", out)
+    assert res["filled"] >= 30
+    with LogReader(out) as r:
+        t, a = r.angles(topics.angle("gp"))
+        tc, ac = r.angles(topics.ANGLE_CAMERA)
+        ti, ai = r.angles(topics.IMU_ANGLE)
+    assert len(t) == 100 and np.isfinite(a).all()
+    cam = dict(zip(tc.tolist(), ac.tolist()))
+    outside = [i for i in range(100) if not 55 <= i < 95 and t[i] in cam]
+    assert all(a[i] == cam[t[i]] for i in outside)  # valid frames keep the tracked angle
+    x = np.interp(t, ti, ai)
+    assert np.sqrt(np.mean((a[60:90] - x[60:90]) ** 2)) < 3.0

@@ -1,0 +1,33 @@
+"""The report over a log that went through the whole angle pipeline, via the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+from click.testing import CliRunner
+
+from dettools.cli import main
+
+
+def test_pipeline_and_report(sim_log, tmp_path):
+    run = lambda *a: CliRunner().invoke(main, [str(x) for x in a], catch_exceptions=False)  # noqa: E731
+    i, f, t, r = (tmp_path / f"{n}.mcap" for n in "iftr")
+    assert run("inject", sim_log, "--kind", "occlusion", "-o", i).exit_code == 0
+    res = run("detect", i, "-o", f)
+    assert res.exit_code == 0 and "edge-intrusion" in res.stdout
+    assert run("track", f, "-o", t).exit_code == 0
+    res = run("repair", t, "--method", "linear", "--method", "spline", "--method", "fft", "-o", r)
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.mcap", "i.mcap", "r.mcap", "t.mcap"]  # no temporaries left
+    res = run("report", r, "-o", tmp_path / "rep")
+    assert res.exit_code == 0, res.output
+    data = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    methods = {row["method"] for row in data["rows"]}
+    assert methods == {"camera", "linear", "spline", "fft"}
+    agg = {a["method"]: a for a in data["aggregate"]}
+    assert all(agg[m]["rmse_mean"] is not None for m in ("linear", "spline", "fft"))
+    assert data["detection"][0]["iou"] >= 0.9
+    rows = list(csv.DictReader(open(tmp_path / "rep" / "metrics.csv")))
+    assert len(rows) == 4 and rows[0]["window"] == "60:90"
+    assert "| occlusion | spline |" in (tmp_path / "rep" / "report.md").read_text()
