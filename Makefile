@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench node clean
+.PHONY: demo test bench bench-fdd node clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -23,13 +23,21 @@ node: tests/ts/node_modules/.installed
 demo: $(STAMP)
 	$(BIN)/det record --source sim --speed L2 --seed 0 -o logs/demo/session.mcap --force
 	$(BIN)/det inject logs/demo/session.mcap --kind occlusion --interval 60:90 -o logs/demo/occlusion.mcap --force
-	$(BIN)/det info logs/demo/occlusion.mcap
+	$(BIN)/det detect logs/demo/occlusion.mcap -o logs/demo/detected.mcap --force
+	$(BIN)/det track logs/demo/detected.mcap -o logs/demo/tracked.mcap --force
+	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method linear --method smoothing-spline --method kalman --method gp -o logs/demo/repaired.mcap --force
+	$(BIN)/det info logs/demo/repaired.mcap
+	$(BIN)/det report logs/demo/repaired.mcap -o logs/demo/report
 
 test: $(STAMP) node
 	$(BIN)/pytest
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_log.py
+
+# FDD accuracy on 60 sim logs (about 5 minutes on 2 cores; logs cached in logs/bench/fdd)
+bench-fdd: $(STAMP)
+	$(BIN)/python benchmarks/bench_fdd.py
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

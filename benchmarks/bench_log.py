@@ -6,6 +6,8 @@ same run, because these machines are noisy.
 - record: a 5 s 720x720 sim session, frames/s, against real time (30 FPS);
 - import: a 150-frame 720x720 MJPG video, frames/s, against decoding the same video with
   OpenCV alone (the raw JPEG decode every import must pay);
+- detect: FDD frames/s (default and --preset paper) on the same log, against decoding its
+  JPEGs alone;
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
   writer writing the same payloads (both fsync at the end).
 """
@@ -92,6 +94,21 @@ def main():
     t_plain = best_of(5, plain)
     t_ours = best_of(5, ours)
     rows.append(("write JPEG payloads", f"{mb / t_ours:.0f} MB/s", f"plain mcap writer ({mb / t_plain:.0f} MB/s)", f"{t_plain / t_ours:.2f}x"))
+
+    # 4. FDD speed on the 720p log, against decoding the same JPEGs alone (detect decodes twice:
+    # its forward and backward passes)
+    from dettools.detect import DEFAULT, PAPER, detect
+    from dettools.log.messages import decode_image
+
+    def decode_all():
+        for _, d in payloads:
+            decode_image(d)
+
+    t_dec = best_of(3, decode_all)
+    for name, cfg in (("default", DEFAULT), ("paper", PAPER)):
+        t_fdd = best_of(2, lambda: detect(log, cfg, tmp / "fdd.mcap", force=True))
+        n = len(payloads)
+        rows.append((f"detect ({name}) 720p", f"{n / t_fdd:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_fdd:.2f}x"))
 
     table = Table(title="dettools benchmarks (ratio > 1: faster than the reference)")
     for c in ("benchmark", "measured", "reference", "ratio"):

@@ -46,6 +46,7 @@ class FddConfig:
     impulse_pixels: int = 1000
     merge_gap: int = 2  # valid frames between two runs at most this many: one interval
     edge_run_max: int = 60  # frames: longest anomaly at the log's very start or end we accept
+    onset_ratio: float = 3.0  # an abrupt change is this many times the recent frame-to-frame D
     dictionary: str | None = None  # None: autodetect
     marker_id: int | None = None  # None: the one seen most often
 
@@ -60,6 +61,7 @@ class FddConfig:
         check(0 <= self.impulse_level <= 255, "impulse_level", "in [0, 255] (0 = off)", self.impulse_level)
         check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
         check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
+        check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
         if self.dictionary is not None:
             try:
                 vision.dictionary(self.dictionary)
@@ -125,6 +127,7 @@ class _Pass:
         # a square window: OpenCV dilates with a rectangle in separable passes, 10x faster than a disc
         self.kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * tol + 1, 2 * tol + 1)) if tol > 0 else None
         self.first = self.prev = self.ref = None
+        self.recent: list[int] = []  # frame-to-frame D of the last few frames outside runs
 
     def diff(self, g: list[np.ndarray], base: list[np.ndarray]) -> int:
         """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
@@ -160,8 +163,11 @@ class _Pass:
             return 0, False
         if self.ref is None:
             d = self.diff(g, self.prev)
-            if d > self.P:
+            # abrupt: more than P pixels, and well above how much the scene was already
+            # changing from frame to frame (a hand moving fast near the edge changes a lot)
+            if d > self.P and d > self.cfg.onset_ratio * np.median(self.recent or [0]):
                 self.ref = self.prev  # an abrupt change: compare with the frame before it
+            self.recent = (self.recent + [d])[-5:]
         else:
             d = self.diff(g, self.ref)
             if d <= self.P:

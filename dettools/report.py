@@ -100,6 +100,15 @@ def report(logs: list[Path], out: Path | None, console=None) -> dict:
     if console is not None:
         from rich.table import Table
 
+        if len(logs) <= 5:  # per log; for more, the CSV has every row
+            t = Table(title="per log")
+            for c in ("log", "kind", "window", "method", "covered", "RMSE", "SSI", "ESI"):
+                t.add_column(c)
+            for row in rows:
+                f = lambda k: "-" if row.get(k) is None else f"{row[k]:.2f}"  # noqa: E731
+                t.add_row(row["log"], row["kind"], row["window"], row["method"], f"{row['covered']}/{row['frames']}", f("rmse"), f("ssi"), f("esi"))
+            console.print(t)
+
         t = Table(title=f"RMSE (deg), SSI = 100(1 - cos), ESI on the injected windows, mean ± std over logs ({len(logs)} logs)")
         for c in ("kind", "method", "logs", "RMSE", "SSI", "ESI"):
             t.add_column(c, justify="left" if c in ("kind", "method") else "right")
