@@ -129,28 +129,34 @@ class _Pass:
         self.first = self.prev = self.ref = None
         self.recent: list[int] = []  # frame-to-frame D of the last few frames outside runs
 
-    def diff(self, g: list[np.ndarray], base: list[np.ndarray]) -> int:
-        """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
-        g, base: the blurred strips of the edge mask (band_strips)."""
-        return sum(self._diff(a, b, inner) for a, b, inner in zip(g, base, self.inner))
-
-    def _diff(self, g: np.ndarray, base: np.ndarray, inner) -> int:
-        T = self.cfg.threshold
+    def extend(self, g: list[np.ndarray]) -> list[tuple]:
+        """Each strip with its local max and min over the tolerance window, computed once per
+        frame: (strip, max, min)."""
         if self.kernel is None:
-            out = np.abs(g - base) > T
-        else:
-            # both ways: a flat object over a textured table is inside the table's local range,
-            # but the table is not inside the object's
-            hi, lo = cv2.dilate(base, self.kernel), cv2.erode(base, self.kernel)
-            hi_g, lo_g = cv2.dilate(g, self.kernel), cv2.erode(g, self.kernel)
-            out = (g > hi + T) | (g < lo - T) | (base > hi_g + T) | (base < lo_g - T)
-        out = out[inner]
-        if out.ndim == 3:  # colour: a pixel differs if any channel does
-            out = out.any(axis=2)
-        return int(np.count_nonzero(out))
+            return [(a, a, a) for a in g]
+        return [(a, cv2.dilate(a, self.kernel), cv2.erode(a, self.kernel)) for a in g]
+
+    def diff(self, g: list[tuple], base: list[tuple]) -> int:
+        """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
+        g, base: extended blurred strips of the edge mask (band_strips, extend)."""
+        T = self.cfg.threshold
+        total = 0
+        for (a, hi_a, lo_a), (b, hi_b, lo_b), inner in zip(g, base, self.inner):
+            if self.kernel is None:
+                out = np.abs(a - b) > T
+            else:
+                # both ways: a flat object over a textured table is inside the table's local
+                # range, but the table is not inside the object's
+                out = (a > hi_b + T) | (a < lo_b - T) | (b > hi_a + T) | (b < lo_a - T)
+            out = out[inner]
+            if out.ndim == 3:  # colour: a pixel differs if any channel does
+                out = out.any(axis=2)
+            total += int(np.count_nonzero(out))
+        return total
 
     def __call__(self, g: np.ndarray, noisy: bool) -> tuple[int, bool]:
-        """(D, flagged) for the next frame's blurred grey image g."""
+        """(D, flagged) for the next frame's blurred edge strips g."""
+        g = self.extend(g)
         if self.cfg.baseline == "first":
             if self.first is None:
                 self.first = g  # lines 1-2: the first frame is the baseline
@@ -193,7 +199,6 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
     B = max(1, int(round(cfg.border * s)))
     P = cfg.pixels * s * s
     P_imp = cfg.impulse_pixels * s * s
-    M = edge_mask(h, w, B)
     tol = int(round(cfg.tolerance_px * s))
     strips = band_strips(h, w, B, tol + int(np.ceil(3 * cfg.blur_sigma)) + 1)
     inner = [i for _, i in strips]
@@ -208,7 +213,11 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
         return out
 
     def impulses(gray):
-        return int(np.count_nonzero((cv2.absdiff(gray, cv2.medianBlur(gray, 3)) > cfg.impulse_level)[M]))
+        n = 0
+        for outer, inner in strips:  # the edge strips only, padded for the 3x3 median
+            g = gray[outer]
+            n += int(np.count_nonzero((cv2.absdiff(g, cv2.medianBlur(g, 3)) > cfg.impulse_level)[inner]))
+        return n
 
     ref_gray = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in reference]
     if cfg.dictionary is None:
