@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(BIN)/det inject logs/demo/session.mcap --kind occlusion --interval 60:90 -o logs/demo/occlusion.mcap --force
 	$(BIN)/det detect logs/demo/occlusion.mcap -o logs/demo/detected.mcap --force
 	$(BIN)/det track logs/demo/detected.mcap -o logs/demo/tracked.mcap --force
-	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method linear --method smoothing-spline --method kalman --method gp -o logs/demo/repaired.mcap --force
+	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method fft-iterative --method linear --method smoothing-spline --method kalman --method gp -o logs/demo/repaired.mcap --force
 	$(BIN)/det info logs/demo/repaired.mcap
 	$(BIN)/det report logs/demo/repaired.mcap -o logs/demo/report
 

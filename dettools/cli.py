@@ -298,7 +298,7 @@ def track(log, image_topic, dictionary, marker_id, out, force):
 # --- repair ----------------------------------------------------------------------------------
 @main.command()
 @click.argument("log", type=click.Path())
-@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(["linear", "spline", "fft", "smoothing-spline", "kalman", "gp"]), help="Repeat for several; each writes /angle/<method>.")
+@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp"]), help="Repeat for several; each writes /angle/<method>.")
 @_output_option
 def repair(log, methods, out, force):
     """Fill the detected anomalous intervals of the tracked angle with a baseline.

@@ -25,13 +25,22 @@ def test_linear_and_spline_are_exact_where_they_must_be():
     np.testing.assert_allclose(METHODS["spline"](T[~GAP], cubic[~GAP], T[GAP]), cubic[GAP], atol=1e-6)
 
 
-@pytest.mark.parametrize("method,tol", [("smoothing-spline", 1.0), ("kalman", 1.0), ("gp", 1.0), ("fft", 3.0), ("spline", 6.0), ("linear", 1.0)])
+@pytest.mark.parametrize("method,tol", [("smoothing-spline", 1.0), ("kalman", 1.0), ("gp", 1.0), ("fft", 3.0), ("fft-iterative", 3.0), ("spline", 6.0), ("linear", 1.0)])
 def test_slow_sinusoid_with_noise(method, tol):
     """L1 (gamma = 0.002 per frame) with 0.5 deg noise and a 1 s gap."""
     truth = 20 * np.sin(2 * np.pi * 0.002 * np.arange(150))
     y = truth + np.random.default_rng(0).normal(0, 0.5, 150)
     est = METHODS[method](T[~GAP], y[~GAP], T[GAP])
     assert np.sqrt(np.mean((est - truth[GAP]) ** 2)) < tol
+
+
+def test_paper_fft_is_one_pass_and_iterating_helps_on_l2():
+    """At gamma = 0.01 the single pass fills the 1 s gap near the mean (about 25 deg off, as the
+    paper's Table III has FFT at 22-25 deg); Gerchberg-Papoulis iterations recover the sine."""
+    truth = 20 * np.sin(2 * np.pi * 0.01 * np.arange(150))
+    y = truth + np.random.default_rng(0).normal(0, 0.5, 150)
+    err = {m: np.sqrt(np.mean((METHODS[m](T[~GAP], y[~GAP], T[GAP]) - truth[GAP]) ** 2)) for m in ("fft", "fft-iterative")}
+    assert err["fft"] > 15 and err["fft-iterative"] < 8
 
 
 def test_stronger_baselines_beat_the_papers_on_a_faster_sine():

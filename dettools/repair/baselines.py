@@ -38,12 +38,13 @@ def _band_limited(x0: np.ndarray, known: np.ndarray, bins: int, iterations: int)
     return x
 
 
-def fft(t, y, tq, bins: int | None = None, iterations: int = 50):
+def fft(t, y, tq, bins: int | None = None, iterations: int = 1):
     """The paper's DFT/IDFT fill on the frame grid: the missing entries start at the mean of
-    the valid ones, the spectrum is low-passed to `bins` frequencies and inverted, and (ours,
-    Gerchberg-Papoulis) the known samples are put back and this repeated `iterations` times;
-    iterations = 1 is the paper's single pass. bins=None: chosen by hiding blocks of valid
-    samples as long as the gap and scoring the fill on them."""
+    the valid ones, the spectrum is low-passed to `bins` frequencies and inverted, and the
+    inverse fills the gap: one pass, as the paper describes it (method `fft`). With
+    iterations > 1 the known samples are put back and this repeated (Gerchberg-Papoulis,
+    method `fft-iterative`). bins=None: chosen by hiding blocks of valid samples as long as the
+    gap and scoring the fill on them (the paper does not say how it filters)."""
     grid = np.concatenate([t, tq])
     order = np.argsort(grid)
     vals = np.concatenate([y, np.full(len(tq), np.mean(y))])[order]
@@ -161,6 +162,7 @@ METHODS = {
     "linear": linear,
     "spline": spline,
     "fft": fft,
+    "fft-iterative": lambda t, y, tq: fft(t, y, tq, iterations=50),
     "smoothing-spline": smoothing_spline,
     "kalman": kalman,
     "gp": gp,
