@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-fdd node clean
+.PHONY: demo test bench bench-fdd bench-track node clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -38,6 +38,10 @@ bench: $(STAMP)
 # FDD accuracy on 60 sim logs (about 5 minutes on 2 cores; logs cached in logs/bench/fdd)
 bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
+
+# tracking RMSE against the IMU on clean 720p sim sessions
+bench-track: $(STAMP)
+	$(BIN)/python benchmarks/bench_track.py
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules
