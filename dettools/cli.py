@@ -91,14 +91,19 @@ def _parse_time(value: str | None) -> int | None:
         return None
     from datetime import datetime
 
+    from datetime import timezone
+
     try:
-        return int(round(float(value) * 1e9))
+        seconds = float(value)
     except ValueError:
-        pass
-    try:
-        return int(datetime.fromisoformat(value.replace("Z", "+00:00")).timestamp() * 1e9)
-    except ValueError:
-        raise click.BadParameter(f"{value!r} is neither ISO 8601 nor Unix seconds", param_hint="--start-time") from None
+        try:
+            t = datetime.fromisoformat(value.replace("Z", "+00:00"))
+        except ValueError:
+            raise click.BadParameter(f"{value!r} is neither ISO 8601 nor Unix seconds", param_hint="--start-time") from None
+        seconds = (t if t.tzinfo else t.replace(tzinfo=timezone.utc)).timestamp()  # no zone: UTC, the same on every machine
+    if not 0 <= seconds < 9.2e9:  # Unix ns must fit in 64 bits
+        raise click.BadParameter(f"{value!r} is outside 1970..2261", param_hint="--start-time")
+    return int(round(seconds * 1e9))
 
 
 # --- record ----------------------------------------------------------------------------------
@@ -130,8 +135,11 @@ def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, im
 
         if imu:
             raise click.BadParameter("the sim source simulates its own IMU; drop --imu", param_hint="--imu")
-        cfg = SimConfig(speed=speed, gamma=gamma, amplitude_deg=amplitude, seconds=seconds or 5.0, fps=fps or 30.0,
-                        width=width or 720, height=height or 720, imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed)
+        def given(v, default):
+            return default if v is None else v
+
+        cfg = SimConfig(speed=speed, gamma=gamma, amplitude_deg=amplitude, seconds=given(seconds, 5.0), fps=given(fps, 30.0),
+                        width=given(width, 720), height=given(height, 720), imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed)
         with _Progress("record sim") as p:
             r = record_sim(cfg, out, force=force, progress=p)
         click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples")
@@ -274,7 +282,7 @@ def detect(log, preset, border, threshold, pixels, k, tolerance, image_topic, di
 # --- track -----------------------------------------------------------------------------------
 @main.command()
 @click.argument("log", type=click.Path())
-@click.option("--image-topic", default="/camera/image", show_default=True, help="Camera topic to read; /camera/repaired/M writes /angle/M.")
+@click.option("--image-topic", default="/camera/image", show_default=True, help="Camera topic to read: /camera/image writes /angle/camera, /camera/repaired/M writes /angle/M.")
 @click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
 @click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
 @_output_option
@@ -291,7 +299,7 @@ def track(log, image_topic, dictionary, marker_id, out, force):
 
     with _Progress("track") as p:
         r = run(log, TrackConfig(dictionary=dictionary, marker_id=marker_id), out, force=force, image_topic=image_topic, progress=p)
-    res = "" if r["residual_deg"] is None else f", residual {r['residual_deg']:.2f} deg on {r['fit_frames']} frames"
+    res = f", residual {r['residual_deg']:.2f} deg on {r['fit_frames']} frames" if r["aligned"] else " (not aligned: no IMU, or fewer than 3 valid frames beside it)"
     click.echo(f"wrote {out}: {r['topic']} on {r['found']}/{r['frames']} frames, sign {r['sign']:+d}, offset {r['offset_deg']:.2f} deg{res}")
 
 
@@ -308,19 +316,10 @@ def repair(log, methods, out, force):
       det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
     """
-    import tempfile
-    from pathlib import Path
-
     from dettools.repair.angles import repair_angles
 
-    # one method after another through temporary files; only the last is renamed to OUT
-    with tempfile.TemporaryDirectory(dir=Path(out).parent if Path(out).parent.exists() else None) as tmp:
-        src = log
-        for i, m in enumerate(methods):
-            dest = out if i == len(methods) - 1 else Path(tmp) / f"{i}.mcap"
-            r = repair_angles(src, m, dest, force=force)
-            click.echo(f"{m}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
-            src = dest
+    for r in repair_angles(log, methods, out, force=force):
+        click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
     click.echo(f"wrote {out}")
 
 
@@ -344,6 +343,10 @@ def report(logs, out):
     from dettools.report import report as run
 
     paths = sorted({Path(p) for pat in logs for p in (glob.glob(pat) or [pat])})
-    run(paths, Path(out) if out else None, Console())
+    res = run(paths, Path(out) if out else None, Console())
+    for skipped in res["skipped"]:
+        click.echo(f"warning: {skipped}", err=True)
+    if not res["rows"]:
+        raise DetError("nothing to score: no log has both /truth/anomaly and /imu/angle")
     if out:
         click.echo(f"wrote {out}/report.md, metrics.csv, metrics.json")

@@ -313,21 +313,6 @@ def _reason(sc: Scores, lost: np.ndarray, s: int, e: int) -> str:
     return REASONS[2]
 
 
-def _reference_frames(r: LogReader, topic: str, n: int, count: int = 15, span: int = 900) -> list[np.ndarray]:
-    """`count` frames spread over the first `span` frames (30 s at 30 FPS), decoding only those."""
-    pick = set(np.linspace(0, min(n, span) - 1, min(count, n)).astype(int).tolist())
-    out = []
-    for i, (_, _, m) in enumerate(r.messages([topic], log_time_order=True)):
-        if i in pick:
-            img = messages.decode_image(m.data)
-            if img is None:
-                raise InputError(r.path, f"{topic} frame {i} does not decode as an image")
-            out.append(img)
-        if i >= max(pick):
-            break
-    return out
-
-
 def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False, image_topic: str = topics.CAMERA_IMAGE, progress=None) -> list[messages.Interval]:
     """Write `out`: `log` plus the FDD channels. Returns the intervals found."""
     with LogReader(log) as r:
@@ -336,7 +321,7 @@ def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False
             raise InputError(log, f"already has {topics.FDD_INTERVALS}; detect on the log it came from")
         times = r.frame_times(image_topic)
         n = len(times)
-        ref = _reference_frames(r, image_topic, n)
+        ref = r.sample_frames(image_topic)
         shape = ref[0].shape[:2]
         sc = score(r, image_topic, n, shape, cfg, ref, progress)
         lost = roi_lost(sc.roi, cfg.k, cfg.backfill)
@@ -357,7 +342,8 @@ def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False
         h, w = shape
         B = max(1, int(round(cfg.border * sc.scale)))
         inner = np.array([[B, B], [w - B, B], [w - B, h - B], [B, h - B]], float)
-        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size // 20) as w_:
+        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w_:
+            w_.copy_channels(r)
             w_.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)
             i = 0
             for schema, channel, msg in r.messages(log_time_order=True):

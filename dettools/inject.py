@@ -228,6 +228,12 @@ def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = Fa
         params = {**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}
         prov = provenance("det inject", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+            # the input's camera channel moves to the truth topic (once); ours takes its place
+            if has_truth:
+                w.copy_channels(r, skip={topics.CAMERA_IMAGE})
+            else:
+                w.copy_channels(r, rename={topics.CAMERA_IMAGE: topics.TRUTH_CAMERA_IMAGE})
+            w.declare(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
             i = 0
             for schema, channel, msg in r.messages(log_time_order=True):
                 if channel.topic != topics.CAMERA_IMAGE:

@@ -31,12 +31,14 @@ def _series(r: LogReader, topic: str, times: np.ndarray) -> np.ndarray:
 
 
 def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
-    """(metric rows, detection rows) for one log."""
+    """(metric rows, detection rows) for one log; a LookupError says why there is nothing."""
     rows, det = [], []
     with LogReader(path) as r:
         truth = r.intervals(topics.TRUTH_ANOMALY)
-        if not truth or topics.IMU_ANGLE not in r.channels():
-            return rows, det
+        if not truth:
+            raise LookupError(f"{path}: no {topics.TRUTH_ANOMALY}, nothing to score")
+        if topics.IMU_ANGLE not in r.channels():
+            raise LookupError(f"{path}: no {topics.IMU_ANGLE} to score against")
         times = r.frame_times()
         ti, ai = r.angles(topics.IMU_ANGLE)
         x = np.interp(times, ti, ai)
@@ -90,14 +92,18 @@ def _fmt(m, s):
 
 def report(logs: list[Path], out: Path | None, console=None) -> dict:
     """Score `logs`; print tables on `console`; write report.md, metrics.csv, metrics.json to `out`."""
-    rows, det = [], []
+    rows, det, skipped = [], [], []
     for p in logs:
-        a, b = score_log(p)
+        try:
+            a, b = score_log(p)
+        except LookupError as e:
+            skipped.append(str(e))
+            continue
         rows += a
         det += b
     agg = aggregate(rows)
-    result = {"version": __version__, "logs": [str(p) for p in logs], "rows": rows, "aggregate": agg, "detection": det}
-    if console is not None:
+    result = {"version": __version__, "logs": [str(p) for p in logs], "rows": rows, "aggregate": agg, "detection": det, "skipped": skipped}
+    if console is not None and rows:
         from rich.table import Table
 
         if len(logs) <= 5:  # per log; for more, the CSV has every row

@@ -8,7 +8,8 @@ down) and the marker is never glued on at exactly zero, so
     angle = sign * marker_yaw + offset,   sign in {+1, -1}
 
 with sign and offset fitted by least squares against the IMU on valid frames (marker found, not
-in a detected anomaly interval). Without an IMU, sign = +1 and offset = 0: the raw marker yaw.
+in a detected anomaly interval). Without an IMU, or with fewer than 3 valid frames paired with
+it, sign = +1 and offset = 0: the raw marker yaw, and the fit says `aligned: false`.
 Frames where no marker is found have no message: never a made-up value.
 """
 
@@ -67,8 +68,7 @@ def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tu
     n = len(times)
     dictionary, marker_id = cfg.dictionary, cfg.marker_id
     if dictionary is None:
-        pick = set(np.linspace(0, n - 1, min(15, n)).astype(int).tolist())
-        sample = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for i, _, img in r.frames(topic) if i in pick]
+        sample = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in r.sample_frames(topic)]
         found = vision.autodetect(sample)
         if found is None:
             raise InputError(r.path, f"no ArUco marker found on {topic} (tried {', '.join(vision.AUTODETECT)}); give --dictionary")
@@ -108,17 +108,18 @@ def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = Fals
         ok = ~np.isnan(yaw)
         if not ok.any():
             raise InputError(log, f"the marker ({dictionary}, id {marker_id}) is never found on {image_topic}")
-        fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0}
+        fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0, "aligned": False}
         if topics.IMU_ANGLE in r.channels():
             ti, ai = r.angles(topics.IMU_ANGLE)
             pair = ok & valid_mask(r, n) & (times >= ti[0]) & (times <= ti[-1])
             if pair.sum() >= 3:
                 sign, offset, rms = fit_sign_offset(yaw[pair], np.interp(times[pair], ti, ai))
-                fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum())}
+                fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum()), "aligned": True}
         angle = fit["sign"] * yaw + fit["offset_deg"]
         params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det track", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+            w.copy_channels(r)
             i = 0
             for schema, channel, msg in r.messages(log_time_order=True):
                 w.copy(schema, channel, msg)

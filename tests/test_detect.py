@@ -75,3 +75,15 @@ def test_refuses_a_log_that_already_has_fdd(sim_log, tmp_path):
     detect(sim_log, DEFAULT, tmp_path / "a.mcap")
     with pytest.raises(InputError, match="already has /fdd/intervals"):
         detect(tmp_path / "a.mcap", DEFAULT, tmp_path / "b.mcap")
+
+
+def test_band_strips_cover_the_edge_mask_exactly():
+    from dettools.detect import band_strips, edge_mask
+
+    h, w, B = 90, 120, 10
+    cover = np.zeros((h, w), int)
+    for (oy, ox), (iy, ix) in band_strips(h, w, B, pad=4):
+        region = np.zeros((oy.stop - oy.start, ox.stop - ox.start), int)
+        region[iy, ix] = 1
+        cover[oy, ox] += region
+    assert (cover == edge_mask(h, w, B)).all()  # every mask pixel once, nothing else

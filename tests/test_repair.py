@@ -56,8 +56,8 @@ def test_repair_pass_fills_every_frame(sim_log, tmp_path):
     detect(src, DEFAULT, fdd)
     track(fdd, TrackConfig(), tr)
     with pytest.raises(InputError, match="no /fdd/intervals: run `det detect` first"):
-        repair_angles(src, "gp", tmp_path / "x.mcap")
-    res = repair_angles(tr, "gp", out)
+        repair_angles(src, ["gp"], tmp_path / "x.mcap")
+    (res,) = repair_angles(tr, ["gp"], out)
     assert res["filled"] >= 30
     with LogReader(out) as r:
         t, a = r.angles(topics.angle("gp"))
@@ -69,3 +69,20 @@ def test_repair_pass_fills_every_frame(sim_log, tmp_path):
     assert all(a[i] == cam[t[i]] for i in outside)  # valid frames keep the tracked angle
     x = np.interp(t, ti, ai)
     assert np.sqrt(np.mean((a[60:90] - x[60:90]) ** 2)) < 3.0
+
+
+def test_several_methods_in_one_pass_and_the_input_is_safe(sim_log, tmp_path):
+    from dettools.errors import ConfigError, OutputError
+
+    fdd, tr, out = tmp_path / "f.mcap", tmp_path / "t.mcap", tmp_path / "r.mcap"
+    detect(sim_log, DEFAULT, fdd)  # a clean log: /fdd/intervals exists and is empty
+    track(fdd, TrackConfig(), tr)  # ... and survives the next pass
+    with pytest.raises(OutputError, match="is the input file"):
+        repair_angles(tr, ["linear", "spline"], tr, force=True)
+    with pytest.raises(ConfigError, match="each method once"):
+        repair_angles(tr, ["linear", "linear"], out)
+    repair_angles(tr, ["linear", "spline"], out)
+    with LogReader(out) as r:
+        assert r.count(topics.FDD_INTERVALS) == 0 and topics.FDD_INTERVALS in r.channels()
+        assert r.count(topics.angle("linear")) == r.count(topics.angle("spline")) == 100
+        assert r.channels()[topics.angle("spline")].metadata["input"] == "t.mcap"

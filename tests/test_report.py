@@ -31,3 +31,10 @@ def test_pipeline_and_report(sim_log, tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "rep" / "metrics.csv")))
     assert len(rows) == 4 and rows[0]["window"] == "60:90"
     assert "| occlusion | spline |" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_report_says_when_there_is_nothing_to_score(sim_log, tmp_path):
+    res = CliRunner().invoke(main, ["report", str(sim_log)])
+    assert res.exit_code == 1
+    assert "warning: " in res.stderr and "no /truth/anomaly, nothing to score" in res.stderr
+    assert res.stderr.strip().splitlines()[-1].startswith("error: nothing to score")

@@ -41,9 +41,9 @@ class LogReader:
             try:
                 self.summary = self._reader.get_summary()
             except _READ_ERRORS as e:
-                raise LogError(self.path, f"truncated or damaged MCAP ({type(e).__name__}); `det recover` may salvage it") from None
+                raise LogError(self.path, f"truncated or damaged MCAP ({type(e).__name__})") from None
             if self.summary is None or self.summary.statistics is None:
-                raise LogError(self.path, "MCAP has no summary (truncated or not finished); `det recover` may salvage it")
+                raise LogError(self.path, "MCAP has no summary (truncated, or its writer never finished)")
         except BaseException:
             self._file.close()
             raise
@@ -160,6 +160,23 @@ class LogReader:
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
             yield i, m, img
+
+    def sample_frames(self, topic: str = topics.CAMERA_IMAGE, count: int = 15, span: int = 900) -> list[np.ndarray]:
+        """`count` frames spread over the first `span` frames, decoding only those."""
+        n = self.count(topic)
+        if n == 0:
+            return []
+        pick = set(np.linspace(0, min(n, span) - 1, min(count, n)).astype(int).tolist())
+        out = []
+        for i, (_, _, m) in enumerate(self.messages([topic], log_time_order=True)):
+            if i in pick:
+                img = messages.decode_image(m.data)
+                if img is None:
+                    raise LogError(self.path, f"{topic} frame {i} does not decode as an image")
+                out.append(img)
+            if i >= max(pick):
+                break
+        return out
 
     def angles(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
         """(t_ns int64, angle_deg float64) of an angle topic, in log-time order."""

@@ -93,13 +93,19 @@ class LogWriter:
         for p in inputs:
             if self.path.exists() and Path(p).exists() and os.path.samefile(p, self.path):
                 raise OutputError(self.path, "is the input file; a pass never modifies its input")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        free = shutil.disk_usage(self.path.parent).free
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            free = shutil.disk_usage(self.path.parent).free
+        except OSError as e:
+            raise OutputError(self.path, f"cannot create its folder ({e.strerror or e})") from None
         if free < expected_bytes * 1.5 + (16 << 20):
             raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
         self.provenance = dict(provenance or {})
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{next(_SERIAL)}.tmp")
-        self._file = open(self._tmp, "wb")
+        try:
+            self._file = open(self._tmp, "wb")
+        except OSError as e:
+            raise OutputError(self.path, f"cannot be written ({e.strerror or e})") from None
         self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._mcap.start(profile=topics.PROFILE, library=f"dettools/{__version__}; mcap-python")
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
@@ -172,6 +178,18 @@ class LogWriter:
         self._mcap.add_attachment(create_time=log_time, log_time=log_time, name=name, media_type=media_type, data=data)
 
     # --- copying an input log forward -----------------------------------------------------
+    def copy_channels(self, reader, rename: dict[str, str] | None = None, skip: set[str] = frozenset()) -> None:
+        """Register every channel of the input now, with its schema and metadata, so channels
+        without messages (an empty /fdd/intervals: "detection ran, found nothing") survive.
+        rename: topic -> new topic; skip: topics not to copy (a pass rewriting them)."""
+        rename = rename or {}
+        for ch in sorted(reader.summary.channels.values(), key=lambda c: c.id):
+            if ch.topic in skip or ch.id in self._copied:
+                continue
+            schema = reader.summary.schemas.get(ch.schema_id)
+            sid = self._schema_id(schema.name, schema.encoding, schema.data) if schema else 0
+            self._copied[ch.id] = self._channel(rename.get(ch.topic, ch.topic), schema.name if schema else "", sid, ch.message_encoding, dict(ch.metadata))
+
     def copy(self, schema: Schema | None, channel: Channel, message: Message, topic: str | None = None) -> None:
         """Copy one message record unchanged (data, log_time, publish_time, sequence), with its
         channel's schema and metadata. `topic` renames the channel (inject moves the clean

@@ -44,6 +44,7 @@ class SimConfig:
         check(self.speed in SPEEDS, "speed", f"one of {', '.join(SPEEDS)}", self.speed)
         check(self.gamma is None or 0 < self.gamma < 0.5, "gamma", "in (0, 0.5) cycles per frame", self.gamma)
         check(0 < self.seconds <= 24 * 3600, "seconds", "in (0, 86400]", self.seconds)
+        check(self.seconds * self.fps >= 1, "seconds x fps", "at least one frame", self.seconds * self.fps)
         check(0 < self.fps <= 240, "fps", "in (0, 240]", self.fps)
         check(64 <= self.width <= 4096 and 64 <= self.height <= 4096, "width/height", "in [64, 4096] pixels", (self.width, self.height))
         check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "in [1, 100]", self.jpeg_quality)

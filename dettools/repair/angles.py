@@ -18,17 +18,24 @@ from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
 from dettools.repair.baselines import METHODS
 
+MIN_VALID = 5  # the smoothing spline needs five samples; fewer is no basis for any fill
 
-def repair_angles(log: str | Path, method: str, out: str | Path, force: bool = False) -> dict:
-    if method not in METHODS:
-        raise ConfigError("method", f"one of {', '.join(METHODS)}", method)
-    dest = topics.angle(method)
+
+def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: bool = False) -> list[dict]:
+    """Write `out`: `log` plus /angle/<method> for each method, in one pass."""
+    methods = list(methods)
+    for m in methods:
+        if m not in METHODS:
+            raise ConfigError("method", f"one of {', '.join(METHODS)}", m)
+    if len(set(methods)) != len(methods):
+        raise ConfigError("method", "each method once", methods)
     with LogReader(log) as r:
         if topics.FDD_INTERVALS not in r.channels():
             raise InputError(log, f"no {topics.FDD_INTERVALS}: run `det detect` first")
         r.require(topics.ANGLE_CAMERA, topics.SCHEMA_ANGLE)
-        if dest in r.channels():
-            raise InputError(log, f"already has {dest}")
+        for m in methods:
+            if topics.angle(m) in r.channels():
+                raise InputError(log, f"already has {topics.angle(m)}")
         times = r.frame_times()
         n = len(times)
         t_cam, a_cam = r.angles(topics.ANGLE_CAMERA)
@@ -40,20 +47,28 @@ def repair_angles(log: str | Path, method: str, out: str | Path, force: bool = F
         valid = ~np.isnan(angle)
         for iv in r.intervals(topics.FDD_INTERVALS):
             valid[iv.start_frame : min(iv.end_frame, n)] = False
-        if valid.sum() < 4:
-            raise InputError(log, f"only {int(valid.sum())} valid tracked frames: too few to fill from")
+        if valid.sum() < MIN_VALID:
+            raise InputError(log, f"only {int(valid.sum())} valid tracked frames: at least {MIN_VALID} are needed to fill from")
         ts = (times - times[0]) / 1e9
-        filled = angle.copy()
-        if (~valid).any():
-            filled[~valid] = METHODS[method](ts[valid], angle[valid], ts[~valid])
-        prov = provenance("det repair", {"method": method, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}, [log])
+        filled = {}
+        for m in methods:
+            filled[m] = angle.copy()
+            if (~valid).any():
+                try:
+                    filled[m][~valid] = METHODS[m](ts[valid], angle[valid], ts[~valid])
+                except (ValueError, np.linalg.LinAlgError) as e:
+                    raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
+        params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
+        prov = provenance("det repair", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+            w.copy_channels(r)
             i = 0
             for schema, channel, msg in r.messages(log_time_order=True):
                 w.copy(schema, channel, msg)
                 if channel.topic == topics.CAMERA_IMAGE:
-                    w.write_angle(dest, messages.Angle(msg.log_time, float(filled[i]), frame=i))
+                    for m in methods:
+                        w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i))
                     i += 1
             w.copy_attachments_and_metadata(r)
             w.add_pass(prov)
-    return {"topic": dest, "filled": int((~valid).sum()), "valid": int(valid.sum())}
+    return [{"method": m, "topic": topics.angle(m), "filled": int((~valid).sum()), "valid": int(valid.sum())} for m in methods]
