@@ -346,7 +346,7 @@ def report(logs, out):
     res = run(paths, Path(out) if out else None, Console())
     for skipped in res["skipped"]:
         click.echo(f"warning: {skipped}", err=True)
-    if not res["rows"]:
-        raise DetError("nothing to score: no log has both /truth/anomaly and /imu/angle")
+    if not res["rows"] and not res["detection"]:
+        raise DetError("nothing to score: no log has /truth/anomaly with /imu/angle, or /fdd/intervals")
     if out:
         click.echo(f"wrote {out}/report.md, metrics.csv, metrics.json")

@@ -5,7 +5,7 @@ Windows are the injected intervals (/truth/anomaly); the truth is the IMU resamp
 frame times. Every /angle/<method> topic present is scored; /angle/camera (raw tracking, where
 the marker was found) is scored too, as the "no repair" reference. Detection is scored when
 /fdd/intervals is present: IoU, start and end error against each injected interval, and
-intervals that match none.
+intervals that match none; on a clean log (no /truth/anomaly) every detected interval is false.
 """
 
 from __future__ import annotations
@@ -35,8 +35,14 @@ def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
     rows, det = [], []
     with LogReader(path) as r:
         truth = r.intervals(topics.TRUTH_ANOMALY)
+        has_fdd = topics.FDD_INTERVALS in r.channels()
+        if not truth and has_fdd:  # a clean log: every detected interval is a false one
+            found = r.intervals(topics.FDD_INTERVALS)
+            det.append({"log": Path(path).name, "kind": "clean", "truth": "", "found": " ".join(f"{f.start_frame}:{f.end_frame}" for f in found),
+                        "iou": None, "start_error": None, "end_error": None, "false_intervals": len(found)})
+            return rows, det
         if not truth:
-            raise LookupError(f"{path}: no {topics.TRUTH_ANOMALY}, nothing to score")
+            raise LookupError(f"{path}: no {topics.TRUTH_ANOMALY} and no {topics.FDD_INTERVALS}, nothing to score")
         if topics.IMU_ANGLE not in r.channels():
             raise LookupError(f"{path}: no {topics.IMU_ANGLE} to score against")
         times = r.frame_times()
@@ -103,7 +109,7 @@ def report(logs: list[Path], out: Path | None, console=None) -> dict:
         det += b
     agg = aggregate(rows)
     result = {"version": __version__, "logs": [str(p) for p in logs], "rows": rows, "aggregate": agg, "detection": det, "skipped": skipped}
-    if console is not None and rows:
+    if console is not None and (rows or det):
         from rich.table import Table
 
         if len(logs) <= 5:  # per log; for more, the CSV has every row
@@ -126,7 +132,8 @@ def report(logs: list[Path], out: Path | None, console=None) -> dict:
             for c in ("log", "kind", "truth", "found", "IoU", "start err", "end err", "false"):
                 d.add_column(c)
             for x in det:
-                d.add_row(x["log"], x["kind"], x["truth"], x["found"], f"{x['iou']:.3f}", str(x["start_error"]), str(x["end_error"]), str(x["false_intervals"]))
+                iou = "-" if x["iou"] is None else f"{x['iou']:.3f}"
+                d.add_row(x["log"], x["kind"], x["truth"], x["found"], iou, str(x["start_error"]), str(x["end_error"]), str(x["false_intervals"]))
             console.print(d)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
@@ -141,6 +148,6 @@ def report(logs: list[Path], out: Path | None, console=None) -> dict:
         lines += [f"| {a['kind']} | {a['method']} | {a['logs']} | {_fmt(a['rmse_mean'], a['rmse_std'])} | {_fmt(a['ssi_mean'], a['ssi_std'])} | {_fmt(a['esi_mean'], a['esi_std'])} |" for a in agg]
         if det:
             lines += ["", "| log | kind | truth | found | IoU | start err | end err | false |", "|---|---|---|---|---|---|---|---|"]
-            lines += [f"| {x['log']} | {x['kind']} | {x['truth']} | {x['found']} | {x['iou']:.3f} | {x['start_error']} | {x['end_error']} | {x['false_intervals']} |" for x in det]
+            lines += [f"| {x['log']} | {x['kind']} | {x['truth']} | {x['found']} | {'-' if x['iou'] is None else format(x['iou'], '.3f')} | {x['start_error']} | {x['end_error']} | {x['false_intervals']} |" for x in det]
         (out / "report.md").write_text("\n".join(lines) + "\n")
     return result

@@ -36,5 +36,15 @@ def test_pipeline_and_report(sim_log, tmp_path):
 def test_report_says_when_there_is_nothing_to_score(sim_log, tmp_path):
     res = CliRunner().invoke(main, ["report", str(sim_log)])
     assert res.exit_code == 1
-    assert "warning: " in res.stderr and "no /truth/anomaly, nothing to score" in res.stderr
+    assert "warning: " in res.stderr and "no /truth/anomaly and no /fdd/intervals, nothing to score" in res.stderr
     assert res.stderr.strip().splitlines()[-1].startswith("error: nothing to score")
+
+
+def test_clean_log_detection_counts_false_intervals(sim_log, tmp_path):
+    from dettools.detect import DEFAULT, detect
+    from dettools.report import report
+
+    detect(sim_log, DEFAULT, tmp_path / "f.mcap")
+    res = report([tmp_path / "f.mcap"], tmp_path / "rep")
+    assert res["detection"] == [{"log": "f.mcap", "kind": "clean", "truth": "", "found": "", "iou": None,
+                                 "start_error": None, "end_error": None, "false_intervals": 0}]
