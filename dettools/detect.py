@@ -343,24 +343,20 @@ def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False
         B = max(1, int(round(cfg.border * sc.scale)))
         inner = np.array([[B, B], [w - B, B], [w - B, h - B], [B, h - B]], float)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w_:
-            w_.copy_channels(r)
             w_.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)
-            i = 0
-            for schema, channel, msg in r.messages(log_time_order=True):
-                w_.copy(schema, channel, msg)
-                if channel.topic != image_topic:
-                    continue
+            red, green, yellow = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0), (1.0, 1.0, 0.3, 0.6)
+
+            def on_frame(i, msg):
                 t = msg.log_time
                 w_.write(topics.FDD_SCORE, topics.SCHEMA_FDD_SCORE, messages.fdd_score(t, i, sc.d[i], sc.impulses[i], sc.roi[i], anomalous[i]), t, sequence=i)
-                red, green = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0)
-                loops = [(inner, red if anomalous[i] else (1.0, 1.0, 0.3, 0.6), 2.0)]
+                loops = [(inner, red if anomalous[i] else yellow, 2.0)]
                 if sc.roi[i]:
                     loops.append((sc.corners[i], green, 3.0))
                 w_.write(topics.FDD_ANNOTATIONS, topics.SCHEMA_ANNOTATIONS, messages.annotations(t, loops), t, sequence=i)
-                i += 1
+
+            w_.copy_forward(r, on_frame, frame_topic=image_topic)
             for iv in found:
                 w_.write_interval(topics.FDD_INTERVALS, iv)
-            w_.copy_attachments_and_metadata(r)
             w_.add_pass(prov)
     return found
 

@@ -228,19 +228,10 @@ def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = Fa
         params = {**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}
         prov = provenance("det inject", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
-            # the input's camera channel moves to the truth topic (once); ours takes its place
-            if has_truth:
-                w.copy_channels(r, skip={topics.CAMERA_IMAGE})
-            else:
-                w.copy_channels(r, rename={topics.CAMERA_IMAGE: topics.TRUTH_CAMERA_IMAGE})
             w.declare(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
-            i = 0
-            for schema, channel, msg in r.messages(log_time_order=True):
-                if channel.topic != topics.CAMERA_IMAGE:
-                    w.copy(schema, channel, msg)
-                    continue
-                if not has_truth:  # keep the clean frame, byte for byte
-                    w.copy(schema, channel, msg, topic=topics.TRUTH_CAMERA_IMAGE)
+
+            def on_frame(i, msg):
+                nonlocal effect
                 data = msg.data
                 if s <= i < e:
                     img = messages.decode_image(data)
@@ -251,12 +242,17 @@ def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = Fa
                     p = (i - s + 0.5) / (e - s)
                     data = messages.encode_image(msg.log_time, effect(img, p), quality)
                 w.write(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE, data, msg.log_time, sequence=msg.sequence, publish_time=msg.publish_time)
-                i += 1
                 if progress:
-                    progress(i, n)
+                    progress(i + 1, n)
+
+            # the input's camera channel moves, byte for byte, to the truth topic (once: a second
+            # injection keeps the first truth); our corrupted stream takes its place
+            if has_truth:
+                w.copy_forward(r, on_frame, skip={topics.CAMERA_IMAGE})
+            else:
+                w.copy_forward(r, on_frame, rename={topics.CAMERA_IMAGE: topics.TRUTH_CAMERA_IMAGE})
             iv = messages.Interval(s, e, start_ns, end_ns, cfg.kind, {**effect.detail(), "seed": cfg.seed, "strength": cfg.level})
             w.write_interval(topics.TRUTH_ANOMALY, iv)
-            w.copy_attachments_and_metadata(r)
             w.add_pass(prov)
     return iv
 

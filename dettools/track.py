@@ -119,14 +119,10 @@ def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = Fals
         params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det track", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
-            w.copy_channels(r)
-            i = 0
-            for schema, channel, msg in r.messages(log_time_order=True):
-                w.copy(schema, channel, msg)
-                if channel.topic == image_topic:
-                    if ok[i]:
-                        w.write_angle(dest, messages.Angle(msg.log_time, float(angle[i]), frame=i))
-                    i += 1
-            w.copy_attachments_and_metadata(r)
+            def on_frame(i, msg):
+                if ok[i]:
+                    w.write_angle(dest, messages.Angle(msg.log_time, float(angle[i]), frame=i))
+
+            w.copy_forward(r, on_frame, frame_topic=image_topic)
             w.add_pass(prov)
     return {**fit, "topic": dest, "frames": n, "found": int(ok.sum()), "dictionary": dictionary, "marker_id": marker_id}

@@ -190,16 +190,30 @@ class LogWriter:
             sid = self._schema_id(schema.name, schema.encoding, schema.data) if schema else 0
             self._copied[ch.id] = self._channel(rename.get(ch.topic, ch.topic), schema.name if schema else "", sid, ch.message_encoding, dict(ch.metadata))
 
-    def copy(self, schema: Schema | None, channel: Channel, message: Message, topic: str | None = None) -> None:
+    def copy(self, schema: Schema | None, channel: Channel, message: Message) -> None:
         """Copy one message record unchanged (data, log_time, publish_time, sequence), with its
-        channel's schema and metadata. `topic` renames the channel (inject moves the clean
-        frames aside this way)."""
+        channel's schema and metadata (registered here unless copy_channels did it, renamed)."""
         cid = self._copied.get(channel.id)
         if cid is None:
             sid = self._schema_id(schema.name, schema.encoding, schema.data) if schema else 0
-            cid = self._channel(topic or channel.topic, schema.name if schema else "", sid, channel.message_encoding, dict(channel.metadata))
+            cid = self._channel(channel.topic, schema.name if schema else "", sid, channel.message_encoding, dict(channel.metadata))
             self._copied[channel.id] = cid
         self._mcap.add_message(cid, log_time=message.log_time, data=message.data, publish_time=message.publish_time, sequence=message.sequence)
+
+    def copy_forward(self, reader, on_frame=None, frame_topic: str = topics.CAMERA_IMAGE, rename: dict[str, str] | None = None, skip: set[str] = frozenset()) -> None:
+        """The copy every pass makes: all channels, then every message in log-time order, then
+        attachments and metadata. on_frame(i, message) runs after each message of frame_topic
+        (i = its frame index), so a pass writes its own per-frame messages in time order
+        beside the frames. rename and skip as in copy_channels."""
+        self.copy_channels(reader, rename, skip)
+        i = 0
+        for schema, channel, msg in reader.messages(log_time_order=True):
+            if channel.topic not in skip:
+                self.copy(schema, channel, msg)
+            if on_frame is not None and channel.topic == frame_topic:
+                on_frame(i, msg)
+                i += 1
+        self.copy_attachments_and_metadata(reader)
 
     def copy_attachments_and_metadata(self, reader) -> None:
         for att in reader.attachments():

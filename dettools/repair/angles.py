@@ -61,14 +61,10 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
         prov = provenance("det repair", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
-            w.copy_channels(r)
-            i = 0
-            for schema, channel, msg in r.messages(log_time_order=True):
-                w.copy(schema, channel, msg)
-                if channel.topic == topics.CAMERA_IMAGE:
-                    for m in methods:
-                        w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i))
-                    i += 1
-            w.copy_attachments_and_metadata(r)
+            def on_frame(i, msg):
+                for m in methods:
+                    w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i))
+
+            w.copy_forward(r, on_frame)
             w.add_pass(prov)
     return [{"method": m, "topic": topics.angle(m), "filled": int((~valid).sum()), "valid": int(valid.sum())} for m in methods]
