@@ -35,9 +35,11 @@ test: $(STAMP) node
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_log.py
 
-# FDD accuracy on 60 sim logs (about 5 minutes on 2 cores; logs cached in logs/bench/fdd)
+# FDD accuracy on 60 sim logs: the set the defaults were chosen on, then a fresh one
+# (about 5 minutes each on 2 cores; logs cached in logs/bench/)
 bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
+	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 1000
 
 # tracking RMSE against the IMU on clean 720p sim sessions
 bench-track: $(STAMP)

@@ -2,7 +2,9 @@
 kind, intruders and lighting of varied contrast) and 20 clean logs (the hand wandering near the
 frame's edges, the light drifting), scored for the default settings and for --preset paper.
 
-    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--out logs/bench/fdd]
+    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--seed-offset 1000]
+
+The defaults were chosen looking at the seed-offset-0 set; --seed-offset 1000 is a fresh set.
 
 Logs are generated once into --out and reused. Prints, per kind and preset: logs whose single
 detected interval has IoU >= 0.9 with the injected one, the mean IoU, the start and end errors
@@ -33,11 +35,12 @@ KINDS = ["occlusion", "lighting", "noise", "out-of-frame"]
 SPEEDS = ["L1", "L2", "L3", "L4"]
 
 
-def plan() -> list[dict]:
+def plan(offset: int = 0) -> list[dict]:
+    """The 60 logs; `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
     jobs = []
     for k, kind in enumerate(KINDS):
         for j in range(10):
-            seed = 100 + 10 * k + j
+            seed = offset + 100 + 10 * k + j
             rng = np.random.default_rng(seed)
             inj = {"kind": kind, "start_frame": 60, "end_frame": 90, "seed": seed}
             if kind == "occlusion" and j % 2 == 0:
@@ -48,7 +51,7 @@ def plan() -> list[dict]:
                 inj["strength"] = float(np.round(rng.uniform(0.2, 0.6), 3))
             jobs.append({"name": f"{kind}-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed}, "inject": inj})
     for j in range(20):
-        seed = 500 + j
+        seed = offset + 500 + j
         drift = float(np.round(np.random.default_rng(seed).uniform(-0.2, 0.2), 3))
         jobs.append({"name": f"clean-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed, "wander_px": 110.0, "light_drift": drift}, "inject": None})
     return jobs
@@ -90,10 +93,12 @@ def _score(args) -> dict:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=Path("logs/bench/fdd"))
+    ap.add_argument("--out", type=Path, default=None, help="default logs/bench/fdd (logs/bench/fdd-OFFSET with --seed-offset)")
+    ap.add_argument("--seed-offset", type=int, default=0, help="shift every seed: 0 is the set the defaults were chosen on")
     a = ap.parse_args()
+    a.out = a.out or Path("logs/bench/fdd" + (f"-{a.seed_offset}" if a.seed_offset else ""))
     a.out.mkdir(parents=True, exist_ok=True)
-    jobs = plan()
+    jobs = plan(a.seed_offset)
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
         tasks = [(j, p, preset) for preset in PRESETS for j, p in zip(jobs, paths)]
