@@ -45,6 +45,7 @@ class FddConfig:
     impulse_level: int = 0  # grey levels a pixel must stand out of its 3x3 median; 0 = off
     impulse_pixels: int = 1000
     merge_gap: int = 2  # valid frames between two runs at most this many: one interval
+    min_frames: int = 3  # shorter intervals are dropped (a one- or two-frame blip at an edge)
     edge_run_max: int = 60  # frames: longest anomaly at the log's very start or end we accept
     onset_ratio: float = 3.0  # an abrupt change is this many times the recent frame-to-frame D
     dictionary: str | None = None  # None: autodetect
@@ -60,6 +61,7 @@ class FddConfig:
         check(0 <= self.tolerance_px <= 50, "tolerance_px", "in [0, 50] pixels", self.tolerance_px)
         check(0 <= self.impulse_level <= 255, "impulse_level", "in [0, 255] (0 = off)", self.impulse_level)
         check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
+        check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
         check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
         check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
         if self.dictionary is not None:
@@ -70,7 +72,7 @@ class FddConfig:
 
 
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged.
-PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0, tolerance_px=0, color=False)
+PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0, min_frames=1, tolerance_px=0, color=False)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}
 
@@ -326,7 +328,7 @@ def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False
         sc = score(r, image_topic, n, shape, cfg, ref, progress)
         lost = roi_lost(sc.roi, cfg.k, cfg.backfill)
         flags = sc.flag_edge | sc.flag_noise | lost
-        runs = intervals(flags, cfg.merge_gap)
+        runs = [(a, b) for a, b in intervals(flags, cfg.merge_gap) if b - a >= cfg.min_frames]
         anomalous = np.zeros(n, bool)
         for s, e in runs:
             anomalous[s:e] = True

@@ -193,15 +193,16 @@ class Scene:
         d = _rot(self.arm_from_deg) @ np.array([1.0, 0.0])
         far = center + d * 2.0 * max(self.width, self.height)
         nrm = np.array([-d[1], d[0]])
-        wrist_a, wrist_b = P(2.1, -0.55), P(2.1, 0.55)
+        wrist_a, wrist_b = P(2.25, -0.55), P(2.25, 0.55)
         mid = center + d * (2.9 * h)
         poly = np.array([wrist_a, wrist_b, mid + nrm * 0.62 * h, far + nrm * 0.7 * h, far - nrm * 0.7 * h, mid - nrm * 0.62 * h])
         cv2.fillPoly(img, [poly.astype(np.int32)], lite, cv2.LINE_AA)
         sleeve0 = center + d * (3.6 * h)
         sleeve = np.array([sleeve0 + nrm * 0.8 * h, far + nrm * 0.85 * h, far - nrm * 0.85 * h, sleeve0 - nrm * 0.8 * h])
         cv2.fillPoly(img, [sleeve.astype(np.int32)], self.sleeve_bgr, cv2.LINE_AA)
-        # palm, just off the block's edge
-        pc = P(1.55, 0.0)
+        # palm, just off the block's edge (clear of the face: a hand over the marker's white
+        # border is an occlusion, which a clean session must not have)
+        pc = P(1.72, 0.0)
         axes = (int(0.62 * h), int(0.78 * h))
         ang = -(arm + theta_deg)
         cv2.ellipse(img, (int(pc[0]), int(pc[1])), axes, ang, 0, 360, lite, -1, cv2.LINE_AA)
@@ -214,11 +215,11 @@ class Scene:
             for a, b in zip(pts, pts[1:]):
                 cv2.line(img, tuple(a.astype(int)), tuple(b.astype(int)), lite, int(width * h), cv2.LINE_AA)
 
-        finger([(1.2, 0.62), (0.75, 1.08), (0.15, 1.07)], 0.24)  # thumb along the +v side
-        finger([(1.15, -0.55), (0.7, -1.1), (-0.25, -1.08)], 0.2)  # index along the -v side
-        finger([(1.25, -0.3), (0.95, -1.2), (0.2, -1.2)], 0.2)  # middle, below it
-        finger([(1.5, -0.6), (1.3, -1.05), (1.0, -1.15)], 0.18)  # ring, curled
-        finger([(1.75, -0.55), (1.6, -0.9)], 0.16)  # little, curled
+        finger([(1.35, 0.62), (0.75, 1.08), (0.15, 1.07)], 0.24)  # thumb along the +v side
+        finger([(1.3, -0.55), (0.7, -1.1), (-0.25, -1.08)], 0.2)  # index along the -v side
+        finger([(1.4, -0.3), (0.95, -1.2), (0.2, -1.2)], 0.2)  # middle, below it
+        finger([(1.65, -0.6), (1.3, -1.05), (1.0, -1.15)], 0.18)  # ring, curled
+        finger([(1.9, -0.55), (1.7, -0.9)], 0.16)  # little, curled
 
     def compose(self, theta_deg: float, center_offset=(0.0, 0.0)) -> np.ndarray:
         """The scene before lighting: table, block turned by theta (deg), hand. (H, W, 3) uint8."""
