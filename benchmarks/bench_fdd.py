@@ -2,9 +2,9 @@
 kind, intruders and lighting of varied contrast) and 20 clean logs (the hand wandering near the
 frame's edges, the light drifting), scored for the default settings and for --preset paper.
 
-    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--seed-offset 1000]
+    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--seed-offset 2000]
 
-The defaults were chosen looking at the seed-offset-0 set; --seed-offset 1000 is a fresh set.
+The defaults were chosen looking at the seed-offset-0 set; --seed-offset 2000 is a fresh set.
 
 Logs are generated once into --out and reused. Prints, per kind and preset: logs whose single
 detected interval has IoU >= 0.9 with the injected one, the mean IoU, the start and end errors
