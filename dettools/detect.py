@@ -107,7 +107,7 @@ class Scores:
     corners: np.ndarray  # (n, 4, 2) float, NaN where not found
     flag_edge: np.ndarray
     flag_noise: np.ndarray
-    scale: float
+    border_px: int  # B at this frame size
     dictionary: str | None
     marker_id: int | None
 
@@ -272,7 +272,7 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
             if b == n and n - a <= cfg.edge_run_max and not roi[a:b].all():
                 both[a:b] = True
         fe = both
-    return Scores(d, d_back, imp, roi, corners, fe, fn, s, dictionary, marker_id)
+    return Scores(d, d_back, imp, roi, corners, fe, fn, B, dictionary, marker_id)
 
 
 def roi_lost(roi: np.ndarray, k: int, backfill: bool) -> np.ndarray:
@@ -342,7 +342,7 @@ def detect(log: str | Path, cfg: FddConfig, out: str | Path, force: bool = False
         params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": sc.dictionary, "marker_id_used": sc.marker_id}
         prov = provenance("det detect", params, [log])
         h, w = shape
-        B = max(1, int(round(cfg.border * sc.scale)))
+        B = sc.border_px
         inner = np.array([[B, B], [w - B, B], [w - B, h - B], [B, h - B]], float)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w_:
             w_.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)

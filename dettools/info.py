@@ -93,27 +93,25 @@ def render(d: dict, console) -> None:
     if s:
         keys = ["source", "speed", "trajectory", "gamma", "seed", "width", "height", "fps", "frames", "video", "imu"]
         console.print("session: " + "  ".join(f"{k}={s[k]}" for k in keys if s.get(k) not in (None, "")))
-    t = Table(title="channels" + ("" if d["rates_exact"] else " (rates from the chunk index, approximate)"), title_justify="left")
-    for col in ("topic", "schema", "encoding", "messages", "rate Hz", "made by"):
-        t.add_column(col, justify="right" if col in ("messages", "rate Hz") else "left")
-    for c in d["channels"]:
-        made = c["metadata"].get(topics.PROV_TOOL, "")
-        t.add_row(c["topic"], c["schema"], c["message_encoding"], str(c["messages"]), "" if c["rate_hz"] is None else f"{c['rate_hz']:.2f}", made)
-    console.print(t)
+    def table(title, columns, rows, right=()):
+        t = Table(title=title, title_justify="left")
+        for col in columns:
+            t.add_column(col, justify="right" if col in right else "left")
+        for row in rows:
+            t.add_row(*row)
+        console.print(t)
+
+    rate = lambda c: "" if c["rate_hz"] is None else f"{c['rate_hz']:.2f}"  # noqa: E731
+    table("channels" + ("" if d["rates_exact"] else " (rates from the chunk index, approximate)"),
+          ("topic", "schema", "encoding", "messages", "rate Hz", "made by"),
+          [(c["topic"], c["schema"], c["message_encoding"], str(c["messages"]), rate(c), c["metadata"].get(topics.PROV_TOOL, "")) for c in d["channels"]],
+          right=("messages", "rate Hz"))
     if d["passes"]:
-        t = Table(title="passes", title_justify="left")
-        for col in ("tool", "version", "input", "parameters"):
-            t.add_column(col)
-        for p in d["passes"]:
-            t.add_row(p.get("tool", ""), p.get("version", ""), p.get("input", ""), json.dumps(p.get("parameters", {}), sort_keys=True))
-        console.print(t)
+        table("passes", ("tool", "version", "input", "parameters"),
+              [(p.get("tool", ""), p.get("version", ""), p.get("input", ""), json.dumps(p.get("parameters", {}), sort_keys=True)) for p in d["passes"]])
     if d["intervals"]:
-        t = Table(title="anomaly intervals [start_frame, end_frame)", title_justify="left")
-        for col in ("topic", "kind", "frames", "seconds"):
-            t.add_column(col)
-        for iv in d["intervals"]:
-            t.add_row(iv["topic"], iv["kind"], f"{iv['start_frame']}:{iv['end_frame']}", f"{iv['start_s']:.3f}-{iv['end_s']:.3f}")
-        console.print(t)
+        table("anomaly intervals [start_frame, end_frame)", ("topic", "kind", "frames", "seconds"),
+              [(iv["topic"], iv["kind"], f"{iv['start_frame']}:{iv['end_frame']}", f"{iv['start_s']:.3f}-{iv['end_s']:.3f}") for iv in d["intervals"]])
     else:
         console.print("anomaly intervals: none")
     if d["attachments"]:
