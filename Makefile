@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-fdd bench-track node clean
+.PHONY: demo test bench bench-fdd bench-track node clean train-logs models
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -44,6 +44,18 @@ bench-fdd: $(STAMP)
 # tracking RMSE against the IMU on clean 720p sim sessions
 bench-track: $(STAMP)
 	$(BIN)/python benchmarks/bench_track.py
+
+# The shipped repair models (dettools/models/): 24 clean 5 s sim sessions, seeds 10000-10023
+# (the benchmarks and tests use other seeds), then `det train`. About 25 minutes on 2 cores.
+TRAIN_SEEDS := $(shell seq 10000 10023)
+train-logs: $(STAMP)
+	mkdir -p logs/train
+	for s in $(TRAIN_SEEDS); do [ -f logs/train/sim-$$s.mcap ] || \
+	  $(BIN)/det record --source sim --seed $$s --speed L$$(( s % 4 + 1 )) --wander 90 --light-drift 0.1 -o logs/train/sim-$$s.mcap || exit 1; done
+
+models: train-logs
+	$(BIN)/det train --logs 'logs/train/*.mcap' -o dettools/models/sim-diffusion.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --mode regress --init dettools/models/sim-diffusion.safetensors -o dettools/models/sim-regress.safetensors
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

@@ -120,8 +120,10 @@ def _parse_time(value: str | None) -> int | None:
 @click.option("--imu-rate", type=float, default=100.0, show_default=True, help="Sim: IMU rate in Hz.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Sim: seeds the scene, the operator and the IMU noise.")
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), default=90, show_default=True)
+@click.option("--wander", type=float, default=0.0, show_default=True, help="Sim: the operator moves the block about the frame, this many pixels (std).")
+@click.option("--light-drift", type=float, default=0.0, show_default=True, help="Sim: the room light changes by this fraction over the session.")
 @_output_option
-def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, imu_rate, seed, jpeg_quality, out, force):
+def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, imu_rate, seed, jpeg_quality, wander, light_drift, out, force):
     """Record a session (camera frames + IMU angle) into a new MCAP log.
 
     \b
@@ -139,7 +141,8 @@ def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, im
             return default if v is None else v
 
         cfg = SimConfig(speed=speed, gamma=gamma, amplitude_deg=amplitude, seconds=given(seconds, 5.0), fps=given(fps, 30.0),
-                        width=given(width, 720), height=given(height, 720), imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed)
+                        width=given(width, 720), height=given(height, 720), imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed,
+                        wander_px=wander, light_drift=light_drift)
         with _Progress("record sim") as p:
             r = record_sim(cfg, out, force=force, progress=p)
         click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples")
@@ -304,23 +307,87 @@ def track(log, image_topic, dictionary, marker_id, out, force):
 
 
 # --- repair ----------------------------------------------------------------------------------
+ANGLE_METHODS = ["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp"]
+LEARNED_METHODS = ["diffusion", "regress"]
+
+
 @main.command()
 @click.argument("log", type=click.Path())
-@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp"]), help="Repeat for several; each writes /angle/<method>.")
+@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(ANGLE_METHODS + LEARNED_METHODS),
+              help="Repeat for several. Angle baselines write /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="Learned methods: a model from `det train` (default: the shipped sim model).")
+@click.option("--samples", type=click.IntRange(1, 64), default=1, show_default=True, help="Diffusion: reconstructions drawn; the angle is their median with a 5-95% band.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Diffusion: seeds the sampling noise (same seed, same output).")
+@click.option("--steps", type=click.IntRange(1, 1000), default=20, show_default=True, help="Diffusion: denoising steps.")
 @_output_option
-def repair(log, methods, out, force):
-    """Fill the detected anomalous intervals of the tracked angle with a baseline.
+def repair(log, methods, model, samples, seed, steps, out, force):
+    """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
     Examples:
       det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
+      det repair tracked.mcap --method diffusion --samples 8 -o diffusion.mcap
     """
-    from dettools.repair.angles import repair_angles
+    from dettools.repair import repair
 
-    for r in repair_angles(log, methods, out, force=force):
-        click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
+    with _Progress("repair") as p:
+        results = repair(log, list(methods), out, force=force, model=model, samples=samples, seed=seed, steps=steps, progress=p)
+    for r in results:
+        if "filled" in r:
+            click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
+        else:
+            click.echo(f"{r['method']}: repaired {r['frames_repaired']} frames in {r['intervals']} intervals, marker read on {r['marker_read']} ({r['samples']} samples)")
     click.echo(f"wrote {out}")
+
+
+# --- train -----------------------------------------------------------------------------------
+@main.command()
+@click.option("--logs", "pattern", required=True, help="Clean logs to train on: a glob (quote it), e.g. 'logs/train/*.mcap'.")
+@click.option("--mode", type=click.Choice(["diffusion", "regress"]), default="diffusion", show_default=True, help="regress: the same network as a deterministic regressor (the reference).")
+@click.option("--init", type=click.Path(dir_okay=False), default=None, help="Reuse the autoencoder of this model (skips phase 1).")
+@click.option("--ae-steps", type=click.IntRange(0), default=1500, show_default=True)
+@click.option("--steps", type=click.IntRange(0), default=2000, show_default=True, help="Denoiser steps.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
+def train(pattern, mode, init, ae_steps, steps, seed, out):
+    """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
+
+    Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
+
+    \b
+    Example:
+      det train --logs 'logs/train/*.mcap' -o models/mine.safetensors
+      det train --logs 'logs/train/*.mcap' --mode regress --init models/mine.safetensors -o models/mine-regress.safetensors
+    """
+    import glob
+    import shlex
+    from pathlib import Path
+
+    from dettools.errors import InputError
+    from dettools.repair.train import TrainConfig
+    from dettools.repair.train import train as run
+
+    paths = sorted(Path(p) for p in glob.glob(pattern))
+    if not paths:
+        raise InputError(pattern, "matches no file")
+    cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed)
+    command = "det train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    bars: dict = {}
+
+    def progress(phase, done, total, loss):
+        if phase not in bars:
+            for b in bars.values():
+                b.__exit__()
+            bars[phase] = _Progress(phase)
+        bars[phase](done, total)
+
+    try:
+        meta = run(paths, Path(out), cfg, init=Path(init) if init else None, command=command, progress=progress)
+    finally:
+        for b in bars.values():
+            b.__exit__()
+    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta['denoiser_seconds']} s {mode})")
 
 
 # --- report ----------------------------------------------------------------------------------

@@ -47,7 +47,8 @@ class FddConfig:
     merge_gap: int = 2  # valid frames between two runs at most this many: one interval
     min_frames: int = 3  # shorter intervals are dropped (a one- or two-frame blip at an edge)
     edge_run_max: int = 60  # frames: longest anomaly at the log's very start or end we accept
-    onset_ratio: float = 3.0  # an abrupt change is this many times the recent frame-to-frame D
+    onset_ratio: float = 3.0  # an abrupt change exceeds P + this many times the recent frame-to-frame D
+    own_block: float = 2.0  # mask pixels within this many marker sides of the marker are not counted (0 = off)
     dictionary: str | None = None  # None: autodetect
     marker_id: int | None = None  # None: the one seen most often
 
@@ -64,6 +65,7 @@ class FddConfig:
         check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
         check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
         check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
+        check(0 <= self.own_block <= 10, "own_block", "in [0, 10] marker sides (0 = off)", self.own_block)
         if self.dictionary is not None:
             try:
                 vision.dictionary(self.dictionary)
@@ -72,7 +74,7 @@ class FddConfig:
 
 
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged.
-PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0, min_frames=1, tolerance_px=0, color=False)
+PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0, min_frames=1, tolerance_px=0, color=False, own_block=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}
 
@@ -131,19 +133,27 @@ class _Pass:
         self.first = self.prev = self.ref = None
         self.recent: list[int] = []  # frame-to-frame D of the last few frames outside runs
 
-    def extend(self, g: list[np.ndarray]) -> list[tuple]:
+    def extend(self, g: list[np.ndarray], keep: tuple) -> tuple[list[tuple], tuple | None]:
         """Each strip with its local max and min over the tolerance window, computed once per
-        frame: (strip, max, min)."""
+        frame, and the mask of its pixels away from the marker: ([(strip, max, min, keep)],
+        (marker centre, side) or None). keep: (per-strip masks, centre, side) from score()."""
+        masks, own = keep
         if self.kernel is None:
-            return [(a, a, a) for a in g]
-        return [(a, cv2.dilate(a, self.kernel), cv2.erode(a, self.kernel)) for a in g]
+            return [(a, a, a, k) for a, k in zip(g, masks)], own
+        return [(a, cv2.dilate(a, self.kernel), cv2.erode(a, self.kernel), k) for a, k in zip(g, masks)], own
 
     def diff(self, g: list[tuple], base: list[tuple]) -> int:
         """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
-        g, base: extended blurred strips of the edge mask (band_strips, extend)."""
+        g, base: extended blurred strips of the edge mask (band_strips, extend), each with the
+        mask of pixels that count (False near the marker of either frame: its own block)."""
         T = self.cfg.threshold
         total = 0
-        for (a, hi_a, lo_a), (b, hi_b, lo_b), inner in zip(g, base, self.inner):
+        (g, own_g), (base, own_b) = g, base
+        # the block is the operator's own only while it moves as a hand moves it: a marker
+        # that jumped (the out-of-frame anomaly moves it a quarter of the way out in one frame)
+        # does not excuse the change around it
+        own = own_g is not None and own_b is not None and np.linalg.norm(own_g[0] - own_b[0]) <= 0.25 * own_g[1]
+        for (a, hi_a, lo_a, keep_a), (b, hi_b, lo_b, keep_b), inner in zip(g, base, self.inner):
             if self.kernel is None:
                 out = np.abs(a - b) > T
             else:
@@ -153,12 +163,17 @@ class _Pass:
             out = out[inner]
             if out.ndim == 3:  # colour: a pixel differs if any channel does
                 out = out.any(axis=2)
+            if own and keep_a is not None:
+                out &= keep_a
+            if own and keep_b is not None:
+                out &= keep_b
             total += int(np.count_nonzero(out))
         return total
 
-    def __call__(self, g: np.ndarray, noisy: bool) -> tuple[int, bool]:
-        """(D, flagged) for the next frame's blurred edge strips g."""
-        g = self.extend(g)
+    def __call__(self, g: list[np.ndarray], noisy: bool, keep: list) -> tuple[int, bool]:
+        """(D, flagged) for the next frame's blurred edge strips g; keep: per strip, the mask
+        of pixels that count (None: all)."""
+        g = self.extend(g, keep)
         if self.cfg.baseline == "first":
             if self.first is None:
                 self.first = g  # lines 1-2: the first frame is the baseline
@@ -171,9 +186,12 @@ class _Pass:
             return 0, False
         if self.ref is None:
             d = self.diff(g, self.prev)
-            # abrupt: more than P pixels, and well above how much the scene was already
-            # changing from frame to frame (a hand moving fast near the edge changes a lot)
-            if d > self.P and d > self.cfg.onset_ratio * np.median(self.recent or [0]):
+            # abrupt: P pixels more than onset_ratio times what the scene was already changing
+            # from frame to frame (an arm moving near the edge changes hundreds of pixels a
+            # frame, and its change grows smoothly; in a still scene this is D > P). The mean,
+            # not the median: a sleeve's edge crossing the shift tolerance gives D of 0, 500,
+            # 0, 1000, 0, whose median is 0
+            if d > self.P + self.cfg.onset_ratio * np.mean(self.recent or [0]):
                 self.ref = self.prev  # an abrupt change: compare with the frame before it
             self.recent = (self.recent + [d])[-5:]
         else:
@@ -221,6 +239,30 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
             n += int(np.count_nonzero((cv2.absdiff(g, cv2.medianBlur(g, 3)) > cfg.impulse_level)[inner]))
         return n
 
+    # the strips' pixel coordinates, for the own-block disc
+    grids = []
+    for outer, inr in strips:
+        ys = np.arange(outer[0].start, outer[0].stop)[inr[0]]
+        xs = np.arange(outer[1].start, outer[1].stop)[inr[1]]
+        grids.append((ys[:, None].astype(np.float32), xs[None, :].astype(np.float32)))
+
+    def keep(c: np.ndarray) -> tuple[list, tuple | None]:
+        """(per strip: False within own_block marker sides of the marker, or None; (centre,
+        side) of the marker or None). c: its corners (4, 2), NaN if not found. The operator's
+        own block turning in the edge strip is not an intrusion."""
+        if not cfg.own_block or np.isnan(c[0, 0]):
+            return [None] * len(strips), None
+        centre = c.mean(axis=0)
+        side = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+        r = cfg.own_block * side
+        out = []
+        for ys, xs in grids:
+            if ys.size == 0 or xs.size == 0 or centre[1] + r < ys[0, 0] or centre[1] - r > ys[-1, 0] or centre[0] + r < xs[0, 0] or centre[0] - r > xs[0, -1]:
+                out.append(None)  # the disc misses this strip
+            else:
+                out.append((ys - centre[1]) ** 2 + (xs - centre[0]) ** 2 > r * r)
+        return out, (centre, side)
+
     ref_gray = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in reference]
     if cfg.dictionary is None:
         found = vision.autodetect(ref_gray)
@@ -246,18 +288,18 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         if cfg.impulse_level:
             imp[i] = max(0, impulses(gray) - int(imp_ref))
-        d[i], fe[i] = fwd(blur(img if cfg.color else gray), imp[i] > P_imp if cfg.impulse_level else False)
         m = vision.detect(detector, gray, marker_id)  # line 10
         if m is not None:
             roi[i] = True
             corners[i] = m.corners
+        d[i], fe[i] = fwd(blur(img if cfg.color else gray), imp[i] > P_imp if cfg.impulse_level else False, keep(corners[i]))
         if progress:
             progress(i + 1, total)
     fn = (imp > P_imp) if cfg.impulse_level else np.zeros(n, bool)
     if two_way:
         back = _Pass(cfg, inner, P, tol)
         for j, (i, _, img) in enumerate(r.frames(topic, reverse=True)):
-            d_back[i], fb[i] = back(blur(img if cfg.color else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)), bool(fn[i]))
+            d_back[i], fb[i] = back(blur(img if cfg.color else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)), bool(fn[i]), keep(corners[i]))
             if progress:
                 progress(n + j + 1, total)
         both = fe & fb

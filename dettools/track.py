@@ -96,6 +96,19 @@ def valid_mask(r: LogReader, n: int) -> np.ndarray:
     return valid
 
 
+def align(r: LogReader, times: np.ndarray, yaw: np.ndarray) -> dict:
+    """Sign and offset that put marker yaws (NaN where not found) in the IMU's convention,
+    fitted on valid frames (marker found, outside every /fdd/intervals interval)."""
+    fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0, "aligned": False}
+    if topics.IMU_ANGLE in r.channels():
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        pair = ~np.isnan(yaw) & valid_mask(r, len(times)) & (times >= ti[0]) & (times <= ti[-1])
+        if pair.sum() >= 3:
+            sign, offset, rms = fit_sign_offset(yaw[pair], np.interp(times[pair], ti, ai))
+            fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum()), "aligned": True}
+    return fit
+
+
 def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = False, image_topic: str = topics.CAMERA_IMAGE, progress=None) -> dict:
     """Write `out`: `log` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
     dest = output_topic(image_topic)
@@ -108,13 +121,7 @@ def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = Fals
         ok = ~np.isnan(yaw)
         if not ok.any():
             raise InputError(log, f"the marker ({dictionary}, id {marker_id}) is never found on {image_topic}")
-        fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0, "aligned": False}
-        if topics.IMU_ANGLE in r.channels():
-            ti, ai = r.angles(topics.IMU_ANGLE)
-            pair = ok & valid_mask(r, n) & (times >= ti[0]) & (times <= ti[-1])
-            if pair.sum() >= 3:
-                sign, offset, rms = fit_sign_offset(yaw[pair], np.interp(times[pair], ti, ai))
-                fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum()), "aligned": True}
+        fit = align(r, times, yaw)
         angle = fit["sign"] * yaw + fit["offset_deg"]
         params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det track", params, [log])

@@ -23,11 +23,30 @@ def dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(code)
 
 
-def make_detector(name: str) -> cv2.aruco.ArucoDetector:
-    params = cv2.aruco.DetectorParameters()
-    # sub-pixel corners: the angle error drops from ~1 deg to a few tenths at 100+ px markers
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    return cv2.aruco.ArucoDetector(dictionary(name), params)
+class Detector:
+    """cv2.aruco.ArucoDetector, with a second try for big markers.
+
+    ArUco binarises with adaptive thresholds over windows of 3-23 px. A marker whose cells are
+    wider than that (a 5x5 marker of 157 px has cells of 22 px) can lose its black border to the
+    threshold and is then not even a candidate: 5 of 1,200 clean sim frames (benchmarks' clean
+    logs, every 5th frame). Frames where the first detector finds nothing are tried again with
+    a 43 px window, which found all five; where both find the marker they agree within 0.08 deg.
+    """
+
+    def __init__(self, name: str):
+        def make(**params):
+            p = cv2.aruco.DetectorParameters()
+            # sub-pixel corners: the angle error drops from ~1 deg to a few tenths at 100+ px markers
+            p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+            for k, v in params.items():
+                setattr(p, k, v)
+            return cv2.aruco.ArucoDetector(dictionary(name), p)
+
+        self.tries = [make(), make(adaptiveThreshWinSizeMin=43, adaptiveThreshWinSizeMax=43)]
+
+
+def make_detector(name: str) -> Detector:
+    return Detector(name)
 
 
 @dataclass(frozen=True)
@@ -46,17 +65,18 @@ class Marker:
         return self.corners.mean(axis=0)
 
 
-def detect(detector: cv2.aruco.ArucoDetector, gray: np.ndarray, marker_id: int | None = None) -> Marker | None:
+def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None) -> Marker | None:
     """The marker `marker_id` (or the largest one found) in a grayscale image, or None."""
-    corners, ids, _ = detector.detectMarkers(gray)
-    if ids is None or len(ids) == 0:  # OpenCV 5 returns an empty array, 4 returned None
-        return None
-    found = [Marker(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
-    if marker_id is not None:
-        found = [m for m in found if m.id == marker_id]
-    if not found:
-        return None
-    return max(found, key=lambda m: cv2.contourArea(m.corners))
+    for det in detector.tries:  # the second try only where the first found nothing
+        corners, ids, _ = det.detectMarkers(gray)
+        if ids is None or len(ids) == 0:  # OpenCV 5 returns an empty array, 4 returned None
+            continue
+        found = [Marker(int(i), c.reshape(4, 2)) for i, c in zip(ids.ravel(), corners)]
+        if marker_id is not None:
+            found = [m for m in found if m.id == marker_id]
+        if found:
+            return max(found, key=lambda m: cv2.contourArea(m.corners))
+    return None
 
 
 def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[str, int] | None:

@@ -55,17 +55,25 @@ class Angle:
     t_ns: int
     angle_deg: float
     frame: int | None = None
+    low_deg: float | None = None  # 5% of the samples of a sampled repair (absent otherwise)
+    high_deg: float | None = None  # 95%
+    samples: int | None = None  # samples in which the marker was read
 
     def encode(self) -> bytes:
         msg = {"timestamp": stamp(self.t_ns), "angle_deg": float(self.angle_deg)}
         if self.frame is not None:
             msg["frame"] = int(self.frame)
+        for k in ("low_deg", "high_deg"):
+            if getattr(self, k) is not None:
+                msg[k] = float(getattr(self, k))
+        if self.samples is not None:
+            msg["samples"] = int(self.samples)
         return json.dumps(msg, separators=(",", ":")).encode()
 
 
 def decode_angle(data: bytes) -> Angle:
     msg = json.loads(data)
-    return Angle(unstamp(msg["timestamp"]), float(msg["angle_deg"]), msg.get("frame"))
+    return Angle(unstamp(msg["timestamp"]), float(msg["angle_deg"]), msg.get("frame"), msg.get("low_deg"), msg.get("high_deg"), msg.get("samples"))
 
 
 # --- intervals ------------------------------------------------------------------------------

@@ -1,2 +1,43 @@
-"""Stage 5, repair: fill the anomalous intervals, in angle space (baselines.py) or, later, in
-pixels (the diffusion model)."""
+"""Stage 5, repair: fill the anomalous intervals, in angle space (baselines.py, angles.py) or in
+pixels (the learned frame repair: crops.py, model.py, train.py, video.py)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def repair(log, methods: list[str], out, force: bool = False, model=None, samples: int = 1, seed: int = 0, steps: int = 20, progress=None) -> list[dict]:
+    """Every method in one command: each learned method is one pass over the video (a temporary
+    log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains."""
+    from dettools.errors import ConfigError, OutputError
+    from dettools.repair.angles import repair_angles
+    from dettools.repair.video import LEARNED, repair_video
+
+    learned = [m for m in methods if m in LEARNED]
+    angles = [m for m in methods if m not in LEARNED]
+    if len(set(methods)) != len(methods):
+        raise ConfigError("method", "each method once", methods)
+    if model is not None and len(learned) != 1:
+        raise ConfigError("model", "with exactly one learned method (diffusion or regress)", model)
+    out = Path(out)
+    if out.exists() and not force:
+        raise OutputError(out, "already exists (use --force to overwrite)")
+    if out.exists() and out.resolve() == Path(log).resolve():
+        raise OutputError(out, "is the input file; a pass never modifies its input")
+    results, temps, src = [], [], Path(log)
+    try:
+        for k, m in enumerate(learned):
+            last = k == len(learned) - 1 and not angles
+            dest = out if last else out.with_name(f".{out.name}.{m}.tmp.mcap")
+            if not last:
+                temps.append(dest)
+            results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples, seed=seed, steps=steps, force=True, progress=progress)})
+            src = dest
+        if angles:
+            results += repair_angles(src, angles, out, force=True)
+    finally:
+        for t in temps:
+            if t.exists():
+                os.unlink(t)
+    return results

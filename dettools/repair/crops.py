@@ -1,0 +1,105 @@
+"""The block's window: where the learned repair looks, and how its output goes back into a frame.
+
+The model never sees a whole 720 x 720 frame (it would not train on 2 CPU cores). It sees a
+square crop around the marker, CROP_SIDES marker sides wide, resized to R x R pixels:
+
+- on valid frames the crop is centred on the marker ArUco found;
+- inside an anomalous interval (and on frames without a marker) the centre is interpolated
+  linearly between the nearest valid frames on either side (constant past the log's ends).
+  The interpolation error of the centre is the model's to absorb: over a 1.5 s gap of a hand
+  wandering at up to 4 px/frame it stays under about half a marker side, and CROP_SIDES = 3
+  leaves that much room around the marker's rotating footprint (1.9 sides).
+
+A repaired frame is the crop pasted back, feathered, over a background made from the valid
+frames on either side of the interval (each with its block inpainted away, so ArUco never sees
+a stale marker there), cross-faded over the interval. Outside the crop the repair is therefore
+only a plausible still scene: the angle comes from the marker, inside the crop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+CROP_SIDES = 3.0  # crop side in marker sides (ArUco's detected side)
+FEATHER = 0.12  # fraction of the crop side over which the pasted crop fades into the background
+
+
+@dataclass
+class Window:
+    """Crop geometry of one log: centre per frame (n, 2) px and the crop side px (one per log)."""
+
+    centre: np.ndarray  # (n, 2) float, full-frame pixels
+    side: float  # crop side, full-frame pixels
+
+    @classmethod
+    def from_markers(cls, centres: np.ndarray, sides: np.ndarray, valid: np.ndarray) -> Window:
+        """centres (n, 2) and sides (n,) of the detected marker (NaN where not found); valid (n,)
+        bool: frames to trust (marker found and outside every anomaly interval)."""
+        ok = valid & ~np.isnan(centres[:, 0])
+        if ok.sum() < 1:
+            raise ValueError("no valid frame with the marker")
+        idx = np.arange(len(centres))
+        c = np.stack([np.interp(idx, idx[ok], centres[ok, k]) for k in (0, 1)], axis=1)
+        return cls(c, float(CROP_SIDES * np.median(sides[ok])))
+
+    def crop(self, frame: np.ndarray, i: int, R: int) -> np.ndarray:
+        """(R, R, 3) uint8: the window of frame i (pixels past the frame's edge replicated)."""
+        return crop_at(frame, self.centre[i], self.side, R)
+
+
+def crop_at(frame: np.ndarray, centre, side: float, R: int) -> np.ndarray:
+    """(R, R, 3) uint8: a side x side square of `frame` centred at `centre`, resized to R."""
+    s = max(2, int(round(side)))
+    patch = cv2.getRectSubPix(frame, (s, s), (float(centre[0]), float(centre[1])))
+    return cv2.resize(patch, (R, R), interpolation=cv2.INTER_AREA)
+
+
+def feather_mask(size: int) -> np.ndarray:
+    """(size, size) float32 in [0, 1]: 1 in the middle, a cosine fade over FEATHER of the side."""
+    f = max(1, int(round(FEATHER * size)))
+    ramp = np.ones(size, np.float32)
+    x = (np.arange(f, dtype=np.float32) + 0.5) / f
+    ramp[:f] = 0.5 - 0.5 * np.cos(np.pi * x)
+    ramp[-f:] = ramp[:f][::-1]
+    return np.minimum(ramp[:, None], ramp[None, :])
+
+
+def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.ndarray:
+    """`background` with `crop` (R, R, 3) resized to side x side and feathered in at `centre`."""
+    h, w = background.shape[:2]
+    s = max(2, int(round(side)))
+    big = cv2.resize(crop, (s, s), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    alpha = feather_mask(s)
+    # as getRectSubPix places a crop: its pixel j at centre - (s - 1) / 2 + j
+    x0 = int(round(centre[0] - (s - 1) / 2))
+    y0 = int(round(centre[1] - (s - 1) / 2))
+    # the part of the square inside the frame
+    ax0, ay0, ax1, ay1 = max(0, -x0), max(0, -y0), min(s, w - x0), min(s, h - y0)
+    out = background.copy()
+    if ax1 <= ax0 or ay1 <= ay0:
+        return out
+    a = alpha[ay0:ay1, ax0:ax1, None]
+    region = out[y0 + ay0 : y0 + ay1, x0 + ax0 : x0 + ax1].astype(np.float32)
+    out[y0 + ay0 : y0 + ay1, x0 + ax0 : x0 + ax1] = np.clip(a * big[ay0:ay1, ax0:ax1] + (1 - a) * region, 0, 255).astype(np.uint8)
+    return out
+
+
+def without_block(frame: np.ndarray, corners: np.ndarray | None, side: float) -> np.ndarray:
+    """`frame` with the marker's surroundings (a disc of half the crop side round the marker's
+    corners' centre) inpainted away, so a background made from it holds no stale marker."""
+    if corners is None or np.isnan(corners).any():
+        return frame
+    mask = np.zeros(frame.shape[:2], np.uint8)
+    c = corners.mean(axis=0)
+    cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(round(side / 2)), 255, -1)
+    # inpaint at a quarter of the resolution: the fill is smooth anyway, and full-size Telea
+    # inpainting of a 300 px disc takes a second
+    small = cv2.resize(frame, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
+    m_small = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
+    filled = cv2.resize(cv2.inpaint(small, m_small, 3, cv2.INPAINT_TELEA), (frame.shape[1], frame.shape[0]), interpolation=cv2.INTER_LINEAR)
+    out = frame.copy()
+    out[mask > 0] = filled[mask > 0]
+    return out

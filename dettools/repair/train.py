@@ -1,0 +1,262 @@
+"""`det train`: the learned repair, self-supervised on clean logs (gaps cut at random; the IMU is
+never read).
+
+Two phases, one file:
+1. the autoencoder E, D on single crops of the block (the crop placed as at repair time: on
+   the marker, or off it by up to the centre's interpolation error);
+2. the denoiser p_theta (or, with --mode regress, the same network as a regressor) on clips:
+   `context` frames of Clip_A, a gap of 3..max_gap frames cut at random, `context` frames of
+   Clip_B, with E frozen.
+
+A checkpoint (same format as the final file, plus the optimiser state and the step) is written
+next to the output every `checkpoint_every` steps; run the same command again to resume.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from dettools import topics, vision
+from dettools.errors import InputError, check
+from dettools.log.reader import LogReader
+from dettools.repair import crops as crops_
+from dettools.repair.model import ModelConfig, RepairModel, blend_prior, load, save
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    mode: str = "diffusion"  # or "regress"
+    ae_steps: int = 1500
+    steps: int = 2000
+    ae_batch: int = 24
+    batch: int = 4  # clips per denoiser step
+    lr: float = 1e-3
+    seed: int = 0
+    threads: int = 2
+    checkpoint_every: int = 250
+    jitter: float = 0.1  # crop centre jitter, in crop sides (the interpolated centre's error)
+
+    def __post_init__(self):
+        check(self.mode in ("diffusion", "regress"), "mode", "'diffusion' or 'regress'", self.mode)
+        check(self.ae_steps >= 0 and self.steps >= 0, "ae_steps/steps", ">= 0", (self.ae_steps, self.steps))
+        check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
+        check(self.lr > 0, "lr", "> 0", self.lr)
+        check(0 <= self.jitter <= 0.5, "jitter", "in [0, 0.5] crop sides", self.jitter)
+
+
+class Clips:
+    """The training logs' frames, scaled so that the crop side is R px (a crop is then one
+    getRectSubPix), with the marker's centre per frame (NaN where not found)."""
+
+    def __init__(self, paths: list[Path], R: int, progress=None):
+        self.frames: list[np.ndarray] = []  # per log (n, H', W', 3) uint8
+        self.centres: list[np.ndarray] = []  # per log (n, 2), scaled pixels
+        self.R = R
+        for k, p in enumerate(paths):
+            with LogReader(p) as r:
+                r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
+                if topics.TRUTH_ANOMALY in r.channels():
+                    raise InputError(p, f"has {topics.TRUTH_ANOMALY}: train on clean logs (before `det inject`)")
+                sample = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(topics.CAMERA_IMAGE)]
+                found = vision.autodetect(sample)
+                if found is None:
+                    raise InputError(p, "no ArUco marker found: nothing to learn the block from")
+                det = vision.make_detector(found[0])
+                frames, centres, sides = [], [], []
+                for i, _, img in r.frames(topics.CAMERA_IMAGE):
+                    m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), found[1])
+                    frames.append(img)
+                    centres.append(m.center if m is not None else (np.nan, np.nan))
+                    sides.append(_side(m.corners) if m is not None else np.nan)
+            sides = np.asarray(sides, float)
+            if np.isnan(sides).all():
+                raise InputError(p, "the marker is never found")
+            scale = R / (crops_.CROP_SIDES * np.nanmedian(sides))
+            small = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) for f in frames]
+            self.frames.append(np.stack(small))
+            self.centres.append(np.asarray(centres, float) * scale)
+            if progress:
+                progress(k + 1, len(paths))
+
+    def crop(self, log: int, i: int, centre) -> np.ndarray:
+        patch = cv2.getRectSubPix(self.frames[log][i], (self.R, self.R), (float(centre[0]), float(centre[1])))
+        return patch
+
+    def random_crops(self, rng: np.random.Generator, n: int, jitter: float) -> torch.Tensor:
+        """(n, 3, R, R) crops at random frames with the marker, centre jittered by `jitter` sides."""
+        out = []
+        while len(out) < n:
+            k = int(rng.integers(len(self.frames)))
+            i = int(rng.integers(len(self.frames[k])))
+            c = self.centres[k][i]
+            if np.isnan(c[0]):
+                continue
+            out.append(self.crop(k, i, c + rng.uniform(-jitter, jitter, 2) * self.R))
+        return to_tensor(np.stack(out))
+
+    def random_clip(self, rng: np.random.Generator, context: int, g: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(crops (T, 3, R, R), gap (T,) bool) of a random window: `context` frames, a gap of
+        g frames, `context` frames; the gap's crops at centres interpolated between its ends, as
+        at repair time. None if the window has a frame without the marker."""
+        k = int(rng.integers(len(self.frames)))
+        n = len(self.frames[k])
+        T = g + 2 * context
+        if T > n:
+            return None
+        a = int(rng.integers(0, n - T + 1))
+        cs = self.centres[k][a : a + T].copy()
+        s, e = context, context + g  # gap [s, e) in window frames
+        if np.isnan(cs[[*range(s), *range(e, T)], 0]).any():
+            return None
+        w = (np.arange(1, g + 1) / (g + 1))[:, None]
+        cs[s:e] = cs[s - 1] * (1 - w) + cs[e] * w
+        gap = np.zeros(T, bool)
+        gap[s:e] = True
+        return to_tensor(np.stack([self.crop(k, a + j, cs[j]) for j in range(T)])), torch.from_numpy(gap)
+
+
+def _side(corners: np.ndarray) -> float:
+    return float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
+
+
+def to_tensor(bgr: np.ndarray) -> torch.Tensor:
+    """(N, R, R, 3) uint8 BGR -> (N, 3, R, R) float in [-1, 1]."""
+    return torch.from_numpy(bgr).permute(0, 3, 1, 2).float() / 127.5 - 1
+
+
+def to_bgr(x: torch.Tensor) -> np.ndarray:
+    """(N, 3, R, R) in [-1, 1] -> (N, R, R, 3) uint8 BGR."""
+    return ((x.clamp(-1, 1) + 1) * 127.5).round().byte().permute(0, 2, 3, 1).numpy()
+
+
+def _checkpoint_path(out: Path) -> Path:
+    return out.with_name(out.name + ".ckpt")
+
+
+def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig | None = None, init: Path | None = None,
+          command: str = "", progress=None, log=print) -> dict:
+    """Train and write `out` (safetensors). init: a model whose E and D are reused (phase 1 skipped).
+    progress(phase, done, total, loss)."""
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    ckpt = _checkpoint_path(out)
+    state = {"phase": "ae", "step": 0}
+    if init is not None:
+        base, _, _ = load(init)
+        model = RepairModel(replace(base.cfg, mode=cfg.mode))
+        model.E.load_state_dict(base.E.state_dict())
+        model.D.load_state_dict(base.D.state_dict())
+        state = {"phase": "denoiser", "step": 0}
+    else:
+        model = RepairModel(replace(model_cfg or ModelConfig(), mode=cfg.mode))
+    opt_tensors = {}
+    if ckpt.exists():
+        model, extra, opt_tensors = load(ckpt)
+        state = extra["state"]
+        log(f"resuming from {ckpt}: {state['phase']} step {state['step']}")
+    mcfg = model.cfg
+    clips = Clips(logs, mcfg.resolution, progress=lambda d, t: progress and progress("read logs", d, t, None))
+    t0 = time.time()
+    stats = {}
+
+    def checkpoint(opt):
+        tensors = {f"optim.{k}": v for k, v in _optim_tensors(opt).items()}
+        save(model, ckpt, extra={"state": state, "command": command}, tensors=tensors)
+
+    if state["phase"] == "ae":
+        params = list(model.E.parameters()) + list(model.D.parameters())
+        opt = torch.optim.Adam(params, lr=cfg.lr)
+        _restore_optim(opt, opt_tensors)
+        model.train()
+        while state["step"] < cfg.ae_steps:
+            x = clips.random_crops(rng, cfg.ae_batch, cfg.jitter)
+            y = model.D(model.E(x))
+            loss = F.l1_loss(y, x) + F.mse_loss(y, x)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state["step"] += 1
+            if progress:
+                progress("autoencoder", state["step"], cfg.ae_steps, float(loss))
+            if state["step"] % cfg.checkpoint_every == 0:
+                checkpoint(opt)
+        # latent scale: the latents' std on training crops, so the noise schedule sees unit variance
+        with torch.no_grad():
+            z = torch.cat([model.E(clips.random_crops(rng, 64, cfg.jitter)) for _ in range(4)])
+        model.cfg = mcfg = replace(mcfg, latent_scale=float(z.std()))
+        state = {"phase": "denoiser", "step": 0}
+        opt_tensors = {}
+        stats["ae_seconds"] = round(time.time() - t0, 1)
+    # phase 2: E and D frozen
+    for p in list(model.E.parameters()) + list(model.D.parameters()):
+        p.requires_grad_(False)
+    opt = torch.optim.Adam(model.denoiser.parameters(), lr=cfg.lr * 0.5)
+    _restore_optim(opt, opt_tensors)
+    t1 = time.time()
+    while state["step"] < cfg.steps:
+        batch = []
+        g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
+        while len(batch) < cfg.batch:
+            c = clips.random_clip(rng, mcfg.context, g)
+            if c is not None:
+                batch.append(c)
+        with torch.no_grad():
+            z0 = torch.stack([model.encode(x) for x, _ in batch])  # (B, T, C, h, w)
+        gap = torch.stack([gp for _, gp in batch])  # (B, T)
+        prior = blend_prior(z0, gap)
+        B = z0.shape[0]
+        g5 = gap[:, :, None, None, None]
+        if mcfg.mode == "regress":
+            l = torch.full((B,), mcfg.steps)
+            x = torch.where(g5, torch.zeros_like(z0), z0)
+        else:
+            l = torch.randint(1, mcfg.steps + 1, (B,))
+            x = torch.where(g5, model.schedule.noise(z0, l, torch.randn_like(z0)), z0)
+        pred = model.denoiser(x, prior, gap, l)
+        loss = ((pred - z0) ** 2 * g5).sum() / (g5.sum() * z0[0, 0].numel())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        state["step"] += 1
+        if progress:
+            progress(mcfg.mode, state["step"], cfg.steps, float(loss))
+        if state["step"] % cfg.checkpoint_every == 0:
+            checkpoint(opt)
+    stats["denoiser_seconds"] = round(time.time() - t1, 1)
+    state = {"phase": "done", "step": state["step"]}
+    meta = {"command": command, "train": asdict(cfg), "logs": [str(p) for p in logs], **stats}
+    tmp = out.with_name(out.name + ".tmp")
+    save(model, tmp, extra=meta)
+    tmp.replace(out)
+    if ckpt.exists():
+        ckpt.unlink()
+    return meta
+
+
+def _optim_tensors(opt: torch.optim.Optimizer) -> dict:
+    out = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            out[f"{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return out
+
+
+def _restore_optim(opt: torch.optim.Optimizer, tensors: dict) -> None:
+    if not tensors:
+        return
+    sd = opt.state_dict()
+    state: dict = {}
+    for name, v in tensors.items():
+        _, i, k = name.split(".", 2)
+        state.setdefault(int(i), {})[k] = v
+    sd["state"] = state
+    opt.load_state_dict(sd)

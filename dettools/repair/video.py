@@ -1,0 +1,208 @@
+"""`det repair --method diffusion|regress`: reconstruct the frames of each detected anomalous
+interval from the valid video around it, and read the angle on the repaired video.
+
+For each interval (S, E) of /fdd/intervals:
+1. the block's window (crops.Window): the marker's centre on valid frames, interpolated
+   across the interval;
+2. the crops of Clip_A's last `context` frames and Clip_B's first `context` frames are encoded,
+   z_t = E(v_t); the denoiser fills the latents of frames S..E-1 (N samples for diffusion, one
+   prediction for regress), D decodes them;
+3. each repaired crop is pasted back over a background made from frames S-1 and E with their
+   blocks inpainted away (crops.py).
+
+Writes /camera/repaired/<method> (foxglove.CompressedImage, every frame: the original JPEG
+bytes outside the intervals, sample 0's reconstruction inside) and /angle/<method>, ArUco's angle
+on the repaired frames in the IMU's convention (the sign and offset fitted on valid frames,
+as `det track` does). With --samples N > 1 ArUco reads every sample; inside the intervals the
+angle is the median over the samples where the marker was read, with the 5% and 95% quantiles
+(low_deg, high_deg) and the count; never an average of pixels.
+
+An interval at the very start (no Clip_A) or end (no Clip_B) of the log takes the missing side's
+context from the other side's nearest frame repeated: the model has only seen two-sided gaps,
+so such a repair holds the last seen pose (docs/repair.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from dettools import topics, vision
+from dettools.errors import InputError
+from dettools.log import messages
+from dettools.log.reader import LogReader
+from dettools.log.writer import LogWriter, provenance
+from dettools.repair import crops as crops_
+from dettools.repair.model import load
+from dettools.repair.train import to_bgr, to_tensor
+from dettools.track import align
+
+LEARNED = ("diffusion", "regress")
+DEFAULT_MODELS = {m: Path(__file__).resolve().parent.parent / "models" / f"sim-{m}.safetensors" for m in LEARNED}
+
+
+def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
+                 seed: int = 0, steps: int = 20, force: bool = False, progress=None) -> dict:
+    """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>."""
+    if method not in LEARNED:
+        raise InputError(log, f"unknown learned method {method!r}")
+    if samples < 1:
+        raise InputError(log, f"--samples must be >= 1, got {samples}")
+    model_path = Path(model_path) if model_path else DEFAULT_MODELS[method]
+    model, meta, _ = load(model_path)
+    if model.cfg.mode != method:
+        raise InputError(model_path, f"is a {model.cfg.mode} model, not {method}")
+    if method == "regress":
+        samples = 1  # deterministic: one prediction
+    img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
+    gen = torch.Generator().manual_seed(seed)
+    with LogReader(log) as r:
+        r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
+        if topics.FDD_INTERVALS not in r.channels():
+            raise InputError(log, f"no {topics.FDD_INTERVALS}: run `det detect` first")
+        for t in (img_topic, ang_topic):
+            if t in r.channels():
+                raise InputError(log, f"already has {t}")
+        times = r.frame_times(topics.CAMERA_IMAGE)
+        n = len(times)
+        intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
+        valid = np.ones(n, bool)
+        for s, e in intervals:
+            valid[s:e] = False
+        # pass 1: the marker on every frame (the window, and the angle outside the intervals)
+        sample = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(topics.CAMERA_IMAGE)]
+        found = vision.autodetect(sample)
+        if found is None:
+            raise InputError(log, "no ArUco marker found on /camera/image: nothing to place the repair window on")
+        det = vision.make_detector(found[0])
+        corners = np.full((n, 4, 2), np.nan)
+        for i, _, img in r.frames(topics.CAMERA_IMAGE):
+            m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), found[1])
+            if m is not None:
+                corners[i] = m.corners
+            if progress:
+                progress(i + 1, 3 * n)
+        centres = corners.mean(axis=1)
+        sides = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).mean(axis=1)
+        try:
+            win = crops_.Window.from_markers(centres, sides, valid)
+        except ValueError:
+            raise InputError(log, "the marker is never found on a valid frame") from None
+        yaw = np.full(n, np.nan)
+        ok = ~np.isnan(corners[:, 0, 0])
+        yaw[ok] = [vision.Marker(0, c).angle_deg for c in corners[ok]]
+        fit = align(r, times, yaw)
+        # pass 2: the crops each interval needs, and its two background frames
+        R, K = model.cfg.resolution, model.cfg.context
+        need = set()
+        for s, e in intervals:
+            need.update(range(max(0, s - K), min(n, e + K)))
+        crop = {}
+        plates = {}
+        for i, _, img in r.frames(topics.CAMERA_IMAGE):
+            if i in need:
+                crop[i] = win.crop(img, i, R)
+            for s, e in intervals:
+                if i in (s - 1, e):
+                    plates[i] = crops_.without_block(img, None if not ok[i] else corners[i], win.side)
+            if progress:
+                progress(n + i + 1, 3 * n)
+        # the model, interval by interval: repaired crops (samples, gap, R, R, 3)
+        repaired: dict[int, list[np.ndarray]] = {}
+        for s, e in intervals:
+            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps)
+            bg_a = plates.get(s - 1, plates.get(e))
+            bg_b = plates.get(e, plates.get(s - 1))
+            for j, i in enumerate(range(s, e)):
+                w = (j + 1) / (e - s + 1)
+                if bg_a is None:  # no valid frame on either side: nothing to build a scene from
+                    raise InputError(log, f"interval {s}:{e} covers the whole log: no valid frame to repair from")
+                bg = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
+                repaired[i] = [crops_.paste(bg, out_crops[k][j], win.centre[i], win.side) for k in range(samples)]
+        # the angle on every sample of every repaired frame
+        yaw_s = {}
+        for i, frames in repaired.items():
+            yaw_s[i] = np.array([_yaw(det, f, found[1]) for f in frames])
+        ang = _angles(yaw, yaw_s, fit, n)
+        params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
+                  "steps": steps, "window_side_px": round(win.side, 1), "dictionary_used": found[0], "marker_id_used": found[1], **fit}
+        prov = provenance("det repair", params, [log, model_path])
+        quality = int(r.session().get("jpeg_quality", 90) or 90)
+        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
+            def on_frame(i, msg):
+                t = msg.log_time
+                if i in repaired:
+                    w_.write_image(img_topic, t, messages.encode_image(t, repaired[i][0], quality), frame=i)
+                else:
+                    w_.write(img_topic, topics.SCHEMA_IMAGE, msg.data, t, sequence=i)
+                if ang[i] is not None:
+                    w_.write_angle(ang_topic, _angle_msg(t, i, ang[i]))
+                if progress:
+                    progress(2 * n + i + 1, 3 * n)
+
+            w_.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
+            w_.add_pass(prov)
+    inside = [i for s, e in intervals for i in range(s, e)]
+    read = sum(1 for i in inside if ang[i] is not None)
+    return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
+
+
+def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int) -> list[np.ndarray]:
+    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8."""
+    before = [i for i in range(max(0, s - K), s)]
+    after = [i for i in range(e, min(n, e + K))]
+    if not before and not after:
+        return [np.stack([crop.get(i, np.zeros((model.cfg.resolution,) * 2 + (3,), np.uint8)) for i in range(s, e)])] * samples
+    # a missing side: the other side's nearest frame, repeated (see the module's docstring)
+    before = before or [after[0]] * K
+    after = after or [before[-1]] * K
+    order = before + list(range(s, e)) + after
+    with torch.no_grad():
+        z = model.encode(to_tensor(np.stack([crop[i] for i in order])))  # (T, C, h, w)
+    gap = torch.zeros(len(order), dtype=torch.bool)
+    gap[len(before) : len(before) + e - s] = True
+    zb = z[None].expand(samples, *z.shape).clone()
+    gb = gap[None].expand(samples, -1).clone()
+    filled = model.sample(zb, gb, generator=gen, steps=steps)  # (N, T, C, h, w)
+    with torch.no_grad():
+        x = model.decode(filled[:, gap].reshape(-1, *z.shape[1:]))
+    return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
+
+
+def _yaw(det, frame: np.ndarray, marker_id: int | None) -> float:
+    m = vision.detect(det, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), marker_id)
+    return np.nan if m is None else m.angle_deg
+
+
+def _angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
+    """Per frame None or (angle, low, high, count) in the IMU's convention. Each sample's yaws
+    are unwrapped into the valid frames' series before the median is taken."""
+    base = yaw.copy()
+    for i in yaw_s:
+        base[i] = np.nan
+    ok = ~np.isnan(base)
+    base[ok] = np.degrees(np.unwrap(np.radians(base[ok])))
+    out: list = [None] * n
+    for i in np.flatnonzero(ok):
+        out[i] = (fit["sign"] * base[i] + fit["offset_deg"], None, None, None)
+    if not yaw_s:
+        return out
+    ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
+    for i, ys in yaw_s.items():
+        got = ys[~np.isnan(ys)]
+        if got.size == 0:
+            continue
+        got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
+        a = fit["sign"] * got + fit["offset_deg"]
+        if got.size == 1 and len(ys) == 1:
+            out[i] = (float(a[0]), None, None, None)
+        else:
+            out[i] = (float(np.median(a)), float(np.quantile(a, 0.05)), float(np.quantile(a, 0.95)), int(got.size))
+    return out
+
+
+def _angle_msg(t: int, i: int, a: tuple) -> messages.Angle:
+    return messages.Angle(t, a[0], frame=i, low_deg=a[1], high_deg=a[2], samples=a[3])

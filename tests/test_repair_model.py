@@ -1,0 +1,105 @@
+"""The learned repair's pieces: crop geometry, the model's shapes, safetensors save and load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dettools.errors import InputError
+from dettools.repair import crops
+from dettools.repair.model import ModelConfig, RepairModel, Schedule, blend_prior, load, save
+
+
+def test_window_interpolates_the_centre_across_a_gap():
+    n = 10
+    centres = np.stack([np.arange(n) * 10.0, np.full(n, 50.0)], axis=1)
+    valid = np.ones(n, bool)
+    valid[3:7] = False
+    centres[3:7] = np.nan  # not seen (or not trusted) inside the gap
+    w = crops.Window.from_markers(centres, np.full(n, 20.0), valid)
+    assert np.allclose(w.centre[:, 0], np.arange(n) * 10.0)  # linear between 20 and 70
+    assert w.side == pytest.approx(crops.CROP_SIDES * 20.0)
+
+
+def test_crop_then_paste_puts_the_crop_back_where_it_came_from():
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 255, (200, 240, 3), dtype=np.uint8)
+    c = crops.crop_at(frame, (119.5, 99.5), 64, 64)  # same size, pixel-aligned: no resampling
+    assert np.array_equal(c, frame[68:132, 88:152])
+    blank = np.zeros_like(frame)
+    out = crops.paste(blank, c, (119.5, 99.5), 64)
+    inner = slice(68 + 10, 132 - 10), slice(88 + 10, 152 - 10)  # past the feathered rim
+    assert np.array_equal(out[inner], frame[inner])
+    assert out[:60].max() == 0 and out[:, :80].max() == 0  # nothing outside the square
+
+
+def test_paste_clips_at_the_frame_edge():
+    frame = np.zeros((100, 100, 3), np.uint8)
+    out = crops.paste(frame, np.full((32, 32, 3), 200, np.uint8), (5.0, 5.0), 32)
+    assert out.shape == frame.shape and out[5, 5, 0] > 150
+
+
+def test_feather_mask_is_one_inside_and_fades_to_the_rim():
+    m = crops.feather_mask(50)
+    assert m[25, 25] == 1.0 and m[0, 0] < 0.05 and np.all(np.diff(m[25, :25]) >= 0)
+
+
+def test_blend_prior_is_linear_between_the_gap_ends():
+    z = torch.zeros(1, 6, 1, 1, 1)
+    z[0, 0] = 0.0
+    z[0, 5] = 5.0
+    z[0, 1:5] = 99.0  # gap values are ignored
+    gap = torch.tensor([[False, True, True, True, True, False]])
+    p = blend_prior(z, gap)
+    assert torch.allclose(p.flatten(), torch.arange(6.0))
+
+
+def test_schedule_noise_levels():
+    s = Schedule(100)
+    assert s.abar[0] > 0.99 and s.abar[-1] < 1e-3
+    assert torch.all(s.beta > 0) and torch.all(s.beta < 1)
+
+
+@pytest.mark.parametrize("mode", ["diffusion", "regress"])
+def test_sample_keeps_context_and_fills_the_gap(mode):
+    torch.manual_seed(0)
+    m = RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, mode=mode))
+    z = torch.randn(2, 9, 4, 4, 4)
+    gap = torch.zeros(2, 9, dtype=torch.bool)
+    gap[:, 3:6] = True
+    out = m.sample(z, gap, generator=torch.Generator().manual_seed(1), steps=5)
+    assert out.shape == z.shape
+    assert torch.equal(out[~gap], z[~gap])
+    assert torch.isfinite(out).all()
+
+
+def test_save_load_round_trip_and_bad_files(tmp_path):
+    m = RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, latent_scale=2.5))
+    p = tmp_path / "m.safetensors"
+    save(m, p, extra={"command": "det train ..."})
+    m2, extra, _ = load(p)
+    assert m2.cfg == m.cfg and extra["command"] == "det train ..."
+    for k, v in m.state_dict().items():
+        assert torch.equal(v, m2.state_dict()[k])
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x00" * 64)
+    with pytest.raises(InputError, match="bad.safetensors"):
+        load(bad)
+    # wrong shapes: a model saved with another width under this config
+    other = RepairModel(ModelConfig(resolution=32, width=32, blocks=2, steps=10))
+    save(other, p)
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(p), framework="pt") as f:
+        tensors = {k: f.get_tensor(k) for k in f.keys()}
+        meta = f.metadata()
+    meta["dettools.model"] = json.dumps({**json.loads(meta["dettools.model"]), "width": 16})
+    save_file(tensors, str(p), metadata=meta)
+    with pytest.raises(InputError, match="shape"):
+        load(p)
+    with pytest.raises(InputError, match="no such model"):
+        load(tmp_path / "missing.safetensors")

@@ -1,0 +1,95 @@
+"""The learned repair pass's mechanics, with a tiny untrained model (its accuracy is measured
+by benchmarks/bench_repair.py, not here): every frame written, the valid frames' JPEG bytes
+untouched, the band from several samples, the same seed giving the same log."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dettools import topics
+from dettools.detect import DEFAULT, detect
+from dettools.errors import InputError
+from dettools.inject import InjectConfig, inject
+from dettools.log import LogReader
+from dettools.repair import repair
+from dettools.repair.model import ModelConfig, RepairModel, save
+from dettools.track import TrackConfig, track
+
+
+@pytest.fixture(scope="module")
+def tracked(sim_log, tmp_path_factory):
+    d = tmp_path_factory.mktemp("video")
+    src, fdd, tr = d / "i.mcap", d / "f.mcap", d / "t.mcap"
+    inject(sim_log, InjectConfig("occlusion", 60, 90, seed=1), src)
+    detect(src, DEFAULT, fdd)
+    track(fdd, TrackConfig(), tr)
+    return tr
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("model")
+    out = {}
+    for mode in ("diffusion", "regress"):
+        p = d / f"{mode}.safetensors"
+        save(RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, mode=mode)), p)
+        out[mode] = p
+    return out
+
+
+def _images(path, topic):
+    with LogReader(path) as r:
+        return [m.data for _, _, m in r.messages([topic], log_time_order=True)]
+
+
+def test_every_frame_written_and_valid_frames_untouched(tracked, tiny, tmp_path):
+    out = tmp_path / "r.mcap"
+    (res,) = repair(tracked, ["diffusion"], out, model=tiny["diffusion"], samples=3, steps=3)
+    assert res["frames_repaired"] >= 30 and res["samples"] == 3
+    with LogReader(tracked) as r:
+        intervals = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.FDD_INTERVALS)]
+    inside = {i for s, e in intervals for i in range(s, e)}
+
+    orig = _images(tracked, topics.CAMERA_IMAGE)
+    rep = _images(out, topics.repaired_image("diffusion"))
+    assert len(rep) == len(orig) == 100
+    assert all(rep[i] == orig[i] for i in range(100) if i not in inside)  # byte for byte
+    assert any(rep[i] != orig[i] for i in inside)
+    with LogReader(out) as r:
+        t, a = r.angles(topics.angle("diffusion"))
+        msgs = [m for _, _, m in r.messages([topics.angle("diffusion")])]
+    assert np.isfinite(a).all()
+    # inside the intervals, sampled angles carry their band and count (where the marker was read)
+    from dettools.log.messages import decode_angle
+
+    banded = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame in inside]
+    assert all(b.samples is not None and b.low_deg <= b.angle_deg <= b.high_deg for b in banded)
+
+
+def test_same_seed_same_log_and_regress_is_one_sample(tracked, tiny, tmp_path):
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    repair(tracked, ["diffusion"], a, model=tiny["diffusion"], samples=2, steps=2, seed=7)
+    repair(tracked, ["diffusion"], b, model=tiny["diffusion"], samples=2, steps=2, seed=7)
+    assert _images(a, topics.repaired_image("diffusion")) == _images(b, topics.repaired_image("diffusion"))
+    (res,) = repair(tracked, ["regress"], tmp_path / "g.mcap", model=tiny["regress"], samples=5)
+    assert res["samples"] == 1
+
+
+def test_learned_and_angle_methods_together_leave_one_file(tracked, tiny, tmp_path):
+    out = tmp_path / "all.mcap"
+    res = repair(tracked, ["regress", "spline"], out, model=tiny["regress"])
+    assert [r["method"] for r in res] == ["regress", "spline"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["all.mcap"]  # no temporary left
+    with LogReader(out) as r:
+        assert {topics.angle("regress"), topics.angle("spline"), topics.repaired_image("regress")} <= set(r.channels())
+
+
+def test_bad_model_and_wrong_kind(tracked, tiny, tmp_path):
+    with pytest.raises(InputError, match="is a regress model, not diffusion"):
+        repair(tracked, ["diffusion"], tmp_path / "x.mcap", model=tiny["regress"])
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a model")
+    with pytest.raises(InputError, match="bad.safetensors"):
+        repair(tracked, ["diffusion"], tmp_path / "y.mcap", model=bad)
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "y.mcap").exists()
