@@ -25,7 +25,7 @@ demo: $(STAMP)
 	$(BIN)/det inject logs/demo/session.mcap --kind occlusion --interval 60:90 -o logs/demo/occlusion.mcap --force
 	$(BIN)/det detect logs/demo/occlusion.mcap -o logs/demo/detected.mcap --force
 	$(BIN)/det track logs/demo/detected.mcap -o logs/demo/tracked.mcap --force
-	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method fft-iterative --method linear --method smoothing-spline --method kalman --method gp -o logs/demo/repaired.mcap --force
+	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method fft-iterative --method linear --method smoothing-spline --method kalman --method gp --method diffusion --method regress --method csdi -o logs/demo/repaired.mcap --force
 	$(BIN)/det info logs/demo/repaired.mcap
 	$(BIN)/det report logs/demo/repaired.mcap -o logs/demo/report
 
@@ -53,9 +53,12 @@ train-logs: $(STAMP)
 	for s in $(TRAIN_SEEDS); do [ -f logs/train/sim-$$s.mcap ] || \
 	  $(BIN)/det record --source sim --seed $$s --speed L$$(( s % 4 + 1 )) --wander 90 --light-drift 0.1 -o logs/train/sim-$$s.mcap || exit 1; done
 
+# The autoencoder first (shared by both frame models), then each model on its latents.
 models: train-logs
-	$(BIN)/det train --logs 'logs/train/*.mcap' -o dettools/models/sim-diffusion.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --mode regress --init dettools/models/sim-diffusion.safetensors -o dettools/models/sim-regress.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --ae-steps 1500 --steps 0 -o logs/train/autoencoder.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --steps 1500 -o dettools/models/sim-diffusion.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --steps 800 -o dettools/models/sim-regress.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

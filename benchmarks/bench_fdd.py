@@ -95,19 +95,21 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="default logs/bench/fdd (logs/bench/fdd-OFFSET with --seed-offset)")
     ap.add_argument("--seed-offset", type=int, default=0, help="shift every seed: 0 is the set the defaults were chosen on")
+    ap.add_argument("--preset", action="append", choices=list(PRESETS), default=None, help="only these presets (default: all)")
     a = ap.parse_args()
     a.out = a.out or Path("logs/bench/fdd" + (f"-{a.seed_offset}" if a.seed_offset else ""))
     a.out.mkdir(parents=True, exist_ok=True)
     jobs = plan(a.seed_offset)
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
-        tasks = [(j, p, preset) for preset in PRESETS for j, p in zip(jobs, paths)]
+        presets = a.preset or list(PRESETS)
+        tasks = [(j, p, preset) for preset in presets for j, p in zip(jobs, paths)]
         results = list(track(ex.map(_score, tasks), total=len(tasks), description="detect"))
-    (a.out / "results.json").write_text(json.dumps(results, indent=1, default=str))
+    (a.out / f"results-{'-'.join(presets)}.json").write_text(json.dumps(results, indent=1, default=str))
     table = Table(title="FDD on 40 anomalous (1 s, frames 60:90) and 20 clean 720p sim logs")
     for c in ("preset", "kind", "logs", "one interval, IoU>=0.9", "mean IoU", "start err", "end err", "false intervals"):
         table.add_column(c, justify="left" if c in ("preset", "kind") else "right")
-    for preset in PRESETS:
+    for preset in presets:
         for kind in KINDS + ["clean"]:
             rs = [r for r in results if r["preset"] == preset and r["kind"] == kind]
             if kind == "clean":

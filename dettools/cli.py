@@ -308,31 +308,32 @@ def track(log, image_topic, dictionary, marker_id, out, force):
 
 # --- repair ----------------------------------------------------------------------------------
 ANGLE_METHODS = ["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp"]
-LEARNED_METHODS = ["diffusion", "regress"]
+LEARNED_METHODS = ["diffusion", "regress", "csdi"]
 
 
 @main.command()
 @click.argument("log", type=click.Path())
 @click.option("--method", "methods", multiple=True, required=True, type=click.Choice(ANGLE_METHODS + LEARNED_METHODS),
-              help="Repeat for several. Angle baselines write /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
-@click.option("--model", type=click.Path(dir_okay=False), default=None, help="Learned methods: a model from `det train` (default: the shipped sim model).")
-@click.option("--samples", type=click.IntRange(1, 64), default=1, show_default=True, help="Diffusion: reconstructions drawn; the angle is their median with a 5-95% band.")
+              help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
+@click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
+@click.option("--samples", type=click.IntRange(1, 64), default=8, show_default=True, help="diffusion and csdi: draws; the angle is their median with a 5-95% band.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Diffusion: seeds the sampling noise (same seed, same output).")
 @click.option("--steps", type=click.IntRange(1, 1000), default=20, show_default=True, help="Diffusion: denoising steps.")
 @_output_option
-def repair(log, methods, model, samples, seed, steps, out, force):
+def repair(log, methods, model, csdi_model, samples, seed, steps, out, force):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
     Examples:
       det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
-      det repair tracked.mcap --method diffusion --samples 8 -o diffusion.mcap
+      det repair tracked.mcap --method diffusion --method csdi --samples 8 -o learned.mcap
     """
     from dettools.repair import repair
 
     with _Progress("repair") as p:
-        results = repair(log, list(methods), out, force=force, model=model, samples=samples, seed=seed, steps=steps, progress=p)
+        results = repair(log, list(methods), out, force=force, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, progress=p)
     for r in results:
         if "filled" in r:
             click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
@@ -344,10 +345,11 @@ def repair(log, methods, model, samples, seed, steps, out, force):
 # --- train -----------------------------------------------------------------------------------
 @main.command()
 @click.option("--logs", "pattern", required=True, help="Clean logs to train on: a glob (quote it), e.g. 'logs/train/*.mcap'.")
-@click.option("--mode", type=click.Choice(["diffusion", "regress"]), default="diffusion", show_default=True, help="regress: the same network as a deterministic regressor (the reference).")
+@click.option("--mode", type=click.Choice(["diffusion", "regress", "csdi"]), default="diffusion", show_default=True,
+              help="regress: the same network as a deterministic regressor; csdi: the 1-D imputer on the angle series (the two learned references).")
 @click.option("--init", type=click.Path(dir_okay=False), default=None, help="Reuse the autoencoder of this model (skips phase 1).")
 @click.option("--ae-steps", type=click.IntRange(0), default=1500, show_default=True)
-@click.option("--steps", type=click.IntRange(0), default=2000, show_default=True, help="Denoiser steps.")
+@click.option("--steps", type=click.IntRange(0), default=1500, show_default=True, help="Denoiser steps (csdi: its training steps).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
 def train(pattern, mode, init, ae_steps, steps, seed, out):
@@ -371,7 +373,6 @@ def train(pattern, mode, init, ae_steps, steps, seed, out):
     paths = sorted(Path(p) for p in glob.glob(pattern))
     if not paths:
         raise InputError(pattern, "matches no file")
-    cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed)
     command = "det train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     bars: dict = {}
 
@@ -383,6 +384,13 @@ def train(pattern, mode, init, ae_steps, steps, seed, out):
         bars[phase](done, total)
 
     try:
+        if mode == "csdi":
+            from dettools.repair.csdi import train_csdi
+
+            train_csdi(paths, Path(out), steps=steps, seed=seed, command=command, progress=progress)
+            click.echo(f"wrote {out}")
+            return
+        cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed)
         meta = run(paths, Path(out), cfg, init=Path(init) if init else None, command=command, progress=progress)
     finally:
         for b in bars.values():

@@ -130,6 +130,9 @@ class _Pass:
         self.cfg, self.inner, self.P = cfg, inner, P
         # a square window: OpenCV dilates with a rectangle in separable passes, 10x faster than a disc
         self.kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * tol + 1, 2 * tol + 1)) if tol > 0 else None
+        # onsets only: twice the tolerance (see __call__)
+        self.wide = cv2.getStructuringElement(cv2.MORPH_RECT, (4 * tol + 1, 4 * tol + 1)) if tol > 0 else None
+        self.tol = tol
         self.first = self.prev = self.ref = None
         self.recent: list[int] = []  # frame-to-frame D of the last few frames outside runs
 
@@ -141,6 +144,19 @@ class _Pass:
         if self.kernel is None:
             return [(a, a, a, k) for a, k in zip(g, masks)], own
         return [(a, cv2.dilate(a, self.kernel), cv2.erode(a, self.kernel), k) for a, k in zip(g, masks)], own
+
+    def jumped(self, g: tuple, prev: tuple) -> bool:
+        """The marker moved by more than the tolerance since the previous frame, or is not seen
+        in one of them: the wider shift then excuses nothing (the out-of-frame anomaly moves
+        the hand and block out in steps of 15 px and more; a hand turning the block moves its
+        centre a few pixels)."""
+        a, b = g[1], prev[1]
+        return a is None or b is None or float(np.linalg.norm(a[0] - b[0])) > self.tol
+
+    def widen(self, g: tuple) -> tuple:
+        """g (from extend) with the local max and min over twice the tolerance."""
+        strips, own = g
+        return [(a, cv2.dilate(a, self.wide), cv2.erode(a, self.wide), k) for a, _, _, k in strips], own
 
     def diff(self, g: list[tuple], base: list[tuple]) -> int:
         """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
@@ -191,7 +207,12 @@ class _Pass:
             # frame, and its change grows smoothly; in a still scene this is D > P). The mean,
             # not the median: a sleeve's edge crossing the shift tolerance gives D of 0, 500,
             # 0, 1000, 0, whose median is 0
-            if d > self.P + self.cfg.onset_ratio * np.mean(self.recent or [0]):
+            level = self.P + self.cfg.onset_ratio * np.mean(self.recent or [0])
+            # and not a shift of up to twice the tolerance either: below the tolerance D is 0,
+            # so an arm that speeds up past it (a forearm swinging with a fast turn of the
+            # block) jumps from 0 to a thousand pixels in one frame; an object that was not
+            # there, or light that changed, is not explained by any shift
+            if d > level and (self.wide is None or self.jumped(g, self.prev) or self.diff(self.widen(g), self.widen(self.prev)) > level):
                 self.ref = self.prev  # an abrupt change: compare with the frame before it
             self.recent = (self.recent + [d])[-5:]
         else:

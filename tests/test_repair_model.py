@@ -64,7 +64,7 @@ def test_schedule_noise_levels():
 @pytest.mark.parametrize("mode", ["diffusion", "regress"])
 def test_sample_keeps_context_and_fills_the_gap(mode):
     torch.manual_seed(0)
-    m = RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, mode=mode))
+    m = RepairModel(ModelConfig(resolution=32, latent_channels=4, width=16, blocks=2, steps=10, mode=mode))
     z = torch.randn(2, 9, 4, 4, 4)
     gap = torch.zeros(2, 9, dtype=torch.bool)
     gap[:, 3:6] = True
@@ -103,3 +103,44 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
         load(p)
     with pytest.raises(InputError, match="no such model"):
         load(tmp_path / "missing.safetensors")
+
+
+def test_csdi_trains_saves_loads_and_fills_only_the_gaps(sim_log, tmp_path):
+    from dettools.repair.csdi import CsdiConfig, fill, load_csdi, train_csdi
+
+    p = tmp_path / "csdi.safetensors"
+    train_csdi([sim_log], p, CsdiConfig(width=16, blocks=2, context=8, max_gap=10, steps=10), steps=3, batch=4)
+    model, meta = load_csdi(p)
+    assert meta["steps"] == 3 and model.cfg.context == 8
+    angle = np.linspace(-20, 20, 60)
+    valid = np.ones(60, bool)
+    valid[25:35] = False
+    med, lo, hi = fill(model, np.where(valid, angle, np.nan), valid, samples=5, generator=torch.Generator().manual_seed(0), steps=4)
+    assert np.array_equal(med[valid], angle[valid]) and np.isnan(lo[valid]).all()
+    assert np.isfinite(med[~valid]).all() and np.all(lo[~valid] <= med[~valid]) and np.all(med[~valid] <= hi[~valid])
+    with pytest.raises(InputError, match="not a dettools csdi model"):
+        save(RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10)), tmp_path / "frame.safetensors")
+        load_csdi(tmp_path / "frame.safetensors")
+
+
+def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
+    from dettools.repair.train import TrainConfig, train
+
+    out = tmp_path / "m.safetensors"
+    tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
+    cfg = TrainConfig(ae_steps=2, steps=3, ae_batch=2, batch=1, checkpoint_every=1)
+
+    def crash(phase, done, total, loss):
+        if phase == "diffusion" and done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train([sim_log], out, cfg, tiny, progress=crash)
+    ckpt = tmp_path / "m.safetensors.ckpt"
+    assert ckpt.exists() and not out.exists()
+    seen = []
+    meta = train([sim_log], out, cfg, tiny, progress=lambda p, d, t, l: seen.append((p, d)), log=lambda m: seen.append(m))
+    assert any("resuming" in str(s) for s in seen)
+    assert ("diffusion", 3) in seen and ("autoencoder", 1) not in seen  # picked up where it stopped
+    model, extra, _ = load(out)
+    assert not ckpt.exists() and extra["logs"] == [str(sim_log)] and model.cfg.latent_scale > 0

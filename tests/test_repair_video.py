@@ -93,3 +93,19 @@ def test_bad_model_and_wrong_kind(tracked, tiny, tmp_path):
     with pytest.raises(InputError, match="bad.safetensors"):
         repair(tracked, ["diffusion"], tmp_path / "y.mcap", model=bad)
     assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "y.mcap").exists()
+
+
+def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
+    import shutil
+
+    if shutil.which("node") is None:
+        pytest.skip("Node.js is not installed")
+    from tests.test_node_reader import read_ts
+
+    out = tmp_path / "r.mcap"
+    repair(tracked, ["diffusion"], out, model=tiny["diffusion"], samples=2, steps=2)
+    d = read_ts(out)
+    ch = {c["topic"]: c for c in d["channels"]}
+    img, ang = ch[topics.repaired_image("diffusion")], ch[topics.angle("diffusion")]
+    assert img["schemaName"] == "foxglove.CompressedImage" and img["messageCount"] == img["decodedCount"] == 100
+    assert ang["messageCount"] == ang["decodedCount"] > 0 and ang["metadata"]["tool"] == "det repair"

@@ -7,7 +7,8 @@ import os
 from pathlib import Path
 
 
-def repair(log, methods: list[str], out, force: bool = False, model=None, samples: int = 1, seed: int = 0, steps: int = 20, progress=None) -> list[dict]:
+def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int = 8, seed: int = 0, steps: int = 20,
+           progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
     log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains."""
     from dettools.errors import ConfigError, OutputError
@@ -35,7 +36,7 @@ def repair(log, methods: list[str], out, force: bool = False, model=None, sample
             results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples, seed=seed, steps=steps, force=True, progress=progress)})
             src = dest
         if angles:
-            results += repair_angles(src, angles, out, force=True)
+            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples, seed=seed)
     finally:
         for t in temps:
             if t.exists():

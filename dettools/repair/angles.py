@@ -18,15 +18,21 @@ from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
 from dettools.repair.baselines import METHODS
 
+DEFAULT_CSDI = Path(__file__).resolve().parent.parent / "models" / "sim-csdi.safetensors"
 MIN_VALID = 5  # the smoothing spline needs five samples; fewer is no basis for any fill
 
 
-def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: bool = False) -> list[dict]:
-    """Write `out`: `log` plus /angle/<method> for each method, in one pass."""
+LEARNED_ANGLE = ("csdi",)  # learned fills of the angle series (csdi.py): a model file, several samples
+
+
+def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: bool = False, model: str | Path | None = None,
+                  samples: int = 16, seed: int = 0) -> list[dict]:
+    """Write `out`: `log` plus /angle/<method> for each method, in one pass. csdi takes `model`
+    (default: the shipped one) and draws `samples` fills: the median, with a 5-95% band."""
     methods = list(methods)
     for m in methods:
-        if m not in METHODS:
-            raise ConfigError("method", f"one of {', '.join(METHODS)}", m)
+        if m not in METHODS and m not in LEARNED_ANGLE:
+            raise ConfigError("method", f"one of {', '.join([*METHODS, *LEARNED_ANGLE])}", m)
     if len(set(methods)) != len(methods):
         raise ConfigError("method", "each method once", methods)
     with LogReader(log) as r:
@@ -51,19 +57,34 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
             raise InputError(log, f"only {int(valid.sum())} valid tracked frames: at least {MIN_VALID} are needed to fill from")
         ts = (times - times[0]) / 1e9
         filled = {}
+        band = {}
         for m in methods:
             filled[m] = angle.copy()
+            if m == "csdi":
+                import torch
+
+                from dettools.repair.csdi import fill, load_csdi
+
+                path = Path(model) if model else DEFAULT_CSDI
+                net, _ = load_csdi(path)
+                filled[m], lo, hi = fill(net, angle, valid, samples, torch.Generator().manual_seed(seed))
+                band[m] = (lo, hi)
+                continue
             if (~valid).any():
                 try:
                     filled[m][~valid] = METHODS[m](ts[valid], angle[valid], ts[~valid])
                 except (ValueError, np.linalg.LinAlgError) as e:
                     raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
+        if band:
+            params.update({"csdi_model": str(Path(model) if model else DEFAULT_CSDI), "samples": samples, "seed": seed})
         prov = provenance("det repair", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
             def on_frame(i, msg):
                 for m in methods:
-                    w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i))
+                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not valid[i] else (None, None)
+                    w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i,
+                                                                  low_deg=lo, high_deg=hi, samples=samples if lo is not None else None))
 
             w.copy_forward(r, on_frame)
             w.add_pass(prov)

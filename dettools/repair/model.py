@@ -28,11 +28,11 @@ from torch.nn import functional as F
 @dataclass(frozen=True)
 class ModelConfig:
     resolution: int = 128  # R: crop side fed to E
-    latent_channels: int = 4  # C
+    latent_channels: int = 8  # C
     ae_width: int = 32  # channels of E's first stage (doubling once)
-    width: int = 48  # denoiser channels
+    width: int = 32  # denoiser channels
     blocks: int = 6  # denoiser blocks; temporal dilations 1, 2, 4, 8, 16, 1, ...
-    context: int = 16  # frames of Clip_A and of Clip_B the denoiser sees
+    context: int = 12  # frames of Clip_A and of Clip_B the denoiser sees
     max_gap: int = 48  # longest gap (frames) trained on
     steps: int = 100  # L, forward-noising steps
     latent_scale: float = 1.0  # latents are divided by this (their std on the training crops)
@@ -180,9 +180,29 @@ def blend_prior(z: torch.Tensor, gap: torch.Tensor) -> torch.Tensor:
             continue
         s, e = int(idx[0]), int(idx[-1]) + 1
         a, c = z[b, max(s - 1, 0)], z[b, min(e, z.shape[1] - 1)]
-        w = torch.arange(1, e - s + 1, dtype=z.dtype) / (e - s + 1)
-        out[b, s:e] = a[None] * (1 - w[:, None, None, None]) + c[None] * w[:, None, None, None]
+        w = (torch.arange(1, e - s + 1, dtype=z.dtype) / (e - s + 1)).view(-1, *([1] * (z.dim() - 2)))
+        out[b, s:e] = a[None] * (1 - w) + c[None] * w
     return out
+
+
+def ancestral(denoise, known: torch.Tensor, gap: torch.Tensor, schedule: Schedule, steps: int, generator=None) -> torch.Tensor:
+    """Sample the gap of `known` (gap values ignored): DDPM-style ancestral sampling on a
+    subsequence of `steps` of the L steps (DDIM with eta = 1, so each call is a fresh draw).
+    denoise(x, l) -> predicted z^0, with x = known outside the gap, z^l inside; gap broadcasts
+    against known."""
+    L = schedule.L
+    ls = torch.linspace(L, 1, min(steps, L)).round().long().unique_consecutive()
+    x = torch.randn(known.shape, generator=generator)
+    for i, l in enumerate(ls):
+        z0 = denoise(torch.where(gap, x, known), l.repeat(known.shape[0]))
+        if i == len(ls) - 1:
+            x = z0
+            break
+        a_t, a_s = schedule.abar[l - 1], schedule.abar[ls[i + 1] - 1]
+        eps = (x - a_t.sqrt() * z0) / (1 - a_t).sqrt()
+        sigma = ((1 - a_s) / (1 - a_t) * (1 - a_t / a_s)).clamp(min=0).sqrt()  # eta = 1
+        x = a_s.sqrt() * z0 + (1 - a_s - sigma**2).clamp(min=0).sqrt() * eps + sigma * torch.randn(known.shape, generator=generator)
+    return torch.where(gap, x, known)
 
 
 class Schedule:
@@ -233,21 +253,7 @@ class RepairModel(nn.Module):
         if self.cfg.mode == "regress":
             x = torch.where(g, torch.zeros_like(z), z)
             return torch.where(g, self.denoiser(x, prior, gap, torch.full((B,), self.cfg.steps)), z)
-        L = self.cfg.steps
-        ls = torch.linspace(L, 1, min(steps, L)).round().long().unique_consecutive()
-        x = torch.randn(z.shape, generator=generator)
-        for i, l in enumerate(ls):
-            inp = torch.where(g, x, z)
-            z0 = self.denoiser(inp, prior, gap, l.repeat(B))
-            if i == len(ls) - 1:
-                x = z0
-                break
-            a_t = self.schedule.abar[l - 1]
-            a_s = self.schedule.abar[ls[i + 1] - 1]
-            eps = (x - a_t.sqrt() * z0) / (1 - a_t).sqrt()
-            sigma = ((1 - a_s) / (1 - a_t) * (1 - a_t / a_s)).clamp(min=0).sqrt()  # eta = 1
-            x = a_s.sqrt() * z0 + (1 - a_s - sigma**2).clamp(min=0).sqrt() * eps + sigma * torch.randn(z.shape, generator=generator)
-        return torch.where(g, x, z)
+        return ancestral(lambda x, l: self.denoiser(x, prior, gap, l), z, g, self.schedule, steps, generator)
 
 
 def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | None = None) -> None:
@@ -260,8 +266,8 @@ def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | No
     save_file(state, str(path), metadata=meta)
 
 
-def load(path) -> tuple[RepairModel, dict, dict]:
-    """(model, extra metadata, other tensors) from a safetensors file written by save()."""
+def read_safetensors(path) -> tuple[dict, dict]:
+    """(header metadata, tensors) of a safetensors file; a one-line InputError if it is not one."""
     from safetensors import safe_open
 
     from dettools.errors import InputError
@@ -274,6 +280,27 @@ def load(path) -> tuple[RepairModel, dict, dict]:
         raise InputError(path, "no such model file") from None
     except Exception as e:  # safetensors raises its own error types for a bad header
         raise InputError(path, f"not a safetensors model ({str(e)[:80]})") from None
+    return meta, tensors
+
+
+def load_weights(path, module: nn.Module, tensors: dict) -> None:
+    """Load `tensors` into `module`, refusing a missing weight or a wrong shape (InputError)."""
+    from dettools.errors import InputError
+
+    own = module.state_dict()
+    for k, v in own.items():
+        if k not in tensors:
+            raise InputError(path, f"missing weight {k}")
+        if tensors[k].shape != v.shape:
+            raise InputError(path, f"weight {k} has shape {tuple(tensors[k].shape)}, expected {tuple(v.shape)}")
+    module.load_state_dict({k: tensors[k] for k in own})
+
+
+def load(path) -> tuple[RepairModel, dict, dict]:
+    """(model, extra metadata, other tensors) from a safetensors file written by save()."""
+    from dettools.errors import InputError
+
+    meta, tensors = read_safetensors(path)
     if "dettools.model" not in meta:
         raise InputError(path, "not a dettools repair model (no dettools.model metadata)")
     try:
@@ -281,13 +308,7 @@ def load(path) -> tuple[RepairModel, dict, dict]:
     except (TypeError, ValueError) as e:
         raise InputError(path, f"bad model config ({str(e)[:80]})") from None
     model = RepairModel(cfg)
-    own = model.state_dict()
-    state = {k: v for k, v in tensors.items() if k in own}
-    for k, v in own.items():
-        if k not in state:
-            raise InputError(path, f"missing weight {k}")
-        if state[k].shape != v.shape:
-            raise InputError(path, f"weight {k} has shape {tuple(state[k].shape)}, expected {tuple(v.shape)}")
-    model.load_state_dict(state)
+    load_weights(path, model, tensors)
     model.eval()
+    own = model.state_dict()
     return model, json.loads(meta.get("dettools.extra", "{}")), {k: v for k, v in tensors.items() if k not in own}

@@ -6,7 +6,7 @@ Two phases, one file:
    the marker, or off it by up to the centre's interpolation error);
 2. the denoiser p_theta (or, with --mode regress, the same network as a regressor) on clips:
    `context` frames of Clip_A, a gap of 3..max_gap frames cut at random, `context` frames of
-   Clip_B, with E frozen.
+   Clip_B, with E frozen (every frame's latent is computed once).
 
 A checkpoint (same format as the final file, plus the optimiser state and the step) is written
 next to the output every `checkpoint_every` steps; run the same command again to resume.
@@ -35,7 +35,7 @@ from dettools.repair.model import ModelConfig, RepairModel, blend_prior, load, s
 class TrainConfig:
     mode: str = "diffusion"  # or "regress"
     ae_steps: int = 1500
-    steps: int = 2000
+    steps: int = 1500
     ae_batch: int = 24
     batch: int = 4  # clips per denoiser step
     lr: float = 1e-3
@@ -102,25 +102,34 @@ class Clips:
             out.append(self.crop(k, i, c + rng.uniform(-jitter, jitter, 2) * self.R))
         return to_tensor(np.stack(out))
 
-    def random_clip(self, rng: np.random.Generator, context: int, g: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """(crops (T, 3, R, R), gap (T,) bool) of a random window: `context` frames, a gap of
-        g frames, `context` frames; the gap's crops at centres interpolated between its ends, as
-        at repair time. None if the window has a frame without the marker."""
+    def latents(self, encode, batch: int = 64) -> list[torch.Tensor]:
+        """Per log (n, C, h, w): E of every frame's crop on its marker (zeros where not found)."""
+        out = []
+        for k in range(len(self.frames)):
+            ok = ~np.isnan(self.centres[k][:, 0])
+            crops = np.stack([self.crop(k, i, c if ok[i] else (0.0, 0.0)) for i, c in enumerate(self.centres[k])])
+            with torch.no_grad():
+                z = torch.cat([encode(to_tensor(crops[j : j + batch])) for j in range(0, len(crops), batch)])
+            z[torch.from_numpy(~ok)] = 0
+            out.append(z)
+        return out
+
+    def random_clip(self, rng: np.random.Generator, z: list[torch.Tensor], context: int, g: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """(latents (T, C, h, w), gap (T,) bool) of a random window: `context` frames, a gap of
+        g frames, `context` frames; None if a frame of the window has no marker. The gap's
+        targets are the crops on the marker itself, so the model learns to draw the block
+        centred in the window, wherever the interpolated window is at repair time."""
         k = int(rng.integers(len(self.frames)))
         n = len(self.frames[k])
         T = g + 2 * context
         if T > n:
             return None
         a = int(rng.integers(0, n - T + 1))
-        cs = self.centres[k][a : a + T].copy()
-        s, e = context, context + g  # gap [s, e) in window frames
-        if np.isnan(cs[[*range(s), *range(e, T)], 0]).any():
+        if np.isnan(self.centres[k][a : a + T, 0]).any():
             return None
-        w = (np.arange(1, g + 1) / (g + 1))[:, None]
-        cs[s:e] = cs[s - 1] * (1 - w) + cs[e] * w
-        gap = np.zeros(T, bool)
-        gap[s:e] = True
-        return to_tensor(np.stack([self.crop(k, a + j, cs[j]) for j in range(T)])), torch.from_numpy(gap)
+        gap = torch.zeros(T, dtype=torch.bool)
+        gap[context : context + g] = True
+        return z[k][a : a + T], gap
 
 
 def _side(corners: np.ndarray) -> float:
@@ -152,7 +161,9 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
     state = {"phase": "ae", "step": 0}
     if init is not None:
         base, _, _ = load(init)
-        model = RepairModel(replace(base.cfg, mode=cfg.mode))
+        b = base.cfg  # its autoencoder; the denoiser's design is model_cfg's
+        mc = model_cfg or ModelConfig()
+        model = RepairModel(replace(mc, resolution=b.resolution, latent_channels=b.latent_channels, ae_width=b.ae_width, latent_scale=b.latent_scale, mode=cfg.mode))
         model.E.load_state_dict(base.E.state_dict())
         model.D.load_state_dict(base.D.state_dict())
         state = {"phase": "denoiser", "step": 0}
@@ -186,7 +197,7 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
             opt.step()
             state["step"] += 1
             if progress:
-                progress("autoencoder", state["step"], cfg.ae_steps, float(loss))
+                progress("autoencoder", state["step"], cfg.ae_steps, loss.item())
             if state["step"] % cfg.checkpoint_every == 0:
                 checkpoint(opt)
         # latent scale: the latents' std on training crops, so the noise schedule sees unit variance
@@ -201,16 +212,17 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         p.requires_grad_(False)
     opt = torch.optim.Adam(model.denoiser.parameters(), lr=cfg.lr * 0.5)
     _restore_optim(opt, opt_tensors)
+    model.eval()
+    Z = clips.latents(model.encode) if state["step"] < cfg.steps else []  # once: E is frozen from here on
     t1 = time.time()
     while state["step"] < cfg.steps:
         batch = []
         g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
         while len(batch) < cfg.batch:
-            c = clips.random_clip(rng, mcfg.context, g)
+            c = clips.random_clip(rng, Z, mcfg.context, g)
             if c is not None:
                 batch.append(c)
-        with torch.no_grad():
-            z0 = torch.stack([model.encode(x) for x, _ in batch])  # (B, T, C, h, w)
+        z0 = torch.stack([z for z, _ in batch])  # (B, T, C, h, w)
         gap = torch.stack([gp for _, gp in batch])  # (B, T)
         prior = blend_prior(z0, gap)
         B = z0.shape[0]
@@ -228,7 +240,7 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         opt.step()
         state["step"] += 1
         if progress:
-            progress(mcfg.mode, state["step"], cfg.steps, float(loss))
+            progress(mcfg.mode, state["step"], cfg.steps, loss.item())
         if state["step"] % cfg.checkpoint_every == 0:
             checkpoint(opt)
     stats["denoiser_seconds"] = round(time.time() - t1, 1)

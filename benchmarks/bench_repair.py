@@ -1,0 +1,133 @@
+"""Repair benchmark (issue 4): every method on held-out sim logs with one injected 1 s anomaly.
+
+    .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--seed-offset 8000]
+
+Logs: the FDD benchmark's plan (benchmarks/bench_fdd.py) at a seed offset that neither the
+shipped models' training logs (seeds 10000-10023) nor any tuning used; --per-kind logs of each
+anomaly kind. Each goes through detect, track and repair with every method, and is scored
+against the IMU on the injected interval (dettools.report.score_log).
+
+Prints, per method: RMSE (deg, mean and std over logs), the frames of the interval where the
+method has an angle (a learned frame repair has none where ArUco cannot read its output), SSI,
+ESI, and the RMSE as a ratio to the best classical baseline measured in the same run. Then
+the autoencoder's round trip on crops of clean held-out logs: ArUco detection and angle error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import track as progress_track
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_fdd import _make, plan  # noqa: E402
+
+from dettools import vision  # noqa: E402
+from dettools.detect import DEFAULT, detect  # noqa: E402
+from dettools.log import LogReader  # noqa: E402
+from dettools.repair import repair  # noqa: E402
+from dettools.repair.baselines import METHODS  # noqa: E402
+from dettools.repair.model import load  # noqa: E402
+from dettools.repair.train import Clips, to_bgr, to_tensor  # noqa: E402
+from dettools.repair.video import DEFAULT_MODELS  # noqa: E402
+from dettools.report import score_log  # noqa: E402
+from dettools.track import TrackConfig, track  # noqa: E402
+
+LEARNED = ["diffusion", "regress", "csdi"]
+
+
+def _run(args) -> list[dict]:
+    path, samples = args
+    torch.set_num_threads(1)
+    d = path.with_suffix("")
+    fdd, tr, rep = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep"))
+    try:
+        detect(path, DEFAULT, fdd, force=True)
+        track(fdd, TrackConfig(), tr, force=True)
+        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples)
+        rows, _ = score_log(rep)
+    finally:
+        for p in (fdd, tr, rep):
+            p.unlink(missing_ok=True)
+    return rows
+
+
+def ae_check(paths: list[Path]) -> dict:
+    """The autoencoder alone (issue 4: before trusting the diffusion model on its latents)."""
+    model, _, _ = load(DEFAULT_MODELS["diffusion"])
+    clips = Clips(paths, model.cfg.resolution)
+    rng = np.random.default_rng(0)
+    n = found = 0
+    errs = []
+    for k, p in enumerate(paths):
+        with LogReader(p) as r:
+            s = r.session()
+        det = vision.make_detector(s["scene.dictionary"])
+        mid = int(s["scene.marker_id"])
+        for i in range(0, len(clips.frames[k]), 5):
+            c = clips.centres[k][i]
+            if np.isnan(c[0]):
+                continue
+            x = clips.crop(k, i, c + rng.uniform(-0.1, 0.1, 2) * clips.R)
+            m0 = vision.detect(det, cv2.cvtColor(x, cv2.COLOR_BGR2GRAY), mid)
+            if m0 is None:
+                continue  # not readable even before the round trip
+            with torch.no_grad():
+                y = to_bgr(model.decode(model.encode(to_tensor(x[None]))))[0]
+            m1 = vision.detect(det, cv2.cvtColor(y, cv2.COLOR_BGR2GRAY), mid)
+            n += 1
+            if m1 is not None:
+                found += 1
+                errs.append(abs((m1.angle_deg - m0.angle_deg + 180) % 360 - 180))
+    return {"crops": n, "read": found, "err_mean": float(np.mean(errs)) if errs else None, "err_p95": float(np.quantile(errs, 0.95)) if errs else None}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--per-kind", type=int, default=3)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--seed-offset", type=int, default=8000)
+    a = ap.parse_args()
+    out = Path(f"logs/bench/repair-{a.seed_offset}")
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [j for j in plan(a.seed_offset) if j["inject"] is not None and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
+    clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
+    with ProcessPoolExecutor(a.jobs) as ex:
+        paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
+        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
+                for r in rs]
+    ae = ae_check(paths[len(jobs):])
+    (out / "results.json").write_text(json.dumps({"rows": rows, "ae": ae}, indent=1, default=str))
+    methods = sorted({r["method"] for r in rows})
+    classical = [m for m in methods if m in METHODS]
+    mean_rmse = {m: np.mean([r["rmse"] for r in rows if r["method"] == m and r.get("rmse") is not None]) for m in methods}
+    best = min(classical, key=lambda m: mean_rmse[m])
+    t = Table(title=f"Repair on {len(jobs)} held-out sim logs (1 s anomaly at 60:90; {a.per_kind} per kind), against the IMU")
+    for c in ("method", "RMSE deg", "covered", "SSI", "ESI", f"RMSE / {best}"):
+        t.add_column(c, justify="left" if c == "method" else "right")
+    for m in sorted(methods, key=lambda m: mean_rmse[m]):
+        rs = [r for r in rows if r["method"] == m]
+        rm = [r["rmse"] for r in rs if r.get("rmse") is not None]
+        ss = [r["ssi"] for r in rs if r.get("ssi") is not None]
+        es = [r["esi"] for r in rs if r.get("esi") is not None]
+        cov = sum(r["covered"] for r in rs) / max(1, sum(r["frames"] for r in rs))
+        t.add_row(m, f"{np.mean(rm):.2f} ± {np.std(rm):.2f}", f"{100 * cov:.0f}%", f"{np.mean(ss):.2f}" if ss else "-",
+                  f"{np.mean(es):.2f}" if es else "-", f"{mean_rmse[m] / mean_rmse[best]:.2f}")
+    c = Console(width=120)
+    c.print(t)
+    c.print(f"autoencoder round trip on {ae['crops']} crops of {len(clean)} clean held-out logs: ArUco reads {ae['read']}/{ae['crops']}, "
+            f"angle error mean {ae['err_mean']:.2f} deg, 95% {ae['err_p95']:.2f} deg" if ae["err_mean"] is not None else f"autoencoder: {ae}")
+
+
+if __name__ == "__main__":
+    main()
