@@ -39,7 +39,7 @@ bench: $(STAMP)
 # (about 5 minutes each on 2 cores; logs cached in logs/bench/)
 bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
-	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 2000
+	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000
 
 # tracking RMSE against the IMU on clean 720p sim sessions
 bench-track: $(STAMP)
