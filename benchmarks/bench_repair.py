@@ -1,6 +1,7 @@
 """Repair benchmark (issue 4): every method on held-out sim logs with one injected 1 s anomaly.
 
     .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--seed-offset 8000]
+    .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
 
 Logs: the FDD benchmark's plan (benchmarks/bench_fdd.py) at a seed offset that neither the
 shipped models' training logs (seeds 10000-10023) nor any tuning used; --per-kind logs of each
@@ -91,13 +92,57 @@ def ae_check(paths: list[Path]) -> dict:
     return {"crops": n, "read": found, "err_mean": float(np.mean(errs)) if errs else None, "err_p95": float(np.quantile(errs, 0.95)) if errs else None}
 
 
+DURATIONS = {"0.5": (68, 83), "1": (60, 90), "1.5": (52, 97)}  # the paper's (S_A, E_A)
+CELL_METHODS = ["diffusion", "spline", "fft", "smoothing-spline", "kalman", "gp", "regress", "csdi"]
+
+
+def grid(a) -> None:
+    """RMSE per cell (speed x gap length) of every method, and diffusion's ratio to each."""
+    out = Path(f"logs/bench/repair-grid-{a.seed_offset}")
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for si, speed in enumerate(["L1", "L2", "L3", "L4"]):
+        for di, (dur, (s, e)) in enumerate(DURATIONS.items()):
+            for j in range(a.per_cell):
+                seed = a.seed_offset + 100 * si + 10 * di + j
+                jobs.append({"name": f"{speed}-{dur}-{j}", "sim": {"speed": speed, "seed": seed},
+                             "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
+    with ProcessPoolExecutor(a.jobs) as ex:
+        paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
+        results = list(progress_track(ex.map(_run, [(p, a.samples) for p in paths]), total=len(jobs), description="detect, track, repair"))
+    cells = {}
+    for job, rows in zip(jobs, results):
+        speed, dur, _ = job["name"].split("-")
+        for r in rows:
+            if r.get("rmse") is not None:
+                cells.setdefault((speed, dur), {}).setdefault(r["method"], []).append(r["rmse"])
+    (out / "results.json").write_text(json.dumps({f"{k[0]} {k[1]}": v for k, v in cells.items()}, indent=1))
+    t = Table(title=f"Occlusion repair RMSE (deg, mean over {a.per_cell} held-out logs per cell) against the IMU")
+    for c in ["cell", *CELL_METHODS, "diff/best(spline,fft)"]:
+        t.add_column(c, justify="left" if c == "cell" else "right")
+    ratios = {m: [] for m in CELL_METHODS}
+    for (speed, dur), ms in sorted(cells.items()):
+        mean = {m: float(np.mean(ms[m])) for m in CELL_METHODS if m in ms}
+        for m in mean:
+            ratios[m].append(mean["diffusion"] / mean[m])
+        t.add_row(f"{speed} {dur} s", *[f"{mean[m]:.2f}" if m in mean else "-" for m in CELL_METHODS],
+                  f"{mean['diffusion'] / min(mean['spline'], mean['fft']):.2f}")
+    t.add_row("geo. mean of diffusion / method", *[f"{float(np.exp(np.mean(np.log(ratios[m])))):.2f}" if ratios[m] else "-" for m in CELL_METHODS], "")
+    Console(width=160).print(t)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--per-kind", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--seed-offset", type=int, default=8000)
+    ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
+    ap.add_argument("--per-cell", type=int, default=5)
     a = ap.parse_args()
+    if a.grid:
+        a.seed_offset = a.seed_offset if a.seed_offset != 8000 else 9000
+        return grid(a)
     out = Path(f"logs/bench/repair-{a.seed_offset}")
     out.mkdir(parents=True, exist_ok=True)
     jobs = [j for j in plan(a.seed_offset) if j["inject"] is not None and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
