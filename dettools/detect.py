@@ -139,7 +139,8 @@ class _Pass:
     def extend(self, g: list[np.ndarray], keep: tuple) -> tuple[list[tuple], tuple | None]:
         """Each strip with its local max and min over the tolerance window, computed once per
         frame, and the mask of its pixels away from the marker: ([(strip, max, min, keep)],
-        (marker centre, side) or None). keep: (per-strip masks, centre, side) from score()."""
+        (marker centre, side) or None). keep: (per-strip masks or None, (centre, side) or
+        None), from score()."""
         masks, own = keep
         if self.kernel is None:
             return [(a, a, a, k) for a, k in zip(g, masks)], own
@@ -158,10 +159,10 @@ class _Pass:
         strips, own = g
         return [(a, cv2.dilate(a, self.wide), cv2.erode(a, self.wide), k) for a, _, _, k in strips], own
 
-    def diff(self, g: list[tuple], base: list[tuple]) -> int:
+    def diff(self, g: tuple, base: tuple) -> int:
         """The paper's D: mask pixels of g differing from base by more than T (lines 6-9).
-        g, base: extended blurred strips of the edge mask (band_strips, extend), each with the
-        mask of pixels that count (False near the marker of either frame: its own block)."""
+        g, base: from extend(): the blurred strips of the edge mask, each with the mask of
+        pixels that count (False near the marker: its own block), and the marker."""
         T = self.cfg.threshold
         total = 0
         (g, own_g), (base, own_b) = g, base
@@ -186,9 +187,8 @@ class _Pass:
             total += int(np.count_nonzero(out))
         return total
 
-    def __call__(self, g: list[np.ndarray], noisy: bool, keep: list) -> tuple[int, bool]:
-        """(D, flagged) for the next frame's blurred edge strips g; keep: per strip, the mask
-        of pixels that count (None: all)."""
+    def __call__(self, g: list[np.ndarray], noisy: bool, keep: tuple) -> tuple[int, bool]:
+        """(D, flagged) for the next frame's blurred edge strips g; keep: as in extend()."""
         g = self.extend(g, keep)
         if self.cfg.baseline == "first":
             if self.first is None:
@@ -274,7 +274,7 @@ def score(r: LogReader, topic: str, n: int, shape: tuple[int, int], cfg: FddConf
         if not cfg.own_block or np.isnan(c[0, 0]):
             return [None] * len(strips), None
         centre = c.mean(axis=0)
-        side = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+        side = float(vision.side(c))
         r = cfg.own_block * side
         out = []
         for ys, xs in grids:

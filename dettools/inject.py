@@ -223,7 +223,6 @@ def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = Fa
         has_truth = topics.TRUTH_CAMERA_IMAGE in r.channels()
         quality = cfg.jpeg_quality or int(r.session().get("jpeg_quality", 90) or 90)
         rng = np.random.default_rng(cfg.seed)
-        shape = None
         effect = None
         params = {**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}
         prov = provenance("det inject", params, [log])

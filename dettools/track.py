@@ -62,8 +62,10 @@ def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float
     return best
 
 
-def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, str | None, int | None]:
-    """(frame times ns, unwrapped marker yaw deg with NaN where not found, dictionary, id)."""
+def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
+    """(frame times ns, marker corners (n, 4, 2) with NaN where not found, dictionary, id), in
+    one decoding pass; on_frame(i, image) sees every decoded frame (for a caller that needs
+    some of them: one pass instead of two)."""
     times = r.frame_times(topic)
     n = len(times)
     dictionary, marker_id = cfg.dictionary, cfg.marker_id
@@ -75,13 +77,22 @@ def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tu
         dictionary = found[0]
         marker_id = found[1] if marker_id is None else marker_id
     det = vision.make_detector(dictionary)
-    yaw = np.full(n, np.nan)
+    corners = np.full((n, 4, 2), np.nan)
     for i, _, img in r.frames(topic):
         m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
         if m is not None:
-            yaw[i] = m.angle_deg
+            corners[i] = m.corners
+        if on_frame is not None:
+            on_frame(i, img)
         if progress:
             progress(i + 1, n)
+    return times, corners, dictionary, marker_id
+
+
+def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, str | None, int | None]:
+    """(frame times ns, unwrapped marker yaw deg with NaN where not found, dictionary, id)."""
+    times, corners, dictionary, marker_id = markers(r, topic, cfg, progress)
+    yaw = vision.yaw(corners)
     ok = ~np.isnan(yaw)
     # unwrap across the detected frames: consecutive detections differ by less than 180 deg
     yaw[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))

@@ -28,9 +28,9 @@ class Detector:
 
     ArUco binarises with adaptive thresholds over windows of 3-23 px. A marker whose cells are
     wider than that (a 5x5 marker of 157 px has cells of 22 px) can lose its black border to the
-    threshold and is then not even a candidate: 5 of 1,200 clean sim frames (benchmarks' clean
-    logs, every 5th frame). Frames where the first detector finds nothing are tried again with
-    a 43 px window, which found all five; where both find the marker they agree within 0.08 deg.
+    threshold and is then not even a candidate. Frames where the first detector finds nothing
+    are tried again with a 43 px window; tests/test_vision.py renders such frames (a clean sim
+    session whose marker the first try loses) and checks that the second try reads them all.
     """
 
     def __init__(self, name: str):
@@ -49,6 +49,18 @@ def make_detector(name: str) -> Detector:
     return Detector(name)
 
 
+def yaw(corners: np.ndarray) -> np.ndarray:
+    """Counter-clockwise yaw (deg, in (-180, 180]) of the top edge seen from above, for marker
+    corners (..., 4, 2) -> (...); NaN corners give NaN."""
+    d = corners[..., 1, :] - corners[..., 0, :]
+    return np.degrees(np.arctan2(-d[..., 1], d[..., 0]))
+
+
+def side(corners: np.ndarray) -> np.ndarray:
+    """Mean edge length of marker corners (..., 4, 2) -> (...), pixels."""
+    return np.linalg.norm(corners - np.roll(corners, 1, axis=-2), axis=-1).mean(axis=-1)
+
+
 @dataclass(frozen=True)
 class Marker:
     id: int
@@ -56,9 +68,8 @@ class Marker:
 
     @property
     def angle_deg(self) -> float:
-        """Counter-clockwise yaw of the top edge seen from above, in (-180, 180]."""
-        d = self.corners[1] - self.corners[0]
-        return float(np.degrees(np.arctan2(-d[1], d[0])))
+        """Counter-clockwise yaw of the top edge seen from above, in (-180, 180] (yaw())."""
+        return float(yaw(self.corners))
 
     @property
     def center(self) -> np.ndarray:

@@ -139,7 +139,7 @@ def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
     ckpt = tmp_path / "m.safetensors.ckpt"
     assert ckpt.exists() and not out.exists()
     seen = []
-    meta = train([sim_log], out, cfg, tiny, progress=lambda p, d, t, l: seen.append((p, d)), log=lambda m: seen.append(m))
+    train([sim_log], out, cfg, tiny, progress=lambda p, d, t, l: seen.append((p, d)), log=lambda m: seen.append(m))
     assert any("resuming" in str(s) for s in seen)
     assert ("diffusion", 3) in seen and ("autoencoder", 1) not in seen  # picked up where it stopped
     model, extra, _ = load(out)

@@ -12,7 +12,7 @@ from dettools.log import LogReader
 from dettools.record.operator import Human, ImuModel, OperatorConfig, block_angle, target
 from dettools.record.scene import DICTIONARIES, Scene
 from dettools.record.sim import SimConfig, record_sim, simulate
-from tests.conftest import SMALL, sha256
+from tests.conftest import sha256
 
 
 def test_sine_target_is_the_papers_formula_in_frames():

@@ -16,9 +16,11 @@ from dettools.errors import ConfigError, InputError
 from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
+from dettools.models import shipped
 from dettools.repair.baselines import METHODS
+from dettools.track import valid_mask
 
-DEFAULT_CSDI = Path(__file__).resolve().parent.parent / "models" / "sim-csdi.safetensors"
+DEFAULT_CSDI = shipped("sim-csdi")
 MIN_VALID = 5  # the smoothing spline needs five samples; fewer is no basis for any fill
 
 
@@ -50,14 +52,13 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
         for t, a in zip(t_cam, a_cam):
             if int(t) in index:
                 angle[index[int(t)]] = a
-        valid = ~np.isnan(angle)
-        for iv in r.intervals(topics.FDD_INTERVALS):
-            valid[iv.start_frame : min(iv.end_frame, n)] = False
+        valid = ~np.isnan(angle) & valid_mask(r, n)
         if valid.sum() < MIN_VALID:
             raise InputError(log, f"only {int(valid.sum())} valid tracked frames: at least {MIN_VALID} are needed to fill from")
         ts = (times - times[0]) / 1e9
         filled = {}
         band = {}
+        csdi_path = Path(model) if model else DEFAULT_CSDI
         for m in methods:
             filled[m] = angle.copy()
             if m == "csdi":
@@ -65,8 +66,7 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
 
                 from dettools.repair.csdi import fill, load_csdi
 
-                path = Path(model) if model else DEFAULT_CSDI
-                net, _ = load_csdi(path)
+                net, _ = load_csdi(csdi_path)
                 filled[m], lo, hi = fill(net, angle, valid, samples, torch.Generator().manual_seed(seed))
                 band[m] = (lo, hi)
                 continue
@@ -77,7 +77,7 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
                     raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
         if band:
-            params.update({"csdi_model": str(Path(model) if model else DEFAULT_CSDI), "samples": samples, "seed": seed})
+            params.update({"csdi_model": str(csdi_path), "samples": samples, "seed": seed})
         prov = provenance("det repair", params, [log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
             def on_frame(i, msg):

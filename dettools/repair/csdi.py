@@ -15,8 +15,7 @@ with random sign and time reversal (a turn to the left is as likely as one to th
 from __future__ import annotations
 
 import json
-import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +25,8 @@ from torch.nn import functional as F
 
 from dettools import topics
 from dettools.errors import InputError, check
-from dettools.log import messages
 from dettools.log.reader import LogReader
-from dettools.log.writer import LogWriter, provenance
-from dettools.repair.model import Schedule, ancestral, blend_prior, load_weights, read_safetensors, timestep_embedding
+from dettools.repair.model import Schedule, ancestral, blend_prior, gap_position, load_weights, read_safetensors, timestep_embedding
 from dettools.track import TrackConfig, marker_yaws
 
 SCALE_DEG = 20.0
@@ -79,9 +76,7 @@ class CsdiModel(nn.Module):
         self.schedule = Schedule(cfg.steps)
 
     def forward(self, x, prior, gap, l):
-        g = gap.float()
-        pos = g * torch.cumsum(g, 1) / (g.sum(1, keepdim=True) + 1)
-        y = self.stem(torch.stack([x, prior, g, pos], dim=1))
+        y = self.stem(torch.stack([x, prior, gap.float(), gap_position(gap)], dim=1))
         e = self.emb(timestep_embedding(l, self.cfg.width))
         for b in self.blocks:
             y = b(y, e)

@@ -149,7 +149,7 @@ class Denoiser(nn.Module):
         B, T, C, h, w = x.shape
         g = gap.float()[:, :, None, None, None].expand(B, T, 1, h, w)
         # where in the gap (0 at its start, 1 at its end): tells the network how far from each clip
-        pos = _gap_position(gap)[:, :, None, None, None].expand(B, T, 1, h, w)
+        pos = gap_position(gap)[:, :, None, None, None].expand(B, T, 1, h, w)
         inp = torch.cat([x, prior, g, pos], dim=2).reshape(B * T, 2 * C + 2, h, w)
         inp = F.pixel_unshuffle(inp, 2)  # (B*T, 4*(2C+2), h/2, w/2)
         y = self.stem(inp)
@@ -162,7 +162,7 @@ class Denoiser(nn.Module):
         return prior + out  # a correction to the linear blend: zero at initialisation
 
 
-def _gap_position(gap: torch.Tensor) -> torch.Tensor:
+def gap_position(gap: torch.Tensor) -> torch.Tensor:
     """(B, T) float: for gap frames their fraction of the way through the gap, else 0."""
     g = gap.float()
     idx = torch.cumsum(g, dim=1)

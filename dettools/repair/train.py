@@ -14,7 +14,6 @@ next to the output every `checkpoint_every` steps; run the same command again to
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -29,6 +28,7 @@ from dettools.errors import InputError, check
 from dettools.log.reader import LogReader
 from dettools.repair import crops as crops_
 from dettools.repair.model import ModelConfig, RepairModel, blend_prior, load, save
+from dettools.track import TrackConfig, markers
 
 
 @dataclass(frozen=True)
@@ -65,20 +65,12 @@ class Clips:
                 r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
                 if topics.TRUTH_ANOMALY in r.channels():
                     raise InputError(p, f"has {topics.TRUTH_ANOMALY}: train on clean logs (before `det inject`)")
-                sample = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(topics.CAMERA_IMAGE)]
-                found = vision.autodetect(sample)
-                if found is None:
-                    raise InputError(p, "no ArUco marker found: nothing to learn the block from")
-                det = vision.make_detector(found[0])
-                frames, centres, sides = [], [], []
-                for i, _, img in r.frames(topics.CAMERA_IMAGE):
-                    m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), found[1])
-                    frames.append(img)
-                    centres.append(m.center if m is not None else (np.nan, np.nan))
-                    sides.append(_side(m.corners) if m is not None else np.nan)
-            sides = np.asarray(sides, float)
+                frames = []
+                _, corners, _, _ = markers(r, topics.CAMERA_IMAGE, TrackConfig(), on_frame=lambda i, img: frames.append(img))
+            sides = vision.side(corners)
             if np.isnan(sides).all():
                 raise InputError(p, "the marker is never found")
+            centres = corners.mean(axis=1)
             scale = R / (crops_.CROP_SIDES * np.nanmedian(sides))
             small = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) for f in frames]
             self.frames.append(np.stack(small))
@@ -130,10 +122,6 @@ class Clips:
         gap = torch.zeros(T, dtype=torch.bool)
         gap[context : context + g] = True
         return z[k][a : a + T], gap
-
-
-def _side(corners: np.ndarray) -> float:
-    return float(np.mean(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)))
 
 
 def to_tensor(bgr: np.ndarray) -> torch.Tensor:

@@ -35,13 +35,14 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
+from dettools.models import shipped
 from dettools.repair import crops as crops_
 from dettools.repair.model import load
 from dettools.repair.train import to_bgr, to_tensor
-from dettools.track import align
+from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = ("diffusion", "regress")
-DEFAULT_MODELS = {m: Path(__file__).resolve().parent.parent / "models" / f"sim-{m}.safetensors" for m in LEARNED}
+DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
@@ -66,69 +67,53 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         for t in (img_topic, ang_topic):
             if t in r.channels():
                 raise InputError(log, f"already has {t}")
-        times = r.frame_times(topics.CAMERA_IMAGE)
-        n = len(times)
+        n = r.count(topics.CAMERA_IMAGE)
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
-        valid = np.ones(n, bool)
-        for s, e in intervals:
-            valid[s:e] = False
-        # pass 1: the marker on every frame (the window, and the angle outside the intervals)
-        sample = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(topics.CAMERA_IMAGE)]
-        found = vision.autodetect(sample)
-        if found is None:
-            raise InputError(log, "no ArUco marker found on /camera/image: nothing to place the repair window on")
-        det = vision.make_detector(found[0])
-        corners = np.full((n, 4, 2), np.nan)
-        for i, _, img in r.frames(topics.CAMERA_IMAGE):
-            m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), found[1])
-            if m is not None:
-                corners[i] = m.corners
-            if progress:
-                progress(i + 1, 3 * n)
-        centres = corners.mean(axis=1)
-        sides = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).mean(axis=1)
-        try:
-            win = crops_.Window.from_markers(centres, sides, valid)
-        except ValueError:
-            raise InputError(log, "the marker is never found on a valid frame") from None
-        yaw = np.full(n, np.nan)
-        ok = ~np.isnan(corners[:, 0, 0])
-        yaw[ok] = [vision.Marker(0, c).angle_deg for c in corners[ok]]
-        fit = align(r, times, yaw)
-        # pass 2: the crops each interval needs, and its two background frames
-        R, K = model.cfg.resolution, model.cfg.context
+        valid = valid_mask(r, n)
+        # one decoding pass: the marker on every frame (the window, and the angle outside the
+        # intervals), and the frames each interval needs kept (its context, its two plates)
+        K = model.cfg.context
         need = set()
         for s, e in intervals:
-            need.update(range(max(0, s - K), min(n, e + K)))
-        crop = {}
-        plates = {}
-        for i, _, img in r.frames(topics.CAMERA_IMAGE):
+            need.update(range(max(0, s - K), min(n, e + K)), {s - 1, e})
+        kept = {}
+
+        def keep(i, img):
             if i in need:
-                crop[i] = win.crop(img, i, R)
-            for s, e in intervals:
-                if i in (s - 1, e):
-                    plates[i] = crops_.without_block(img, None if not ok[i] else corners[i], win.side)
+                kept[i] = img
             if progress:
-                progress(n + i + 1, 3 * n)
-        # the model, interval by interval: repaired crops (samples, gap, R, R, 3)
+                progress(i + 1, 2 * n)
+
+        times, corners, dictionary, marker_id = markers(r, topics.CAMERA_IMAGE, TrackConfig(), on_frame=keep)
+        ok = ~np.isnan(corners[:, 0, 0])
+        try:
+            win = crops_.Window.from_markers(corners.mean(axis=1), vision.side(corners), valid)
+        except ValueError:
+            raise InputError(log, "the marker is never found on a valid frame") from None
+        yaw = vision.yaw(corners)
+        fit = align(r, times, yaw)
+        R = model.cfg.resolution
+        crop = {i: win.crop(img, i, R) for i, img in kept.items()}
+        plates = {i: crops_.without_block(kept[i], corners[i] if ok[i] else None, win.side) for s, e in intervals for i in (s - 1, e) if i in kept}
+        # the model, interval by interval. Window.from_markers found a valid frame, so every
+        # interval has at least one plate (frame s - 1 or e)
         repaired: dict[int, list[np.ndarray]] = {}
         for s, e in intervals:
             out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps)
             bg_a = plates.get(s - 1, plates.get(e))
-            bg_b = plates.get(e, plates.get(s - 1))
+            bg_b = plates.get(e, bg_a)
             for j, i in enumerate(range(s, e)):
                 w = (j + 1) / (e - s + 1)
-                if bg_a is None:  # no valid frame on either side: nothing to build a scene from
-                    raise InputError(log, f"interval {s}:{e} covers the whole log: no valid frame to repair from")
                 bg = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
                 repaired[i] = [crops_.paste(bg, out_crops[k][j], win.centre[i], win.side) for k in range(samples)]
+        det = vision.make_detector(dictionary)
         # the angle on every sample of every repaired frame
         yaw_s = {}
         for i, frames in repaired.items():
-            yaw_s[i] = np.array([_yaw(det, f, found[1]) for f in frames])
+            yaw_s[i] = np.array([_yaw(det, f, marker_id) for f in frames])
         ang = _angles(yaw, yaw_s, fit, n)
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
-                  "steps": steps, "window_side_px": round(win.side, 1), "dictionary_used": found[0], "marker_id_used": found[1], **fit}
+                  "steps": steps, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det repair", params, [log, model_path])
         quality = int(r.session().get("jpeg_quality", 90) or 90)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
@@ -141,7 +126,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
                 if ang[i] is not None:
                     w_.write_angle(ang_topic, _angle_msg(t, i, ang[i]))
                 if progress:
-                    progress(2 * n + i + 1, 3 * n)
+                    progress(n + i + 1, 2 * n)
 
             w_.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
             w_.add_pass(prov)
@@ -152,11 +137,9 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
 
 def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int) -> list[np.ndarray]:
     """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8."""
-    before = [i for i in range(max(0, s - K), s)]
-    after = [i for i in range(e, min(n, e + K))]
-    if not before and not after:
-        return [np.stack([crop.get(i, np.zeros((model.cfg.resolution,) * 2 + (3,), np.uint8)) for i in range(s, e)])] * samples
-    # a missing side: the other side's nearest frame, repeated (see the module's docstring)
+    before = list(range(max(0, s - K), s))
+    after = list(range(e, min(n, e + K)))
+    # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
     before = before or [after[0]] * K
     after = after or [before[-1]] * K
     order = before + list(range(s, e)) + after
