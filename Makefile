@@ -26,14 +26,17 @@ demo: $(STAMP)
 	$(BIN)/det detect logs/demo/occlusion.mcap -o logs/demo/detected.mcap --force
 	$(BIN)/det track logs/demo/detected.mcap -o logs/demo/tracked.mcap --force
 	$(BIN)/det repair logs/demo/tracked.mcap --method spline --method fft --method fft-iterative --method linear --method smoothing-spline --method kalman --method gp --method diffusion --method regress --method csdi -o logs/demo/repaired.mcap --force
-	$(BIN)/det info logs/demo/repaired.mcap
-	$(BIN)/det report logs/demo/repaired.mcap -o logs/demo/report
+	$(BIN)/det replay logs/demo/repaired.mcap --target /angle/diffusion -o logs/demo/robot.mcap --force
+	$(BIN)/det replay logs/demo/robot.mcap --target /imu/angle -o logs/demo/robot-gt.mcap --force
+	$(BIN)/det info logs/demo/robot-gt.mcap
+	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report
 
 test: $(STAMP) node
 	$(BIN)/pytest
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_log.py
+	$(BIN)/python benchmarks/bench_replay.py
 
 # FDD accuracy on 60 sim logs: the set the defaults were chosen on, then a fresh one
 # (about 5 minutes each on 2 cores; logs cached in logs/bench/)
@@ -53,12 +56,17 @@ train-logs: $(STAMP)
 	for s in $(TRAIN_SEEDS); do [ -f logs/train/sim-$$s.mcap ] || \
 	  $(BIN)/det record --source sim --seed $$s --speed L$$(( s % 4 + 1 )) --wander 90 --light-drift 0.1 -o logs/train/sim-$$s.mcap || exit 1; done
 
-# The autoencoder first (shared by both frame models), then each model on its latents.
+# The autoencoder first (shared by both frame models), then each model on its latents: first
+# with the blend prior only (the paper's conditioning), then fine-tuned with the GP warp prior
+# (docs/repair.md). Then the replay policy (PPO, simulation only: no logs).
 models: train-logs
 	$(BIN)/det train --logs 'logs/train/*.mcap' --ae-steps 1500 --steps 0 -o logs/train/autoencoder.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --steps 1500 -o dettools/models/sim-diffusion.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --steps 800 -o dettools/models/sim-regress.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --prior blend --steps 1500 -o logs/train/diffusion-blend.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-blend.safetensors --keep-denoiser --prior gp --steps 4000 -o dettools/models/sim-diffusion.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --prior blend --steps 800 -o logs/train/regress-blend.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o dettools/models/sim-regress.safetensors
 	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors
+	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

@@ -39,7 +39,7 @@ from dettools.repair import repair  # noqa: E402
 from dettools.repair.baselines import METHODS  # noqa: E402
 from dettools.repair.model import load  # noqa: E402
 from dettools.repair.train import Clips, to_bgr, to_tensor  # noqa: E402
-from dettools.repair.video import DEFAULT_MODELS  # noqa: E402
+from dettools.repair.video import DEFAULT_MODELS, repair_video  # noqa: E402
 from dettools.report import score_log  # noqa: E402
 from dettools.track import TrackConfig, track  # noqa: E402
 
@@ -50,14 +50,17 @@ def _run(args) -> list[dict]:
     path, samples = args
     torch.set_num_threads(1)
     d = path.with_suffix("")
-    fdd, tr, rep = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep"))
+    fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
     try:
         detect(path, DEFAULT, fdd, force=True)
         track(fdd, TrackConfig(), tr, force=True)
         repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples)
         rows, _ = score_log(rep)
+        # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
+        repair_video(tr, "diffusion", paper, samples=samples, prior="blend", force=True)
+        rows += [{**r, "method": "diffusion-blend"} for r in score_log(paper)[0] if r["method"] == "diffusion"]
     finally:
-        for p in (fdd, tr, rep):
+        for p in (fdd, tr, rep, paper):
             p.unlink(missing_ok=True)
     return rows
 
@@ -93,7 +96,7 @@ def ae_check(paths: list[Path]) -> dict:
 
 
 DURATIONS = {"0.5": (68, 83), "1": (60, 90), "1.5": (52, 97)}  # the paper's (S_A, E_A)
-CELL_METHODS = ["diffusion", "spline", "fft", "smoothing-spline", "kalman", "gp", "regress", "csdi"]
+CELL_METHODS = ["diffusion", "spline", "fft", "smoothing-spline", "kalman", "gp", "regress", "csdi", "diffusion-blend"]
 
 
 def grid(a) -> None:
@@ -110,13 +113,20 @@ def grid(a) -> None:
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
         results = list(progress_track(ex.map(_run, [(p, a.samples) for p in paths]), total=len(jobs), description="detect, track, repair"))
-    cells = {}
+    cells, extra = {}, {}
     for job, rows in zip(jobs, results):
         speed, dur, _ = job["name"].split("-")
         for r in rows:
             if r.get("rmse") is not None:
                 cells.setdefault((speed, dur), {}).setdefault(r["method"], []).append(r["rmse"])
-    (out / "results.json").write_text(json.dumps({f"{k[0]} {k[1]}": v for k, v in cells.items()}, indent=1))
+            if r["method"] in ("diffusion", "csdi", "diffusion-blend"):
+                e = extra.setdefault(r["method"], {"frames": 0, "covered": 0, "band": [], "width": []})
+                e["frames"] += r["frames"]
+                e["covered"] += r["covered"]
+                if r.get("band_coverage") is not None:
+                    e["band"].append(r["band_coverage"])
+                    e["width"].append(r["band_width"])
+    (out / "results.json").write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results}, indent=1, default=str))
     t = Table(title=f"Occlusion repair RMSE (deg, mean over {a.per_cell} held-out logs per cell) against the IMU")
     for c in ["cell", *CELL_METHODS, "diff/best(spline,fft)"]:
         t.add_column(c, justify="left" if c == "cell" else "right")
@@ -128,7 +138,11 @@ def grid(a) -> None:
         t.add_row(f"{speed} {dur} s", *[f"{mean[m]:.2f}" if m in mean else "-" for m in CELL_METHODS],
                   f"{mean['diffusion'] / min(mean['spline'], mean['fft']):.2f}")
     t.add_row("geo. mean of diffusion / method", *[f"{float(np.exp(np.mean(np.log(ratios[m])))):.2f}" if ratios[m] else "-" for m in CELL_METHODS], "")
-    Console(width=160).print(t)
+    c = Console(width=180)
+    c.print(t)
+    for m, e in extra.items():
+        band = f"the truth inside its 5-95% band on {100 * np.mean(e['band']):.0f}% of them (nominal 90%), mean width {np.mean(e['width']):.2f} deg" if e["band"] else "no band"
+        c.print(f"{m}: an angle on {100 * e['covered'] / max(1, e['frames']):.1f}% of the gap frames; {band}")
 
 
 def main():

@@ -319,9 +319,13 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
 @click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
 @click.option("--samples", type=click.IntRange(1, 64), default=8, show_default=True, help="diffusion and csdi: draws; the angle is their median with a 5-95% band.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Diffusion: seeds the sampling noise (same seed, same output).")
-@click.option("--steps", type=click.IntRange(1, 1000), default=20, show_default=True, help="Diffusion: denoising steps.")
+@click.option("--steps", type=click.IntRange(1, 1000), default=20, show_default=True, help="Diffusion: denoising steps (of a full chain).")
+@click.option("--prior", type=click.Choice(["blend"] + ANGLE_METHODS), default=None,
+              help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form: the gap's end latents blended). Default: what the model was trained with.")
+@click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), default=1.0, show_default=True,
+              help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
 @_output_option
-def repair(log, methods, model, csdi_model, samples, seed, steps, out, force):
+def repair(log, methods, model, csdi_model, samples, seed, steps, prior, strength, out, force):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
@@ -329,11 +333,13 @@ def repair(log, methods, model, csdi_model, samples, seed, steps, out, force):
       det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
       det repair tracked.mcap --method diffusion --method csdi --samples 8 -o learned.mcap
+      det repair tracked.mcap --method diffusion --prior blend --strength 1 -o paper-form.mcap
     """
     from dettools.repair import repair
 
     with _Progress("repair") as p:
-        results = repair(log, list(methods), out, force=force, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, progress=p)
+        results = repair(log, list(methods), out, force=force, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps,
+                         prior=prior, strength=strength, progress=p)
     for r in results:
         if "filled" in r:
             click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
@@ -348,11 +354,18 @@ def repair(log, methods, model, csdi_model, samples, seed, steps, out, force):
 @click.option("--mode", type=click.Choice(["diffusion", "regress", "csdi"]), default="diffusion", show_default=True,
               help="regress: the same network as a deterministic regressor; csdi: the 1-D imputer on the angle series (the two learned references).")
 @click.option("--init", type=click.Path(dir_okay=False), default=None, help="Reuse the autoencoder of this model (skips phase 1).")
+@click.option("--keep-denoiser", is_flag=True, help="With --init: start the denoiser from its weights too (fine-tune) instead of afresh.")
+@click.option("--prior", type=click.Choice(["blend"] + ANGLE_METHODS), default="gp", show_default=True,
+              help="What the denoiser is conditioned on: the valid crops turned to this baseline's angle (3 in 4 batches), or 'blend' only (the paper's form).")
+@click.option("--prior-pool", type=click.IntRange(1), default=96, show_default=True,
+              help="Windows per gap length whose warp prior is fitted before training (a GP fit each: fewer is faster).")
 @click.option("--ae-steps", type=click.IntRange(0), default=1500, show_default=True)
+@click.option("--minutes", type=click.FloatRange(0, min_open=True), default=None,
+              help="A wall-clock budget for the whole run: the autoencoder stops at 45% of it, the denoiser at 100% (or at their step counts, if sooner).")
 @click.option("--steps", type=click.IntRange(0), default=1500, show_default=True, help="Denoiser steps (csdi: its training steps).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
-def train(pattern, mode, init, ae_steps, steps, seed, out):
+def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minutes, steps, seed, out):
     """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
 
     Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
@@ -360,6 +373,7 @@ def train(pattern, mode, init, ae_steps, steps, seed, out):
     \b
     Example:
       det train --logs 'logs/train/*.mcap' -o models/mine.safetensors
+      det train --logs 'logs/train/*.mcap' --minutes 30 --ae-steps 5000 --steps 5000 -o models/mine.safetensors
       det train --logs 'logs/train/*.mcap' --mode regress --init models/mine.safetensors -o models/mine-regress.safetensors
     """
     import glob
@@ -390,12 +404,73 @@ def train(pattern, mode, init, ae_steps, steps, seed, out):
             train_csdi(paths, Path(out), steps=steps, seed=seed, command=command, progress=progress)
             click.echo(f"wrote {out}")
             return
-        cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed)
-        meta = run(paths, Path(out), cfg, init=Path(init) if init else None, command=command, progress=progress)
+        if keep_denoiser and not init:
+            raise InputError(out, "--keep-denoiser needs --init")
+        cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed, prior=prior, prior_pool=prior_pool, minutes=minutes)
+        meta = run(paths, Path(out), cfg, init=Path(init) if init else None, keep_denoiser=keep_denoiser, command=command, progress=progress)
     finally:
         for b in bars.values():
             b.__exit__()
-    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta['denoiser_seconds']} s {mode})")
+    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta['denoiser_seconds']} s {mode}, "
+               f"{meta['denoiser_steps']} steps; {meta['total_seconds']} s in all)")
+
+
+# --- replay ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("log", type=click.Path())
+@click.option("--target", default="/imu/angle", show_default=True,
+              help="The angle topic the hand follows: /imu/angle (GT-Robot) or /angle/<method> (Robot).")
+@click.option("--controller", type=click.Choice(["policy", "hold", "feed-forward", "pi"]), default="policy", show_default=True,
+              help="policy: the PPO-trained network; the others are the classical baselines.")
+@click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A policy from `det train-policy` (default: the shipped one).")
+@click.option("--in-hand", is_flag=True, help="Ablation: the wrist held still, the fingers alone turn the block.")
+@_output_option
+def replay(log, target, controller, policy, in_hand, out, force):
+    """Replay an angle stream on a simulated Shadow Hand turning a block (MuJoCo).
+
+    Writes /robot/<name>/angle, /robot/<name>/state and /robot/<name>/tf, where <name> is imu
+    for /imu/angle and M for /angle/M.
+
+    \b
+    Examples:
+      det replay logs/demo/repaired.mcap --target /angle/diffusion -o logs/demo/robot.mcap
+      det replay logs/demo/robot.mcap --target /imu/angle -o logs/demo/robot-gt.mcap
+      det replay repaired.mcap --target /angle/gp --controller pi -o pi.mcap
+    """
+    from dettools.replay import ReplayConfig
+    from dettools.replay import replay as run
+
+    cfg = ReplayConfig(target=target, controller=controller, policy=policy, in_hand=in_hand)
+    with _Progress("replay") as p:
+        r = run(log, cfg, out, force=force, progress=p)
+    drop = "never dropped" if r["dropped_at"] is None else f"DROPPED at frame {r['dropped_at']}"
+    click.echo(f"wrote {out}: {r['controller']} followed {r['target']} over {r['frames']} frames, RMSE {r['rmse_deg']:.2f} deg, "
+               f"palm share {r['palm_share']:.2f}, block {drop}")
+
+
+@main.command("train-policy")
+@click.option("--timesteps", type=click.IntRange(1), default=300_000, show_default=True, help="Environment steps of PPO (one step = one 1/30 s control step).")
+@click.option("--envs", type=click.IntRange(1, 64), default=2, show_default=True, help="Simulations in parallel (processes).")
+@click.option("--in-hand", is_flag=True, help="Train the fingers-only ablation (wrist held).")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The policy to write (.safetensors).")
+def train_policy(timesteps, envs, in_hand, seed, out):
+    """Train the replay's policy with PPO (stable-baselines3) on random targets in simulation.
+
+    \b
+    Example:
+      det train-policy --timesteps 300000 -o models/my-policy.safetensors
+      det replay log.mcap --policy models/my-policy.safetensors -o robot.mcap
+    """
+    import shlex
+    from pathlib import Path
+
+    from dettools.replay.policy import PolicyConfig, train_policy as run
+
+    command = "det train-policy " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    with _Progress("PPO") as p:
+        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command, progress=p)
+    click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
 
 
 # --- report ----------------------------------------------------------------------------------

@@ -21,12 +21,13 @@ from dettools.log.reader import LogReader
 
 
 def _series(r: LogReader, topic: str, times: np.ndarray) -> np.ndarray:
-    """An angle topic on the frame grid (NaN where it has no sample)."""
-    t, a = r.angles(topic)
-    out = np.full(len(times), np.nan)
+    """An angle topic on the frame grid, (3, n): angle, band low, band high (NaN where none)."""
+    t, *cols = r.angles(topic, bands=True)
+    out = np.full((3, len(times)), np.nan)
     idx = np.searchsorted(times, t)
     ok = (idx < len(times)) & (times[np.minimum(idx, len(times) - 1)] == t)
-    out[idx[ok]] = a[ok]
+    for k, c in enumerate(cols):
+        out[k, idx[ok]] = c[ok]
     return out
 
 
@@ -53,7 +54,7 @@ def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
         series = {m[len("/angle/"):]: _series(r, m, times) for m in methods}
         for iv in truth:
             s, e = iv.start_frame, min(iv.end_frame, len(times))
-            for name, y in series.items():
+            for name, (y, lo, hi) in series.items():
                 win = y[s:e]
                 ok = ~np.isnan(win)
                 row = {"log": Path(path).name, "kind": iv.kind, "speed": session.get("speed", ""), "window": f"{s}:{e}",
@@ -64,6 +65,11 @@ def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
                     row["ssi_cosine"] = metrics.ssi_cosine(x[s:e][ok], win[ok]) if ok.all() else None
                     around = y[max(s - 1, 0) : min(e + 1, len(y))]
                     row["esi"] = metrics.esi(y, s, e) if not np.isnan(around).any() else None
+                banded = ~np.isnan(lo[s:e]) & ~np.isnan(hi[s:e])
+                if banded.any():  # a sampled repair's 5-95% band: how often it holds the truth (nominal 90%)
+                    xt = x[s:e][banded]
+                    row["band_coverage"] = float(np.mean((lo[s:e][banded] <= xt) & (xt <= hi[s:e][banded])))
+                    row["band_width"] = float(np.mean(hi[s:e][banded] - lo[s:e][banded]))
                 rows.append(row)
         if topics.FDD_INTERVALS in r.channels():
             found = [(f.start_frame, f.end_frame) for f in r.intervals(topics.FDD_INTERVALS)]

@@ -30,12 +30,30 @@ def robot_angle(target: str) -> str:
     return f"/robot/{target}/angle"
 
 
+def robot_state(target: str) -> str:
+    """Topic of the replay's per-step state: target, block and palm yaw, joints (dettools.RobotState)."""
+    return f"/robot/{target}/state"
+
+
+def robot_tf(target: str) -> str:
+    """Topic of the replay's body poses (foxglove.FrameTransforms: world -> <target>/<body>)."""
+    return f"/robot/{target}/tf"
+
+
+def replay_name(topic: str) -> str:
+    """The <target> of a replay driven by `topic`: /imu/angle -> imu, /angle/M -> M."""
+    parts = [p for p in topic.split("/") if p]
+    return "imu" if topic == IMU_ANGLE else (parts[-1] if parts[:1] == ["angle"] else "-".join(parts))
+
+
 # --- schema names ---------------------------------------------------------------------------
 SCHEMA_IMAGE = "foxglove.CompressedImage"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_ANGLE = "dettools.Angle"  # jsonschema, schemas/dettools.Angle.json
 SCHEMA_INTERVAL = "dettools.Interval"  # jsonschema, schemas/dettools.Interval.json
 SCHEMA_FDD_SCORE = "dettools.FddScore"  # jsonschema, schemas/dettools.FddScore.json
 SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-schemas-protobuf
+SCHEMA_ROBOT_STATE = "dettools.RobotState"  # jsonschema, schemas/dettools.RobotState.json
+SCHEMA_TRANSFORMS = "foxglove.FrameTransforms"  # protobuf, from foxglove-schemas-protobuf
 
 # --- encodings ----------------------------------------------------------------------------
 ENCODING_PROTOBUF = "protobuf"
@@ -56,3 +74,4 @@ PROV_INPUT = "input"  # input file name
 PROV_INPUT_SHA256 = "input_sha256"
 
 CAMERA_FRAME_ID = "camera"  # coordinate frame of the camera images (Foxglove frame_id)
+WORLD_FRAME_ID = "world"  # parent frame of a replay's body transforms

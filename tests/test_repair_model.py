@@ -40,6 +40,25 @@ def test_paste_clips_at_the_frame_edge():
     assert out.shape == frame.shape and out[5, 5, 0] > 150
 
 
+@pytest.mark.parametrize("turn", [-40.0, 25.0])
+def test_rotate_turns_a_marker_by_the_asked_yaw_about_its_centre(turn):
+    import cv2
+
+    from dettools import vision
+
+    d = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    frame = np.full((240, 320, 3), 255, np.uint8)
+    frame[60:140, 150:230] = cv2.cvtColor(cv2.aruco.generateImageMarker(d, 7, 80), cv2.COLOR_GRAY2BGR)
+    det = vision.make_detector("DICT_4X4_50")
+    m0 = vision.detect(det, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), 7)
+    centre, side = m0.center + (3.0, -2.0), 3 * 80.0  # the window is never exactly on the marker
+    c = crops.crop_at(frame, centre, side, 128)
+    turned = crops.rotate(c, crops.in_crop(m0.center, centre, side, 128), turn)
+    m1 = vision.detect(det, cv2.cvtColor(turned, cv2.COLOR_BGR2GRAY), 7)
+    assert abs((m1.angle_deg - m0.angle_deg - turn + 180) % 360 - 180) < 1.0
+    assert np.allclose(m1.center, crops.in_crop(m0.center, centre, side, 128), atol=1.0)  # turned in place
+
+
 def test_feather_mask_is_one_inside_and_fades_to_the_rim():
     m = crops.feather_mask(50)
     assert m[25, 25] == 1.0 and m[0, 0] < 0.05 and np.all(np.diff(m[25, :25]) >= 0)
@@ -128,7 +147,7 @@ def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
 
     out = tmp_path / "m.safetensors"
     tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
-    cfg = TrainConfig(ae_steps=2, steps=3, ae_batch=2, batch=1, checkpoint_every=1)
+    cfg = TrainConfig(ae_steps=2, steps=3, ae_batch=2, batch=1, checkpoint_every=1, prior="spline", prior_pool=2)
 
     def crash(phase, done, total, loss):
         if phase == "diffusion" and done == 2:
@@ -144,3 +163,37 @@ def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
     assert ("diffusion", 3) in seen and ("autoencoder", 1) not in seen  # picked up where it stopped
     model, extra, _ = load(out)
     assert not ckpt.exists() and extra["logs"] == [str(sim_log)] and model.cfg.latent_scale > 0
+
+
+def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path):
+    from dettools.repair.train import TrainConfig, train
+
+    tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
+    cfg = TrainConfig(ae_steps=10**6, steps=10**6, ae_batch=2, batch=1, prior="blend", minutes=0.02)  # 1.2 s
+    meta = train([sim_log], tmp_path / "m.safetensors", cfg, tiny)
+    assert 0 < meta["ae_steps"] < 10**6 and meta["denoiser_steps"] < 10**6
+    assert meta["total_seconds"] < 30  # stopped by the clock, not the step counts
+
+
+def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log):
+    # Known answer: turn the crops beside a gap to the yaw ArUco reads on the gap's own frames;
+    # ArUco must read that yaw back off the warp.
+    import cv2
+
+    from dettools import vision
+    from dettools.log import LogReader
+    from dettools.repair.train import Clips
+
+    clips = Clips([sim_log], 128)
+    with LogReader(sim_log) as r:
+        s = r.session()
+    det = vision.make_detector(s["scene.dictionary"])
+    yaw = clips.yaws[0]
+    s0, e0 = 40, 55
+    assert not np.isnan(yaw[s0 - 1 : e0 + 1]).any()
+    truth = yaw[s0:e0]
+    warp = clips.warp_prior(0, s0, e0, lambda t, y, tq: truth)
+    got = [vision.detect(det, cv2.cvtColor(w, cv2.COLOR_BGR2GRAY), int(s["scene.marker_id"])) for w in warp]
+    assert sum(m is not None for m in got) >= len(got) - 1
+    err = [abs((m.angle_deg - t + 180) % 360 - 180) for m, t in zip(got, truth) if m is not None]
+    assert np.median(err) < 1.5, err

@@ -60,11 +60,15 @@ def test_every_frame_written_and_valid_frames_untouched(tracked, tiny, tmp_path)
         t, a = r.angles(topics.angle("diffusion"))
         msgs = [m for _, _, m in r.messages([topics.angle("diffusion")])]
     assert np.isfinite(a).all()
-    # inside the intervals, sampled angles carry their band and count (where the marker was read)
+    # inside the intervals every frame has an angle: sampled ones carry their band and count,
+    # frames where ArUco read no sample say so (samples 0, no band: interpolated)
     from dettools.log.messages import decode_angle
 
-    banded = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame in inside]
-    assert all(b.samples is not None and b.low_deg <= b.angle_deg <= b.high_deg for b in banded)
+    got = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame in inside]
+    assert {b.frame for b in got} == inside
+    read = [b for b in got if b.samples]
+    assert all(b.low_deg <= b.angle_deg <= b.high_deg for b in read)
+    assert all(b.low_deg is None and b.high_deg is None for b in got if b.samples == 0)
 
 
 def test_same_seed_same_log_and_regress_is_one_sample(tracked, tiny, tmp_path):

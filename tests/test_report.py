@@ -48,3 +48,30 @@ def test_clean_log_detection_counts_false_intervals(sim_log, tmp_path):
     res = report([tmp_path / "f.mcap"], tmp_path / "rep")
     assert res["detection"] == [{"log": "f.mcap", "kind": "clean", "truth": "", "found": "", "iou": None,
                                  "start_error": None, "end_error": None, "false_intervals": 0}]
+
+
+def test_band_coverage_counts_the_frames_whose_band_holds_the_truth(sim_log, tmp_path):
+    # Known answer: a band around the truth on the first half of the window, beside it on the
+    # second half, gives a coverage of exactly 0.5.
+    import numpy as np
+
+    from dettools import topics
+    from dettools.inject import InjectConfig, inject
+    from dettools.log import LogReader, messages
+    from dettools.log.writer import LogWriter
+    from dettools.report import score_log
+
+    i, o = tmp_path / "i.mcap", tmp_path / "o.mcap"
+    inject(sim_log, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), i)
+    with LogReader(i) as r:
+        times = r.frame_times()
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        x = np.interp(times, ti, ai)
+        with LogWriter(o, inputs=[i]) as w:
+            def on_frame(k, msg):
+                off = 0.0 if k < 75 else 5.0
+                w.write_angle("/angle/test", messages.Angle(msg.log_time, x[k], frame=k, low_deg=x[k] + off - 1, high_deg=x[k] + off + 1, samples=4))
+
+            w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
+    row = next(r for r in score_log(o)[0] if r["method"] == "test")
+    assert row["band_coverage"] == 0.5 and abs(row["band_width"] - 2.0) < 1e-9

@@ -14,6 +14,7 @@ from importlib import resources
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
 from mcap_protobuf.schema import build_file_descriptor_set
@@ -37,7 +38,7 @@ def json_schema(name: str) -> bytes:
     return (resources.files("dettools.schemas") / f"{name}.json").read_bytes()
 
 
-PROTOBUF_TYPES = {topics.SCHEMA_IMAGE: CompressedImage, topics.SCHEMA_ANNOTATIONS: ImageAnnotations}
+PROTOBUF_TYPES = {topics.SCHEMA_IMAGE: CompressedImage, topics.SCHEMA_ANNOTATIONS: ImageAnnotations, topics.SCHEMA_TRANSFORMS: FrameTransforms}
 
 
 def proto_schema(name: str) -> bytes:
@@ -165,4 +166,40 @@ def annotations(t_ns: int, loops: list[tuple[np.ndarray, tuple[float, float, flo
             q.x, q.y = float(x), float(y)
         p.outline_color.r, p.outline_color.g, p.outline_color.b, p.outline_color.a = rgba
         p.thickness = float(thickness)
+    return msg.SerializeToString()
+
+
+# --- robot replay ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RobotState:
+    t_ns: int
+    frame: int
+    target_deg: float
+    block_deg: float
+    palm_deg: float
+    dropped: bool
+    joint_positions: tuple
+
+    def encode(self) -> bytes:
+        msg = {"timestamp": stamp(self.t_ns), "frame": int(self.frame), "target_deg": float(self.target_deg), "block_deg": float(self.block_deg),
+               "palm_deg": float(self.palm_deg), "dropped": bool(self.dropped), "joint_positions": [round(float(q), 6) for q in self.joint_positions]}
+        return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def decode_robot_state(data: bytes) -> RobotState:
+    m = json.loads(data)
+    return RobotState(unstamp(m["timestamp"]), int(m["frame"]), float(m["target_deg"]), float(m["block_deg"]), float(m["palm_deg"]),
+                      bool(m["dropped"]), tuple(m["joint_positions"]))
+
+
+def encode_transforms(t_ns: int, parent: str, poses) -> bytes:
+    """foxglove.FrameTransforms: parent -> each (child frame id, position (3,) m, quaternion (w, x, y, z))."""
+    msg = FrameTransforms()
+    for child, pos, q in poses:
+        tf = msg.transforms.add()
+        tf.timestamp.FromNanoseconds(int(t_ns))
+        tf.parent_frame_id = parent
+        tf.child_frame_id = child
+        tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in pos)
+        tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = (float(v) for v in q)
     return msg.SerializeToString()

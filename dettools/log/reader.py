@@ -178,10 +178,11 @@ class LogReader:
                 break
         return out
 
-    def angles(self, topic: str) -> tuple[np.ndarray, np.ndarray]:
-        """(t_ns int64, angle_deg float64) of an angle topic, in log-time order."""
+    def angles(self, topic: str, bands: bool = False) -> tuple[np.ndarray, ...]:
+        """(t_ns int64, angle_deg float64) of an angle topic, in log-time order; with `bands`,
+        also (low_deg, high_deg), NaN where a message has no band."""
         self.require(topic, topics.SCHEMA_ANGLE)
-        t, a = [], []
+        t, a, lo, hi = [], [], [], []
         for _, _, m in self.messages([topic], log_time_order=True):
             try:
                 ang = messages.decode_angle(m.data)
@@ -189,6 +190,10 @@ class LogReader:
                 raise LogError(self.path, f"{topic} has a message that is not a dettools.Angle") from None
             t.append(m.log_time)
             a.append(ang.angle_deg)
+            lo.append(np.nan if ang.low_deg is None else ang.low_deg)
+            hi.append(np.nan if ang.high_deg is None else ang.high_deg)
+        if bands:
+            return np.array(t, np.int64), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
         return np.array(t, np.int64), np.array(a, np.float64)
 
     def intervals(self, topic: str) -> list[messages.Interval]:

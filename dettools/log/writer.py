@@ -136,12 +136,14 @@ class LogWriter:
         return topic in self._channels
 
     # --- writing our own messages ---------------------------------------------------------
-    def declare(self, topic: str, schema_name: str) -> None:
+    def declare(self, topic: str, schema_name: str, metadata: dict[str, str] | None = None) -> None:
         """Create `topic` now, even if no message follows: an empty /fdd/intervals says
-        detection ran and found nothing, which an absent channel cannot."""
+        detection ran and found nothing, which an absent channel cannot. metadata: the
+        channel's (default: this writer's provenance)."""
         if topic not in self._channels:
             spec = schema_spec(schema_name)
-            self._channel(topic, spec.name, self._schema_id(spec.name, spec.encoding, spec.data), spec.message_encoding, self.provenance)
+            self._channel(topic, spec.name, self._schema_id(spec.name, spec.encoding, spec.data), spec.message_encoding,
+                          self.provenance if metadata is None else metadata)
 
     def write(self, topic: str, schema_name: str, data: bytes, log_time: int, sequence: int = 0, publish_time: int | None = None) -> None:
         """Write one serialized message; the channel is created with this writer's provenance

@@ -103,3 +103,29 @@ def without_block(frame: np.ndarray, corners: np.ndarray | None, side: float) ->
     out = frame.copy()
     out[mask > 0] = filled[mask > 0]
     return out
+
+
+def rotate(crop: np.ndarray, centre, deg: float) -> np.ndarray:
+    """`crop` turned `deg` counter-clockwise on screen (vision.yaw's sense) about `centre`
+    (crop pixels); what comes in from outside is the edge replicated."""
+    M = cv2.getRotationMatrix2D((float(centre[0]), float(centre[1])), float(deg), 1.0)
+    return cv2.warpAffine(crop, M, (crop.shape[1], crop.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def in_crop(point, centre, side: float, R: int) -> np.ndarray:
+    """A full-frame point in the coordinates of the R x R crop of side `side` at `centre`."""
+    s = max(2, int(round(side)))
+    return (np.asarray(point, float) - np.asarray(centre, float)) * R / s + (R - 1) / 2
+
+
+def warp(sources: list[tuple[np.ndarray, np.ndarray, float]], target: np.ndarray) -> np.ndarray:
+    """The warp prior of a gap (video._warp_prior, train.py): (g, R, R, 3) uint8. sources: the
+    nearest valid crop before the gap and/or after it, each (crop (R, R, 3), its marker's centre
+    in crop pixels, its yaw deg); target (g,): the yaw each gap frame should show. Each source is
+    turned to every target; with two, they are blended by the frame's place in the gap."""
+    g = len(target)
+    turned = [np.stack([rotate(c, m, float(t) - y) for t in target]).astype(np.float32) for c, m, y in sources]
+    if len(turned) == 1:
+        return turned[0].astype(np.uint8)
+    w = (np.arange(1, g + 1) / (g + 1))[:, None, None, None]
+    return np.clip(turned[0] * (1 - w) + turned[1] * w + 0.5, 0, 255).astype(np.uint8)

@@ -185,14 +185,19 @@ def blend_prior(z: torch.Tensor, gap: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def ancestral(denoise, known: torch.Tensor, gap: torch.Tensor, schedule: Schedule, steps: int, generator=None) -> torch.Tensor:
+def ancestral(denoise, known: torch.Tensor, gap: torch.Tensor, schedule: Schedule, steps: int, generator=None,
+               start: torch.Tensor | None = None, strength: float = 1.0) -> torch.Tensor:
     """Sample the gap of `known` (gap values ignored): DDPM-style ancestral sampling on a
     subsequence of `steps` of the L steps (DDIM with eta = 1, so each call is a fresh draw).
     denoise(x, l) -> predicted z^0, with x = known outside the gap, z^l inside; gap broadcasts
-    against known."""
+    against known. With `start` and strength < 1 (SDEdit, Meng et al. 2022) the chain begins at
+    l_0 = strength * L from `start` noised to that level, instead of at L from pure noise."""
     L = schedule.L
-    ls = torch.linspace(L, 1, min(steps, L)).round().long().unique_consecutive()
+    l0 = max(1, int(round(strength * L)))
+    ls = torch.linspace(l0, 1, max(1, min(round(steps * l0 / L), l0))).round().long().unique_consecutive()
     x = torch.randn(known.shape, generator=generator)
+    if start is not None and l0 < L:
+        x = schedule.noise(start, torch.full((known.shape[0],), l0), x)
     for i, l in enumerate(ls):
         z0 = denoise(torch.where(gap, x, known), l.repeat(known.shape[0]))
         if i == len(ls) - 1:
@@ -241,19 +246,22 @@ class RepairModel(nn.Module):
         return self.D(z * self.cfg.latent_scale)
 
     @torch.no_grad()
-    def sample(self, z: torch.Tensor, gap: torch.Tensor, generator: torch.Generator | None = None, steps: int = 20) -> torch.Tensor:
+    def sample(self, z: torch.Tensor, gap: torch.Tensor, generator: torch.Generator | None = None, steps: int = 20,
+               prior: torch.Tensor | None = None, strength: float = 1.0) -> torch.Tensor:
         """Fill the gap latents of z (B, T, C, h, w) (gap frames' values are ignored).
 
         diffusion: DDPM-style ancestral sampling on a subsequence of `steps` of the L steps
         (DDIM with eta = 1: every sample is a draw from p_theta, so several samples show the
-        spread). regress: one deterministic prediction."""
-        prior = blend_prior(z, gap)
+        spread). regress: one deterministic prediction. `prior` (B, T, C, h, w) replaces the
+        straight blend of the gap's ends the network is conditioned on (the warp prior,
+        video.py); with strength < 1 the chain also starts from it (ancestral)."""
+        prior = blend_prior(z, gap) if prior is None else torch.where(gap[:, :, None, None, None], prior, z)
         g = gap[:, :, None, None, None]
         B = z.shape[0]
         if self.cfg.mode == "regress":
             x = torch.where(g, torch.zeros_like(z), z)
             return torch.where(g, self.denoiser(x, prior, gap, torch.full((B,), self.cfg.steps)), z)
-        return ancestral(lambda x, l: self.denoiser(x, prior, gap, l), z, g, self.schedule, steps, generator)
+        return ancestral(lambda x, l: self.denoiser(x, prior, gap, l), z, g, self.schedule, steps, generator, start=prior, strength=strength)
 
 
 def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | None = None) -> None:

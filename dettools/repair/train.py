@@ -43,6 +43,17 @@ class TrainConfig:
     threads: int = 2
     checkpoint_every: int = 250
     jitter: float = 0.1  # crop centre jitter, in crop sides (the interpolated centre's error)
+    # the denoiser's condition (video.py): "blend" (the gap's end latents blended, the paper's
+    # form) or an angle baseline whose fill of the log's other valid yaws gives the warp prior;
+    # with a baseline, prior_share of the batches carry a warp prior (from a pool of
+    # prior_pool windows per gap length, fitted once) and the rest the blend
+    prior: str = "gp"
+    prior_pool: int = 96
+    prior_share: float = 0.75
+    # a wall-clock budget for the whole run (None: none): the autoencoder stops at ae_share of
+    # it, the denoiser at all of it, whichever comes first, the step counts or the clock
+    minutes: float | None = None
+    ae_share: float = 0.45
 
     def __post_init__(self):
         check(self.mode in ("diffusion", "regress"), "mode", "'diffusion' or 'regress'", self.mode)
@@ -50,6 +61,12 @@ class TrainConfig:
         check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
         check(self.lr > 0, "lr", "> 0", self.lr)
         check(0 <= self.jitter <= 0.5, "jitter", "in [0, 0.5] crop sides", self.jitter)
+        from dettools.repair.baselines import METHODS
+
+        check(self.prior == "blend" or self.prior in METHODS, "prior", f"'blend' or one of {', '.join(METHODS)}", self.prior)
+        check(self.minutes is None or self.minutes > 0, "minutes", "> 0 or None", self.minutes)
+        check(0 < self.ae_share < 1, "ae_share", "in (0, 1)", self.ae_share)
+        check(self.prior_pool >= 1 and 0 <= self.prior_share <= 1, "prior_pool/prior_share", ">= 1 and in [0, 1]", (self.prior_pool, self.prior_share))
 
 
 class Clips:
@@ -59,6 +76,8 @@ class Clips:
     def __init__(self, paths: list[Path], R: int, progress=None):
         self.frames: list[np.ndarray] = []  # per log (n, H', W', 3) uint8
         self.centres: list[np.ndarray] = []  # per log (n, 2), scaled pixels
+        self.yaws: list[np.ndarray] = []  # per log (n,) marker yaw deg, one continuous turn (NaN where not found)
+        self.times: list[np.ndarray] = []  # per log (n,) seconds from the first frame
         self.R = R
         for k, p in enumerate(paths):
             with LogReader(p) as r:
@@ -66,7 +85,7 @@ class Clips:
                 if topics.TRUTH_ANOMALY in r.channels():
                     raise InputError(p, f"has {topics.TRUTH_ANOMALY}: train on clean logs (before `det inject`)")
                 frames = []
-                _, corners, _, _ = markers(r, topics.CAMERA_IMAGE, TrackConfig(), on_frame=lambda i, img: frames.append(img))
+                times, corners, _, _ = markers(r, topics.CAMERA_IMAGE, TrackConfig(), on_frame=lambda i, img: frames.append(img))
             sides = vision.side(corners)
             if np.isnan(sides).all():
                 raise InputError(p, "the marker is never found")
@@ -75,6 +94,11 @@ class Clips:
             small = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) for f in frames]
             self.frames.append(np.stack(small))
             self.centres.append(np.asarray(centres, float) * scale)
+            yaw = vision.yaw(corners)
+            ok = ~np.isnan(yaw)
+            yaw[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))
+            self.yaws.append(yaw)
+            self.times.append((np.asarray(times, np.float64) - times[0]) / 1e9)
             if progress:
                 progress(k + 1, len(paths))
 
@@ -121,7 +145,18 @@ class Clips:
             return None
         gap = torch.zeros(T, dtype=torch.bool)
         gap[context : context + g] = True
-        return z[k][a : a + T], gap
+        return z[k][a : a + T], gap, (k, a)
+
+    def warp_prior(self, k: int, s: int, e: int, fill) -> np.ndarray:
+        """(e - s, R, R, 3) uint8: the warp prior of gap s..e-1 of log k, as video._warp_prior
+        makes it at repair time: the crops of frames s - 1 and e turned to the yaw that `fill`
+        gives from every other frame of the log with the marker."""
+        yaw, t = self.yaws[k], self.times[k]
+        use = ~np.isnan(yaw)
+        use[s:e] = False
+        target = fill(t[use], yaw[use], t[s:e])
+        mid = np.full(2, (self.R - 1) / 2)  # training crops sit on their marker
+        return crops_.warp([(self.crop(k, i, self.centres[k][i]), mid, yaw[i]) for i in (s - 1, e)], target)
 
 
 def to_tensor(bgr: np.ndarray) -> torch.Tensor:
@@ -139,9 +174,10 @@ def _checkpoint_path(out: Path) -> Path:
 
 
 def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig | None = None, init: Path | None = None,
-          command: str = "", progress=None, log=print) -> dict:
-    """Train and write `out` (safetensors). init: a model whose E and D are reused (phase 1 skipped).
-    progress(phase, done, total, loss)."""
+          keep_denoiser: bool = False, command: str = "", progress=None, log=print) -> dict:
+    """Train and write `out` (safetensors). init: a model whose E and D are reused (phase 1
+    skipped); keep_denoiser: its denoiser too, as the starting point (its design then wins over
+    model_cfg's). progress(phase, done, total, loss)."""
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
@@ -150,10 +186,12 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
     if init is not None:
         base, _, _ = load(init)
         b = base.cfg  # its autoencoder; the denoiser's design is model_cfg's
-        mc = model_cfg or ModelConfig()
+        mc = base.cfg if keep_denoiser else (model_cfg or ModelConfig())
         model = RepairModel(replace(mc, resolution=b.resolution, latent_channels=b.latent_channels, ae_width=b.ae_width, latent_scale=b.latent_scale, mode=cfg.mode))
         model.E.load_state_dict(base.E.state_dict())
         model.D.load_state_dict(base.D.state_dict())
+        if keep_denoiser:
+            model.denoiser.load_state_dict(base.denoiser.state_dict())
         state = {"phase": "denoiser", "step": 0}
     else:
         model = RepairModel(replace(model_cfg or ModelConfig(), mode=cfg.mode))
@@ -163,11 +201,18 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         state = extra["state"]
         log(f"resuming from {ckpt}: {state['phase']} step {state['step']}")
     mcfg = model.cfg
+    # the clock carries over a resume: state["seconds"] is the time spent before this run
+    t_start = time.time() - state.get("seconds", 0.0)
+
+    def out_of_time(share: float) -> bool:
+        return cfg.minutes is not None and time.time() - t_start > share * 60 * cfg.minutes
+
     clips = Clips(logs, mcfg.resolution, progress=lambda d, t: progress and progress("read logs", d, t, None))
     t0 = time.time()
     stats = {}
 
     def checkpoint(opt):
+        state["seconds"] = time.time() - t_start
         tensors = {f"optim.{k}": v for k, v in _optim_tensors(opt).items()}
         save(model, ckpt, extra={"state": state, "command": command}, tensors=tensors)
 
@@ -176,7 +221,7 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         opt = torch.optim.Adam(params, lr=cfg.lr)
         _restore_optim(opt, opt_tensors)
         model.train()
-        while state["step"] < cfg.ae_steps:
+        while state["step"] < cfg.ae_steps and not out_of_time(cfg.ae_share):
             x = clips.random_crops(rng, cfg.ae_batch, cfg.jitter)
             y = model.D(model.E(x))
             loss = F.l1_loss(y, x) + F.mse_loss(y, x)
@@ -192,7 +237,8 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         with torch.no_grad():
             z = torch.cat([model.E(clips.random_crops(rng, 64, cfg.jitter)) for _ in range(4)])
         model.cfg = mcfg = replace(mcfg, latent_scale=float(z.std()))
-        state = {"phase": "denoiser", "step": 0}
+        stats["ae_steps"] = state["step"]
+        state = {"phase": "denoiser", "step": 0, "seconds": time.time() - t_start}
         opt_tensors = {}
         stats["ae_seconds"] = round(time.time() - t0, 1)
     # phase 2: E and D frozen
@@ -202,17 +248,25 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
     _restore_optim(opt, opt_tensors)
     model.eval()
     Z = clips.latents(model.encode) if state["step"] < cfg.steps else []  # once: E is frozen from here on
+    pool = _prior_pool(clips, Z, model, cfg, rng, progress) if Z and cfg.prior != "blend" else {}
     t1 = time.time()
-    while state["step"] < cfg.steps:
-        batch = []
-        g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
-        while len(batch) < cfg.batch:
-            c = clips.random_clip(rng, Z, mcfg.context, g)
-            if c is not None:
-                batch.append(c)
-        z0 = torch.stack([z for z, _ in batch])  # (B, T, C, h, w)
-        gap = torch.stack([gp for _, gp in batch])  # (B, T)
-        prior = blend_prior(z0, gap)
+    while state["step"] < cfg.steps and not out_of_time(1.0):
+        if pool and rng.random() < cfg.prior_share:
+            g = int(rng.choice(list(pool)))
+            batch = [pool[g][int(j)] for j in rng.integers(0, len(pool[g]), cfg.batch)]
+            z0 = torch.stack([b[0] for b in batch])  # (B, T, C, h, w)
+            gap = torch.stack([b[1] for b in batch])  # (B, T)
+            prior = torch.stack([b[2] for b in batch])  # (B, T, C, h, w): z0 with the gap's warp prior
+        else:
+            batch = []
+            g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
+            while len(batch) < cfg.batch:
+                c = clips.random_clip(rng, Z, mcfg.context, g)
+                if c is not None:
+                    batch.append(c)
+            z0 = torch.stack([b[0] for b in batch])
+            gap = torch.stack([b[1] for b in batch])
+            prior = blend_prior(z0, gap)
         B = z0.shape[0]
         g5 = gap[:, :, None, None, None]
         if mcfg.mode == "regress":
@@ -232,6 +286,8 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
         if state["step"] % cfg.checkpoint_every == 0:
             checkpoint(opt)
     stats["denoiser_seconds"] = round(time.time() - t1, 1)
+    stats["denoiser_steps"] = state["step"]
+    stats["total_seconds"] = round(time.time() - t_start, 1)
     state = {"phase": "done", "step": state["step"]}
     meta = {"command": command, "train": asdict(cfg), "logs": [str(p) for p in logs], **stats}
     tmp = out.with_name(out.name + ".tmp")
@@ -240,6 +296,36 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, model_cfg: ModelConfig 
     if ckpt.exists():
         ckpt.unlink()
     return meta
+
+
+POOL_GAPS = (6, 10, 15, 22, 30, 38, 45)  # frames: around the 0.5, 1 and 1.5 s gaps at 30 fps, and shorter
+
+
+def _prior_pool(clips: Clips, Z: list, model: RepairModel, cfg: TrainConfig, rng, progress) -> dict:
+    """{g: [(latents (T, C, h, w), gap (T,), prior (T, C, h, w))]}: prior_pool windows per gap
+    length with their warp prior encoded, fitted once (a GP fit per window is too slow per step)."""
+    from dettools.repair.baselines import METHODS
+
+    fill, K = METHODS[cfg.prior], model.cfg.context
+    gaps = [g for g in POOL_GAPS if g <= model.cfg.max_gap]
+    pool, total = {}, len(gaps) * cfg.prior_pool
+    for g in gaps:
+        got = []
+        while len(got) < cfg.prior_pool:
+            c = clips.random_clip(rng, Z, K, g)
+            if c is None:
+                continue
+            z, gap, (k, a) = c
+            s, e = a + K, a + K + g
+            with torch.no_grad():
+                zp = model.encode(to_tensor(clips.warp_prior(k, s, e, fill)))
+            prior = z.clone()
+            prior[gap] = zp
+            got.append((z, gap, prior))
+            if progress:
+                progress(f"{cfg.prior} priors", sum(map(len, pool.values())) + len(got), total, None)
+        pool[g] = got
+    return pool
 
 
 def _optim_tensors(opt: torch.optim.Optimizer) -> dict:

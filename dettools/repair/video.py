@@ -15,7 +15,9 @@ bytes outside the intervals, sample 0's reconstruction inside) and /angle/<metho
 on the repaired frames in the IMU's convention (the sign and offset fitted on valid frames,
 as `det track` does). With --samples N > 1 ArUco reads every sample; inside the intervals the
 angle is the median over the samples where the marker was read, with the 5% and 95% quantiles
-(low_deg, high_deg) and the count; never an average of pixels.
+(low_deg, high_deg) and the count; never an average of pixels. A repaired frame on which ArUco
+reads no sample gets the interpolation of the method's own angles on either side, with
+samples = 0, so every frame has an angle and the score covers the whole interval.
 
 An interval at the very start (no Clip_A) or end (no Clip_B) of the log takes the missing side's
 context from the other side's nearest frame repeated: the model has only seen two-sided gaps,
@@ -31,12 +33,13 @@ import numpy as np
 import torch
 
 from dettools import topics, vision
-from dettools.errors import InputError
+from dettools.errors import ConfigError, InputError
 from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
 from dettools.models import shipped
 from dettools.repair import crops as crops_
+from dettools.repair.baselines import METHODS
 from dettools.repair.model import load
 from dettools.repair.train import to_bgr, to_tensor
 from dettools.track import TrackConfig, align, markers, valid_mask
@@ -46,14 +49,26 @@ DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
-                 seed: int = 0, steps: int = 20, force: bool = False, progress=None) -> dict:
-    """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>."""
+                 seed: int = 0, steps: int = 20, prior: str | None = None, strength: float = 1.0,
+                 force: bool = False, progress=None) -> dict:
+    """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>.
+
+    prior: "blend" (the straight blend of the gap's end latents, the paper's form) or an angle
+    baseline (baselines.METHODS) whose fill of the valid frames' yaw turns the nearest valid
+    crops into a warp prior (_warp_prior); None: what the model was trained with (its
+    metadata; "blend" for a model from before the warp prior). strength: where the diffusion
+    chain starts (1 = pure noise; < 1 from the noised prior, SDEdit)."""
     if method not in LEARNED:
         raise InputError(log, f"unknown learned method {method!r}")
     if samples < 1:
         raise InputError(log, f"--samples must be >= 1, got {samples}")
+    if not 0.0 < strength <= 1.0:
+        raise ConfigError("strength", "in (0, 1]", strength)
     model_path = Path(model_path) if model_path else DEFAULT_MODELS[method]
     model, meta, _ = load(model_path)
+    prior = prior or meta.get("train", {}).get("prior", "blend")
+    if prior != "blend" and prior not in METHODS:
+        raise ConfigError("prior", f"'blend' or one of {', '.join(METHODS)}", prior)
     if model.cfg.mode != method:
         raise InputError(model_path, f"is a {model.cfg.mode} model, not {method}")
     if method == "regress":
@@ -98,8 +113,13 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         # the model, interval by interval. Window.from_markers found a valid frame, so every
         # interval has at least one plate (frame s - 1 or e)
         repaired: dict[int, list[np.ndarray]] = {}
+        okv = ok & valid
+        ynw = np.full(n, np.nan)
+        ynw[okv] = np.degrees(np.unwrap(np.radians(yaw[okv])))  # the valid yaws, one continuous turn
+        tsec = (np.asarray(times, np.float64) - times[0]) / 1e9
         for s, e in intervals:
-            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps)
+            wp = None if prior == "blend" else _warp_prior(crop, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
+            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, wp, strength)
             bg_a = plates.get(s - 1, plates.get(e))
             bg_b = plates.get(e, bg_a)
             for j, i in enumerate(range(s, e)):
@@ -113,7 +133,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
             yaw_s[i] = np.array([_yaw(det, f, marker_id) for f in frames])
         ang = _angles(yaw, yaw_s, fit, n)
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
-                  "steps": steps, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
+                  "steps": steps, "prior": prior, "strength": strength, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det repair", params, [log, model_path])
         quality = int(r.session().get("jpeg_quality", 90) or 90)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
@@ -131,12 +151,27 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
             w_.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
             w_.add_pass(prov)
     inside = [i for s, e in intervals for i in range(s, e)]
-    read = sum(1 for i in inside if ang[i] is not None)
+    read = sum(1 for i in inside if ang[i] is not None and ang[i][3] != 0)
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int) -> list[np.ndarray]:
-    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8."""
+def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.ndarray, tsec: np.ndarray, s: int, e: int,
+                K: int, R: int, fill) -> np.ndarray | None:
+    """(e - s, R, R, 3) uint8: for each gap frame, the nearest valid crops before and after the
+    gap turned about their marker to the yaw that `fill` (an angle baseline) gives from the
+    valid frames, blended by the frame's place in the gap. None where no basis (fewer than 5
+    valid yaws, or no valid crop near the gap)."""
+    src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and okv[i]][:1]
+    src += [i for i in range(e, e + K) if i in crop and okv[i]][:1]
+    if not src or okv.sum() < 5:
+        return None
+    target = fill(tsec[okv], ynw[okv], tsec[s:e])  # (e - s,) deg, the prior's yaw
+    return crops_.warp([(crop[i], crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, R), ynw[i]) for i in src], target)
+
+
+def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, strength: float = 1.0) -> list[np.ndarray]:
+    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8. `warp`
+    (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample)."""
     before = list(range(max(0, s - K), s))
     after = list(range(e, min(n, e + K)))
     # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
@@ -149,7 +184,13 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
     gap[len(before) : len(before) + e - s] = True
     zb = z[None].expand(samples, *z.shape).clone()
     gb = gap[None].expand(samples, -1).clone()
-    filled = model.sample(zb, gb, generator=gen, steps=steps)  # (N, T, C, h, w)
+    prior = None
+    if warp is not None:
+        with torch.no_grad():
+            prior = z.clone()
+            prior[gap] = model.encode(to_tensor(warp))
+        prior = prior[None].expand(samples, *z.shape)
+    filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength if warp is not None else 1.0)  # (N, T, C, h, w)
     with torch.no_grad():
         x = model.decode(filled[:, gap].reshape(-1, *z.shape[1:]))
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
@@ -184,6 +225,14 @@ def _angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
             out[i] = (float(a[0]), None, None, None)
         else:
             out[i] = (float(np.median(a)), float(np.quantile(a, 0.05)), float(np.quantile(a, 0.95)), int(got.size))
+    # repaired frames where ArUco read no sample: the method's own angles on either side,
+    # interpolated, with samples = 0 so a reader can tell them apart (docs/repair.md)
+    have = np.array([a is not None for a in out])
+    if have.any():
+        vals = np.array([a[0] if a is not None else np.nan for a in out])
+        for i in yaw_s:
+            if out[i] is None:
+                out[i] = (float(np.interp(i, np.flatnonzero(have), vals[have])), None, None, 0)
     return out
 
 

@@ -1,0 +1,95 @@
+"""Replay benchmark (issue 5): the block's angle against the target for the policy and every
+classical controller, on simulated operator trajectories the policy never saw (it trains on
+synthetic targets, policy.py).
+
+    .venv/bin/python benchmarks/bench_replay.py [--logs 10] [--seconds 10] [--seed-offset 30000]
+
+Targets: the simulator's block angle (dettools.record.sim.simulate, the IMU's truth before its
+noise) for --logs L2 sinusoids and --logs random-waypoint trajectories (L4), each centred on
+the block's settled pose (its median) as `det replay` does. Prints per controller and family: RMSE
+(deg, mean and std over logs), lag (ms, the cross-correlation peak), gain (least-squares slope
+of the block's yaw on the lagged target), the palm's share of the block's turn, and drops;
+then the replay's speed as a multiple of real time on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+from dettools.models import shipped
+from dettools.record.sim import SimConfig, simulate
+from dettools.replay import palm_share, run
+from dettools.replay.controllers import PI, FeedForward, Hold
+from dettools.replay.hand import Hand, HandConfig
+from dettools.replay.policy import PolicyController
+
+
+def lag_gain(target: np.ndarray, yaw: np.ndarray, fps: float, max_lag_s: float = 0.5) -> tuple[float, float]:
+    """(lag ms, gain): the shift k >= 0 that best lines yaw[t] up with target[t - k], and the
+    slope of yaw on the shifted target (both centred)."""
+    best = (np.inf, 0, 1.0)
+    for k in range(int(max_lag_s * fps) + 1):
+        x = target[: len(target) - k] - target[: len(target) - k].mean()
+        y = yaw[k:] - yaw[k:].mean()
+        g = float(np.dot(x, y) / max(np.dot(x, x), 1e-9))
+        r = float(np.mean((y - g * x) ** 2))
+        if r < best[0]:
+            best = (r, k, g)
+    return 1000.0 * best[1] / fps, best[2]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--logs", type=int, default=10)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seed-offset", type=int, default=30000)
+    ap.add_argument("--policy", default=str(shipped("sim-policy")))
+    ap.add_argument("--in-hand-policy", default=str(shipped("sim-policy-in-hand")))
+    a = ap.parse_args()
+    families = {}
+    for fam, speed in (("L2 sine", "L2"), ("random (L4)", "L4")):
+        families[fam] = []
+        for j in range(a.logs):
+            cfg = SimConfig(speed=speed, seed=a.seed_offset + 100 * (speed == "L4") + j, seconds=a.seconds, width=64, height=64)
+            _, _, tf, theta, *_ = simulate(cfg)
+            families[fam].append(theta - np.median(theta))  # centred on the settled pose, as det replay does
+    controllers = [("hold", Hold(), False), ("feed-forward", FeedForward(), False), ("pi", PI(), False)]
+    if os.path.exists(a.policy):
+        controllers.append(("policy", PolicyController(a.policy), False))
+    if os.path.exists(a.in_hand_policy):
+        controllers.append(("policy, in-hand (ablation)", PolicyController(a.in_hand_policy), True))
+    hands = {False: Hand(HandConfig()), True: Hand(HandConfig(in_hand=True))}
+    t = Table(title=f"Replay on {a.logs} + {a.logs} held-out sim trajectories of {a.seconds:g} s: the block's yaw against the target")
+    for c in ("controller", "trajectories", "RMSE deg", "lag ms", "gain", "palm share", "dropped"):
+        t.add_column(c, justify="left" if c in ("controller", "trajectories") else "right")
+    steps, secs = 0, 0.0
+    for name, ctrl, in_hand in controllers:
+        for fam, targets in families.items():
+            rm, lags, gains, shares, drops = [], [], [], [], 0
+            for target in track(targets, description=f"{name}, {fam}", transient=True):
+                t0 = time.perf_counter()
+                res = run(ctrl, hands[in_hand], target)
+                secs += time.perf_counter() - t0
+                steps += len(target)
+                rm.append(float(np.sqrt(np.mean((res["yaw"] - target) ** 2))))
+                lag, g = lag_gain(target, res["yaw"], 30.0)
+                lags.append(lag)
+                gains.append(g)
+                shares.append(palm_share(res["yaw"], res["palm"]))
+                drops += res["dropped_at"] is not None
+            t.add_row(name, fam, f"{np.mean(rm):.2f} ± {np.std(rm):.2f}", f"{np.mean(lags):.0f}", f"{np.mean(gains):.2f}",
+                      f"{np.nanmean(shares):.2f}", f"{drops}/{len(targets)}")
+    c = Console(width=140)
+    c.print(t)
+    c.print(f"replay speed: {steps / secs:.0f} control steps/s on one core = {steps / secs / 30.0:.1f}x real time (30 FPS), over every run above")
+
+
+if __name__ == "__main__":
+    main()

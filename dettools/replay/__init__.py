@@ -1,0 +1,140 @@
+"""Stage 6, replay: a simulated Shadow Hand (hand.py) turns a block to follow an angle stream of
+the log (the IMU, or any /angle/<method>), driven by a controller: the learned policy
+(policy.py) or a classical baseline (controllers.py).
+
+One control step per camera frame, at the frame's log time (hand.py sets the physics step so).
+The target at a frame is the angle topic interpolated at its time (an IMU at 100 Hz, a method's
+angle at the frame times). The block's settled pose stands for the target's median over the
+log: the wrist reaches about -11 to +17 deg of block yaw from there and a 5 s clip of the
+simulated operator spans up to 40 deg, so centring the target on the reach matters more than
+where the clip starts (docs/replay.md).
+
+Writes, for the target <name> (topics.replay_name):
+- /robot/<name>/angle  dettools.Angle, the block's yaw in the target's convention;
+- /robot/<name>/state  dettools.RobotState, target, block and palm yaw, dropped, joint positions;
+- /robot/<name>/tf     foxglove.FrameTransforms, world -> <name>/<body> for the hand and block.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dettools import topics
+from dettools.errors import InputError, check
+from dettools.log import messages
+from dettools.log.reader import LogReader
+from dettools.log.writer import LogWriter, provenance
+from dettools.models import shipped
+
+CONTROLLERS = ("policy", "hold", "feed-forward", "pi")
+DEFAULT_POLICY = shipped("sim-policy")
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    target: str = topics.IMU_ANGLE  # the angle topic to follow
+    controller: str = "policy"
+    policy: str | None = None  # a policy file (default: the shipped one)
+    in_hand: bool = False  # ablation: wrist held, fingers only
+
+    def __post_init__(self):
+        check(self.target.startswith("/"), "target", "an angle topic such as /imu/angle or /angle/diffusion", self.target)
+        check(self.controller in CONTROLLERS, "controller", f"one of {', '.join(CONTROLLERS)}", self.controller)
+
+
+def make_controller(cfg: ReplayConfig):
+    from dettools.replay.controllers import CLASSICAL
+    from dettools.replay.policy import PolicyController
+
+    if cfg.controller == "policy":
+        path = Path(cfg.policy) if cfg.policy else DEFAULT_POLICY
+        if cfg.in_hand and not cfg.policy:
+            path = shipped("sim-policy-in-hand")
+        return PolicyController(path)
+    return CLASSICAL[cfg.controller]()
+
+
+def run(controller, hand, targets: np.ndarray, on_step=None) -> dict:
+    """Drive `hand` along `targets` (n,) deg relative to the start; per-step arrays of the run."""
+    hand.reset()
+    controller.reset(hand)
+    n = len(targets)
+    yaw, palm = np.empty(n), np.empty(n)
+    dropped_at = None
+    for k in range(n):
+        hand.step(controller.act(hand, float(targets[k])))
+        yaw[k], palm[k] = hand.yaw, hand.palm_yaw
+        if dropped_at is None and hand.dropped:
+            dropped_at = k
+        if on_step:
+            on_step(k, hand)
+    return {"yaw": yaw, "palm": palm, "dropped_at": dropped_at}
+
+
+def palm_share(yaw: np.ndarray, palm: np.ndarray) -> float:
+    """How much of the block's turn the palm made: the least-squares share of the block's yaw
+    explained by the palm's, sum(palm * yaw) / sum(yaw^2), both centred (1: all wrist; 0: all fingers)."""
+    y = yaw - yaw.mean()
+    p = palm - palm.mean()
+    den = float(np.sum(y * y))
+    return float(np.sum(p * y) / den) if den > 0 else float("nan")
+
+
+def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = False, progress=None) -> dict:
+    """Write `out`: `log` plus the replay's channels (module docstring)."""
+    from dettools.replay.hand import Hand, HandConfig
+
+    controller = make_controller(cfg)
+    name = topics.replay_name(cfg.target)
+    with LogReader(log) as r:
+        if cfg.target not in r.channels():
+            raise InputError(log, f"no {cfg.target} to replay (has: {', '.join(t for t in sorted(r.channels()) if 'angle' in t) or 'no angle topic'})")
+        for t in (topics.robot_angle(name), topics.robot_state(name), topics.robot_tf(name)):
+            if t in r.channels():
+                raise InputError(log, f"already has {t}")
+        r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
+        times = r.frame_times()
+        ta, aa = r.angles(cfg.target)
+        ok = np.isfinite(aa)
+        if ok.sum() < 2 or len(times) < 2:
+            raise InputError(log, f"{cfg.target} has {int(ok.sum())} finite samples: at least 2 are needed to replay")
+        fps = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+        target_abs = np.interp(times, ta[ok], aa[ok])  # (n,) the target at each frame
+        offset = float(np.median(target_abs))  # the settled pose stands for the target's median
+        hand = Hand(HandConfig(fps=float(fps), in_hand=cfg.in_hand))
+        state: list = []
+
+        def record(k, h):
+            state.append((h.yaw, h.palm_yaw, h.dropped, h.joint_positions(), h.poses()))
+            if progress:
+                progress(k + 1, 2 * len(times))
+
+        res = run(controller, hand, target_abs - offset, record)
+        params = {"target": cfg.target, "controller": cfg.controller, "policy": getattr(controller, "path", None), "in_hand": cfg.in_hand,
+                  "fps": round(fps, 3), "substeps": hand.cfg.substeps, "offset_deg": round(offset, 4), "asset": "gymnasium-robotics hand/manipulate_block.xml"}
+        prov = provenance("det replay", params, [log] + ([controller.path] if hasattr(controller, "path") else []))
+        state_meta = {**prov, "joints": json.dumps(hand.joints)}
+        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size + 4000 * len(times)) as w:
+            def on_frame(i, msg):
+                if i >= len(state):
+                    return
+                t = msg.log_time
+                yaw, palm, dropped, q, poses = state[i]
+                w.write_angle(topics.robot_angle(name), messages.Angle(t, yaw + offset, frame=i))
+                w.write(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE,
+                        messages.RobotState(t, i, target_abs[i], yaw + offset, palm, dropped, tuple(q)).encode(), t, sequence=i)
+                w.write(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS,
+                        messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(f"{name}/{b}", p, qq) for b, p, qq in poses]), t, sequence=i)
+                if progress:
+                    progress(len(times) + i + 1, 2 * len(times))
+
+            w.declare(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE, state_meta)
+            w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
+            w.add_pass(prov)
+    err = res["yaw"] - (target_abs - offset)
+    return {"target": cfg.target, "name": name, "controller": cfg.controller, "frames": len(times), "rmse_deg": float(np.sqrt(np.mean(err**2))),
+            "dropped_at": res["dropped_at"], "palm_share": palm_share(res["yaw"], res["palm"]), "fps": fps}

@@ -1,0 +1,119 @@
+"""The MuJoCo replay: the hand's physics wrapper, the classical controllers, the policy file,
+and the `det replay` pass on a small sim log."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from dettools import topics  # noqa: E402
+from dettools.errors import InputError  # noqa: E402
+from dettools.log import LogReader, messages  # noqa: E402
+from dettools.replay import ReplayConfig, palm_share, replay, run  # noqa: E402
+from dettools.replay.controllers import PI, FeedForward, Hold  # noqa: E402
+from dettools.replay.hand import Hand, HandConfig, quat_yaw  # noqa: E402
+from dettools.replay.policy import Actor, PolicyConfig, PolicyController, save_actor  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return Hand()
+
+
+def test_quat_yaw_known_answers():
+    for deg in (-170.0, -30.0, 0.0, 45.0, 179.0):
+        h = np.radians(deg) / 2
+        assert quat_yaw(np.array([np.cos(h), 0, 0, np.sin(h)])) == pytest.approx(deg, abs=1e-9)
+
+
+def test_reset_settles_the_block_in_the_hand(hand):
+    hand.reset()
+    assert hand.yaw == 0.0 and not hand.dropped
+    for _ in range(30):
+        hand.step(hand.home)
+    assert abs(hand.yaw) < 1.0 and not hand.dropped  # at rest it stays put
+    assert len(hand.joints) == 24 and hand.n_actions == 20
+    assert hand.model.opt.timestep == pytest.approx(1 / (30 * 17))  # one control step per frame
+
+
+def test_controllers_turn_the_block_toward_a_held_target(hand):
+    target = np.full(60, 8.0)  # 2 s at +8 deg
+    hold = run(Hold(), hand, target)["yaw"]
+    ff = run(FeedForward(), hand, target)["yaw"]
+    pi = run(PI(), hand, target)
+    assert abs(hold[-1]) < 1.0
+    assert abs(ff[-1] - 8.0) < 3.0
+    assert abs(pi["yaw"][-1] - 8.0) < 1.0 and pi["dropped_at"] is None  # the loop removes the offset
+    assert palm_share(pi["yaw"], pi["palm"]) > 0.5  # the wrist did the turning
+
+
+def test_in_hand_mode_holds_the_wrist(hand):
+    h = Hand(HandConfig(in_hand=True))
+    res = run(FeedForward(), h, np.full(30, 15.0))
+    assert abs(res["palm"]).max() < 0.5 and abs(res["yaw"][-1]) < 5.0
+
+
+def test_palm_share_known_answer():
+    y = np.sin(np.linspace(0, 6, 100)) * 10
+    assert palm_share(y, y) == pytest.approx(1.0)
+    assert palm_share(y, 0.25 * y) == pytest.approx(0.25)
+    assert palm_share(y, np.zeros(100)) == 0.0
+
+
+def _policy(tmp_path, obs=73, act=20):
+    p = tmp_path / "p.safetensors"
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    save_actor(Actor(obs, act, 16), PolicyConfig(hidden=16), p, {"command": "test"})
+    return p
+
+
+def test_replay_writes_one_state_per_frame_at_the_frame_times(sim_log, tmp_path):
+    out = tmp_path / "r.mcap"
+    res = replay(sim_log, ReplayConfig(target=topics.IMU_ANGLE, controller="pi"), out)
+    assert res["name"] == "imu" and res["frames"] == 100 and res["dropped_at"] is None
+    with LogReader(out) as r:
+        times = r.frame_times()
+        t, a = r.angles(topics.robot_angle("imu"))
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        states = [messages.decode_robot_state(m.data) for _, _, m in r.messages([topics.robot_state("imu")])]
+        tfs = [m for _, _, m in r.messages([topics.robot_tf("imu")])]
+        meta = next(ch for ch in r.summary.channels.values() if ch.topic == topics.robot_state("imu")).metadata
+        joints = json.loads(meta["joints"])
+    assert np.array_equal(t, times) and len(states) == len(tfs) == 100
+    assert len(joints) == len(states[0].joint_positions) == 24
+    target = np.interp(times, ti, ai)
+    assert json.loads(meta["parameters"])["offset_deg"] == pytest.approx(np.median(target), abs=1e-3)  # settled pose = the median
+    assert np.sqrt(np.mean((a - target) ** 2)) == pytest.approx(res["rmse_deg"])
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    ft = FrameTransforms()
+    ft.ParseFromString(tfs[0].data)
+    assert {x.parent_frame_id for x in ft.transforms} == {"world"} and "imu/object" in {x.child_frame_id for x in ft.transforms}
+
+
+def test_replay_refuses_a_missing_target_and_leaves_nothing(sim_log, tmp_path):
+    with pytest.raises(InputError, match="no /angle/diffusion to replay"):
+        replay(sim_log, ReplayConfig(target="/angle/diffusion", controller="hold"), tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_policy_file_with_the_wrong_shapes_is_refused(sim_log, tmp_path):
+    wrong = _policy(tmp_path, obs=10)
+    with pytest.raises(InputError, match="expects 10 observations"):
+        replay(sim_log, ReplayConfig(controller="policy", policy=str(wrong)), tmp_path / "x.mcap")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"nonsense")
+    with pytest.raises(InputError, match="bad.safetensors"):
+        PolicyController(bad)
+    assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_policy_file_replays(sim_log, tmp_path):
+    p = _policy(tmp_path)
+    res = replay(sim_log, ReplayConfig(controller="policy", policy=str(p)), tmp_path / "r.mcap")
+    assert res["frames"] == 100 and np.isfinite(res["rmse_deg"])
