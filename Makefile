@@ -67,6 +67,7 @@ models: train-logs
 	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o dettools/models/sim-regress.safetensors
 	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors
 	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors
+	$(BIN)/det train-policy --timesteps 200000 --envs 2 --in-hand -o dettools/models/sim-policy-in-hand.safetensors
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

@@ -53,6 +53,9 @@ def main():
     ap.add_argument("--policy", default=str(shipped("sim-policy")))
     ap.add_argument("--in-hand-policy", default=str(shipped("sim-policy-in-hand")))
     a = ap.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # "on one core": the policy's forward pass too
     families = {}
     for fam, speed in (("L2 sine", "L2"), ("random (L4)", "L4")):
         families[fam] = []

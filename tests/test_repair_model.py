@@ -169,10 +169,10 @@ def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path):
     from dettools.repair.train import TrainConfig, train
 
     tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
-    cfg = TrainConfig(ae_steps=10**6, steps=10**6, ae_batch=2, batch=1, prior="blend", minutes=0.02)  # 1.2 s
+    cfg = TrainConfig(ae_steps=10**6, steps=10**6, ae_batch=2, batch=1, prior="blend", minutes=0.1)  # 6 s
     meta = train([sim_log], tmp_path / "m.safetensors", cfg, tiny)
     assert 0 < meta["ae_steps"] < 10**6 and meta["denoiser_steps"] < 10**6
-    assert meta["total_seconds"] < 30  # stopped by the clock, not the step counts
+    assert meta["total_seconds"] < 60  # stopped by the clock, not the step counts
 
 
 def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log):

@@ -117,3 +117,15 @@ def test_a_policy_file_replays(sim_log, tmp_path):
     p = _policy(tmp_path)
     res = replay(sim_log, ReplayConfig(controller="policy", policy=str(p)), tmp_path / "r.mcap")
     assert res["frames"] == 100 and np.isfinite(res["rmse_deg"])
+
+
+def test_train_policy_writes_an_actor_that_replays(tmp_path):
+    pytest.importorskip("stable_baselines3")
+    from dettools.replay.policy import load_actor, train_policy
+
+    out = tmp_path / "pol.safetensors"
+    meta = train_policy(out, PolicyConfig(hidden=16, episode_s=1.0), timesteps=64, envs=1, command="test")
+    actor, cfg, extra = load_actor(out)
+    assert cfg.hidden == 16 and extra["command"] == "test" and meta["timesteps"] == 64
+    res = run(PolicyController(out), Hand(), np.zeros(10))
+    assert res["yaw"].shape == (10,) and np.isfinite(res["yaw"]).all()

@@ -46,8 +46,10 @@ class PI:
     """u = target + kp e + ki sum(e dt), e = target - yaw (deg), sent to the wrist as FeedForward
     sends the target. The integral stops growing while the wrist is at a limit (anti-windup)."""
 
-    kp: float = 0.5
-    ki: float = 2.0  # 1/s
+    # picked on synthetic targets (steps, and 15 deg sines at 0.2 and 0.4 Hz), never on the
+    # benchmark's trajectories: the best sine RMSE of kp 0.3-1.0 x ki 1-6/s (docs/replay.md)
+    kp: float = 1.0
+    ki: float = 3.0  # 1/s
     name: str = "pi"
 
     def __post_init__(self):

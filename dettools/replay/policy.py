@@ -212,7 +212,8 @@ def train_policy(out: Path, cfg: PolicyConfig, timesteps: int, seed: int = 0, en
 
     t0 = time.time()
     try:
-        model = PPO("MlpPolicy", venv, seed=seed, n_steps=1024, batch_size=256, learning_rate=3e-4, gamma=0.95, ent_coef=0.0,
+        n_steps = int(min(1024, max(32, timesteps // envs)))  # rollout length per env (small runs: tests)
+        model = PPO("MlpPolicy", venv, seed=seed, n_steps=n_steps, batch_size=min(256, n_steps * envs), learning_rate=3e-4, gamma=0.95, ent_coef=0.0,
                     policy_kwargs={"net_arch": {"pi": [cfg.hidden, cfg.hidden], "vf": [cfg.hidden, cfg.hidden]}, "log_std_init": -1.0},
                     device="cpu", verbose=0)
         model.learn(total_timesteps=timesteps, callback=Bar())
