@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--seed-offset 8000]
     .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
+    .venv/bin/python benchmarks/bench_repair.py --grid --per-cell 2 --model M.safetensors   # one diffusion model alone
 
 Logs: the FDD benchmark's plan (benchmarks/bench_fdd.py) at a seed offset that neither the
 shipped models' training logs (seeds 10000-10023) nor any tuning used; --per-kind logs of each
@@ -47,13 +48,16 @@ LEARNED = ["diffusion", "regress", "csdi"]
 
 
 def _run(args) -> list[dict]:
-    path, samples = args
+    path, samples, model = (*args, None)[:3]
     torch.set_num_threads(1)
     d = path.with_suffix("")
     fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
     try:
         detect(path, DEFAULT, fdd, force=True)
         track(fdd, TrackConfig(), tr, force=True)
+        if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
+            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model)
+            return [r for r in score_log(rep)[0] if r["method"] == "diffusion"]
         repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples)
         rows, _ = score_log(rep)
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
@@ -112,7 +116,7 @@ def grid(a) -> None:
                              "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
-        results = list(progress_track(ex.map(_run, [(p, a.samples) for p in paths]), total=len(jobs), description="detect, track, repair"))
+        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model) for p in paths]), total=len(jobs), description="detect, track, repair"))
     cells, extra = {}, {}
     for job, rows in zip(jobs, results):
         speed, dur, _ = job["name"].split("-")
@@ -126,7 +130,13 @@ def grid(a) -> None:
                 if r.get("band_coverage") is not None:
                     e["band"].append(r["band_coverage"])
                     e["width"].append(r["band_width"])
-    (out / "results.json").write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results}, indent=1, default=str))
+    name = f"results-{Path(a.model).stem}.json" if a.model else "results.json"
+    (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
+    if a.model:
+        for (speed, dur), ms in sorted(cells.items()):
+            print(f"{speed} {dur} s: diffusion ({a.model}) RMSE {np.mean(ms['diffusion']):.2f} deg over {len(ms['diffusion'])} logs")
+        print(f"geometric mean over cells: {float(np.exp(np.mean([np.log(np.mean(ms['diffusion'])) for ms in cells.values()]))):.3f} deg")
+        return
     t = Table(title=f"Occlusion repair RMSE (deg, mean over {a.per_cell} held-out logs per cell) against the IMU")
     for c in ["cell", *CELL_METHODS, "diff/best(spline,fft)"]:
         t.add_column(c, justify="left" if c == "cell" else "right")
@@ -153,6 +163,7 @@ def main():
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)
+    ap.add_argument("--model", default=None, help="--grid only: score this diffusion model alone (the logs are the grid's first --per-cell of each cell)")
     a = ap.parse_args()
     if a.grid:
         a.seed_offset = a.seed_offset if a.seed_offset != 8000 else 9000

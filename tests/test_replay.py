@@ -129,3 +129,21 @@ def test_train_policy_writes_an_actor_that_replays(tmp_path):
     assert cfg.hidden == 16 and extra["command"] == "test" and meta["timesteps"] == 64
     res = run(PolicyController(out), Hand(), np.zeros(10))
     assert res["yaw"].shape == (10,) and np.isfinite(res["yaw"]).all()
+
+
+def test_replayed_log_reads_in_mcap_core(sim_log, tmp_path):
+    import shutil
+
+    if shutil.which("node") is None:
+        pytest.skip("Node.js is not installed")
+    from tests.test_node_reader import read_ts
+
+    out = tmp_path / "r.mcap"
+    replay(sim_log, ReplayConfig(controller="feed-forward"), out)
+    d = read_ts(out)
+    ch = {c["topic"]: c for c in d["channels"]}
+    tf, st, ang = ch[topics.robot_tf("imu")], ch[topics.robot_state("imu")], ch[topics.robot_angle("imu")]
+    assert tf["schemaName"] == "foxglove.FrameTransforms" and tf["messageCount"] == tf["decodedCount"] == 100
+    assert st["messageCount"] == st["decodedCount"] == 100 and ang["decodedCount"] == 100
+    first = d["decoded"][topics.robot_tf("imu")]["transforms"][0]
+    assert first["parent_frame_id"] == "world" and first["child_frame_id"].startswith("imu/")
