@@ -48,7 +48,7 @@ LEARNED = ["diffusion", "regress", "csdi"]
 
 
 def _run(args) -> list[dict]:
-    path, samples, model = (*args, None)[:3]
+    path, samples, model = args
     torch.set_num_threads(1)
     d = path.with_suffix("")
     fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
@@ -174,7 +174,7 @@ def main():
     clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
-        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
+        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
                 for r in rs]
     ae = ae_check(paths[len(jobs):])
     (out / "results.json").write_text(json.dumps({"rows": rows, "ae": ae}, indent=1, default=str))

@@ -92,10 +92,7 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
 def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, str | None, int | None]:
     """(frame times ns, unwrapped marker yaw deg with NaN where not found, dictionary, id)."""
     times, corners, dictionary, marker_id = markers(r, topic, cfg, progress)
-    yaw = vision.yaw(corners)
-    ok = ~np.isnan(yaw)
-    # unwrap across the detected frames: consecutive detections differ by less than 180 deg
-    yaw[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))
+    yaw = vision.unwrap(vision.yaw(corners))  # one turn across the detected frames
     return times, yaw, dictionary, marker_id
 
 

@@ -56,6 +56,15 @@ def yaw(corners: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan2(-d[..., 1], d[..., 0]))
 
 
+def unwrap(yaw: np.ndarray, use: np.ndarray | None = None) -> np.ndarray:
+    """A copy of `yaw` (deg) made one continuous turn over its entries that are not NaN (and in
+    `use`, if given); the others NaN. Consecutive readings differ by less than 180 deg."""
+    ok = ~np.isnan(yaw) if use is None else use & ~np.isnan(yaw)
+    out = np.full(yaw.shape, np.nan)
+    out[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))
+    return out
+
+
 def side(corners: np.ndarray) -> np.ndarray:
     """Mean edge length of marker corners (..., 4, 2) -> (...), pixels."""
     return np.linalg.norm(corners - np.roll(corners, 1, axis=-2), axis=-1).mean(axis=-1)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int = 8, seed: int = 0, steps: int = 20,
-           prior: str | None = None, strength: float | None = None, progress=None) -> list[dict]:
+           prior: str | None = None, strength: float = 1.0, progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
     log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains."""
     from dettools.errors import ConfigError, OutputError
@@ -34,7 +34,7 @@ def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_m
             if not last:
                 temps.append(dest)
             results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples, seed=seed, steps=steps,
-                                                           prior=prior, strength=strength or 1.0, force=True, progress=progress)})
+                                                           prior=prior, strength=strength, force=True, progress=progress)})
             src = dest
         if angles:
             results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples, seed=seed)

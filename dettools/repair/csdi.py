@@ -26,7 +26,8 @@ from torch.nn import functional as F
 from dettools import topics
 from dettools.errors import InputError, check
 from dettools.log.reader import LogReader
-from dettools.repair.model import Schedule, ancestral, blend_prior, gap_position, load_weights, read_safetensors, timestep_embedding
+from dettools.models import load_weights, read_safetensors
+from dettools.repair.model import Schedule, ancestral, blend_prior, gap_position, timestep_embedding
 from dettools.track import TrackConfig, marker_yaws
 
 SCALE_DEG = 20.0

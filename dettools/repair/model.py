@@ -274,39 +274,11 @@ def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | No
     save_file(state, str(path), metadata=meta)
 
 
-def read_safetensors(path) -> tuple[dict, dict]:
-    """(header metadata, tensors) of a safetensors file; a one-line InputError if it is not one."""
-    from safetensors import safe_open
-
-    from dettools.errors import InputError
-
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except FileNotFoundError:
-        raise InputError(path, "no such model file") from None
-    except Exception as e:  # safetensors raises its own error types for a bad header
-        raise InputError(path, f"not a safetensors model ({str(e)[:80]})") from None
-    return meta, tensors
-
-
-def load_weights(path, module: nn.Module, tensors: dict) -> None:
-    """Load `tensors` into `module`, refusing a missing weight or a wrong shape (InputError)."""
-    from dettools.errors import InputError
-
-    own = module.state_dict()
-    for k, v in own.items():
-        if k not in tensors:
-            raise InputError(path, f"missing weight {k}")
-        if tensors[k].shape != v.shape:
-            raise InputError(path, f"weight {k} has shape {tuple(tensors[k].shape)}, expected {tuple(v.shape)}")
-    module.load_state_dict({k: tensors[k] for k in own})
-
-
 def load(path) -> tuple[RepairModel, dict, dict]:
     """(model, extra metadata, other tensors) from a safetensors file written by save()."""
     from dettools.errors import InputError
+
+    from dettools.models import load_weights, read_safetensors
 
     meta, tensors = read_safetensors(path)
     if "dettools.model" not in meta:

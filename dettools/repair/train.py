@@ -27,6 +27,7 @@ from dettools import topics, vision
 from dettools.errors import InputError, check
 from dettools.log.reader import LogReader
 from dettools.repair import crops as crops_
+from dettools.repair.baselines import METHODS
 from dettools.repair.model import ModelConfig, RepairModel, blend_prior, load, save
 from dettools.track import TrackConfig, markers
 
@@ -61,8 +62,6 @@ class TrainConfig:
         check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
         check(self.lr > 0, "lr", "> 0", self.lr)
         check(0 <= self.jitter <= 0.5, "jitter", "in [0, 0.5] crop sides", self.jitter)
-        from dettools.repair.baselines import METHODS
-
         check(self.prior == "blend" or self.prior in METHODS, "prior", f"'blend' or one of {', '.join(METHODS)}", self.prior)
         check(self.minutes is None or self.minutes > 0, "minutes", "> 0 or None", self.minutes)
         check(0 < self.ae_share < 1, "ae_share", "in (0, 1)", self.ae_share)
@@ -94,10 +93,7 @@ class Clips:
             small = [cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) for f in frames]
             self.frames.append(np.stack(small))
             self.centres.append(np.asarray(centres, float) * scale)
-            yaw = vision.yaw(corners)
-            ok = ~np.isnan(yaw)
-            yaw[ok] = np.degrees(np.unwrap(np.radians(yaw[ok])))
-            self.yaws.append(yaw)
+            self.yaws.append(vision.unwrap(vision.yaw(corners)))
             self.times.append((np.asarray(times, np.float64) - times[0]) / 1e9)
             if progress:
                 progress(k + 1, len(paths))
@@ -130,9 +126,9 @@ class Clips:
             out.append(z)
         return out
 
-    def random_clip(self, rng: np.random.Generator, z: list[torch.Tensor], context: int, g: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-        """(latents (T, C, h, w), gap (T,) bool) of a random window: `context` frames, a gap of
-        g frames, `context` frames; None if a frame of the window has no marker. The gap's
+    def random_clip(self, rng: np.random.Generator, z: list[torch.Tensor], context: int, g: int) -> tuple[torch.Tensor, torch.Tensor, tuple[int, int]] | None:
+        """(latents (T, C, h, w), gap (T,) bool, (log, first frame)) of a random window: `context`
+        frames, a gap of g frames, `context` frames; None if a frame of the window has no marker. The gap's
         targets are the crops on the marker itself, so the model learns to draw the block
         centred in the window, wherever the interpolated window is at repair time."""
         k = int(rng.integers(len(self.frames)))
@@ -304,8 +300,6 @@ POOL_GAPS = (6, 10, 15, 22, 30, 38, 45)  # frames: around the 0.5, 1 and 1.5 s g
 def _prior_pool(clips: Clips, Z: list, model: RepairModel, cfg: TrainConfig, rng, progress) -> dict:
     """{g: [(latents (T, C, h, w), gap (T,), prior (T, C, h, w))]}: prior_pool windows per gap
     length with their warp prior encoded, fitted once (a GP fit per window is too slow per step)."""
-    from dettools.repair.baselines import METHODS
-
     fill, K = METHODS[cfg.prior], model.cfg.context
     gaps = [g for g in POOL_GAPS if g <= model.cfg.max_gap]
     pool, total = {}, len(gaps) * cfg.prior_pool

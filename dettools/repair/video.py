@@ -39,6 +39,7 @@ from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
 from dettools.models import shipped
 from dettools.repair import crops as crops_
+from dettools.repair.angles import MIN_VALID
 from dettools.repair.baselines import METHODS
 from dettools.repair.model import load
 from dettools.repair.train import to_bgr, to_tensor
@@ -114,8 +115,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         # interval has at least one plate (frame s - 1 or e)
         repaired: dict[int, list[np.ndarray]] = {}
         okv = ok & valid
-        ynw = np.full(n, np.nan)
-        ynw[okv] = np.degrees(np.unwrap(np.radians(yaw[okv])))  # the valid yaws, one continuous turn
+        ynw = vision.unwrap(yaw, okv)  # the valid yaws, one continuous turn
         tsec = (np.asarray(times, np.float64) - times[0]) / 1e9
         for s, e in intervals:
             wp = None if prior == "blend" else _warp_prior(crop, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
@@ -159,11 +159,11 @@ def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.n
                 K: int, R: int, fill) -> np.ndarray | None:
     """(e - s, R, R, 3) uint8: for each gap frame, the nearest valid crops before and after the
     gap turned about their marker to the yaw that `fill` (an angle baseline) gives from the
-    valid frames, blended by the frame's place in the gap. None where no basis (fewer than 5
-    valid yaws, or no valid crop near the gap)."""
+    valid frames, blended by the frame's place in the gap. None where no basis (fewer than
+    MIN_VALID valid yaws, or no valid crop near the gap)."""
     src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and okv[i]][:1]
     src += [i for i in range(e, e + K) if i in crop and okv[i]][:1]
-    if not src or okv.sum() < 5:
+    if not src or okv.sum() < MIN_VALID:
         return None
     target = fill(tsec[okv], ynw[okv], tsec[s:e])  # (e - s,) deg, the prior's yaw
     return crops_.warp([(crop[i], crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, R), ynw[i]) for i in src], target)
@@ -190,7 +190,7 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
             prior = z.clone()
             prior[gap] = model.encode(to_tensor(warp))
         prior = prior[None].expand(samples, *z.shape)
-    filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength if warp is not None else 1.0)  # (N, T, C, h, w)
+    filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
     with torch.no_grad():
         x = model.decode(filled[:, gap].reshape(-1, *z.shape[1:]))
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
@@ -204,11 +204,10 @@ def _yaw(det, frame: np.ndarray, marker_id: int | None) -> float:
 def _angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
     """Per frame None or (angle, low, high, count) in the IMU's convention. Each sample's yaws
     are unwrapped into the valid frames' series before the median is taken."""
-    base = yaw.copy()
-    for i in yaw_s:
-        base[i] = np.nan
+    outside = np.ones(n, bool)
+    outside[list(yaw_s)] = False
+    base = vision.unwrap(yaw, outside)
     ok = ~np.isnan(base)
-    base[ok] = np.degrees(np.unwrap(np.radians(base[ok])))
     out: list = [None] * n
     for i in np.flatnonzero(ok):
         out[i] = (fit["sign"] * base[i] + fit["offset_deg"], None, None, None)

@@ -106,10 +106,10 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
         target_abs = np.interp(times, ta[ok], aa[ok])  # (n,) the target at each frame
         offset = float(np.median(target_abs))  # the settled pose stands for the target's median
         hand = Hand(HandConfig(fps=float(fps), in_hand=cfg.in_hand))
-        state: list = []
+        state: list = []  # per step what run() does not keep: dropped, joints, body poses
 
         def record(k, h):
-            state.append((h.yaw, h.palm_yaw, h.dropped, h.joint_positions(), h.poses()))
+            state.append((h.dropped, h.joint_positions(), h.poses()))
             if progress:
                 progress(k + 1, 2 * len(times))
 
@@ -120,13 +120,12 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
         state_meta = {**prov, "joints": json.dumps(hand.joints)}
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size + 4000 * len(times)) as w:
             def on_frame(i, msg):
-                if i >= len(state):
-                    return
                 t = msg.log_time
-                yaw, palm, dropped, q, poses = state[i]
-                w.write_angle(topics.robot_angle(name), messages.Angle(t, yaw + offset, frame=i))
+                dropped, q, poses = state[i]
+                block = res["yaw"][i] + offset
+                w.write_angle(topics.robot_angle(name), messages.Angle(t, block, frame=i))
                 w.write(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE,
-                        messages.RobotState(t, i, target_abs[i], yaw + offset, palm, dropped, tuple(q)).encode(), t, sequence=i)
+                        messages.RobotState(t, i, target_abs[i], block, res["palm"][i], dropped, tuple(q)).encode(), t, sequence=i)
                 w.write(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS,
                         messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(f"{name}/{b}", p, qq) for b, p, qq in poses]), t, sequence=i)
                 if progress:

@@ -76,6 +76,7 @@ class Hand:
         self._obj = m.joint("object:joint").qposadr[0]
         self._palm = m.body("robot0:palm").id
         self.bodies = [m.body(i).name for i in range(1, m.nbody) if m.body(i).name.startswith("robot0:") or m.body(i).name == "object"]
+        self._body_ids = [m.body(b).id for b in self.bodies]
         self.reset()
 
     # --- state ------------------------------------------------------------------------------
@@ -137,8 +138,4 @@ class Hand:
     def poses(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """(body name, position (3,) m, quaternion (w, x, y, z)) in the world, for every hand
         body and the block: what the replay writes as frame transforms."""
-        out = []
-        for name in self.bodies:
-            b = self.model.body(name).id
-            out.append((name, self.data.xpos[b].copy(), self.data.xquat[b].copy()))
-        return out
+        return [(name, self.data.xpos[b].copy(), self.data.xquat[b].copy()) for name, b in zip(self.bodies, self._body_ids)]

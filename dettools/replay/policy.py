@@ -146,7 +146,7 @@ def save_actor(actor: Actor, cfg: PolicyConfig, path: Path, extra: dict) -> None
 
 
 def load_actor(path: str | Path) -> tuple[Actor, PolicyConfig, dict]:
-    from dettools.repair.model import load_weights, read_safetensors
+    from dettools.models import load_weights, read_safetensors
 
     meta, tensors = read_safetensors(path)
     if "dettools.policy" not in meta:
