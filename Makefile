@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-fdd bench-track node clean train-logs models
+.PHONY: demo test bench bench-fdd bench-track node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -37,6 +37,11 @@ test: $(STAMP) node
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_log.py
 	$(BIN)/python benchmarks/bench_replay.py
+
+# The DET paper's three experiments (Tables I-III, Fig. 3) on 55 fresh sim sessions, 5 per cell:
+# reports/experiments/<name>/report.md with CSV, JSON and PNGs (about 10 minutes on 2 cores)
+experiments: $(STAMP)
+	$(BIN)/det experiment all --per-cell 5 --jobs 2 -o reports/experiments --force
 
 # FDD accuracy on 60 sim logs: the set the defaults were chosen on, then a fresh one
 # (about 5 minutes each on 2 cores; logs cached in logs/bench/)

@@ -474,29 +474,100 @@ def train_policy(timesteps, envs, in_hand, seed, out):
 
 
 # --- report ----------------------------------------------------------------------------------
+def _expand(patterns) -> list:
+    """Paths and globs -> sorted unique paths (a pattern matching nothing is kept, so the pass names it)."""
+    import glob
+    from pathlib import Path
+
+    return sorted({Path(p) for pat in patterns for p in (glob.glob(pat) or [pat])})
+
+
+def _command() -> str:
+    import shlex
+
+    return "det " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+
+
 @main.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv and metrics.json.")
+@click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv, detection.csv and metrics.json.")
 def report(logs, out):
-    """RMSE, SSI and ESI of every angle method on every injected window, and FDD detection scores.
+    """RMSE, SSI and ESI of every angle method and robot replay on every injected window, as the
+    DET paper's tables (mean ± std across logs), and FDD detection scores.
 
     \b
     Examples:
-      det report logs/demo/repaired.mcap
-      det report logs/exp/*.mcap -o reports/exp
+      det report logs/demo/robot-gt.mcap
+      det report 'reports/durations/logs/*/*.mcap' -o reports/durations-again
     """
-    import glob
     from pathlib import Path
 
     from rich.console import Console
 
     from dettools.report import report as run
 
-    paths = sorted({Path(p) for pat in logs for p in (glob.glob(pat) or [pat])})
-    res = run(paths, Path(out) if out else None, Console())
+    paths = _expand(logs)
+    with _Progress("score") as p:
+        res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None)
     for skipped in res["skipped"]:
         click.echo(f"warning: {skipped}", err=True)
     if not res["rows"] and not res["detection"]:
         raise DetError("nothing to score: no log has /truth/anomaly with /imu/angle, or /fdd/intervals")
+    from dettools.report import print_tables, write
+
+    print_tables(res, Console())
     if out:
+        write(res, Path(out))
         click.echo(f"wrote {out}/report.md, metrics.csv, metrics.json")
+
+
+# --- experiment ------------------------------------------------------------------------------
+@main.command()
+@click.argument("name", type=click.Choice(["anomaly-types", "speeds", "durations", "all"]))
+@click.option("--logs", "logs", multiple=True, help="Clean recordings to use (a folder, files or globs; repeatable). Default: sim sessions.")
+@click.option("--per-cell", type=click.IntRange(1, 100), default=5, show_default=True, help="Sim sessions per cell (the paper's five).")
+@click.option("--seed", type=int, default=40000, show_default=True, help="Seed of the first sim session (the training logs use 10000-10023).")
+@click.option("--samples", type=click.IntRange(1, 64), default=8, show_default=True, help="Diffusion and csdi draws per gap.")
+@click.option("--model", type=click.Path(dir_okay=False), default=None, help="A diffusion model from `det train` (default: the shipped one).")
+@click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A replay policy from `det train-policy` (default: the shipped one).")
+@click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, show_default=True, help="Logs processed in parallel (processes).")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--resume", is_flag=True, help="Keep the finished logs of an interrupted run in OUT (same parameters) and make the rest.")
+@click.option("-o", "--output", "out", required=True, type=click.Path(file_okay=False), help="Folder for the report, figures and logs.")
+def experiment(name, logs, per_cell, seed, samples, model, policy, jobs, force, resume, out):
+    """Run one of the DET paper's experiments end to end: record (or take --logs), inject,
+    detect, track, repair with every method, replay on the robot, report.
+
+    \b
+    anomaly-types  Table I: the four anomalies, 1 s, L2 (gamma 0.01)
+    speeds         Table II: L1-L4, a 1 s lighting change
+    durations      Table III: 0.5, 1, 1.5 s lighting changes on the random trajectory (L4)
+    all            the three, one folder each under OUT
+
+    \b
+    Examples:
+      det experiment durations -o reports/durations --jobs 2
+      det experiment all --per-cell 5 -o reports/paper --jobs 2
+      det experiment anomaly-types --logs recordings/ -o reports/my-scene
+    """
+    from pathlib import Path
+
+    from dettools.experiment import EXPERIMENTS, ExperimentConfig
+    from dettools.experiment import run as run_experiments
+
+    sources = []
+    for pat in logs:
+        sources += sorted(Path(pat).glob("*.mcap")) if Path(pat).is_dir() else _expand([pat])
+    if logs and not sources:
+        raise DetError(f"{', '.join(logs)}: no .mcap logs there")
+    names = tuple(EXPERIMENTS) if name == "all" else (name,)
+    cfg = ExperimentConfig(names=names, per_cell=per_cell, seed=seed, samples=samples, model=model, policy=policy, jobs=jobs,
+                           logs=tuple(str(p) for p in sources))
+    with _Progress(f"experiment {name} (logs)") as p:
+        res = run_experiments(cfg, Path(out), force=force, resume=resume, progress=p, command=_command())
+    for log, why in res["failed"]:
+        click.echo(f"warning: {log} failed: {why}", err=True)
+    for n, folder in res["reports"].items():
+        click.echo(f"{n}: wrote {folder}/report.md (+ metrics.csv, metrics.json, fig-methods.png, fig-robot.png)")
+    if res["failed"]:
+        sys.exit(1)

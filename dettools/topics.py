@@ -40,6 +40,12 @@ def robot_tf(target: str) -> str:
     return f"/robot/{target}/tf"
 
 
+def robot_scene(target: str) -> str:
+    """Topic of the replay's hand and block geometry, drawn in the <target>/<body> frames of
+    robot_tf (foxglove.SceneUpdate, one message)."""
+    return f"/robot/{target}/scene"
+
+
 def replay_name(topic: str) -> str:
     """The <target> of a replay driven by `topic`: /imu/angle -> imu, /angle/M -> M."""
     parts = [p for p in topic.split("/") if p]
@@ -54,6 +60,7 @@ SCHEMA_FDD_SCORE = "dettools.FddScore"  # jsonschema, schemas/dettools.FddScore.
 SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_ROBOT_STATE = "dettools.RobotState"  # jsonschema, schemas/dettools.RobotState.json
 SCHEMA_TRANSFORMS = "foxglove.FrameTransforms"  # protobuf, from foxglove-schemas-protobuf
+SCHEMA_SCENE_UPDATE = "foxglove.SceneUpdate"  # protobuf, from foxglove-schemas-protobuf
 
 # --- encodings ----------------------------------------------------------------------------
 ENCODING_PROTOBUF = "protobuf"

@@ -96,6 +96,38 @@ def test_replay_writes_one_state_per_frame_at_the_frame_times(sim_log, tmp_path)
     assert {x.parent_frame_id for x in ft.transforms} == {"world"} and "imu/object" in {x.child_frame_id for x in ft.transforms}
 
 
+def test_replay_draws_the_hand_and_block_in_the_transforms_frames(sim_log, tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    out = tmp_path / "r.mcap"
+    replay(sim_log, ReplayConfig(controller="hold"), out)
+    with LogReader(out) as r:
+        t0 = int(r.frame_times()[0])
+        meta = r.channels()[topics.robot_scene("imu")].metadata
+    with open(out, "rb") as f:  # the official reader and its protobuf decoder, as other tools read it
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        scenes = [(m, d) for _, _, m, d in reader.iter_decoded_messages(topics=[topics.robot_scene("imu")])]
+        tf = next(reader.iter_decoded_messages(topics=[topics.robot_tf("imu")])).decoded_message
+    assert len(scenes) == 1 and meta["tool"] == "det replay"
+    msg, scene = scenes[0]
+    assert msg.log_time == t0 and len(msg.data) < 5_000_000
+    frames = {x.child_frame_id for x in tf.transforms}
+    ents = {e.frame_id: e for e in scene.entities}
+    assert len(ents) == len(scene.entities) == len({e.id for e in scene.entities})  # one entity per body
+    assert set(ents) <= frames and {"imu/object", "imu/robot0:palm", "imu/robot0:ffdistal"} <= set(ents)
+    assert all(e.frame_locked and e.lifetime.ToNanoseconds() == 0 and e.timestamp.ToNanoseconds() == t0 for e in scene.entities)
+    tris = [p for e in scene.entities for p in e.triangles]
+    assert sum(len(p.indices) for p in tris) // 3 > 10_000  # the hand's meshes
+    assert all(p.indices and len(p.indices) % 3 == 0 and max(p.indices) < len(p.points) for p in tris)
+    assert all(c.size.x > 0 and c.size.y > 0 and c.size.z > 0 for e in scene.entities for c in e.cubes)
+    assert not any(e.cylinders for e in scene.entities)  # the capsules are all collision geoms: not drawn twice
+    (block,) = ents["imu/object"].triangles  # the 5 cm block, one colour per face (its texture's)
+    pts = np.array([(q.x, q.y, q.z) for q in block.points])
+    assert np.allclose(pts.max(0) - pts.min(0), 0.05) and len(block.indices) == 36
+    assert len({(c.r, c.g, c.b) for c in block.colors}) == 6
+
+
 def test_replay_refuses_a_missing_target_and_leaves_nothing(sim_log, tmp_path):
     with pytest.raises(InputError, match="no /angle/diffusion to replay"):
         replay(sim_log, ReplayConfig(target="/angle/diffusion", controller="hold"), tmp_path / "x.mcap")
@@ -147,3 +179,7 @@ def test_replayed_log_reads_in_mcap_core(sim_log, tmp_path):
     assert st["messageCount"] == st["decodedCount"] == 100 and ang["decodedCount"] == 100
     first = d["decoded"][topics.robot_tf("imu")]["transforms"][0]
     assert first["parent_frame_id"] == "world" and first["child_frame_id"].startswith("imu/")
+    sc = ch[topics.robot_scene("imu")]
+    assert sc["schemaName"] == "foxglove.SceneUpdate" and sc["messageCount"] == sc["decodedCount"] == 1
+    ents = d["decoded"][topics.robot_scene("imu")]["entities"]
+    assert all(e["frame_locked"] for e in ents) and "imu/object" in {e["frame_id"] for e in ents}

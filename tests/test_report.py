@@ -30,7 +30,11 @@ def test_pipeline_and_report(sim_log, tmp_path):
     assert data["detection"][0]["iou"] >= 0.9
     rows = list(csv.DictReader(open(tmp_path / "rep" / "metrics.csv")))
     assert len(rows) == 4 and rows[0]["window"] == "60:90"
-    assert "| occlusion | spline |" in (tmp_path / "rep" / "report.md").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    # Table III form: one column per method, the one log's RMSE in each cell (std 0 over one log)
+    assert "| anomaly type | logs | fft | spline | linear | camera |" in md
+    assert f"| occlusion | 1 | {agg['fft']['rmse_mean']:.2f} ± 0.00 | {agg['spline']['rmse_mean']:.2f} ± 0.00 |" in md
+    assert "i.mcap" not in md and "r.mcap" in md  # the logs it came from are listed
 
 
 def test_report_says_when_there_is_nothing_to_score(sim_log, tmp_path):

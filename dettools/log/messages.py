@@ -13,10 +13,13 @@ from importlib import resources
 
 import cv2
 import numpy as np
+from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.PointsAnnotation_pb2 import PointsAnnotation
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from dettools import topics
@@ -38,7 +41,8 @@ def json_schema(name: str) -> bytes:
     return (resources.files("dettools.schemas") / f"{name}.json").read_bytes()
 
 
-PROTOBUF_TYPES = {topics.SCHEMA_IMAGE: CompressedImage, topics.SCHEMA_ANNOTATIONS: ImageAnnotations, topics.SCHEMA_TRANSFORMS: FrameTransforms}
+PROTOBUF_TYPES = {topics.SCHEMA_IMAGE: CompressedImage, topics.SCHEMA_ANNOTATIONS: ImageAnnotations, topics.SCHEMA_TRANSFORMS: FrameTransforms,
+                  topics.SCHEMA_SCENE_UPDATE: SceneUpdate}
 
 
 def proto_schema(name: str) -> bytes:
@@ -203,3 +207,40 @@ def encode_transforms(t_ns: int, parent: str, poses) -> bytes:
         tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in pos)
         tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = (float(v) for v in q)
     return msg.SerializeToString()
+
+
+def encode_scene(t_ns: int, entities) -> bytes:
+    """foxglove.SceneUpdate of one entity per (frame id, shapes) (dettools.replay.visuals.Shape),
+    each frame-locked and forever (lifetime 0): drawn in its frame wherever the transforms move it."""
+    msg = SceneUpdate()
+    for frame_id, shapes in entities:
+        e = msg.entities.add()
+        e.timestamp.FromNanoseconds(int(t_ns))
+        e.frame_id = e.id = frame_id
+        e.frame_locked = True
+        for s in shapes:
+            _add_primitive(e, s)
+    return msg.SerializeToString()
+
+
+def _add_primitive(entity, s) -> None:
+    if s.kind == "mesh":
+        p = entity.triangles.add()
+        # indexed: each vertex once, not once per triangle (a third of the size for these meshes)
+        p.points.extend(Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in s.vertices)
+        p.indices.extend(int(i) for i in np.asarray(s.faces).ravel())
+        if s.colors is not None:
+            p.colors.extend(_color(c) for c in s.colors)
+    else:
+        p = {"box": entity.cubes, "sphere": entity.spheres, "cylinder": entity.cylinders}[s.kind].add()
+        p.size.x, p.size.y, p.size.z = (float(v) for v in s.size)
+        if s.kind == "cylinder":
+            p.bottom_scale = p.top_scale = 1.0  # protobuf's default 0 would draw a cone's point
+    p.pose.position.x, p.pose.position.y, p.pose.position.z = (float(v) for v in s.pos)
+    p.pose.orientation.w, p.pose.orientation.x, p.pose.orientation.y, p.pose.orientation.z = (float(v) for v in s.quat)
+    p.color.CopyFrom(_color(s.rgba))
+
+
+def _color(rgba) -> Color:
+    r, g, b, a = (float(v) for v in rgba)
+    return Color(r=r, g=g, b=b, a=a)

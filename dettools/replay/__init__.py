@@ -12,7 +12,9 @@ where the clip starts (docs/replay.md).
 Writes, for the target <name> (topics.replay_name):
 - /robot/<name>/angle  dettools.Angle, the block's yaw in the target's convention;
 - /robot/<name>/state  dettools.RobotState, target, block and palm yaw, dropped, joint positions;
-- /robot/<name>/tf     foxglove.FrameTransforms, world -> <name>/<body> for the hand and block.
+- /robot/<name>/tf     foxglove.FrameTransforms, world -> <name>/<body> for the hand and block;
+- /robot/<name>/scene  foxglove.SceneUpdate, once at the first frame: each body's visual geometry
+  (visuals.py), frame-locked to its <name>/<body> frame, so the 3D panel draws the hand moving.
 """
 
 from __future__ import annotations
@@ -87,13 +89,14 @@ def palm_share(yaw: np.ndarray, palm: np.ndarray) -> float:
 def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = False, progress=None) -> dict:
     """Write `out`: `log` plus the replay's channels (module docstring)."""
     from dettools.replay.hand import Hand, HandConfig
+    from dettools.replay.visuals import body_shapes
 
     controller = make_controller(cfg)
     name = topics.replay_name(cfg.target)
     with LogReader(log) as r:
         if cfg.target not in r.channels():
             raise InputError(log, f"no {cfg.target} to replay (has: {', '.join(t for t in sorted(r.channels()) if 'angle' in t) or 'no angle topic'})")
-        for t in (topics.robot_angle(name), topics.robot_state(name), topics.robot_tf(name)):
+        for t in (topics.robot_angle(name), topics.robot_state(name), topics.robot_tf(name), topics.robot_scene(name)):
             if t in r.channels():
                 raise InputError(log, f"already has {t}")
         r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
@@ -114,6 +117,11 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
                 progress(k + 1, 2 * len(times))
 
         res = run(controller, hand, target_abs - offset, record)
+
+        def frame(body: str) -> str:  # a body's frame id, the same in the transforms and the scene
+            return f"{name}/{body}"
+
+        shapes = [(frame(b), s) for b, s in body_shapes(hand.model, hand.bodies)]
         params = {"target": cfg.target, "controller": cfg.controller, "policy": getattr(controller, "path", None), "in_hand": cfg.in_hand,
                   "fps": round(fps, 3), "substeps": hand.cfg.substeps, "offset_deg": round(offset, 4), "asset": "gymnasium-robotics hand/manipulate_block.xml"}
         prov = provenance("det replay", params, [log] + ([controller.path] if hasattr(controller, "path") else []))
@@ -122,12 +130,14 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
             def on_frame(i, msg):
                 t = msg.log_time
                 dropped, q, poses = state[i]
+                if i == 0:  # frame-locked entities without a lifetime: one message draws the whole replay
+                    w.write(topics.robot_scene(name), topics.SCHEMA_SCENE_UPDATE, messages.encode_scene(t, shapes), t)
                 block = res["yaw"][i] + offset
                 w.write_angle(topics.robot_angle(name), messages.Angle(t, block, frame=i))
                 w.write(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE,
                         messages.RobotState(t, i, target_abs[i], block, res["palm"][i], dropped, tuple(q)).encode(), t, sequence=i)
                 w.write(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS,
-                        messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(f"{name}/{b}", p, qq) for b, p, qq in poses]), t, sequence=i)
+                        messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(frame(b), p, qq) for b, p, qq in poses]), t, sequence=i)
                 if progress:
                     progress(len(times) + i + 1, 2 * len(times))
 
