@@ -491,14 +491,15 @@ def _command() -> str:
 @main.command()
 @click.argument("logs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv, detection.csv and metrics.json.")
-def report(logs, out):
+@click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, show_default=True, help="Logs scored in parallel (processes).")
+def report(logs, out, jobs):
     """RMSE, SSI and ESI of every angle method and robot replay on every injected window, as the
     DET paper's tables (mean ± std across logs), and FDD detection scores.
 
     \b
     Examples:
       det report logs/demo/robot-gt.mcap
-      det report 'reports/durations/logs/*/*.mcap' -o reports/durations-again
+      det report 'reports/experiments/logs/durations/*.mcap' -o reports/durations-again --jobs 2
     """
     from pathlib import Path
 
@@ -508,7 +509,7 @@ def report(logs, out):
 
     paths = _expand(logs)
     with _Progress("score") as p:
-        res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None)
+        res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None, jobs=jobs)
     for skipped in res["skipped"]:
         click.echo(f"warning: {skipped}", err=True)
     if not res["rows"] and not res["detection"]:

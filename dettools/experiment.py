@@ -256,7 +256,7 @@ def write_report(name: str, logs: list[Path], folder: Path, cfg: ExperimentConfi
     the paper's table beside ours."""
     from dettools.report import figures
 
-    result = rep.score(logs)
+    result = rep.score(logs, jobs=cfg.jobs)
     result["command"] = command
     result["parameters"] = {"experiment": name, **_params(cfg)}
     e = EXPERIMENTS[name]

@@ -79,3 +79,16 @@ def test_band_coverage_counts_the_frames_whose_band_holds_the_truth(sim_log, tmp
             w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
     row = next(r for r in score_log(o)[0] if r["method"] == "test")
     assert row["band_coverage"] == 0.5 and abs(row["band_width"] - 2.0) < 1e-9
+
+
+def test_a_bad_log_is_skipped_by_name_and_jobs_give_the_same_numbers(sim_log, tmp_path):
+    from dettools.detect import DEFAULT, detect
+    from dettools.report import report
+
+    detect(sim_log, DEFAULT, tmp_path / "f.mcap")
+    (tmp_path / "bad.mcap").write_bytes(b"\x89MCAP0\r\n" + b"garbage" * 10)
+    one = report([tmp_path / "f.mcap", tmp_path / "bad.mcap"], None)
+    assert len(one["skipped"]) == 1 and "bad.mcap" in one["skipped"][0] and "\n" not in one["skipped"][0]
+    assert [d["log"] for d in one["detection"]] == ["f.mcap"]
+    two = report([tmp_path / "f.mcap", tmp_path / "bad.mcap"], None, jobs=2)
+    assert two["detection"] == one["detection"] and two["skipped"] == one["skipped"] and two["provenance"] == one["provenance"]

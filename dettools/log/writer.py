@@ -13,7 +13,6 @@ import itertools
 import json
 import os
 import shutil
-import time
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -173,8 +172,10 @@ class LogWriter:
         self._mcap.add_metadata(name, {str(k): "" if v is None else str(v) for k, v in data.items()})
 
     def add_pass(self, provenance: dict[str, str]) -> None:
-        """Record that a pass ran on this log (det info lists these)."""
-        self.add_metadata(topics.META_PASS, {**provenance, "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        """Record that a pass ran on this log (det info lists these). No wall-clock time: the
+        same input and parameters give the same bytes (docs/reliability.md), which is what lets
+        a rerun tell an output is current by its hash."""
+        self.add_metadata(topics.META_PASS, dict(provenance))
 
     def add_attachment(self, name: str, media_type: str, data: bytes, log_time: int) -> None:
         self._mcap.add_attachment(create_time=log_time, log_time=log_time, name=name, media_type=media_type, data=data)

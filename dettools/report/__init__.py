@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from dettools import __version__, metrics, topics
+from dettools.errors import DetError
 from dettools.log.reader import LogReader
 from dettools.log.writer import file_sha256
 
@@ -214,7 +215,8 @@ def code_version() -> dict:
         head = run("rev-parse", "HEAD")
         if head.returncode == 0:
             info["commit"] = head.stdout.strip()
-            info["dirty"] = bool(run("status", "--porcelain", "--untracked-files=no").stdout.strip())
+            # the package's own files only: regenerated reports elsewhere in the tree do not make the code dirty
+            info["dirty"] = bool(run("status", "--porcelain", "--untracked-files=no", "--", str(here.parent)).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         pass
     return info
@@ -297,31 +299,51 @@ def _pass_label(p: dict) -> str:
     """A pass in one short phrase: the tool and the parameters that tell passes apart."""
     params = p["parameters"] if isinstance(p["parameters"], dict) else {}
     tool = (p["tool"] or "?").replace("det ", "")
-    keep = {"inject": ("kind", "start_frame", "end_frame", "seed"), "repair": ("methods",), "replay": ("target", "controller")}
+    keep = {"inject": ("kind", "start_frame", "end_frame", "seed"), "repair": ("method", "methods"), "replay": ("target", "controller")}
     for name, keys in keep.items():
         if tool.startswith(name):
             return tool + "(" + ", ".join(f"{k}={params[k]}" for k in keys if k in params) + ")"
     return tool
 
 
-def score(logs: list[Path], progress=None) -> dict:
-    """Every number of a report over `logs`: rows, aggregate, tables, detection, provenance."""
+def _score_one(path: Path) -> tuple[list[dict], list[dict], dict | None, str | None]:
+    """(rows, detection, provenance, None) for one log, or ([], [], None, why it was skipped)."""
+    try:
+        rows, det = score_log(path)
+        return rows, det, log_provenance(Path(path)), None
+    except (LookupError, DetError) as e:  # nothing to score, or a log that cannot be read: the others go on
+        return [], [], None, str(e)
+
+
+def score(logs: list[Path], progress=None, jobs: int = 1) -> dict:
+    """Every number of a report over `logs`: rows, aggregate, tables, detection, provenance.
+    jobs > 1 scores logs in that many processes; the result is the same, in the logs' order."""
     rows, det, skipped, prov = [], [], [], []
-    for k, p in enumerate(logs):
-        try:
-            a, b = score_log(p)
-        except LookupError as e:
-            skipped.append(str(e))
+    if jobs > 1 and len(logs) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(jobs, len(logs)), mp_context=mp.get_context("spawn")) as pool:
+            results = list(_progress(pool.map(_score_one, logs), len(logs), progress))
+    else:
+        results = list(_progress(map(_score_one, logs), len(logs), progress))
+    for a, b, p, why in results:
+        if why:
+            skipped.append(why)
             continue
-        finally:
-            if progress:
-                progress(k + 1, len(logs))
         rows += a
         det += b
-        prov.append(log_provenance(Path(p)))
+        prov.append(p)
     return {"code": code_version(), "logs": [str(p) for p in logs], "rows": rows, "aggregate": aggregate(rows), "tables": tables(rows),
             "dimensions": shown_dimensions(rows) if rows else [], "detection": det, "detection_summary": detection_summary(det),
             "skipped": skipped, "provenance": prov}
+
+
+def _progress(results, total: int, progress):
+    for k, r in enumerate(results):
+        if progress:
+            progress(k + 1, total)
+        yield r
 
 
 def print_tables(result: dict, console) -> None:
@@ -335,7 +357,39 @@ def print_tables(result: dict, console) -> None:
             f = lambda k: "-" if row.get(k) is None else f"{row[k]:.2f}"  # noqa: E731
             t.add_row(row["log"], row["kind"], row["window"], row["method"], f"{row['covered']}/{row['frames']}", f("rmse"), f("ssi"), f("esi"))
         console.print(t)
-    for name, header, body in table_blocks(result):
+    # Across logs: methods as rows, so the table fits a terminal (report.md has the paper's forms).
+    label = {m: f"{m} ({e})" for e, m in ENTITIES.items()}
+    for dim in result["dimensions"]:
+        stats_of: dict[str, dict] = {}
+        groups = []
+        for form in ("methods", "entities"):
+            for g in result["tables"].get(f"{form}_by_{dim}", []):
+                if form == "methods":
+                    groups.append((g[dim], g["logs"]))
+                for m, v in g.items():
+                    if m not in (dim, "logs"):
+                        stats_of.setdefault(m, {})[g[dim]] = v
+        names = [m for m in stats_of if not m.startswith(ROBOT)] + [m for m in stats_of if m.startswith(ROBOT)]
+        n = len(result["provenance"])
+        where = f" ({n} log{'' if n == 1 else 's'}, mean ± std)"
+        if len(groups) == 1:
+            g = groups[0][0]
+            t = Table(title=f"{DIMENSIONS[dim]} {_group_label(dim, g)}{where}")
+            for c in ("method", *[METRIC_LABEL[k] for k in METRICS]):
+                t.add_column(c, justify="left" if c == "method" else "right")
+            for m in names:
+                t.add_row(label.get(m, m), *[fmt(stats_of[m][g][k]) for k in METRICS])
+            console.print(t)
+            continue
+        for k in METRICS:
+            t = Table(title=f"{METRIC_LABEL[k]} by {DIMENSIONS[dim]}{where}")
+            t.add_column("method")
+            for g, n in groups:
+                t.add_column(f"{_group_label(dim, g)} ({n})", justify="right")
+            for m in names:
+                t.add_row(label.get(m, m), *[fmt(stats_of[m][g][k]) for g, _ in groups])
+            console.print(t)
+    for name, header, body in table_blocks(result)[-1:] if result["detection_summary"] else []:
         t = Table(title=name)
         for c in header:
             t.add_column(c, justify="right" if c not in header[:1] else "left")
@@ -370,9 +424,9 @@ def _atomic(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def report(logs: list[Path], out: Path | None, console=None, command: str | None = None, progress=None) -> dict:
+def report(logs: list[Path], out: Path | None, console=None, command: str | None = None, progress=None, jobs: int = 1) -> dict:
     """Score `logs`; print the tables on `console`; write the report files to `out`."""
-    result = score(logs, progress)
+    result = score(logs, progress, jobs)
     result["command"] = command
     if console is not None and (result["rows"] or result["detection"]):
         print_tables(result, console)
