@@ -122,8 +122,11 @@ def _parse_time(value: str | None) -> int | None:
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), default=90, show_default=True)
 @click.option("--wander", type=float, default=0.0, show_default=True, help="Sim: the operator moves the block about the frame, this many pixels (std).")
 @click.option("--light-drift", type=float, default=0.0, show_default=True, help="Sim: the room light changes by this fraction over the session.")
+@click.option("--realtime", is_flag=True, help="Sim: pace the frames at the camera's rate, as a live camera would.")
+@click.option("--flush-seconds", type=click.FloatRange(0, 3600, min_open=True), default=1.0, show_default=True,
+              help="A crash loses at most this much: the log (OUT.part until finished) is put on disk this often.")
 @_output_option
-def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, imu_rate, seed, jpeg_quality, wander, light_drift, out, force):
+def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, imu_rate, seed, jpeg_quality, wander, light_drift, realtime, flush_seconds, out, force):
     """Record a session (camera frames + IMU angle) into a new MCAP log.
 
     \b
@@ -131,6 +134,9 @@ def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, im
       det record --source sim --speed L4 --seed 3 -o logs/l4.mcap
       det record --source camera:0 --imu serial:/dev/ttyUSB0 --seconds 60 -o logs/live.mcap
       det record --source camera:clip.mp4 --imu udp:9870 -o logs/from_file.mcap
+      det record --source sim --realtime --seconds 60 -o logs/paced.mcap
+
+    While recording, the log is OUT.part; after a crash, `det recover OUT.part -o OUT`.
     """
     if source == "sim":
         from dettools.record.sim import SimConfig, record_sim
@@ -144,14 +150,16 @@ def record(source, imu, seconds, speed, gamma, amplitude, fps, width, height, im
                         width=given(width, 720), height=given(height, 720), imu_rate_hz=imu_rate, jpeg_quality=jpeg_quality, seed=seed,
                         wander_px=wander, light_drift=light_drift)
         with _Progress("record sim") as p:
-            r = record_sim(cfg, out, force=force, progress=p)
+            r = record_sim(cfg, out, force=force, progress=p, realtime=realtime, flush_s=flush_seconds)
         click.echo(f"wrote {out}: {r['frames']} frames, {r['imu_samples']} IMU samples")
         return
     if not source.startswith("camera:"):
         raise click.BadParameter(f"{source!r}: expected 'sim' or camera:INDEX|camera:FILE", param_hint="--source")
     from dettools.record.live import LiveConfig, record_live
 
-    cfg = LiveConfig(source=source, imu=imu, seconds=seconds, jpeg_quality=jpeg_quality, width=width, height=height, fps=fps)
+    if realtime:
+        raise click.BadParameter("a camera is real time already; --realtime paces the sim source", param_hint="--realtime")
+    cfg = LiveConfig(source=source, imu=imu, seconds=seconds, jpeg_quality=jpeg_quality, width=width, height=height, fps=fps, flush_s=flush_seconds)
     with _Progress("record (Ctrl-C stops)") as p:
         r = record_live(cfg, out, force=force, progress=lambda n: p(n, None))
     bad = f", {r['imu_bad_lines']} bad IMU lines skipped" if r.get("imu_bad_lines") else ""
@@ -217,6 +225,43 @@ def info(log, as_json):
 
 
 # --- inject ----------------------------------------------------------------------------------
+@main.command()
+@click.argument("broken", type=click.Path())
+@_output_option
+def recover(broken, out, force):
+    """Salvage every complete message of a damaged or unfinished log (a recording that was
+    killed: OUT.part) into a new, whole log, and say what was lost.
+
+    \b
+    Examples:
+      det recover logs/session.mcap.part -o logs/session.mcap
+      det recover damaged.mcap -o salvaged.mcap
+    """
+    from dettools.log.recover import recover as run
+
+    with _Progress("recover") as p:
+        r = run(broken, out, force=force, progress=p)
+    span = ""
+    lost = []
+    if r["cut"]:
+        lost.append(f"the tail ({r['cut']})")
+    if r["chunks"]:
+        lost.append(f"{r['chunks']} damaged chunks")
+    if r["records"]:
+        lost.append(f"{r['records']} damaged records")
+    if r["orphan_messages"]:
+        lost.append(f"{r['orphan_messages']} messages whose channel was lost")
+    if r["last_log_time_ns"] is not None:
+        from dettools.info import _iso
+
+        span = f", up to log time {_iso(r['last_log_time_ns'])}"
+    click.echo(f"wrote {out}: {r['messages']} messages on {len(r['topics'])} topics{span} "
+               f"({', '.join(f'{t} {n}' for t, n in sorted(r['topics'].items()))})")
+    if not r["complete"] and not r["cut"]:
+        lost.append("whatever followed the last complete chunk (the file ends without a summary: an unfinished recording)")
+    click.echo("lost: " + ("; ".join(lost) if lost else "nothing (the file was whole)"))
+
+
 @main.command()
 @click.argument("log", type=click.Path())
 @click.option("--kind", required=True, type=click.Choice(["occlusion", "lighting", "noise", "out-of-frame"]))

@@ -14,6 +14,7 @@ import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
+from zstandard import ZstdError
 
 from dettools import topics
 from dettools.errors import LogError
@@ -22,7 +23,8 @@ from dettools.log import messages
 MAGIC = b"\x89MCAP0\r\n"
 # What a damaged file can make mcap-python raise besides McapError (struct unpacking, bad zstd
 # frames, bad UTF-8 in strings, absurd lengths).
-_READ_ERRORS = (McapError, OSError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError)
+_READ_ERRORS = (McapError, OSError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError,
+                ZstdError, RuntimeError)  # RuntimeError: lz4's frame errors
 
 
 class LogReader:
@@ -60,7 +62,10 @@ class LogReader:
     # --- summary --------------------------------------------------------------------------
     @property
     def header(self):
-        return self._reader.get_header()
+        try:
+            return self._reader.get_header()
+        except _READ_ERRORS as e:
+            raise LogError(self.path, f"damaged MCAP header ({type(e).__name__})") from None
 
     def channels(self) -> dict[str, Channel]:
         """Channels by topic (the first channel of a topic, if several share it)."""
@@ -119,11 +124,10 @@ class LogReader:
             raise LogError(self.path, f"damaged metadata ({type(e).__name__})") from None
 
     def session(self) -> dict:
-        """The session description record written by record/import ({} if absent)."""
-        for name, data in self.metadata():
-            if name == topics.META_SESSION:
-                return data
-        return {}
+        """The session description record written by record/import ({} if absent); the last
+        one, when a recorder wrote what it knew at the start and the whole at the end."""
+        found = [data for name, data in self.metadata() if name == topics.META_SESSION]
+        return found[-1] if found else {}
 
     def passes(self) -> list[dict]:
         out = []
@@ -148,7 +152,13 @@ class LogReader:
     def frame_times(self, topic: str = topics.CAMERA_IMAGE) -> np.ndarray:
         """log_time (ns, int64) of every frame of `topic`, in frame order."""
         self.require(topic, topics.SCHEMA_IMAGE)
-        return np.array([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], np.int64)
+        return self._ns([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], topic)
+
+    def _ns(self, times: list[int], topic: str) -> np.ndarray:
+        """Log times as int64 ns; a time past 2**63 ns (the year 2262) is a damaged stamp."""
+        if times and max(times) >= 2**63:
+            raise LogError(self.path, f"{topic} has a log time of {max(times)} ns, past the year 2262: a damaged timestamp")
+        return np.array(times, np.int64)
 
     def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message, np.ndarray]]:
         """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed)."""
@@ -193,8 +203,8 @@ class LogReader:
             lo.append(np.nan if ang.low_deg is None else ang.low_deg)
             hi.append(np.nan if ang.high_deg is None else ang.high_deg)
         if bands:
-            return np.array(t, np.int64), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
-        return np.array(t, np.int64), np.array(a, np.float64)
+            return self._ns(t, topic), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
+        return self._ns(t, topic), np.array(a, np.float64)
 
     def intervals(self, topic: str) -> list[messages.Interval]:
         """Intervals on `topic` ([] when the topic is absent)."""

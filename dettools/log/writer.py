@@ -44,6 +44,12 @@ def schema_spec(name: str) -> SchemaSpec:
     return SchemaSpec(name, topics.ENCODING_JSONSCHEMA, messages.json_schema(name), topics.ENCODING_JSON)
 
 
+def partial_path(path: str | Path) -> Path:
+    """Where a recording to `path` lives until it is finished."""
+    path = Path(path)
+    return path.with_name(path.name + ".part")
+
+
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -71,6 +77,11 @@ class LogWriter:
     provenance: channel metadata given to every channel this writer creates (copied channels
     keep their own). inputs: files this log is derived from; the output may not be one of them.
     expected_bytes: free space to insist on before starting (the input's size, for a pass).
+    partial: a recording: the file being written is OUT.part (not a hidden temporary), so that
+    after a crash `det recover OUT.part -o OUT` finds it. flush_s: end the chunk in progress and
+    put it on disk (fsync) whenever this much log time has passed since the last flush, so a
+    crash loses at most that much; None: chunks end by size only (a pass, which a crash simply
+    reruns). By log time, not by the clock, so the same session gives the same bytes.
     """
 
     def __init__(
@@ -83,6 +94,8 @@ class LogWriter:
         expected_bytes: int = 0,
         compression: str = "zstd",
         chunk_size: int = 1 << 20,
+        partial: bool = False,
+        flush_s: float | None = None,
     ):
         self.path = Path(path)
         if self.path.exists() and not force:
@@ -100,7 +113,16 @@ class LogWriter:
         if free < expected_bytes * 1.5 + (16 << 20):
             raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
         self.provenance = dict(provenance or {})
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{next(_SERIAL)}.tmp")
+        if partial:
+            self._tmp = partial_path(self.path)
+            if self._tmp.exists() and not force:
+                raise OutputError(self._tmp, "exists: a recording that did not finish? `det recover` it first, or use --force")
+        else:
+            self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.{next(_SERIAL)}.tmp")
+        if flush_s is not None and not flush_s > 0:
+            raise OutputError(self.path, f"flush window must be > 0 s, got {flush_s}")
+        self._flush_ns = None if flush_s is None else int(flush_s * 1e9)
+        self._flushed_at: int | None = None  # log time of the last flush (None: none yet)
         try:
             self._file = open(self._tmp, "wb")
         except OSError as e:
@@ -157,6 +179,18 @@ class LogWriter:
         else:
             cid = known[0]
         self._mcap.add_message(cid, log_time=log_time, data=data, publish_time=log_time if publish_time is None else publish_time, sequence=sequence)
+        if self._flush_ns is not None:
+            if self._flushed_at is None:
+                self._flushed_at = log_time
+            elif log_time - self._flushed_at >= self._flush_ns:
+                self.flush()
+                self._flushed_at = log_time
+
+    def flush(self) -> None:
+        """Put everything written so far on disk: the chunk in progress is ended (mcap
+        Writer.flush) and the file fsynced. A crash after this loses nothing written before."""
+        self._mcap.flush()
+        os.fsync(self._file.fileno())
 
     def write_angle(self, topic: str, a: messages.Angle) -> None:
         self.write(topic, topics.SCHEMA_ANGLE, a.encode(), a.t_ns, sequence=a.frame or 0)

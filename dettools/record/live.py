@@ -7,11 +7,14 @@
 Both streams are stamped on one Clock (sources.py), so they share a time base, in Unix-epoch
 nanoseconds. The recording stops at --seconds, at the end of a video file, on Ctrl-C or on
 SIGTERM, and in each case the log is finished: summary and index written, renamed into place.
-A second Ctrl-C abandons the recording and leaves nothing at the output path.
+A second Ctrl-C abandons the recording and leaves nothing at the output path. Until it is
+finished the log is OUT.part, flushed to disk every `flush_s` of log time: after a crash or a
+SIGKILL, `det recover OUT.part -o OUT` gets back everything but the last window.
 """
 
 from __future__ import annotations
 
+import shutil
 import signal
 import threading
 from collections import deque
@@ -27,6 +30,7 @@ from dettools.log.writer import LogWriter, provenance
 from dettools.record.sources import CameraSource, Clock, parse_camera, parse_imu
 
 _NS = 1_000_000_000
+_MIN_FREE = 64 << 20  # a live recording stops (and is finished) when the disk has less than this left
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,7 @@ class LiveConfig:
     width: int | None = None  # requests to a camera device (None: its default); a file plays as it is
     height: int | None = None
     fps: float | None = None
+    flush_s: float = 1.0  # a crash (even SIGKILL) loses at most this much of the recording
 
     def __post_init__(self):
         parse_camera(self.source)  # raises ConfigError for a malformed spec
@@ -49,6 +54,7 @@ class LiveConfig:
             v = getattr(self, name)
             check(v is None or 16 <= v <= 8192, name, "in [16, 8192] pixels (or None)", v)
         check(self.fps is None or 0 < self.fps <= 1000, "fps", "in (0, 1000] (or None)", self.fps)
+        check(0 < self.flush_s <= 3600, "flush_s", "in (0, 3600] seconds", self.flush_s)
 
 
 @contextmanager
@@ -91,7 +97,8 @@ def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=
     pending: deque[tuple[int, float]] = deque()  # IMU samples not yet written, oldest first
 
     # Only this thread writes; the IMU's reader thread only fills its queue.
-    with _stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg))) as w:
+    with _stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg)),
+                                                 partial=True, flush_s=cfg.flush_s) as w:
 
         def write_imu(before_ns: float) -> None:
             nonlocal imu_samples
@@ -114,6 +121,11 @@ def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=
                 t_ns, frame = got
                 if frames == 0:
                     first_ns, shape = t_ns, frame.shape[:2]
+                    # what is known now, so that a log recovered after a crash says what it is;
+                    # the full record at the end supersedes it (LogReader.session: the last one)
+                    w.add_metadata(topics.META_SESSION, {"source": "camera", "camera": cfg.source, "imu": cfg.imu or "", "width": shape[1], "height": shape[0],
+                                                         "start_time": datetime.fromtimestamp(first_ns / _NS, timezone.utc).isoformat(timespec="milliseconds"),
+                                                         "fps_nominal": round(camera.fps, 3), "jpeg_quality": cfg.jpeg_quality, "stopped_by": "unfinished"})
                 elif cfg.seconds is not None and t_ns - first_ns >= cfg.seconds * _NS:
                     stopped_by = "seconds"
                     break
@@ -124,6 +136,9 @@ def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=
                     write_imu(t_ns)
                 w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=frames)
                 frames, last_ns = frames + 1, t_ns
+                if frames % 30 == 0 and shutil.disk_usage(Path(out).parent).free < _MIN_FREE:  # stop in time to finish the file
+                    stopped_by = "disk nearly full"
+                    break
                 if progress:
                     progress(frames)
                 if imu is not None and imu.error is not None:

@@ -7,6 +7,7 @@ one numpy Generator seeded by `seed`.
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -96,26 +97,17 @@ def simulate(cfg: SimConfig):
     return scene, human, tf, theta_f, sway, flicker, ti, ai
 
 
-def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None) -> dict:
-    """Write a simulated session to `out`. progress: optional callable(frames_done, frames_total)."""
+def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None, realtime: bool = False, flush_s: float = 1.0) -> dict:
+    """Write a simulated session to `out`. progress: optional callable(frames_done, frames_total).
+    realtime: pace the frames at the camera's rate, as a live camera would (for crash tests
+    and demos; the bytes are the same). flush_s: the crash-loss window (LogWriter). The log is
+    OUT.part until it is finished; the session record and the background plate go first, so a
+    log recovered after a crash has them."""
     scene, human, tf, theta_f, sway, flicker, ti, ai = simulate(cfg)
     params = asdict(cfg)
     ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
-    with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8) as w:
-        k = 0
-        for i in range(cfg.frames):
-            t_ns = ns(tf[i])
-            while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
-                w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
-                k += 1
-            frame = scene.render(float(theta_f[i]), sway[i], float(flicker[i]), noise=i)
-            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=i)
-            if progress:
-                progress(i + 1, cfg.frames)
-        for k in range(k, len(ti)):
-            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
-        ok, png = cv2.imencode(".png", scene.background())
-        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", png.tobytes(), cfg.epoch_ns)
+    with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
+                   partial=True, flush_s=flush_s) as w:
         op = cfg.operator
         session = {
             "source": "sim",
@@ -139,4 +131,21 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
         }
         w.add_metadata(topics.META_SESSION, session)
         w.add_pass(w.provenance)
+        ok, png = cv2.imencode(".png", scene.background())
+        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", png.tobytes(), cfg.epoch_ns)
+        start = time.monotonic()
+        k = 0
+        for i in range(cfg.frames):
+            t_ns = ns(tf[i])
+            if realtime:  # frame i is due tf[i] - tf[0] seconds after the start
+                time.sleep(max(0.0, start + (tf[i] - tf[0]) - time.monotonic()))
+            while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
+                w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
+                k += 1
+            frame = scene.render(float(theta_f[i]), sway[i], float(flicker[i]), noise=i)
+            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=i)
+            if progress:
+                progress(i + 1, cfg.frames)
+        for k in range(k, len(ti)):
+            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
     return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}

@@ -10,7 +10,8 @@ from pathlib import Path
 def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int = 8, seed: int = 0, steps: int = 20,
            prior: str | None = None, strength: float = 1.0, progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
-    log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains."""
+    log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains, and
+    every channel's provenance names `log`, not a temporary."""
     from dettools.errors import ConfigError, OutputError
     from dettools.repair.angles import repair_angles
     from dettools.repair.video import LEARNED, repair_video
@@ -34,10 +35,10 @@ def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_m
             if not last:
                 temps.append(dest)
             results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples, seed=seed, steps=steps,
-                                                           prior=prior, strength=strength, force=True, progress=progress)})
+                                                           prior=prior, strength=strength, force=True, progress=progress, origin=log)})
             src = dest
         if angles:
-            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples, seed=seed)
+            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples, seed=seed, origin=log)
     finally:
         for t in temps:
             if t.exists():

@@ -28,9 +28,10 @@ LEARNED_ANGLE = ("csdi",)  # learned fills of the angle series (csdi.py): a mode
 
 
 def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: bool = False, model: str | Path | None = None,
-                  samples: int = 16, seed: int = 0) -> list[dict]:
+                  samples: int = 16, seed: int = 0, origin: str | Path | None = None) -> list[dict]:
     """Write `out`: `log` plus /angle/<method> for each method, in one pass. csdi takes `model`
-    (default: the shipped one) and draws `samples` fills: the median, with a 5-95% band."""
+    (default: the shipped one) and draws `samples` fills: the median, with a 5-95% band.
+    origin: the log the provenance names, when `log` is an intermediate of `repair()`."""
     methods = list(methods)
     for m in methods:
         if m not in METHODS and m not in LEARNED_ANGLE:
@@ -78,7 +79,7 @@ def repair_angles(log: str | Path, methods: list[str], out: str | Path, force: b
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
         if band:
             params.update({"csdi_model": str(csdi_path), "samples": samples, "seed": seed})
-        prov = provenance("det repair", params, [log])
+        prov = provenance("det repair", params, [origin or log])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
             def on_frame(i, msg):
                 for m in methods:

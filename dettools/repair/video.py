@@ -51,8 +51,9 @@ DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
                  seed: int = 0, steps: int = 20, prior: str | None = None, strength: float = 1.0,
-                 force: bool = False, progress=None) -> dict:
-    """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>.
+                 force: bool = False, progress=None, origin: str | Path | None = None) -> dict:
+    """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>. origin: the log the
+    provenance names, when `log` is an intermediate of `repair()`.
 
     prior: "blend" (the straight blend of the gap's end latents, the paper's form) or an angle
     baseline (baselines.METHODS) whose fill of the valid frames' yaw turns the nearest valid
@@ -134,7 +135,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         ang = _angles(yaw, yaw_s, fit, n)
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
                   "steps": steps, "prior": prior, "strength": strength, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
-        prov = provenance("det repair", params, [log, model_path])
+        prov = provenance("det repair", params, [origin or log, model_path])
         quality = int(r.session().get("jpeg_quality", 90) or 90)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
             def on_frame(i, msg):

@@ -1,0 +1,212 @@
+"""Malformed input through info, detect, track and repair: random byte flips and truncations
+of real logs, and well-formed MCAP files with broken content (JPEGs that do not decode,
+timestamps huge, zero, repeated or backwards, duplicate and missing channels, IMU series with
+gaps and non-finite values). Every case must end in success or one DetError naming the file:
+no other exception (a traceback at the CLI), no hang, no partial or temporary file, the input
+unchanged.
+
+Hypothesis draws the cases; derandomized, so CI runs the same ones each time. About 10,000
+cases in all (N_CASES per pass and strategy below)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.writer import Writer
+
+from dettools import topics
+from dettools.detect import DEFAULT, detect
+from dettools.errors import DetError
+from dettools.info import info
+from dettools.inject import InjectConfig, inject
+from dettools.log import LogReader, messages
+from dettools.log.writer import schema_spec
+from dettools.record.sim import SimConfig, record_sim
+from dettools.repair.angles import repair_angles
+from dettools.track import TrackConfig, track
+
+N_BYTES = 1400  # byte-level cases per pass (flips and truncations)
+N_CONTENT = 1100  # well-formed files with broken content, per pass
+CASE_TIMEOUT_S = 10  # a case that takes longer counts as a hang
+
+
+def _case_settings(n: int):
+    return settings(max_examples=n, deadline=None, derandomize=True, database=None,
+                    report_multiple_bugs=False, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture, HealthCheck.data_too_large])
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """A tiny session (12 frames, 120 px), and the same after inject, detect and track."""
+    d = tmp_path_factory.mktemp("fuzzbase")
+    raw, inj, fdd, trk = (d / f"{n}.mcap" for n in ("raw", "inj", "fdd", "trk"))
+    record_sim(SimConfig(seconds=12 / 30, width=120, height=120, seed=1), raw)
+    inject(raw, InjectConfig(kind="occlusion", start_frame=4, end_frame=8), inj)
+    detect(inj, DEFAULT, fdd)
+    track(fdd, TrackConfig(), trk)
+    return {"raw": raw.read_bytes(), "trk": trk.read_bytes()}
+
+
+PASSES = {
+    "info": lambda src, out: info(src),
+    "detect": lambda src, out: detect(src, DEFAULT, out),
+    "track": lambda src, out: track(src, TrackConfig(), out),
+    "repair": lambda src, out: repair_angles(src, ["linear", "spline"], out),
+}
+INPUT = {"info": "raw", "detect": "raw", "track": "raw", "repair": "trk"}
+
+
+class _Hang(Exception):
+    pass
+
+
+def _alarm(*_):
+    raise _Hang()
+
+
+def run_case(name: str, data: bytes, folder: Path) -> None:
+    """One case: write `data`, run the pass, check the outcome."""
+    for p in folder.iterdir():
+        p.unlink()
+    src, out = folder / "in.mcap", folder / "out.mcap"
+    src.write_bytes(data)
+    before = hashlib.sha256(data).digest()
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(CASE_TIMEOUT_S)
+    try:
+        PASSES[name](src, out)
+        ok = True
+    except DetError as e:
+        msg = str(e)
+        assert "\n" not in msg and msg.strip(), msg
+        assert "in.mcap" in msg or "out.mcap" in msg or "`" in msg, f"the error names neither the file nor the option: {msg}"
+        ok = False
+    except _Hang:
+        pytest.fail(f"{name} took over {CASE_TIMEOUT_S} s (a hang)")
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert hashlib.sha256(src.read_bytes()).digest() == before, "the input was modified"
+    left = sorted(p.name for p in folder.iterdir() if p.name not in ("in.mcap", "out.mcap"))
+    assert not left, f"temporary files left: {left}"
+    if name == "info":
+        return
+    if ok:
+        with LogReader(out):  # whole: summary written
+            pass
+    else:
+        assert not out.exists(), "a partial output was left after an error"
+
+
+# --- byte-level damage ---------------------------------------------------------------------
+@st.composite
+def damaged(draw, data: bytes):
+    if draw(st.booleans()):  # truncated anywhere
+        return data[: draw(st.integers(0, len(data) - 1))]
+    b = bytearray(data)
+    for _ in range(draw(st.integers(1, 8))):  # flipped bytes anywhere
+        i = draw(st.integers(0, len(b) - 1))
+        b[i] ^= draw(st.integers(1, 255))
+    return bytes(b)
+
+
+@pytest.mark.parametrize("name", list(PASSES))
+def test_damaged_bytes(name, base, tmp_path):
+    data = base[INPUT[name]]
+
+    @_case_settings(N_BYTES)
+    @given(st.data())
+    def case(d):
+        run_case(name, d.draw(damaged(data)), tmp_path)
+
+    case()
+
+
+# --- well-formed MCAP, broken content ------------------------------------------------------
+TIMES = st.one_of(st.integers(0, 2**64 - 1), st.sampled_from([0, 1, 2**63 - 1, 2**64 - 1]))
+ANGLES = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308]))
+
+
+@st.composite
+def broken_content(draw, frames: list[bytes]):
+    """(mcap bytes): a log written by the official writer whose channels and payloads are wrong."""
+    import io
+
+    f = io.BytesIO()
+    w = Writer(f, chunk_size=draw(st.sampled_from([1024, 1 << 20])))
+    w.start(profile="", library="fuzz")
+
+    def channel(topic, schema_name):
+        spec = schema_spec(schema_name)
+        sid = w.register_schema(spec.name, spec.encoding, spec.data)
+        return w.register_channel(topic, spec.message_encoding, sid)
+
+    img_topic = draw(st.sampled_from([topics.CAMERA_IMAGE, topics.CAMERA_IMAGE, "/camera/other"]))
+    img_schema = draw(st.sampled_from([topics.SCHEMA_IMAGE, topics.SCHEMA_IMAGE, topics.SCHEMA_ANGLE]))
+    cams = [channel(img_topic, img_schema) for _ in range(draw(st.integers(0, 2)))]  # none, one, or a duplicate
+    imus = [channel(topics.IMU_ANGLE, draw(st.sampled_from([topics.SCHEMA_ANGLE, topics.SCHEMA_ANGLE, topics.SCHEMA_IMAGE])))
+            for _ in range(draw(st.integers(0, 2)))]
+    n = draw(st.integers(0, len(frames)))
+    order = draw(st.sampled_from(["increasing", "repeated", "backwards", "random"]))
+    t0 = draw(TIMES)
+    for i in range(n):
+        t = {"increasing": t0 + i * 33_333_333, "repeated": t0, "backwards": t0 - i * 33_333_333}.get(order) if order != "random" else draw(TIMES)
+        t = int(t) % 2**64
+        kind = draw(st.sampled_from(["good", "good", "garbage", "empty", "truncated", "not-protobuf"]))
+        if kind == "good":
+            msg = frames[i]
+        elif kind == "not-protobuf":
+            msg = draw(st.binary(max_size=48))
+        else:  # a CompressedImage whose JPEG does not decode
+            jpeg = {"garbage": draw(st.binary(min_size=1, max_size=64)), "empty": b"", "truncated": _jpeg(frames[i])[:40]}[kind]
+            msg = messages.image_message(t % 2**62, jpeg)
+        for c in cams:
+            w.add_message(c, log_time=t, publish_time=t, data=msg, sequence=i)
+        for c in imus:
+            for k in range(draw(st.integers(0, 3))):  # gaps: 0 samples for some frames
+                a = draw(ANGLES)
+                body = json.dumps({"t_ns": t, "angle_deg": a}).encode() if np.isfinite(a) and draw(st.booleans()) else draw(st.binary(max_size=24))
+                w.add_message(c, log_time=(t + k) % 2**64, publish_time=t, data=body)
+    w.finish()
+    return f.getvalue()
+
+
+def _jpeg(image_message: bytes) -> bytes:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    return CompressedImage.FromString(image_message).data
+
+
+@pytest.fixture(scope="module")
+def frames(base, tmp_path_factory):
+    """The base session's image messages (serialized foxglove.CompressedImage), for reuse."""
+    p = tmp_path_factory.mktemp("frames") / "raw.mcap"
+    p.write_bytes(base["raw"])
+    with LogReader(p) as r:
+        return [m.data for _, _, m in r.messages([topics.CAMERA_IMAGE], log_time_order=True)]
+
+
+@pytest.mark.parametrize("name", list(PASSES))
+def test_broken_content(name, frames, tmp_path):
+    @_case_settings(N_CONTENT)
+    @given(st.data())
+    def case(d):
+        run_case(name, d.draw(broken_content(frames)), tmp_path)
+
+    case()
+
+
+def test_the_case_count_is_at_least_ten_thousand():
+    assert len(PASSES) * (N_BYTES + N_CONTENT) >= 10_000
+
+
+def test_the_good_frames_decode_so_the_passes_are_reached(frames):
+    assert len(frames) == 12 and all(messages.decode_image(f) is not None for f in frames)
+    assert messages.decode_image(messages.image_message(0, _jpeg(frames[0])[:40])) is None
