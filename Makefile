@@ -29,7 +29,7 @@ demo: $(STAMP)
 	$(BIN)/det replay logs/demo/repaired.mcap --target /angle/diffusion -o logs/demo/robot.mcap --force
 	$(BIN)/det replay logs/demo/robot.mcap --target /imu/angle -o logs/demo/robot-gt.mcap --force
 	$(BIN)/det info logs/demo/robot-gt.mcap
-	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report
+	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report --force
 
 test: $(STAMP) node
 	$(BIN)/pytest
@@ -65,14 +65,14 @@ train-logs: $(STAMP)
 # with the blend prior only (the paper's conditioning), then fine-tuned with the GP warp prior
 # (docs/repair.md). Then the replay policy (PPO, simulation only: no logs).
 models: train-logs
-	$(BIN)/det train --logs 'logs/train/*.mcap' --ae-steps 1500 --steps 0 -o logs/train/autoencoder.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --prior blend --steps 1500 -o logs/train/diffusion-blend.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-blend.safetensors --keep-denoiser --prior gp --steps 4000 -o dettools/models/sim-diffusion.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --prior blend --steps 800 -o logs/train/regress-blend.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o dettools/models/sim-regress.safetensors
-	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors
-	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors
-	$(BIN)/det train-policy --timesteps 200000 --envs 2 --in-hand -o dettools/models/sim-policy-in-hand.safetensors
+	$(BIN)/det train --logs 'logs/train/*.mcap' --ae-steps 1500 --steps 0 -o logs/train/autoencoder.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --prior blend --steps 1500 -o logs/train/diffusion-blend.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-blend.safetensors --keep-denoiser --prior gp --steps 4000 -o dettools/models/sim-diffusion.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --prior blend --steps 800 -o logs/train/regress-blend.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o dettools/models/sim-regress.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors --force
+	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors --force
+	$(BIN)/det train-policy --timesteps 200000 --envs 2 --in-hand -o dettools/models/sim-policy-in-hand.safetensors --force
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

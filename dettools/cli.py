@@ -85,6 +85,16 @@ def _output_option(f):
     return click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The log to write (a new file).")(f)
 
 
+def _refuse_existing(out: str, force: bool) -> None:
+    """An existing output is kept unless --force (before any work is done)."""
+    from pathlib import Path
+
+    from dettools.errors import OutputError
+
+    if Path(out).exists() and not force:
+        raise OutputError(out, "already exists (use --force to overwrite)")
+
+
 def _parse_time(value: str | None) -> int | None:
     """--start-time: ISO 8601 (2026-01-01T12:00:00Z) or Unix seconds -> Unix ns."""
     if value is None:
@@ -410,7 +420,8 @@ def repair(log, methods, model, csdi_model, samples, seed, steps, prior, strengt
 @click.option("--steps", type=click.IntRange(0), default=1500, show_default=True, help="Denoiser steps (csdi: its training steps).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
-def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minutes, steps, seed, out):
+@click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
+def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minutes, steps, seed, out, force):
     """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
 
     Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
@@ -429,10 +440,12 @@ def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minut
     from dettools.repair.train import TrainConfig
     from dettools.repair.train import train as run
 
+    _refuse_existing(out, force)
+
     paths = sorted(Path(p) for p in glob.glob(pattern))
     if not paths:
         raise InputError(pattern, "matches no file")
-    command = "det train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    command = "det train " + " ".join(shlex.quote(a) for a in sys.argv[2:] if a != "--force")
     bars: dict = {}
 
     def progress(phase, done, total, loss):
@@ -499,7 +512,8 @@ def replay(log, target, controller, policy, in_hand, out, force):
 @click.option("--in-hand", is_flag=True, help="Train the fingers-only ablation (wrist held).")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The policy to write (.safetensors).")
-def train_policy(timesteps, envs, in_hand, seed, out):
+@click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
+def train_policy(timesteps, envs, in_hand, seed, out, force):
     """Train the replay's policy with PPO (stable-baselines3) on random targets in simulation.
 
     \b
@@ -512,7 +526,8 @@ def train_policy(timesteps, envs, in_hand, seed, out):
 
     from dettools.replay.policy import PolicyConfig, train_policy as run
 
-    command = "det train-policy " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    _refuse_existing(out, force)
+    command = "det train-policy " + " ".join(shlex.quote(a) for a in sys.argv[2:] if a != "--force")
     with _Progress("PPO") as p:
         meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command, progress=p)
     click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
@@ -537,7 +552,8 @@ def _command() -> str:
 @click.argument("logs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv, detection.csv and metrics.json.")
 @click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, show_default=True, help="Logs scored in parallel (processes).")
-def report(logs, out, jobs):
+@click.option("--force", is_flag=True, help="Replace the report files in OUT if they exist.")
+def report(logs, out, jobs, force):
     """RMSE, SSI and ESI of every angle method and robot replay on every injected window, as the
     DET paper's tables (mean ± std across logs), and FDD detection scores.
 
@@ -553,6 +569,8 @@ def report(logs, out, jobs):
     from dettools.report import report as run
 
     paths = _expand(logs)
+    if out and (Path(out) / "metrics.json").exists():
+        _refuse_existing(str(Path(out) / "metrics.json"), force)
     with _Progress("score") as p:
         res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None, jobs=jobs)
     for skipped in res["skipped"]:

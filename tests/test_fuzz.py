@@ -210,3 +210,29 @@ def test_the_case_count_is_at_least_ten_thousand():
 def test_the_good_frames_decode_so_the_passes_are_reached(frames):
     assert len(frames) == 12 and all(messages.decode_image(f) is not None for f in frames)
     assert messages.decode_image(messages.image_message(0, _jpeg(frames[0])[:40])) is None
+
+
+@pytest.mark.parametrize("cmd", [["info"], ["detect"], ["track"], ["repair", "--method", "spline"]])
+def test_the_cli_gives_one_line_and_status_1(cmd, base, tmp_path):
+    """The same damage through `det`: an error is one line on stderr, exit status 1, no traceback
+    (CliRunner re-raises anything that is not handled)."""
+    from click.testing import CliRunner
+
+    from dettools.cli import main
+
+    data = base["trk" if cmd[0] == "repair" else "raw"]
+
+    @_case_settings(40)
+    @given(st.data())
+    def case(d):
+        src, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
+        out.unlink(missing_ok=True)
+        src.write_bytes(d.draw(damaged(data)))
+        args = [cmd[0], str(src), *cmd[1:]] + ([] if cmd[0] == "info" else ["-o", str(out)])
+        res = CliRunner().invoke(main, args, catch_exceptions=False)
+        assert res.exit_code in (0, 1)
+        if res.exit_code == 1:
+            lines = res.stderr.strip().splitlines()  # a progress bar may come first, then the one error line
+            assert lines[-1].startswith("error: ") and sum(x.startswith("error: ") for x in lines) == 1 and "Traceback" not in res.output
+
+    case()

@@ -92,3 +92,20 @@ def test_a_bad_log_is_skipped_by_name_and_jobs_give_the_same_numbers(sim_log, tm
     assert [d["log"] for d in one["detection"]] == ["f.mcap"]
     two = report([tmp_path / "f.mcap", tmp_path / "bad.mcap"], None, jobs=2)
     assert two["detection"] == one["detection"] and two["skipped"] == one["skipped"] and two["provenance"] == one["provenance"]
+
+
+def test_existing_outputs_are_kept_unless_force(sim_log, tmp_path):
+    from dettools.detect import DEFAULT, detect
+
+    detect(sim_log, DEFAULT, tmp_path / "f.mcap")
+    run = lambda *a: CliRunner().invoke(main, [str(x) for x in a])  # noqa: E731
+    assert run("report", tmp_path / "f.mcap", "-o", tmp_path / "rep").exit_code == 0
+    before = (tmp_path / "rep" / "metrics.json").read_bytes()
+    res = run("report", tmp_path / "f.mcap", "-o", tmp_path / "rep")
+    assert res.exit_code == 1 and "already exists (use --force" in res.stderr
+    assert run("report", tmp_path / "f.mcap", "-o", tmp_path / "rep", "--force").exit_code == 0
+    assert (tmp_path / "rep" / "metrics.json").read_bytes() == before  # the same numbers, the same bytes
+    (tmp_path / "m.safetensors").write_bytes(b"keep me")
+    for cmd in (["train", "--logs", str(sim_log)], ["train-policy", "--timesteps", "1"]):
+        res = run(*cmd, "-o", tmp_path / "m.safetensors")
+        assert res.exit_code == 1 and "already exists" in res.stderr and (tmp_path / "m.safetensors").read_bytes() == b"keep me"
