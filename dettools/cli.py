@@ -85,6 +85,40 @@ def _output_option(f):
     return click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The log to write (a new file).")(f)
 
 
+def _batch_options(f):
+    """LOGS... -o OUT: one log to a file, or many (paths or globs) into the folder OUT."""
+    f = click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]').")(f)
+    f = click.option("--jobs", "-j", type=click.IntRange(1, 256), default=1, show_default=True, help="Logs processed in parallel (processes).")(f)
+    f = click.option("--force", is_flag=True, help="Overwrite OUT if it exists (many logs: redo outputs that are current too).")(f)
+    f = click.option("-o", "--output", "out", required=True, type=click.Path(), help="The log to write; with several logs, or a folder (ending in /), the folder to write them into.")(f)
+    return click.argument("logs", nargs=-1, required=True, type=click.Path())(f)
+
+
+def _batch(logs, out: str, force: bool, jobs: int, ray: str | None, task, params: dict, models=(), label: str = "logs") -> bool:
+    """Many logs (or -o a folder): run `task` on each through dettools.batch and say what
+    happened; returns False when there is one log to one file (the caller runs it)."""
+    from pathlib import Path
+
+    from dettools.batch import BatchConfig
+    from dettools.batch import run as run_batch
+
+    paths = _expand(logs)
+    if len(paths) == 1 and not out.endswith("/") and not Path(out).is_dir() and ray is None:
+        return False
+    with _Progress(label) as p:
+        res = run_batch(task, paths, Path(out), params, BatchConfig(jobs=jobs, ray=ray), models=[m for m in models if m], force=force, progress=p)
+    for src, why in res["failed"]:
+        click.echo(f"warning: {src} failed: {why}", err=True)
+    click.echo(f"{res['out']}/: {res['done']} written, {res['skipped']} already current (skipped), {len(res['failed'])} failed")
+    if res["failed"]:
+        sys.exit(1)
+    return True
+
+
+def _log(logs) -> str:
+    return _expand(logs)[0].as_posix()
+
+
 def _refuse_existing(out: str, force: bool) -> None:
     """An existing output is kept unless --force (before any work is done)."""
     from pathlib import Path
@@ -307,7 +341,6 @@ def inject(log, kind, interval, duration, strength, seed, jpeg_quality, out, for
 
 # --- detect ----------------------------------------------------------------------------------
 @main.command()
-@click.argument("log", type=click.Path())
 @click.option("--preset", type=click.Choice(["default", "paper"]), default="default", show_default=True, help="'paper': B=50, T=100, P=1000, k=3, first-frame baseline, grey levels (Algorithm 1 as written).")
 @click.option("--border", "-B", type=int, default=None, help="B: edge mask width, pixels of a 720-pixel frame [default 50].")
 @click.option("--threshold", "-T", type=int, default=None, help="T: grey-level difference that counts [default 10; paper 100].")
@@ -317,8 +350,8 @@ def inject(log, kind, interval, duration, strength, seed, jpeg_quality, out, for
 @click.option("--image-topic", default="/camera/image", show_default=True)
 @click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
 @click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
-@_output_option
-def detect(log, preset, border, threshold, pixels, k, tolerance, image_topic, dictionary, marker_id, out, force):
+@_batch_options
+def detect(logs, preset, border, threshold, pixels, k, tolerance, image_topic, dictionary, marker_id, out, force, jobs, ray):
     """Frame-Difference Detection (the DET paper's Algorithm 1): write the anomalous intervals,
     the per-frame score and image annotations.
 
@@ -327,11 +360,16 @@ def detect(log, preset, border, threshold, pixels, k, tolerance, image_topic, di
       det detect logs/demo/occlusion.mcap -o logs/demo/fdd.mcap
       det detect in.mcap --preset paper -o fdd_paper.mcap
       det detect in.mcap -T 20 -P 1500 -o fdd.mcap
+      det detect 'logs/week12/*.mcap' -o logs/week12-fdd/ --jobs 2
     """
     from dettools.detect import detect as run
     from dettools.detect import with_options
 
-    cfg = with_options(preset, border=border, threshold=threshold, pixels=pixels, k=k, tolerance_px=tolerance, dictionary=dictionary, marker_id=marker_id)
+    overrides = dict(border=border, threshold=threshold, pixels=pixels, k=k, tolerance_px=tolerance, dictionary=dictionary, marker_id=marker_id)
+    cfg = with_options(preset, **overrides)  # checked here, before any log is read
+    if _batch(logs, out, force, jobs, ray, _detect_task, {"preset": preset, "overrides": overrides, "image_topic": image_topic}, label="detect"):
+        return
+    log = _log(logs)
     with _Progress("detect") as p:
         found = run(log, cfg, out, force=force, image_topic=image_topic, progress=p)
     click.echo(f"wrote {out}: " + (", ".join(f"{iv.start_frame}:{iv.end_frame} {iv.kind}" for iv in found) or "no anomaly"))
@@ -339,22 +377,26 @@ def detect(log, preset, border, threshold, pixels, k, tolerance, image_topic, di
 
 # --- track -----------------------------------------------------------------------------------
 @main.command()
-@click.argument("log", type=click.Path())
 @click.option("--image-topic", default="/camera/image", show_default=True, help="Camera topic to read: /camera/image writes /angle/camera, /camera/repaired/M writes /angle/M.")
 @click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
 @click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
-@_output_option
-def track(log, image_topic, dictionary, marker_id, out, force):
+@_batch_options
+def track(logs, image_topic, dictionary, marker_id, out, force, jobs, ray):
     """Track the marker angle with ArUco, aligned (sign, offset) to the IMU on valid frames.
 
     \b
     Examples:
       det track logs/demo/fdd.mcap -o logs/demo/tracked.mcap
       det track repaired.mcap --image-topic /camera/repaired/diffusion -o tracked.mcap
+      det track 'logs/week12-fdd/*.mcap' -o logs/week12-tracked/ --jobs 2
     """
     from dettools.track import TrackConfig
     from dettools.track import track as run
 
+    TrackConfig(dictionary=dictionary, marker_id=marker_id)
+    if _batch(logs, out, force, jobs, ray, _track_task, {"image_topic": image_topic, "dictionary": dictionary, "marker_id": marker_id}, label="track"):
+        return
+    log = _log(logs)
     with _Progress("track") as p:
         r = run(log, TrackConfig(dictionary=dictionary, marker_id=marker_id), out, force=force, image_topic=image_topic, progress=p)
     res = f", residual {r['residual_deg']:.2f} deg on {r['fit_frames']} frames" if r["aligned"] else " (not aligned: no IMU, or fewer than 3 valid frames beside it)"
@@ -367,7 +409,6 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
 
 
 @main.command()
-@click.argument("log", type=click.Path())
 @click.option("--method", "methods", multiple=True, required=True, type=click.Choice(ANGLE_METHODS + LEARNED_METHODS),
               help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
@@ -379,8 +420,8 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
               help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form: the gap's end latents blended). Default: what the model was trained with.")
 @click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), default=1.0, show_default=True,
               help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
-@_output_option
-def repair(log, methods, model, csdi_model, samples, seed, steps, prior, strength, out, force):
+@_batch_options
+def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, strength, out, force, jobs, ray):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
@@ -389,9 +430,15 @@ def repair(log, methods, model, csdi_model, samples, seed, steps, prior, strengt
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
       det repair tracked.mcap --method diffusion --method csdi --samples 8 -o learned.mcap
       det repair tracked.mcap --method diffusion --prior blend --strength 1 -o paper-form.mcap
+      det repair 'logs/week12-tracked/*.mcap' --method gp --method diffusion -o logs/week12-repaired/ --jobs 2
     """
     from dettools.repair import repair
 
+    params = {"methods": list(methods), "model": model, "csdi_model": csdi_model, "samples": samples, "seed": seed, "steps": steps,
+              "prior": prior, "strength": strength}
+    if _batch(logs, out, force, jobs, ray, _repair_task, params, models=[model, csdi_model], label="repair"):
+        return
+    log = _log(logs)
     with _Progress("repair") as p:
         results = repair(log, list(methods), out, force=force, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps,
                          prior=prior, strength=strength, progress=p)
@@ -475,15 +522,14 @@ def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minut
 
 # --- replay ----------------------------------------------------------------------------------
 @main.command()
-@click.argument("log", type=click.Path())
 @click.option("--target", default="/imu/angle", show_default=True,
               help="The angle topic the hand follows: /imu/angle (GT-Robot) or /angle/<method> (Robot).")
 @click.option("--controller", type=click.Choice(["policy", "hold", "feed-forward", "pi"]), default="policy", show_default=True,
               help="policy: the PPO-trained network; the others are the classical baselines.")
 @click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A policy from `det train-policy` (default: the shipped one).")
 @click.option("--in-hand", is_flag=True, help="Ablation: the wrist held still, the fingers alone turn the block.")
-@_output_option
-def replay(log, target, controller, policy, in_hand, out, force):
+@_batch_options
+def replay(logs, target, controller, policy, in_hand, out, force, jobs, ray):
     """Replay an angle stream on a simulated Shadow Hand turning a block (MuJoCo).
 
     Writes /robot/<name>/angle, /robot/<name>/state and /robot/<name>/tf, where <name> is imu
@@ -499,6 +545,10 @@ def replay(log, target, controller, policy, in_hand, out, force):
     from dettools.replay import replay as run
 
     cfg = ReplayConfig(target=target, controller=controller, policy=policy, in_hand=in_hand)
+    if _batch(logs, out, force, jobs, ray, _replay_task, {"target": target, "controller": controller, "policy": policy, "in_hand": in_hand},
+              models=[policy], label="replay"):
+        return
+    log = _log(logs)
     with _Progress("replay") as p:
         r = run(log, cfg, out, force=force, progress=p)
     drop = "never dropped" if r["dropped_at"] is None else f"DROPPED at frame {r['dropped_at']}"
@@ -635,3 +685,28 @@ def experiment(name, logs, per_cell, seed, samples, model, policy, jobs, force, 
         click.echo(f"{n}: wrote {folder}/report.md (+ metrics.csv, metrics.json, fig-methods.png, fig-robot.png)")
     if res["failed"]:
         sys.exit(1)
+
+
+# --- batch tasks: top level, so that processes and Ray can ship them -----------------------------
+def _detect_task(src, dest, preset, overrides, image_topic):
+    from dettools.detect import detect, with_options
+
+    detect(src, with_options(preset, **overrides), dest, force=True, image_topic=image_topic)
+
+
+def _track_task(src, dest, image_topic, dictionary, marker_id):
+    from dettools.track import TrackConfig, track
+
+    track(src, TrackConfig(dictionary=dictionary, marker_id=marker_id), dest, force=True, image_topic=image_topic)
+
+
+def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength):
+    from dettools.repair import repair
+
+    repair(src, methods, dest, force=True, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, prior=prior, strength=strength)
+
+
+def _replay_task(src, dest, target, controller, policy, in_hand):
+    from dettools.replay import ReplayConfig, replay
+
+    replay(src, ReplayConfig(target=target, controller=controller, policy=policy, in_hand=in_hand), dest, force=True)
