@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-fdd bench-track node clean train-logs models experiments
+.PHONY: demo test bench bench-replay bench-fdd bench-track node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -34,8 +34,12 @@ demo: $(STAMP)
 test: $(STAMP) node
 	$(BIN)/pytest
 
+# one table of every speed benchmark, as ratios against references measured in the same run
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_log.py
+	$(BIN)/python benchmarks/bench.py
+
+# the replay's tracking accuracy (RMSE, lag, gain per controller; about 3 minutes)
+bench-replay: $(STAMP)
 	$(BIN)/python benchmarks/bench_replay.py
 
 # The DET paper's three experiments (Tables I-III, Fig. 3) on 55 fresh sim sessions, 5 per cell:

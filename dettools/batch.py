@@ -60,13 +60,14 @@ def _call(task: Callable, src: str, dest: str, params: dict) -> tuple[str, str |
 
 
 def _init_worker(threads: int) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
-    try:
-        import torch
+    """Split the cores between the workers: OpenCV and torch would each start a thread per core
+    in every worker, and N workers x all cores oversubscribes the machine. torch reads
+    OMP_NUM_THREADS when a task first imports it (importing it here would cost every worker
+    seconds, for passes that never use it)."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    import cv2
 
-        torch.set_num_threads(threads)
-    except ImportError:
-        pass
+    cv2.setNumThreads(threads)
 
 
 def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: BatchConfig = BatchConfig(), models: list[str] = (),

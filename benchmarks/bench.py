@@ -1,15 +1,23 @@
-"""Benchmarks of the log spine (issue 2). Figures are ratios against a reference measured in the
-same run, because these machines are noisy.
+"""`make bench`: every speed benchmark of dettools in one table, each as a ratio against a
+reference measured in the same run, because these machines are noisy.
 
-    .venv/bin/python benchmarks/bench_log.py        (or: make bench)
+    .venv/bin/python benchmarks/bench.py        (or: make bench)
 
 - record: a 5 s 720x720 sim session, frames/s, against real time (30 FPS);
 - import: a 150-frame 720x720 MJPG video, frames/s, against decoding the same video with
   OpenCV alone (the raw JPEG decode every import must pay);
-- detect: FDD frames/s (default and --preset paper) on the same log, against decoding its
-  JPEGs alone;
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
-  writer writing the same payloads (both fsync at the end).
+  writer writing the same payloads (both fsync at the end);
+- detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
+  occlusion, against decoding its JPEGs alone;
+- repair: the angle baselines on that log, and the diffusion repair of its 1 s gap with the
+  default settings (8 samples), seconds against the gap's own duration (real time);
+- replay: the policy on the 5 s log, against real time;
+- batch: 8 such logs through detect with --jobs 2, against --jobs 1 (the speed-up; about 2 on
+  2 cores).
+
+Accuracy has its own benchmarks: bench_fdd.py, bench_track.py, bench_repair.py (ratios against
+the best baseline) and bench_replay.py.
 """
 
 from __future__ import annotations
@@ -110,7 +118,48 @@ def main():
         n = len(payloads)
         rows.append((f"detect ({name}) 720p", f"{n / t_fdd:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_fdd:.2f}x"))
 
-    table = Table(title="dettools benchmarks (ratio > 1: faster than the reference)")
+    # 5. track, repair and replay on the log with a 1 s occlusion (the paper's 60:90)
+    from dettools.inject import InjectConfig, inject
+    from dettools.repair import repair
+    from dettools.repair.baselines import METHODS
+    from dettools.replay import ReplayConfig, replay
+    from dettools.track import TrackConfig, track
+
+    occl, fdd, trk = tmp / "occl.mcap", tmp / "occl.fdd.mcap", tmp / "occl.trk.mcap"
+    inject(log, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), occl, force=True)
+    detect(occl, DEFAULT, fdd, force=True)
+    t_trk = best_of(2, lambda: track(fdd, TrackConfig(), trk, force=True))
+    rows.append(("track 720p", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
+    gap_s = 30 / 30.0
+    t_base = best_of(2, lambda: repair(trk, list(METHODS), tmp / "base.mcap", force=True))
+    rows.append((f"repair, {len(METHODS)} angle baselines, 1 s gap", f"{t_base:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_base:.2f}x"))
+    t_diff = best_of(1, lambda: repair(trk, ["diffusion"], tmp / "diff.mcap", force=True))
+    rows.append(("repair, diffusion (8 samples), 1 s gap", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
+    t_rep = best_of(1, lambda: replay(tmp / "diff.mcap", ReplayConfig(target="/angle/diffusion"), tmp / "robot.mcap", force=True))
+    clip_s = n / 30.0
+    rows.append(("replay 5 s on the hand (policy; whole pass)", f"{t_rep:.2f} s", f"real time ({clip_s:g} s)", f"{clip_s / t_rep:.2f}x"))
+
+    # 6. batch: 8 logs through detect, 1 worker against 2
+    from dettools.batch import BatchConfig
+    from dettools.batch import run as run_batch
+    from dettools.cli import _detect_task
+
+    logs8 = []
+    for k in range(8):
+        p = tmp / "batch-in" / f"b{k}.mcap"
+        p.parent.mkdir(exist_ok=True)
+        record_sim(SimConfig(seconds=5.0, width=720, height=720, seed=100 + k), p, force=True)
+        logs8.append(p)
+    params = {"preset": "default", "overrides": {}, "image_topic": topics.CAMERA_IMAGE}
+    times = {}
+    for jobs in (1, 2):
+        t = time.perf_counter()
+        res = run_batch(_detect_task, logs8, tmp / f"batch-{jobs}", params, BatchConfig(jobs=jobs), force=True)
+        times[jobs] = time.perf_counter() - t
+        assert res["done"] == 8, res
+    rows.append(("batch: 8 logs through detect, --jobs 2", f"{times[2]:.1f} s", f"--jobs 1 ({times[1]:.1f} s)", f"{times[1] / times[2]:.2f}x"))
+
+    table = Table(title=f"dettools benchmarks on {os.cpu_count()} cores (ratio > 1: faster than the reference)")
     for c in ("benchmark", "measured", "reference", "ratio"):
         table.add_column(c)
     for r in rows:
