@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-replay bench-fdd bench-track node clean train-logs models experiments
+.PHONY: demo test bench bench-scale bench-replay bench-fdd bench-track node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -37,6 +37,12 @@ test: $(STAMP) node
 # one table of every speed benchmark, as ratios against references measured in the same run
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py
+
+# detect and track over a synthetic one-hour 720p log (about 10 GB, 45 minutes on 2 cores):
+# peak memory and frames/s beside a 5 s log's; MINUTES=5 for a shorter one
+MINUTES ?= 60
+bench-scale: $(STAMP)
+	$(BIN)/python benchmarks/bench_scale.py --minutes $(MINUTES)
 
 # the replay's tracking accuracy (RMSE, lag, gain per controller; about 3 minutes)
 bench-replay: $(STAMP)

@@ -60,21 +60,37 @@ def make_controller(cfg: ReplayConfig):
     return CLASSICAL[cfg.controller]()
 
 
+class Stepper:
+    """One replay, a control step at a time: the same steps as run(), for a caller that writes
+    each step as it goes (replay: memory does not grow with the log's length)."""
+
+    def __init__(self, controller, hand, targets: np.ndarray):
+        hand.reset()
+        controller.reset(hand)
+        self.controller, self.hand, self.targets = controller, hand, targets
+        n = len(targets)
+        self.yaw, self.palm = np.empty(n), np.empty(n)  # (n,) deg, relative to the settled pose
+        self.dropped_at = None
+
+    def step(self, k: int) -> None:
+        h = self.hand
+        h.step(self.controller.act(h, float(self.targets[k])))
+        self.yaw[k], self.palm[k] = h.yaw, h.palm_yaw
+        if self.dropped_at is None and h.dropped:
+            self.dropped_at = k
+
+    def result(self) -> dict:
+        return {"yaw": self.yaw, "palm": self.palm, "dropped_at": self.dropped_at}
+
+
 def run(controller, hand, targets: np.ndarray, on_step=None) -> dict:
     """Drive `hand` along `targets` (n,) deg relative to the start; per-step arrays of the run."""
-    hand.reset()
-    controller.reset(hand)
-    n = len(targets)
-    yaw, palm = np.empty(n), np.empty(n)
-    dropped_at = None
-    for k in range(n):
-        hand.step(controller.act(hand, float(targets[k])))
-        yaw[k], palm[k] = hand.yaw, hand.palm_yaw
-        if dropped_at is None and hand.dropped:
-            dropped_at = k
+    sim = Stepper(controller, hand, targets)
+    for k in range(len(targets)):
+        sim.step(k)
         if on_step:
             on_step(k, hand)
-    return {"yaw": yaw, "palm": palm, "dropped_at": dropped_at}
+    return sim.result()
 
 
 def palm_share(yaw: np.ndarray, palm: np.ndarray) -> float:
@@ -109,14 +125,7 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
         target_abs = np.interp(times, ta[ok], aa[ok])  # (n,) the target at each frame
         offset = float(np.median(target_abs))  # the settled pose stands for the target's median
         hand = Hand(HandConfig(fps=float(fps), in_hand=cfg.in_hand))
-        state: list = []  # per step what run() does not keep: dropped, joints, body poses
-
-        def record(k, h):
-            state.append((h.dropped, h.joint_positions(), h.poses()))
-            if progress:
-                progress(k + 1, 2 * len(times))
-
-        res = run(controller, hand, target_abs - offset, record)
+        sim = Stepper(controller, hand, target_abs - offset)  # stepped as each frame is copied: nothing kept per frame but 2 floats
 
         def frame(body: str) -> str:  # a body's frame id, the same in the transforms and the scene
             return f"{name}/{body}"
@@ -129,21 +138,23 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size + 4000 * len(times)) as w:
             def on_frame(i, msg):
                 t = msg.log_time
-                dropped, q, poses = state[i]
+                sim.step(i)
+                dropped, q, poses = hand.dropped, hand.joint_positions(), hand.poses()
                 if i == 0:  # frame-locked entities without a lifetime: one message draws the whole replay
                     w.write(topics.robot_scene(name), topics.SCHEMA_SCENE_UPDATE, messages.encode_scene(t, shapes), t)
-                block = res["yaw"][i] + offset
+                block = sim.yaw[i] + offset
                 w.write_angle(topics.robot_angle(name), messages.Angle(t, block, frame=i))
                 w.write(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE,
-                        messages.RobotState(t, i, target_abs[i], block, res["palm"][i], dropped, tuple(q)).encode(), t, sequence=i)
+                        messages.RobotState(t, i, target_abs[i], block, sim.palm[i], dropped, tuple(q)).encode(), t, sequence=i)
                 w.write(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS,
                         messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(frame(b), p, qq) for b, p, qq in poses]), t, sequence=i)
                 if progress:
-                    progress(len(times) + i + 1, 2 * len(times))
+                    progress(i + 1, len(times))
 
             w.declare(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE, state_meta)
             w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
             w.add_pass(prov)
+    res = sim.result()
     err = res["yaw"] - (target_abs - offset)
     return {"target": cfg.target, "name": name, "controller": cfg.controller, "frames": len(times), "rmse_deg": float(np.sqrt(np.mean(err**2))),
             "dropped_at": res["dropped_at"], "palm_share": palm_share(res["yaw"], res["palm"]), "fps": fps}

@@ -1,0 +1,121 @@
+"""Long logs (issue 8): detect and track over a synthetic long 720p log, peak memory and
+frames/s, beside the same figures for a 5 s log, measured in the same run.
+
+    .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--keep DIR]
+
+The long log repeats a 5 s 720x720 sim session (its JPEG frames and IMU samples, re-stamped
+so time runs on) for --minutes: the passes do the same work per frame as on a real session,
+and writing it costs seconds instead of the 20 minutes the simulator would need. A one-hour
+log is 108,000 frames, about 10 GB, and takes detect about 35 minutes on 2 cores; --minutes
+makes a shorter one. Each pass runs in its own process, and its peak resident memory is that
+process's ru_maxrss (os.wait4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from dettools import topics
+from dettools.log import LogReader, LogWriter
+from dettools.log.writer import provenance
+from dettools.record.sim import SimConfig, record_sim
+
+# each prints the seconds of the pass itself (imports excluded: they would count against the short log)
+PASS = {
+    "detect": "from dettools.detect import DEFAULT, detect; t = time.perf_counter(); detect(sys.argv[1], DEFAULT, sys.argv[2], force=True)",
+    "track": "from dettools.track import TrackConfig, track; t = time.perf_counter(); track(sys.argv[1], TrackConfig(), sys.argv[2], force=True)",
+}
+
+
+def long_log(clip: Path, out: Path, minutes: float) -> int:
+    """`clip` repeated for `minutes`; returns the number of frames."""
+    with LogReader(clip) as r:
+        frames = [(m.log_time, m.data) for _, _, m in r.messages([topics.CAMERA_IMAGE], log_time_order=True)]
+        imu = [(m.log_time, m.data) for _, _, m in r.messages([topics.IMU_ANGLE], log_time_order=True)]
+        session = r.session()
+        plate = r.attachment(topics.ATTACHMENT_BACKGROUND)
+    from dettools.log import messages
+
+    t0 = frames[0][0]
+    period = len(frames) * 1_000_000_000 // 30
+    n = int(round(minutes * 60 * 30))
+    reps = -(-n // len(frames))
+    with LogWriter(out, force=True, provenance=provenance("bench_scale", {"clip": clip.name, "minutes": minutes})) as w:
+        w.add_metadata(topics.META_SESSION, {**session, "frames": n, "seconds": n / 30})
+        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", plate, t0)
+        k = 0
+        for rep in range(reps):
+            shift = rep * period
+            j = 0
+            for i, (t, data) in enumerate(frames):
+                if k >= n:
+                    break
+                while j < len(imu) and imu[j][0] < t:
+                    a = messages.decode_angle(imu[j][1])
+                    w.write_angle(topics.IMU_ANGLE, messages.Angle(imu[j][0] + shift, a.angle_deg))
+                    j += 1
+                w.write_image(topics.CAMERA_IMAGE, t + shift, messages.image_message(t + shift, _jpeg(data)), frame=k)
+                k += 1
+    return n
+
+
+def _jpeg(data: bytes) -> bytes:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    return CompressedImage.FromString(data).data
+
+
+def run_pass(name: str, src: Path, dest: Path) -> tuple[float, float]:
+    """(seconds of the pass, peak RSS in MB of its process), the pass run in a process of its own."""
+    code = "import sys, time; " + PASS[name] + "; print(time.perf_counter() - t)"
+    p = subprocess.Popen([sys.executable, "-c", code, str(src), str(dest)], stdout=subprocess.PIPE, text=True)
+    out = p.stdout.read()
+    _, status, usage = os.wait4(p.pid, 0)
+    if status != 0:
+        raise SystemExit(f"{name} failed on {src} (status {status})")
+    return float(out.strip().splitlines()[-1]), usage.ru_maxrss / 1024  # ru_maxrss is in kB on Linux
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=60.0, help="length of the long log (the issue's: 60)")
+    ap.add_argument("--keep", type=Path, default=None, help="folder for the logs (default: a temporary one, removed)")
+    a = ap.parse_args()
+    tmp = a.keep or Path(tempfile.mkdtemp(prefix="detscale-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    try:
+        clip = tmp / "clip.mcap"
+        record_sim(SimConfig(seconds=5.0, width=720, height=720, seed=0), clip, force=True)
+        t = time.perf_counter()
+        n = long_log(clip, tmp / "long.mcap", a.minutes)
+        t_write = time.perf_counter() - t
+        size = (tmp / "long.mcap").stat().st_size / 1e9
+        table = Table(title=f"detect and track: a {a.minutes:g}-minute 720p log ({n} frames, {size:.1f} GB, written in {t_write:.0f} s) against a 5 s one")
+        for c in ("pass", "5 s: frames/s", "5 s: peak MB", "long: frames/s", "long: peak MB", "frames/s, long / 5 s", "peak memory, long / 5 s"):
+            table.add_column(c, justify="right" if c != "pass" else "left")
+        src = {"detect": (clip, tmp / "long.mcap"), "track": (tmp / "clip.fdd.mcap", tmp / "long.fdd.mcap")}
+        for name in ("detect", "track"):
+            short, long_ = src[name]
+            s_secs, s_mb = run_pass(name, short, tmp / f"clip.{'fdd' if name == 'detect' else 'trk'}.mcap")
+            l_secs, l_mb = run_pass(name, long_, tmp / f"long.{'fdd' if name == 'detect' else 'trk'}.mcap")
+            s_fps, l_fps = 150 / s_secs, n / l_secs
+            table.add_row(name, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
+            Console(width=160).print(f"{name}: done ({l_secs:.0f} s on the long log)")
+        Console(width=160).print(table)
+    finally:
+        if a.keep is None:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
