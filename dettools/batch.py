@@ -129,17 +129,23 @@ def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: Ba
     return {"done": done, "skipped": skipped, "failed": failed, "out": str(out_dir)}
 
 
-def _run_ray(task: Callable, todo: list[Path], out_dir: Path, params: dict, cfg: BatchConfig, finished) -> None:
+def ray_map(fn: Callable, args: list[tuple], address: str):
+    """fn(*a) for every a, as Ray tasks of one CPU each, yielding results as they finish (any
+    order). Every task reads and writes its files by path: on a cluster, the inputs and outputs
+    must be on storage every node sees (docs/scale.md)."""
     try:
         import ray
     except ImportError:
-        raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", cfg.ray) from None
+        raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", address) from None
     if not ray.is_initialized():
-        ray.init(address=cfg.ray, ignore_reinit_error=True, log_to_driver=False)
-    # every task reads and writes its files by path: on a cluster, OUT and the inputs must be on
-    # storage every node sees (docs/scale.md)
-    remote = ray.remote(num_cpus=1)(_call)
-    pending = [remote.remote(task, str(p), str(out_dir / p.name), params) for p in todo]
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(fn)
+    pending = [remote.remote(*a) for a in args]
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)
-        finished(*ray.get(ready[0]))
+        yield ray.get(ready[0])
+
+
+def _run_ray(task: Callable, todo: list[Path], out_dir: Path, params: dict, cfg: BatchConfig, finished) -> None:
+    for result in ray_map(_call, [(task, str(p), str(out_dir / p.name), params) for p in todo], cfg.ray):
+        finished(*result)

@@ -603,7 +603,8 @@ def _command() -> str:
 @click.option("-o", "--output", "out", type=click.Path(file_okay=False), default=None, help="Folder for report.md, metrics.csv, detection.csv and metrics.json.")
 @click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, show_default=True, help="Logs scored in parallel (processes).")
 @click.option("--force", is_flag=True, help="Replace the report files in OUT if they exist.")
-def report(logs, out, jobs, force):
+@click.option("--ray", default=None, metavar="auto|ADDRESS", help="Score the logs as Ray tasks (pip install 'dettools[cluster]').")
+def report(logs, out, jobs, force, ray):
     """RMSE, SSI and ESI of every angle method and robot replay on every injected window, as the
     DET paper's tables (mean ± std across logs), and FDD detection scores.
 
@@ -622,7 +623,7 @@ def report(logs, out, jobs, force):
     if out and (Path(out) / "metrics.json").exists():
         _refuse_existing(str(Path(out) / "metrics.json"), force)
     with _Progress("score") as p:
-        res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None, jobs=jobs)
+        res = run(paths, None, None, command=_command(), progress=p if len(paths) > 1 else None, jobs=jobs, ray=ray)
     for skipped in res["skipped"]:
         click.echo(f"warning: {skipped}", err=True)
     if not res["rows"] and not res["detection"]:
@@ -645,10 +646,11 @@ def report(logs, out, jobs, force):
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="A diffusion model from `det train` (default: the shipped one).")
 @click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A replay policy from `det train-policy` (default: the shipped one).")
 @click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, show_default=True, help="Logs processed in parallel (processes).")
+@click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]').")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--resume", is_flag=True, help="Keep the finished logs of an interrupted run in OUT (same parameters) and make the rest.")
 @click.option("-o", "--output", "out", required=True, type=click.Path(file_okay=False), help="Folder for the report, figures and logs.")
-def experiment(name, logs, per_cell, seed, samples, model, policy, jobs, force, resume, out):
+def experiment(name, logs, per_cell, seed, samples, model, policy, jobs, ray, force, resume, out):
     """Run one of the DET paper's experiments end to end: record (or take --logs), inject,
     detect, track, repair with every method, replay on the robot, report.
 
@@ -676,7 +678,7 @@ def experiment(name, logs, per_cell, seed, samples, model, policy, jobs, force, 
         raise DetError(f"{', '.join(logs)}: no .mcap logs there")
     names = tuple(EXPERIMENTS) if name == "all" else (name,)
     cfg = ExperimentConfig(names=names, per_cell=per_cell, seed=seed, samples=samples, model=model, policy=policy, jobs=jobs,
-                           logs=tuple(str(p) for p in sources))
+                           logs=tuple(str(p) for p in sources), ray=ray)
     with _Progress(f"experiment {name} (logs)") as p:
         res = run_experiments(cfg, Path(out), force=force, resume=resume, progress=p, command=_command())
     for log, why in res["failed"]:

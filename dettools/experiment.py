@@ -73,6 +73,7 @@ class ExperimentConfig:
     policy: str | None = None  # replay policy (default: the shipped one)
     jobs: int = 1
     logs: tuple[str, ...] = field(default=())  # clean logs to use instead of sim sessions
+    ray: str | None = None  # run the logs as Ray tasks: auto or a cluster address
 
     def __post_init__(self):
         check(len(self.names) >= 1 and all(n in EXPERIMENTS for n in self.names), "experiment", f"among {', '.join(EXPERIMENTS)}", self.names)
@@ -203,7 +204,7 @@ def _check_output(out: Path, cfg: ExperimentConfig, force: bool, resume: bool) -
 
 
 def _params(cfg: ExperimentConfig) -> dict:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items() if k != "jobs"}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items() if k not in ("jobs", "ray")}
 
 
 def run(cfg: ExperimentConfig, out: str | Path, force: bool = False, resume: bool = False, progress=None, command: str | None = None) -> dict:
@@ -220,7 +221,11 @@ def run(cfg: ExperimentConfig, out: str | Path, force: bool = False, resume: boo
     if progress:
         progress(done, len(jobs))
     args = [(j, cfg, dest(j)) for j in todo]
-    if cfg.jobs == 1:
+    if cfg.ray is not None:
+        from dettools.batch import ray_map
+
+        results = ray_map(_job, [(a,) for a in args], cfg.ray)
+    elif cfg.jobs == 1:
         results = (_job(a) for a in args)
     else:  # one process per log; torch's threads split between them (2 cores, 2 jobs: 1 each)
         import multiprocessing as mp
@@ -236,7 +241,7 @@ def run(cfg: ExperimentConfig, out: str | Path, force: bool = False, resume: boo
             if progress:
                 progress(done, len(jobs))
     finally:
-        if cfg.jobs > 1:
+        if cfg.jobs > 1 and cfg.ray is None:
             pool.shutdown(cancel_futures=True)
     reports = {}
     for name in cfg.names:
@@ -256,7 +261,7 @@ def write_report(name: str, logs: list[Path], folder: Path, cfg: ExperimentConfi
     the paper's table beside ours."""
     from dettools.report import figures
 
-    result = rep.score(logs, jobs=cfg.jobs)
+    result = rep.score(logs, jobs=cfg.jobs, ray=cfg.ray)
     result["command"] = command
     result["parameters"] = {"experiment": name, **_params(cfg)}
     e = EXPERIMENTS[name]

@@ -74,7 +74,7 @@ def test_a_batch_refuses_its_inputs_folder_and_duplicate_names(logs, tmp_path):
     assert res.exit_code == 1 and "different file names" in res.stderr
 
 
-def test_detect_and_repair_on_a_local_ray_instance(logs, tmp_path):
+def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
     ray = pytest.importorskip("ray")
     local = tmp_path / "local"
     run_batch(_detect_task, logs, local / "fdd", {"preset": "default", "overrides": {}, "image_topic": "/camera/image"})
@@ -90,6 +90,16 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, tmp_path):
         params = {"methods": ["spline", "gp"], "model": None, "csdi_model": None, "samples": 2, "seed": 0, "steps": 20, "prior": None, "strength": 1.0}
         res = run_batch(_repair_task, sorted((tmp_path / "ray" / "trk").glob("*.mcap")), tmp_path / "ray" / "rep", params, cfg)
         assert res["done"] == 3 and not res["failed"] and len(list((tmp_path / "ray" / "rep").glob("*.mcap"))) == 3
+        from dettools.report import score
+
+        reps = sorted((tmp_path / "ray" / "rep").glob("*.mcap"))
+        assert score(reps, ray="auto")["rows"] == score(reps)["rows"]  # det report --ray: the same numbers, in the same order
+        from dettools.experiment import ExperimentConfig
+        from dettools.experiment import run as run_experiment
+
+        exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, methods=("spline", "diffusion"), ray="auto"),
+                             tmp_path / "exp")
+        assert exp["failed"] == [] and len(list((tmp_path / "exp" / "logs" / "durations").glob("*.mcap"))) == 3
         again = run_batch(_detect_task, logs, tmp_path / "ray" / "fdd", {"preset": "default", "overrides": {}, "image_topic": "/camera/image"}, cfg)
         assert again["skipped"] == 3 and again["done"] == 0
     finally:

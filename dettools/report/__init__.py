@@ -315,11 +315,21 @@ def _score_one(path: Path) -> tuple[list[dict], list[dict], dict | None, str | N
         return [], [], None, str(e)
 
 
-def score(logs: list[Path], progress=None, jobs: int = 1) -> dict:
+def _score_keyed(path: str):
+    return path, _score_one(Path(path))
+
+
+def score(logs: list[Path], progress=None, jobs: int = 1, ray: str | None = None) -> dict:
     """Every number of a report over `logs`: rows, aggregate, tables, detection, provenance.
-    jobs > 1 scores logs in that many processes; the result is the same, in the logs' order."""
+    jobs > 1 scores logs in that many processes, ray (auto or an address) as Ray tasks; the
+    result is the same, in the logs' order."""
     rows, det, skipped, prov = [], [], [], []
-    if jobs > 1 and len(logs) > 1:
+    if ray is not None:
+        from dettools.batch import ray_map
+
+        done = dict(_progress(ray_map(_score_keyed, [(str(p),) for p in logs], ray), len(logs), progress))
+        results = [done[str(p)] for p in logs]
+    elif jobs > 1 and len(logs) > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
@@ -424,9 +434,9 @@ def _atomic(path: Path, text: str) -> None:
     tmp.replace(path)
 
 
-def report(logs: list[Path], out: Path | None, console=None, command: str | None = None, progress=None, jobs: int = 1) -> dict:
+def report(logs: list[Path], out: Path | None, console=None, command: str | None = None, progress=None, jobs: int = 1, ray: str | None = None) -> dict:
     """Score `logs`; print the tables on `console`; write the report files to `out`."""
-    result = score(logs, progress, jobs)
+    result = score(logs, progress, jobs, ray)
     result["command"] = command
     if console is not None and (result["rows"] or result["detection"]):
         print_tables(result, console)
