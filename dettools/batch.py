@@ -113,39 +113,41 @@ def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: Ba
         if progress:
             progress(skipped + done + len(failed), len(inputs))
 
-    if cfg.ray is not None:
-        _run_ray(task, todo, out_dir, params, cfg, finished)
-    elif cfg.jobs == 1 or len(todo) <= 1:
-        for p in todo:
-            finished(*_call(task, str(p), str(out_dir / p.name), params))
-    else:
-        import multiprocessing as mp
-
-        threads = max(1, (os.cpu_count() or 1) // cfg.jobs)
-        with ProcessPoolExecutor(min(cfg.jobs, len(todo)), mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
-            futures = [pool.submit(_call, task, str(p), str(out_dir / p.name), params) for p in todo]
-            for f in as_completed(futures):
-                finished(*f.result())
+    for result in imap(_call, [(task, str(p), str(out_dir / p.name), params) for p in todo], cfg.jobs, cfg.ray):
+        finished(*result)
     return {"done": done, "skipped": skipped, "failed": failed, "out": str(out_dir)}
 
 
-def ray_map(fn: Callable, args: list[tuple], address: str):
-    """fn(*a) for every a, as Ray tasks of one CPU each, yielding results as they finish (any
-    order). Every task reads and writes its files by path: on a cluster, the inputs and outputs
-    must be on storage every node sees (docs/scale.md)."""
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", address) from None
-    if not ray.is_initialized():
-        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-    remote = ray.remote(num_cpus=1)(fn)
-    pending = [remote.remote(*a) for a in args]
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(ready[0])
+def imap(fn: Callable, args: list[tuple], jobs: int = 1, ray: str | None = None):
+    """fn(*a) for every a, yielding the results as they finish (any order): in this process
+    (jobs 1), in `jobs` spawned processes (the cores split between them), or as Ray tasks of one
+    CPU each (ray: auto or an address). fn must be a top-level function, so it can be shipped.
+    Every task reads and writes its files by path: on a cluster, the inputs and outputs must be
+    on storage every node sees (docs/scale.md)."""
+    if ray is not None:
+        try:
+            import ray as ray_
+        except ImportError:
+            raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", ray) from None
+        if not ray_.is_initialized():
+            ray_.init(address=ray, ignore_reinit_error=True, log_to_driver=False)
+        remote = ray_.remote(num_cpus=1)(fn)
+        pending = [remote.remote(*a) for a in args]
+        while pending:
+            ready, pending = ray_.wait(pending, num_returns=1)
+            yield ray_.get(ready[0])
+    elif jobs == 1 or len(args) <= 1:
+        for a in args:
+            yield fn(*a)
+    else:
+        import multiprocessing as mp
 
-
-def _run_ray(task: Callable, todo: list[Path], out_dir: Path, params: dict, cfg: BatchConfig, finished) -> None:
-    for result in ray_map(_call, [(task, str(p), str(out_dir / p.name), params) for p in todo], cfg.ray):
-        finished(*result)
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        with ProcessPoolExecutor(min(jobs, len(args)), mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
+            futures = [pool.submit(fn, *a) for a in args]
+            try:
+                for f in as_completed(futures):
+                    yield f.result()
+            finally:  # stopped early (an error, Ctrl-C): do not start the rest
+                for f in futures:
+                    f.cancel()

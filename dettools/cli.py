@@ -268,7 +268,7 @@ def info(log, as_json):
         render(d, Console())
 
 
-# --- inject ----------------------------------------------------------------------------------
+# --- recover ---------------------------------------------------------------------------------
 @main.command()
 @click.argument("broken", type=click.Path())
 @_output_option
@@ -306,6 +306,7 @@ def recover(broken, out, force):
     click.echo("lost: " + ("; ".join(lost) if lost else "nothing (the file was whole)"))
 
 
+# --- inject ----------------------------------------------------------------------------------
 @main.command()
 @click.argument("log", type=click.Path())
 @click.option("--kind", required=True, type=click.Choice(["occlusion", "lighting", "noise", "out-of-frame"]))

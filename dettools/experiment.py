@@ -14,13 +14,12 @@ The experiments (paper, section IV; choices where it is silent are in docs/paper
 from __future__ import annotations
 
 import json
-import os
 import shutil
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from dettools import report as rep
+from dettools.batch import imap
 from dettools import topics
 from dettools.errors import ConfigError, DetError, InputError, OutputError, check
 from dettools.inject import KINDS, PAPER_INTERVALS
@@ -120,18 +119,14 @@ def plan(cfg: ExperimentConfig) -> list[dict]:
 
 
 def check_source(path: str) -> None:
-    """A given log must be a clean recording: frames and an IMU, no anomaly injected yet."""
-    try:
-        with LogReader(path) as r:
-            ch = r.channels()
-            if topics.CAMERA_IMAGE not in ch or topics.IMU_ANGLE not in ch:
-                raise InputError(path, f"needs {topics.CAMERA_IMAGE} and {topics.IMU_ANGLE} (a recording from `det record` or `det import`)")
-            if topics.TRUTH_ANOMALY in ch:
-                raise InputError(path, "already has an injected anomaly: give clean recordings (or run `det report` on finished logs)")
-    except DetError:
-        raise
-    except Exception as e:  # a file the reader cannot open at all
-        raise InputError(path, f"not a readable MCAP log ({type(e).__name__})") from None
+    """A given log must be a clean recording: frames and an IMU, no anomaly injected yet (a file
+    that is no readable log at all is a LogError from the reader)."""
+    with LogReader(path) as r:
+        ch = r.channels()
+    if topics.CAMERA_IMAGE not in ch or topics.IMU_ANGLE not in ch:
+        raise InputError(path, f"needs {topics.CAMERA_IMAGE} and {topics.IMU_ANGLE} (a recording from `det record` or `det import`)")
+    if topics.TRUTH_ANOMALY in ch:
+        raise InputError(path, "already has an injected anomaly: give clean recordings (or run `det report` on finished logs)")
 
 
 def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:
@@ -172,14 +167,7 @@ def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:
     return dest
 
 
-def _worker_init(threads: int) -> None:
-    import torch
-
-    torch.set_num_threads(threads)
-
-
-def _job(args) -> tuple[str, str | None]:
-    job, cfg, dest = args
+def _job(job: dict, cfg: ExperimentConfig, dest: Path) -> tuple[str, str | None]:
     try:
         run_job(job, cfg, dest)
         return job["name"], None
@@ -220,29 +208,12 @@ def run(cfg: ExperimentConfig, out: str | Path, force: bool = False, resume: boo
     failed, done = [], len(jobs) - len(todo)
     if progress:
         progress(done, len(jobs))
-    args = [(j, cfg, dest(j)) for j in todo]
-    if cfg.ray is not None:
-        from dettools.batch import ray_map
-
-        results = ray_map(_job, [(a,) for a in args], cfg.ray)
-    elif cfg.jobs == 1:
-        results = (_job(a) for a in args)
-    else:  # one process per log; torch's threads split between them (2 cores, 2 jobs: 1 each)
-        import multiprocessing as mp
-
-        threads = max(1, (os.cpu_count() or 1) // cfg.jobs)
-        pool = ProcessPoolExecutor(cfg.jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(threads,))
-        results = (f.result() for f in as_completed([pool.submit(_job, a) for a in args]))
-    try:
-        for name, err in results:
-            done += 1
-            if err:
-                failed.append((name, err))
-            if progress:
-                progress(done, len(jobs))
-    finally:
-        if cfg.jobs > 1 and cfg.ray is None:
-            pool.shutdown(cancel_futures=True)
+    for name, err in imap(_job, [(j, cfg, dest(j)) for j in todo], cfg.jobs, cfg.ray):  # one process or Ray task per log
+        done += 1
+        if err:
+            failed.append((name, err))
+        if progress:
+            progress(done, len(jobs))
     reports = {}
     for name in cfg.names:
         folder = out if len(cfg.names) == 1 else out / name

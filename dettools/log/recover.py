@@ -6,8 +6,9 @@ Each record's length is checked against the bytes left before anything is read, 
 length cannot ask for an absurd allocation (foxglove/mcap #1198, #1220). A chunk whose CRC or
 compression fails is skipped and the walk goes on at the next record, its messages counted as
 lost; a record cut off by the end of the file ends the walk (an unfinished recording: the
-chunk in progress at the crash). Channels and schemas are taken wherever they appear; messages
-of a channel whose definition was lost cannot be placed and are counted as lost too.
+chunk in progress at the crash). Channels and schemas are taken wherever they appear, the
+summary section included; messages of a channel whose definition was lost everywhere cannot be
+placed and are counted as lost too.
 """
 
 from __future__ import annotations
@@ -47,8 +48,9 @@ def _parse(op: int, body: bytes):
 
 def _records(f, size: int, lost: dict, summary: bool = False):
     """Every readable record in file order (chunks opened), until the data section ends or the
-    file does (summary: on through the summary section, whose schemas and channels stand in for
-    definitions lost with a damaged chunk). Fills `lost` with what could not be read."""
+    file does. Fills `lost` with what could not be read. summary: the records outside chunks
+    only (chunks are skipped unread), on through the summary section, whose schemas and
+    channels stand in for definitions lost with a damaged chunk."""
     pos = len(MAGIC)
     f.seek(pos)
     while pos < size:
@@ -60,6 +62,10 @@ def _records(f, size: int, lost: dict, summary: bool = False):
         if length > size - pos - 9:
             lost["cut"] = f"a record of {length} bytes at byte {pos}, with {size - pos - 9} left: truncated (or a damaged length)"
             return
+        if summary and op == Opcode.CHUNK:
+            f.seek(length, 1)
+            pos += 9 + length
+            continue
         body = f.read(length)
         pos += 9 + length
         if op == Opcode.FOOTER or (op == Opcode.DATA_END and not summary):
@@ -108,7 +114,8 @@ def recover(broken: str | Path, out: str | Path, force: bool = False, progress=N
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(broken, "not an MCAP file (bad magic): nothing to recover")
         with LogWriter(out, force=force, provenance=provenance("det recover", params, [broken]), inputs=[broken], expected_bytes=size) as w:
-            # first every definition, wherever it survived (a chunk, or the summary section)
+            # the definitions outside chunks first (the summary section's, if it survived), so a
+            # damaged chunk that defined a channel does not orphan every later message of it
             schemas: dict[int, Schema] = {}
             channels: dict[int, Channel] = {}
             for rec in _records(f, size, _new_lost(), summary=True):
@@ -117,7 +124,11 @@ def recover(broken: str | Path, out: str | Path, force: bool = False, progress=N
                 elif isinstance(rec, Channel):
                     channels.setdefault(rec.id, rec)
             for rec in _records(f, size, lost):
-                if isinstance(rec, Message):
+                if isinstance(rec, Schema):
+                    schemas.setdefault(rec.id, rec)
+                elif isinstance(rec, Channel):
+                    channels.setdefault(rec.id, rec)
+                elif isinstance(rec, Message):
                     ch = channels.get(rec.channel_id)
                     if ch is None or (ch.schema_id and ch.schema_id not in schemas):
                         lost["orphan_messages"] += 1
@@ -142,4 +153,3 @@ def recover(broken: str | Path, out: str | Path, force: bool = False, progress=N
     summary["bytes"] = size
     summary["path"] = str(out)
     return summary
-

@@ -29,6 +29,7 @@ import numpy as np
 
 from dettools import __version__, metrics, topics
 from dettools.errors import DetError
+from dettools.inject import KINDS
 from dettools.log.reader import LogReader
 from dettools.log.writer import file_sha256
 
@@ -129,14 +130,9 @@ def stats(values) -> dict:
     return {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)}
 
 
-def _order(values, key=None) -> list:
-    return sorted(set(values), key=key)
-
-
 def _group_key(dim: str):
-    if dim == "kind":
-        kinds = ["occlusion", "lighting", "noise", "out-of-frame"]
-        return lambda v: (kinds.index(v) if v in kinds else len(kinds), str(v))
+    if dim == "kind":  # the paper's order of the anomalies; "clean" and unknown kinds after them
+        return lambda v: (KINDS.index(v) if v in KINDS else len(KINDS), str(v))
     return lambda v: (str(type(v)), v)
 
 
@@ -148,7 +144,7 @@ def method_order(methods) -> list[str]:
 def pivot(rows: list[dict], dim: str, methods: list[str]) -> list[dict]:
     """One entry per value of `dim`: {dim: value, "logs": n, method: {metric: stats}}."""
     out = []
-    for g in _order((r[dim] for r in rows), _group_key(dim)):
+    for g in sorted({r[dim] for r in rows}, key=_group_key(dim)):
         rs = [r for r in rows if r[dim] == g]
         entry = {dim: g, "logs": len({r["log"] for r in rs})}
         for m in methods:
@@ -194,7 +190,7 @@ def shown_dimensions(rows: list[dict]) -> list[str]:
 def detection_summary(det: list[dict]) -> list[dict]:
     """FDD against the injected intervals, per anomaly type: IoU, mean |start|/|end| error, false intervals."""
     out = []
-    for kind in _order((d["kind"] for d in det), _group_key("kind")):
+    for kind in sorted({d["kind"] for d in det}, key=_group_key("kind")):
         ds = [d for d in det if d["kind"] == kind]
         out.append({"kind": kind, "logs": len(ds), "iou": stats(d["iou"] for d in ds),
                     "start_error": stats(abs(d["start_error"]) if d["start_error"] is not None else None for d in ds),
@@ -240,8 +236,8 @@ def _group_label(dim: str, g) -> str:
 
 
 def table_blocks(result: dict) -> list[tuple[str, list[str], list[list[str]]]]:
-    """(title, header, rows) of every table a report shows, in order: the same blocks go to
-    the console (rich) and to report.md."""
+    """(title, header, rows) of every table report.md shows, in order, in the paper's forms
+    (the console shows the same numbers with methods as rows: print_tables)."""
     t, blocks = result["tables"], []
     for dim in result["dimensions"]:
         ent = t.get(f"entities_by_{dim}")
@@ -257,11 +253,15 @@ def table_blocks(result: dict) -> list[tuple[str, list[str], list[list[str]]]]:
             body = [[_group_label(dim, g[dim]), str(g["logs"])] + [fmt(g[m][k]) for m in methods] for g in meth]
             blocks.append((f"Table III form: {METRIC_LABEL[k]} of every method by {DIMENSIONS[dim]}", header, body))
     if result["detection_summary"]:
-        header = ["anomaly type", "logs", "IoU", "|start error| (frames)", "|end error| (frames)", "missed", "false intervals"]
-        body = [[d["kind"], str(d["logs"]), fmt(d["iou"]), fmt(d["start_error"]), fmt(d["end_error"]), str(d["missed"]), str(d["false_intervals"])]
-                for d in result["detection_summary"]]
-        blocks.append(("FDD detection against the injected intervals", header, body))
+        blocks.append(detection_block(result))
     return blocks
+
+
+def detection_block(result: dict) -> tuple[str, list[str], list[list[str]]]:
+    header = ["anomaly type", "logs", "IoU", "|start error| (frames)", "|end error| (frames)", "missed", "false intervals"]
+    body = [[d["kind"], str(d["logs"]), fmt(d["iou"]), fmt(d["start_error"]), fmt(d["end_error"]), str(d["missed"]), str(d["false_intervals"])]
+            for d in result["detection_summary"]]
+    return "FDD detection against the injected intervals", header, body
 
 
 def markdown_table(header: list[str], body: list[list[str]]) -> list[str]:
@@ -315,28 +315,22 @@ def _score_one(path: Path) -> tuple[list[dict], list[dict], dict | None, str | N
         return [], [], None, str(e)
 
 
-def _score_keyed(path: str):
-    return path, _score_one(Path(path))
+def _score_indexed(i: int, path: str):
+    return i, _score_one(Path(path))
 
 
 def score(logs: list[Path], progress=None, jobs: int = 1, ray: str | None = None) -> dict:
     """Every number of a report over `logs`: rows, aggregate, tables, detection, provenance.
     jobs > 1 scores logs in that many processes, ray (auto or an address) as Ray tasks; the
     result is the same, in the logs' order."""
+    from dettools.batch import imap
+
     rows, det, skipped, prov = [], [], [], []
-    if ray is not None:
-        from dettools.batch import ray_map
-
-        done = dict(_progress(ray_map(_score_keyed, [(str(p),) for p in logs], ray), len(logs), progress))
-        results = [done[str(p)] for p in logs]
-    elif jobs > 1 and len(logs) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(jobs, len(logs)), mp_context=mp.get_context("spawn")) as pool:
-            results = list(_progress(pool.map(_score_one, logs), len(logs), progress))
-    else:
-        results = list(_progress(map(_score_one, logs), len(logs), progress))
+    results: list = [None] * len(logs)
+    for k, (i, r) in enumerate(imap(_score_indexed, [(i, str(p)) for i, p in enumerate(logs)], jobs, ray)):
+        results[i] = r
+        if progress:
+            progress(k + 1, len(logs))
     for a, b, p, why in results:
         if why:
             skipped.append(why)
@@ -347,13 +341,6 @@ def score(logs: list[Path], progress=None, jobs: int = 1, ray: str | None = None
     return {"code": code_version(), "logs": [str(p) for p in logs], "rows": rows, "aggregate": aggregate(rows), "tables": tables(rows),
             "dimensions": shown_dimensions(rows) if rows else [], "detection": det, "detection_summary": detection_summary(det),
             "skipped": skipped, "provenance": prov}
-
-
-def _progress(results, total: int, progress):
-    for k, r in enumerate(results):
-        if progress:
-            progress(k + 1, total)
-        yield r
 
 
 def print_tables(result: dict, console) -> None:
@@ -399,7 +386,8 @@ def print_tables(result: dict, console) -> None:
             for m in names:
                 t.add_row(label.get(m, m), *[fmt(stats_of[m][g][k]) for g, _ in groups])
             console.print(t)
-    for name, header, body in table_blocks(result)[-1:] if result["detection_summary"] else []:
+    if result["detection_summary"]:
+        name, header, body = detection_block(result)
         t = Table(title=name)
         for c in header:
             t.add_column(c, justify="right" if c not in header[:1] else "left")
