@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -72,7 +73,11 @@ def _run(args) -> list[dict]:
 def ae_check(paths: list[Path]) -> dict:
     """The autoencoder alone (issue 4: before trusting the diffusion model on its latents)."""
     model, _, _ = load(DEFAULT_MODELS["diffusion"])
-    clips = Clips(paths, model.cfg.resolution)
+    with tempfile.TemporaryDirectory(prefix="detcrops-") as store:
+        return _ae_check(paths, model, Clips(paths, model.cfg.resolution, Path(store)))
+
+
+def _ae_check(paths: list[Path], model, clips: Clips) -> dict:
     rng = np.random.default_rng(0)
     n = found = 0
     errs = []
@@ -81,7 +86,7 @@ def ae_check(paths: list[Path]) -> dict:
             s = r.session()
         det = vision.make_detector(s["scene.dictionary"])
         mid = int(s["scene.marker_id"])
-        for i in range(0, len(clips.frames[k]), 5):
+        for i in range(0, clips.frames(k), 5):
             c = clips.centres[k][i]
             if np.isnan(c[0]):
                 continue

@@ -1,7 +1,7 @@
-"""Long logs (issue 8): detect and track over a synthetic long 720p log, peak memory and
+"""Long logs (issue 8): detect, track and train over a synthetic long 720p log, peak memory and
 frames/s, beside the same figures for a 5 s log, measured in the same run.
 
-    .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--keep DIR]
+    .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--passes detect track train] [--keep DIR]
 
 The long log repeats a 5 s 720x720 sim session (its JPEG frames and IMU samples, re-stamped
 so time runs on) for --minutes: the passes do the same work per frame as on a real session,
@@ -34,6 +34,10 @@ from dettools.record.sim import SimConfig, record_sim
 PASS = {
     "detect": "from dettools.detect import DEFAULT, detect; t = time.perf_counter(); detect(sys.argv[1], DEFAULT, sys.argv[2], force=True)",
     "track": "from dettools.track import TrackConfig, track; t = time.perf_counter(); track(sys.argv[1], TrackConfig(), sys.argv[2], force=True)",
+    # det train reads its logs as a stream into a crop store on disk (train.Clips); a few steps
+    # of each phase, so the figure is the reading's (the steps cost the same on any data set)
+    "train": "from pathlib import Path; from dettools.repair.train import TrainConfig, train; t = time.perf_counter(); "
+    "train([Path(sys.argv[1])], Path(sys.argv[2]), TrainConfig(ae_steps=10, steps=10, prior_pool=2), log=lambda *a: None)",
 }
 
 
@@ -89,6 +93,7 @@ def run_pass(name: str, src: Path, dest: Path) -> tuple[float, float]:
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long log (the issue's: 60)")
+    ap.add_argument("--passes", nargs="+", choices=list(PASS), default=list(PASS), help="which passes (track needs detect's output)")
     ap.add_argument("--keep", type=Path, default=None, help="folder for the logs (default: a temporary one, removed)")
     a = ap.parse_args()
     tmp = a.keep or Path(tempfile.mkdtemp(prefix="detscale-"))
@@ -100,14 +105,15 @@ def main():
         n = long_log(clip, tmp / "long.mcap", a.minutes)
         t_write = time.perf_counter() - t
         size = (tmp / "long.mcap").stat().st_size / 1e9
-        table = Table(title=f"detect and track: a {a.minutes:g}-minute 720p log ({n} frames, {size:.1f} GB, written in {t_write:.0f} s) against a 5 s one")
+        table = Table(title=f"{', '.join(a.passes)}: a {a.minutes:g}-minute 720p log ({n} frames, {size:.1f} GB, written in {t_write:.0f} s) against a 5 s one")
         for c in ("pass", "5 s: frames/s", "5 s: peak MB", "long: frames/s", "long: peak MB", "frames/s, long / 5 s", "peak memory, long / 5 s"):
             table.add_column(c, justify="right" if c != "pass" else "left")
-        src = {"detect": (clip, tmp / "long.mcap"), "track": (tmp / "clip.fdd.mcap", tmp / "long.fdd.mcap")}
-        for name in ("detect", "track"):
+        src = {"detect": (clip, tmp / "long.mcap"), "track": (tmp / "clip.fdd.mcap", tmp / "long.fdd.mcap"), "train": (clip, tmp / "long.mcap")}
+        dest = {"detect": "fdd.mcap", "track": "trk.mcap", "train": "model.safetensors"}
+        for name in a.passes:
             short, long_ = src[name]
-            s_secs, s_mb = run_pass(name, short, tmp / f"clip.{'fdd' if name == 'detect' else 'trk'}.mcap")
-            l_secs, l_mb = run_pass(name, long_, tmp / f"long.{'fdd' if name == 'detect' else 'trk'}.mcap")
+            s_secs, s_mb = run_pass(name, short, tmp / f"clip.{dest[name]}")
+            l_secs, l_mb = run_pass(name, long_, tmp / f"long.{dest[name]}")
             s_fps, l_fps = 150 / s_secs, n / l_secs
             table.add_row(name, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
             Console(width=160).print(f"{name}: done ({l_secs:.0f} s on the long log)")

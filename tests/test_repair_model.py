@@ -175,7 +175,54 @@ def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path):
     assert meta["total_seconds"] < 60  # stopped by the clock, not the step counts
 
 
-def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log):
+def test_crop_store_gives_the_crops_of_the_scaled_frames(sim_log, tmp_path):
+    # The training set lives on disk (train.Clips): each crop cut from the stored squares must
+    # be the crop of the whole frame scaled, wherever the jitter puts its centre.
+    import cv2
+
+    from dettools import vision
+    from dettools.log import LogReader
+    from dettools.repair import crops as crops_
+    from dettools.repair.train import Clips
+
+    clips = Clips([sim_log], 128, tmp_path / "store", jitter=0.1)
+    assert (tmp_path / "store" / "0.u8").stat().st_size == clips.frames(0) * clips.P**2 * 3
+    with LogReader(sim_log) as r:
+        frames = [img for _, _, img in r.frames()]
+    rng = np.random.default_rng(1)
+    side = None
+    checked = 0
+    for i in rng.choice(len(frames), 12, replace=False):
+        c = clips.centres[0][i]
+        if np.isnan(c[0]):
+            continue
+        if side is None:  # the store's scale, from the log's own marker sides
+            with LogReader(sim_log) as r:
+                from dettools.track import TrackConfig, markers
+
+                _, corners, _, _ = markers(r, "/camera/image", TrackConfig())
+            side = np.nanmedian(vision.side(corners))
+        small = cv2.resize(frames[i], None, fx=128 / (crops_.CROP_SIDES * side), fy=128 / (crops_.CROP_SIDES * side), interpolation=cv2.INTER_AREA)
+        for _ in range(3):
+            centre = c + rng.uniform(-0.1, 0.1, 2) * 128
+            want = cv2.getRectSubPix(small, (128, 128), (float(centre[0]), float(centre[1])))
+            got = clips.crop(0, int(i), centre)
+            assert np.abs(got.astype(int) - want.astype(int)).max() <= 1
+            checked += 1
+    assert checked >= 18
+
+
+def test_training_leaves_no_store_behind(sim_log, tmp_path):
+    from dettools.repair.model import ModelConfig
+    from dettools.repair.train import TrainConfig, train
+
+    out = tmp_path / "m.safetensors"
+    train([sim_log], out, TrainConfig(ae_steps=2, steps=2, prior="blend", checkpoint_every=1000), ModelConfig(), log=lambda *a: None)
+    assert out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors"]
+
+
+def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log, tmp_path):
     # Known answer: turn the crops beside a gap to the yaw ArUco reads on the gap's own frames;
     # ArUco must read that yaw back off the warp.
     import cv2
@@ -184,7 +231,7 @@ def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log):
     from dettools.log import LogReader
     from dettools.repair.train import Clips
 
-    clips = Clips([sim_log], 128)
+    clips = Clips([sim_log], 128, tmp_path / "store")
     with LogReader(sim_log) as r:
         s = r.session()
     det = vision.make_detector(s["scene.dictionary"])

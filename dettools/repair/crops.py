@@ -24,6 +24,10 @@ import cv2
 import numpy as np
 
 CROP_SIDES = 3.0  # crop side in marker sides (ArUco's detected side)
+# frames each side of a gap whose valid yaws the warp prior's angle fill sees (repair and
+# training alike): 5 s at 30 fps, the whole of a 5 s log, and a bound on a GP fit's cost
+# (cubic in the samples) on a long one
+PRIOR_SPAN = 150
 FEATHER = 0.12  # fraction of the crop side over which the pasted crop fades into the background
 
 

@@ -160,13 +160,18 @@ def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.n
                 K: int, R: int, fill) -> np.ndarray | None:
     """(e - s, R, R, 3) uint8: for each gap frame, the nearest valid crops before and after the
     gap turned about their marker to the yaw that `fill` (an angle baseline) gives from the
-    valid frames, blended by the frame's place in the gap. None where no basis (fewer than
-    MIN_VALID valid yaws, or no valid crop near the gap)."""
+    valid frames within crops.PRIOR_SPAN of the gap, blended by the frame's place in the gap.
+    None where no basis (fewer than MIN_VALID valid yaws there, or no valid crop near the gap)."""
     src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and okv[i]][:1]
     src += [i for i in range(e, e + K) if i in crop and okv[i]][:1]
     if not src or okv.sum() < MIN_VALID:
         return None
-    target = fill(tsec[okv], ynw[okv], tsec[s:e])  # (e - s,) deg, the prior's yaw
+    near = okv.copy()  # the valid yaws within PRIOR_SPAN frames of the gap
+    near[: max(0, s - crops_.PRIOR_SPAN)] = False
+    near[e + crops_.PRIOR_SPAN :] = False
+    if near.sum() < MIN_VALID:
+        return None
+    target = fill(tsec[near], ynw[near], tsec[s:e])  # (e - s,) deg, the prior's yaw
     return crops_.warp([(crop[i], crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, R), ynw[i]) for i in src], target)
 
 
