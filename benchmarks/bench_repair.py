@@ -1,6 +1,6 @@
 """Repair benchmark (issue 4): every method on held-out sim logs with one injected 1 s anomaly.
 
-    .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--seed-offset 8000]
+    .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--steps 20] [--seed-offset 8000]
     .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
     .venv/bin/python benchmarks/bench_repair.py --grid --per-cell 2 --model M.safetensors   # one diffusion model alone
 
@@ -49,7 +49,7 @@ LEARNED = ["diffusion", "regress", "csdi"]
 
 
 def _run(args) -> list[dict]:
-    path, samples, model = args
+    path, samples, model, steps = args
     torch.set_num_threads(1)
     d = path.with_suffix("")
     fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
@@ -57,12 +57,12 @@ def _run(args) -> list[dict]:
         detect(path, DEFAULT, fdd, force=True)
         track(fdd, TrackConfig(), tr, force=True)
         if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
-            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model)
+            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model, steps=steps)
             return [r for r in score_log(rep)[0] if r["method"] == "diffusion"]
-        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples)
+        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps)
         rows, _ = score_log(rep)
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
-        repair_video(tr, "diffusion", paper, samples=samples, prior="blend", force=True)
+        repair_video(tr, "diffusion", paper, samples=samples, steps=steps, prior="blend", force=True)
         rows += [{**r, "method": "diffusion-blend"} for r in score_log(paper)[0] if r["method"] == "diffusion"]
     finally:
         for p in (fdd, tr, rep, paper):
@@ -121,7 +121,7 @@ def grid(a) -> None:
                              "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
-        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model) for p in paths]), total=len(jobs), description="detect, track, repair"))
+        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps) for p in paths]), total=len(jobs), description="detect, track, repair"))
     cells, extra = {}, {}
     for job, rows in zip(jobs, results):
         speed, dur, _ = job["name"].split("-")
@@ -135,7 +135,7 @@ def grid(a) -> None:
                 if r.get("band_coverage") is not None:
                     e["band"].append(r["band_coverage"])
                     e["width"].append(r["band_width"])
-    name = f"results-{Path(a.model).stem}.json" if a.model else "results.json"
+    name = f"results-{Path(a.model).stem}-samples{a.samples}-steps{a.steps}.json" if a.model else "results.json"
     (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
     if a.model:
         for (speed, dur), ms in sorted(cells.items()):
@@ -165,6 +165,7 @@ def main():
     ap.add_argument("--per-kind", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--steps", type=int, default=20, help="diffusion sampling steps")
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)
@@ -179,7 +180,7 @@ def main():
     clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
-        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
+        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None, a.steps) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
                 for r in rs]
     ae = ae_check(paths[len(jobs):])
     (out / "results.json").write_text(json.dumps({"rows": rows, "ae": ae}, indent=1, default=str))

@@ -473,6 +473,8 @@ def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minut
     """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
 
     Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
+    The logs are read as a stream into a crop store on disk, OUT.crops/ (about 86 kB a frame,
+    removed at the end), so the training set may be larger than memory.
 
     \b
     Example:

@@ -64,8 +64,8 @@ def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float
 
 def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
     """(frame times ns, marker corners (n, 4, 2) with NaN where not found, dictionary, id), in
-    one decoding pass; on_frame(i, image) sees every decoded frame (for a caller that needs
-    some of them: one pass instead of two)."""
+    one decoding pass; on_frame(i, msg, image) sees every frame, its message and its decoded
+    image (for a caller that needs some of them: one pass instead of two)."""
     times = r.frame_times(topic)
     n = len(times)
     dictionary, marker_id = cfg.dictionary, cfg.marker_id
@@ -78,12 +78,12 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
         marker_id = found[1] if marker_id is None else marker_id
     det = vision.make_detector(dictionary)
     corners = np.full((n, 4, 2), np.nan)
-    for i, _, img in r.frames(topic):
+    for i, msg, img in r.frames(topic):
         m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
         if m is not None:
             corners[i] = m.corners
         if on_frame is not None:
-            on_frame(i, img)
+            on_frame(i, msg, img)
         if progress:
             progress(i + 1, n)
     return times, corners, dictionary, marker_id

@@ -88,16 +88,17 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
         valid = valid_mask(r, n)
         # one decoding pass: the marker on every frame (the window, and the angle outside the
-        # intervals), and the frames each interval needs kept (its context, its two plates)
+        # intervals), and the JPEG bytes of the frames each interval needs (its context, its two
+        # plates): compressed, so memory grows by about 0.1 MB a kept frame, not 1.5
         K = model.cfg.context
         need = set()
         for s, e in intervals:
             need.update(range(max(0, s - K), min(n, e + K)), {s - 1, e})
-        kept = {}
+        kept: dict[int, bytes] = {}
 
-        def keep(i, img):
+        def keep(i, msg, img):
             if i in need:
-                kept[i] = img
+                kept[i] = msg.data
             if progress:
                 progress(i + 1, 2 * n)
 
@@ -110,15 +111,20 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         yaw = vision.yaw(corners)
         fit = align(r, times, yaw)
         R = model.cfg.resolution
-        crop = {i: win.crop(img, i, R) for i, img in kept.items()}
-        plates = {i: crops_.without_block(kept[i], corners[i] if ok[i] else None, win.side) for s, e in intervals for i in (s - 1, e) if i in kept}
-        # the model, interval by interval. Window.from_markers found a valid frame, so every
-        # interval has at least one plate (frame s - 1 or e)
-        repaired: dict[int, list[np.ndarray]] = {}
         okv = ok & valid
         ynw = vision.unwrap(yaw, okv)  # the valid yaws, one continuous turn
         tsec = (np.asarray(times, np.float64) - times[0]) / 1e9
+        det = vision.make_detector(dictionary)
+        quality = int(r.session().get("jpeg_quality", 90) or 90)
+        # the model, interval by interval; what is kept of each repaired frame is sample 0's
+        # image message (to write) and every sample's yaw. Window.from_markers found a valid
+        # frame, so every interval has at least one plate (frame s - 1 or e)
+        written: dict[int, bytes] = {}  # frame -> the /camera/repaired/<method> message
+        yaw_s: dict[int, np.ndarray] = {}  # frame -> (samples,) yaw deg, NaN where ArUco read nothing
         for s, e in intervals:
+            frames = {i: messages.decode_image(kept[i]) for i in range(max(0, s - K), min(n, e + K)) if i in kept}
+            crop = {i: win.crop(img, i, R) for i, img in frames.items()}
+            plates = {i: crops_.without_block(frames[i], corners[i] if ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
             wp = None if prior == "blend" else _warp_prior(crop, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
             out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, wp, strength)
             bg_a = plates.get(s - 1, plates.get(e))
@@ -126,22 +132,25 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
             for j, i in enumerate(range(s, e)):
                 w = (j + 1) / (e - s + 1)
                 bg = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
-                repaired[i] = [crops_.paste(bg, out_crops[k][j], win.centre[i], win.side) for k in range(samples)]
-        det = vision.make_detector(dictionary)
-        # the angle on every sample of every repaired frame
-        yaw_s = {}
-        for i, frames in repaired.items():
-            yaw_s[i] = np.array([_yaw(det, f, marker_id) for f in frames])
+                x0, y0, x1, y1 = _around(win.centre[i], win.side, bg.shape)
+                # sample 0 on the whole frame, to write; ArUco reads each sample in the box
+                # round the pasted crop (the rest of the frame is the same for every sample)
+                full = crops_.paste(bg, out_crops[0][j], win.centre[i], win.side)
+                written[i] = messages.encode_image(int(times[i]), full, quality)
+                box, at = bg[y0:y1, x0:x1], win.centre[i] - (x0, y0)
+                yaw_s[i] = np.array([_yaw(det, full[y0:y1, x0:x1], marker_id)]
+                                    + [_yaw(det, crops_.paste(box, out_crops[k][j], at, win.side), marker_id) for k in range(1, samples)])
+            del frames, crop, plates
+        kept.clear()
         ang = _angles(yaw, yaw_s, fit, n)
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
                   "steps": steps, "prior": prior, "strength": strength, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det repair", params, [origin or log, model_path])
-        quality = int(r.session().get("jpeg_quality", 90) or 90)
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
             def on_frame(i, msg):
                 t = msg.log_time
-                if i in repaired:
-                    w_.write_image(img_topic, t, messages.encode_image(t, repaired[i][0], quality), frame=i)
+                if i in written:
+                    w_.write_image(img_topic, t, written[i], frame=i)
                 else:
                     w_.write(img_topic, topics.SCHEMA_IMAGE, msg.data, t, sequence=i)
                 if ang[i] is not None:
@@ -200,6 +209,17 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
     with torch.no_grad():
         x = model.decode(filled[:, gap].reshape(-1, *z.shape[1:]))
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
+
+
+def _around(centre, side: float, shape) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the box ArUco reads a repaired frame in, the pasted crop's square with
+    a quarter of its side to spare each way, within the frame. ArUco's thresholds are in pixels,
+    so it reads the marker there as it would in the whole frame, at a fraction of the cost."""
+    h, w = shape[:2]
+    r = 0.75 * side
+    x0, y0 = max(0, int(np.floor(centre[0] - r))), max(0, int(np.floor(centre[1] - r)))
+    x1, y1 = min(w, int(np.ceil(centre[0] + r)) + 1), min(h, int(np.ceil(centre[1] + r)) + 1)
+    return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
 
 
 def _yaw(det, frame: np.ndarray, marker_id: int | None) -> float:
