@@ -10,8 +10,11 @@ reference measured in the same run, because these machines are noisy.
   writer writing the same payloads (both fsync at the end);
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
   occlusion, against decoding its JPEGs alone;
-- repair: the angle baselines on that log, and the diffusion repair of its 1 s gap with the
-  default settings (8 samples), seconds against the gap's own duration (real time);
+- repair: the angle baselines on that log, and the diffusion repair of its 1 s gap, seconds
+  against the gap's own duration (real time): the whole pass with the default settings (1 draw,
+  10 steps), the gap's own work in it (the whole pass minus the same pass over the clean log,
+  which has no gap: reading, finding the marker and writing 5 s of video), and the whole pass
+  with 8 draws of 20 steps (the experiments' setting, for the band);
 - replay: the policy on the 5 s log, against real time;
 - batch: 8 such logs through detect with --jobs 2, against --jobs 1 (the speed-up; about 2 on
   2 cores).
@@ -133,8 +136,23 @@ def main():
     gap_s = 30 / 30.0
     t_base = best_of(2, lambda: repair(trk, list(METHODS), tmp / "base.mcap", force=True))
     rows.append((f"repair, {len(METHODS)} angle baselines, 1 s gap", f"{t_base:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_base:.2f}x"))
-    t_diff = best_of(1, lambda: repair(trk, ["diffusion"], tmp / "diff.mcap", force=True))
-    rows.append(("repair, diffusion (8 samples), 1 s gap", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
+    t_diff = best_of(2, lambda: repair(trk, ["diffusion"], tmp / "diff.mcap", force=True))
+    rows.append(("repair, diffusion (defaults: 1 draw, 10 steps), 1 s gap, whole pass", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
+    # the same pass over the clean session (FDD finds no interval there): what any pass over 5 s
+    # of video costs; the difference is the gap's own work
+    clean_fdd, clean_trk = tmp / "clean.fdd.mcap", tmp / "clean.trk.mcap"
+    detect(log, DEFAULT, clean_fdd, force=True)
+    track(clean_fdd, TrackConfig(), clean_trk, force=True)
+    with LogReader(clean_trk) as r:
+        clean = not r.intervals(topics.FDD_INTERVALS)
+    if clean:
+        t_none = best_of(2, lambda: repair(clean_trk, ["diffusion"], tmp / "diff-clean.mcap", force=True))
+        t_gap = t_diff - t_none
+        rows.append(("  of which the gap's own work (pass minus the pass over the clean log)", f"{t_gap:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_gap:.2f}x"))
+    else:
+        rows.append(("  of which the gap's own work", "-", "FDD flagged the clean log: no reference", "-"))
+    t_d8 = best_of(1, lambda: repair(trk, ["diffusion"], tmp / "diff8.mcap", force=True, samples=8, steps=20))
+    rows.append(("repair, diffusion (8 draws, 20 steps), 1 s gap, whole pass", f"{t_d8:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_d8:.2f}x"))
     t_rep = best_of(1, lambda: replay(tmp / "diff.mcap", ReplayConfig(target="/angle/diffusion"), tmp / "robot.mcap", force=True))
     clip_s = n / 30.0
     rows.append(("replay 5 s on the hand (policy; whole pass)", f"{t_rep:.2f} s", f"real time ({clip_s:g} s)", f"{clip_s / t_rep:.2f}x"))

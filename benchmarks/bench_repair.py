@@ -1,6 +1,6 @@
 """Repair benchmark (issue 4): every method on held-out sim logs with one injected 1 s anomaly.
 
-    .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples 8] [--steps 20] [--seed-offset 8000]
+    .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples N] [--steps 10] [--seed-offset 8000]
     .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
     .venv/bin/python benchmarks/bench_repair.py --grid --per-cell 2 --model M.safetensors   # one diffusion model alone
 
@@ -62,7 +62,7 @@ def _run(args) -> list[dict]:
         repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps)
         rows, _ = score_log(rep)
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
-        repair_video(tr, "diffusion", paper, samples=samples, steps=steps, prior="blend", force=True)
+        repair_video(tr, "diffusion", paper, samples=samples or 1, steps=steps, prior="blend", force=True)
         rows += [{**r, "method": "diffusion-blend"} for r in score_log(paper)[0] if r["method"] == "diffusion"]
     finally:
         for p in (fdd, tr, rep, paper):
@@ -135,7 +135,7 @@ def grid(a) -> None:
                 if r.get("band_coverage") is not None:
                     e["band"].append(r["band_coverage"])
                     e["width"].append(r["band_width"])
-    name = f"results-{Path(a.model).stem}-samples{a.samples}-steps{a.steps}.json" if a.model else "results.json"
+    name = f"results-{Path(a.model).stem}-samples{a.samples or 'default'}-steps{a.steps}.json" if a.model else "results.json"
     (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
     if a.model:
         for (speed, dur), ms in sorted(cells.items()):
@@ -164,8 +164,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--per-kind", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--samples", type=int, default=8)
-    ap.add_argument("--steps", type=int, default=20, help="diffusion sampling steps")
+    ap.add_argument("--samples", type=int, default=None, help="draws per gap (default: det repair's, 1 for diffusion, 8 for csdi)")
+    ap.add_argument("--steps", type=int, default=10, help="diffusion sampling steps (default: det repair's)")
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)

@@ -414,9 +414,10 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
               help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
 @click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
-@click.option("--samples", type=click.IntRange(1, 64), default=8, show_default=True, help="diffusion and csdi: draws; the angle is their median with a 5-95% band.")
+@click.option("--samples", type=click.IntRange(1, 64), default=None,
+              help="diffusion and csdi: draws per gap; with 2 or more the angle is their median with a 5-95% band. Default: 1 for diffusion (its draws barely differ, docs/repair.md), 8 for csdi.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Diffusion: seeds the sampling noise (same seed, same output).")
-@click.option("--steps", type=click.IntRange(1, 1000), default=20, show_default=True, help="Diffusion: denoising steps (of a full chain).")
+@click.option("--steps", type=click.IntRange(1, 1000), default=10, show_default=True, help="Diffusion: denoising steps (of the 100 of a full chain).")
 @click.option("--prior", type=click.Choice(["blend"] + ANGLE_METHODS), default=None,
               help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form: the gap's end latents blended). Default: what the model was trained with.")
 @click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), default=1.0, show_default=True,
@@ -429,7 +430,7 @@ def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, streng
     Examples:
       det repair logs/demo/tracked.mcap --method spline -o logs/demo/spline.mcap
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
-      det repair tracked.mcap --method diffusion --method csdi --samples 8 -o learned.mcap
+      det repair tracked.mcap --method diffusion --method csdi --samples 8 --steps 20 -o learned.mcap
       det repair tracked.mcap --method diffusion --prior blend --strength 1 -o paper-form.mcap
       det repair 'logs/week12-tracked/*.mcap' --method gp --method diffusion -o logs/week12-repaired/ --jobs 2
     """

@@ -67,6 +67,7 @@ class ExperimentConfig:
     per_cell: int = 5  # logs per cell (the paper: five)
     seed: int = 40000
     samples: int = 8  # diffusion and csdi draws per gap (median and 5-95% band)
+    steps: int = 20  # diffusion sampling steps: with 8 samples, the slower setting `det repair --samples 8 --steps 20` gives, for the band
     methods: tuple[str, ...] = ALL_METHODS
     model: str | None = None  # diffusion model (default: the shipped one)
     policy: str | None = None  # replay policy (default: the shipped one)
@@ -79,6 +80,7 @@ class ExperimentConfig:
         check(1 <= self.per_cell <= 100, "per_cell", "in [1, 100]", self.per_cell)
         check(self.seed >= 0, "seed", ">= 0", self.seed)
         check(1 <= self.samples <= 64, "samples", "in [1, 64]", self.samples)
+        check(1 <= self.steps <= 1000, "steps", "in [1, 1000]", self.steps)
         check(1 <= self.jobs <= 64, "jobs", "in [1, 64]", self.jobs)
         check("diffusion" in self.methods and set(self.methods) <= set(ALL_METHODS), "methods",
               f"diffusion (the Human and Robot columns follow it) and any of {', '.join(ALL_METHODS)}", self.methods)
@@ -156,10 +158,10 @@ def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:
         detect(step("inject"), DEFAULT, step("detect"), force=True)
         track(step("detect"), TrackConfig(), step("track"), force=True)
         if cfg.model:  # a given diffusion model: its own pass (repair takes a model for one learned method at a time)
-            repair(step("track"), [m for m in cfg.methods if m != "diffusion"], step("others"), force=True, samples=cfg.samples, seed=job["seed"])
-            repair(step("others"), ["diffusion"], step("repair"), force=True, samples=cfg.samples, seed=job["seed"], model=cfg.model)
+            repair(step("track"), [m for m in cfg.methods if m != "diffusion"], step("others"), force=True, samples=cfg.samples, steps=cfg.steps, seed=job["seed"])
+            repair(step("others"), ["diffusion"], step("repair"), force=True, samples=cfg.samples, steps=cfg.steps, seed=job["seed"], model=cfg.model)
         else:
-            repair(step("track"), list(cfg.methods), step("repair"), force=True, samples=cfg.samples, seed=job["seed"])
+            repair(step("track"), list(cfg.methods), step("repair"), force=True, samples=cfg.samples, steps=cfg.steps, seed=job["seed"])
         replay(step("repair"), ReplayConfig(target=topics.angle("diffusion"), policy=cfg.policy), step("robot"), force=True)
         replay(step("robot"), ReplayConfig(target=topics.IMU_ANGLE, policy=cfg.policy), dest, force=True)
     finally:

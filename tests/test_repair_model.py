@@ -244,3 +244,18 @@ def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log, tmp_path):
     assert sum(m is not None for m in got) >= len(got) - 1
     err = [abs((m.angle_deg - t + 180) % 360 - 180) for m, t in zip(got, truth) if m is not None]
     assert np.median(err) < 1.5, err
+
+
+def test_training_refuses_a_store_the_disk_cannot_hold(sim_log, tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from dettools.errors import OutputError
+    from dettools.repair.train import TrainConfig, train
+
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10**9, 10**9 - 10**6, 10**6))
+    out = tmp_path / "m.safetensors"
+    with pytest.raises(OutputError, match="needs .* GB of disk"):
+        train([sim_log], out, TrainConfig(ae_steps=1, steps=1, prior="blend"), log=lambda *a: None)
+    assert list(tmp_path.iterdir()) == []  # no model, no store, no checkpoint

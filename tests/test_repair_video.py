@@ -113,3 +113,31 @@ def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
     img, ang = ch[topics.repaired_image("diffusion")], ch[topics.angle("diffusion")]
     assert img["schemaName"] == "foxglove.CompressedImage" and img["messageCount"] == img["decodedCount"] == 100
     assert ang["messageCount"] == ang["decodedCount"] > 0 and ang["metadata"]["tool"] == "det repair"
+
+
+def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log):
+    # the repair reads each sample in the box round its pasted crop (video._around), not the
+    # whole frame; on real frames the two readings must agree
+    import cv2
+
+    from dettools import vision
+    from dettools.repair import crops
+    from dettools.repair.video import _around, _yaw
+
+    with LogReader(sim_log) as r:
+        s = r.session()
+        frames = [img for i, _, img in r.frames() if i % 7 == 0]
+    det = vision.make_detector(s["scene.dictionary"])
+    mid = int(s["scene.marker_id"])
+    checked = 0
+    for img in frames:
+        m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), mid)
+        if m is None:
+            continue
+        side = crops.CROP_SIDES * float(vision.side(m.corners))
+        x0, y0, x1, y1 = _around(m.center, side, img.shape)
+        assert x1 - x0 < img.shape[1] or y1 - y0 < img.shape[0]  # a box, not the frame
+        full, box = _yaw(det, img, mid), _yaw(det, img[y0:y1, x0:x1], mid)
+        assert abs(full - box) < 0.01, (full, box)
+        checked += 1
+    assert checked >= 10

@@ -7,11 +7,19 @@ import os
 from pathlib import Path
 
 
-def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int = 8, seed: int = 0, steps: int = 20,
-           prior: str | None = None, strength: float = 1.0, progress=None) -> list[dict]:
+# Draws per gap when none is asked for. The frame repair's samples barely differ once the warp
+# prior fixes the turn (their 5-95% band held the truth on 7% of gap frames, docs/repair.md),
+# and on the tuning logs one draw of 10 steps scored the same RMSE as the median of 8 draws of
+# 20, at an eighth of the cost; the 1-D csdi imputer is cheap and its draws do differ.
+DEFAULT_SAMPLES = {"diffusion": 1, "csdi": 8}
+DEFAULT_STEPS = 10  # diffusion sampling steps (of the L = 100 of a full chain)
+
+
+def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int | None = None, seed: int = 0,
+           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
     log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains, and
-    every channel's provenance names `log`, not a temporary."""
+    every channel's provenance names `log`, not a temporary. samples None: DEFAULT_SAMPLES."""
     from dettools.errors import ConfigError, OutputError
     from dettools.repair.angles import repair_angles
     from dettools.repair.video import LEARNED, repair_video
@@ -34,11 +42,11 @@ def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_m
             dest = out if last else out.with_name(f".{out.name}.{m}.tmp.mcap")
             if not last:
                 temps.append(dest)
-            results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples, seed=seed, steps=steps,
+            results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples or DEFAULT_SAMPLES["diffusion"], seed=seed, steps=steps,
                                                            prior=prior, strength=strength, force=True, progress=progress, origin=log)})
             src = dest
         if angles:
-            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples, seed=seed, origin=log)
+            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples or DEFAULT_SAMPLES["csdi"], seed=seed, origin=log)
     finally:
         for t in temps:
             if t.exists():

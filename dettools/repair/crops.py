@@ -18,6 +18,7 @@ only a plausible still scene: the angle comes from the marker, inside the crop.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -61,6 +62,7 @@ def crop_at(frame: np.ndarray, centre, side: float, R: int) -> np.ndarray:
     return cv2.resize(patch, (R, R), interpolation=cv2.INTER_AREA)
 
 
+@functools.lru_cache(maxsize=8)
 def feather_mask(size: int) -> np.ndarray:
     """(size, size) float32 in [0, 1]: 1 in the middle, a cosine fade over FEATHER of the side."""
     f = max(1, int(round(FEATHER * size)))
@@ -68,7 +70,9 @@ def feather_mask(size: int) -> np.ndarray:
     x = (np.arange(f, dtype=np.float32) + 0.5) / f
     ramp[:f] = 0.5 - 0.5 * np.cos(np.pi * x)
     ramp[-f:] = ramp[:f][::-1]
-    return np.minimum(ramp[:, None], ramp[None, :])
+    out = np.minimum(ramp[:, None], ramp[None, :])
+    out.flags.writeable = False  # shared by every paste of that size (cached)
+    return out
 
 
 def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.ndarray:

@@ -26,7 +26,7 @@ import torch
 from torch.nn import functional as F
 
 from dettools import topics, vision
-from dettools.errors import InputError, check
+from dettools.errors import InputError, OutputError, check
 from dettools.log.reader import LogReader
 from dettools.repair import crops as crops_
 from dettools.repair.baselines import METHODS
@@ -82,7 +82,7 @@ class Clips:
     frame. Only the per-frame centres, yaws and times stay in memory (40 bytes a frame); the
     OS's page cache keeps whatever of the store fits."""
 
-    def __init__(self, paths: list[Path], R: int, cache: Path, jitter: float = 0.1, progress=None):
+    def __init__(self, paths: list[Path], R: int, cache: Path, jitter: float = 0.1, latent_channels: int = 8, progress=None):
         self.R = R
         self.P = R + 2 * int(np.ceil(jitter * R)) + 8  # room for the jittered crop and its interpolation
         self.cache = Path(cache)
@@ -93,6 +93,10 @@ class Clips:
         self.times: list[np.ndarray] = []  # per log (n,) seconds from the first frame
         self.cache.mkdir(parents=True, exist_ok=True)
         total = 2 * sum(_frame_count(p) for p in paths)  # each frame is decoded twice
+        need = total // 2 * (self.P * self.P * 3 + 4 * latent_channels * (R // 8) ** 2)  # the squares, the float32 latents
+        free = shutil.disk_usage(self.cache).free
+        if need > free:
+            raise OutputError(self.cache, f"the training crop store needs {need / 1e9:.1f} GB of disk, {free / 1e9:.1f} GB free")
         done = 0
         for k, p in enumerate(paths):
             with LogReader(p) as r:
@@ -219,7 +223,10 @@ class DiskArray:
 
     def append(self, rows: np.ndarray) -> None:  # rows (m, *row_shape)
         assert rows.shape[1:] == self.row_shape, (rows.shape, self.row_shape)
-        self._w.write(np.ascontiguousarray(rows, self.dtype).tobytes())
+        try:
+            self._w.write(np.ascontiguousarray(rows, self.dtype).tobytes())
+        except OSError as e:  # the disk filled up after all
+            raise OutputError(self.path, f"cannot write the training crop store ({e.strerror})") from None
         self.n += len(rows)
 
     def close_writing(self) -> None:
@@ -310,7 +317,7 @@ def _train(logs, out, cfg, model, mcfg, state, opt_tensors, t_start, ckpt, cache
     def out_of_time(share: float) -> bool:
         return cfg.minutes is not None and time.time() - t_start > share * 60 * cfg.minutes
 
-    clips = Clips(logs, mcfg.resolution, cache, cfg.jitter, progress=lambda d, t: progress and progress("read logs", d, t, None))
+    clips = Clips(logs, mcfg.resolution, cache, cfg.jitter, mcfg.latent_channels, progress=lambda d, t: progress and progress("read logs", d, t, None))
     t0 = time.time()
     stats = {}
 

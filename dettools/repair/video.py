@@ -50,7 +50,7 @@ DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
-                 seed: int = 0, steps: int = 20, prior: str | None = None, strength: float = 1.0,
+                 seed: int = 0, steps: int = 10, prior: str | None = None, strength: float = 1.0,
                  force: bool = False, progress=None, origin: str | Path | None = None) -> dict:
     """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>. origin: the log the
     provenance names, when `log` is an intermediate of `repair()`.
