@@ -467,10 +467,12 @@ def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, streng
 @click.option("--minutes", type=click.FloatRange(0, min_open=True), default=None,
               help="A wall-clock budget for the whole run: the autoencoder stops at 45% of it, the denoiser at 100% (or at their step counts, if sooner).")
 @click.option("--steps", type=click.IntRange(0), default=1500, show_default=True, help="Denoiser steps (csdi: its training steps).")
+@click.option("--decoder-steps", type=click.IntRange(0), default=0, show_default=True,
+              help="Then D alone on E's frozen latents (a sharper decoder; the denoiser stays valid), e.g. with --init M --keep-denoiser --steps 0.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
 @click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
-def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minutes, steps, seed, out, force):
+def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minutes, steps, decoder_steps, seed, out, force):
     """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
 
     Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
@@ -515,13 +517,14 @@ def train(pattern, mode, init, keep_denoiser, prior, prior_pool, ae_steps, minut
             return
         if keep_denoiser and not init:
             raise InputError(out, "--keep-denoiser needs --init")
-        cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed, prior=prior, prior_pool=prior_pool, minutes=minutes)
+        cfg = TrainConfig(mode=mode, ae_steps=ae_steps, steps=steps, seed=seed, prior=prior, prior_pool=prior_pool, minutes=minutes, decoder_steps=decoder_steps)
         meta = run(paths, Path(out), cfg, init=Path(init) if init else None, keep_denoiser=keep_denoiser, command=command, progress=progress)
     finally:
         for b in bars.values():
             b.__exit__()
-    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta['denoiser_seconds']} s {mode}, "
-               f"{meta['denoiser_steps']} steps; {meta['total_seconds']} s in all)")
+    dec = f", {meta['decoder_seconds']} s decoder" if meta.get("decoder_steps") else ""
+    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta.get('denoiser_seconds', 0)} s {mode}, "
+               f"{meta.get('denoiser_steps', 0)} steps{dec}; {meta['total_seconds']} s in all)")
 
 
 # --- replay ----------------------------------------------------------------------------------

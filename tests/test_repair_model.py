@@ -259,3 +259,21 @@ def test_training_refuses_a_store_the_disk_cannot_hold(sim_log, tmp_path, monkey
     with pytest.raises(OutputError, match="needs .* GB of disk"):
         train([sim_log], out, TrainConfig(ae_steps=1, steps=1, prior="blend"), log=lambda *a: None)
     assert list(tmp_path.iterdir()) == []  # no model, no store, no checkpoint
+
+
+def test_decoder_steps_train_d_alone(sim_log, tmp_path):
+    # --decoder-steps after a trained model: only D may change, so its denoiser stays valid
+    from dettools.repair.model import ModelConfig, RepairModel, load, save
+    from dettools.repair.train import TrainConfig, train
+
+    base = tmp_path / "base.safetensors"
+    save(RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6, latent_scale=1.7)), base)
+    out = tmp_path / "sharper.safetensors"
+    meta = train([sim_log], out, TrainConfig(ae_steps=0, steps=0, decoder_steps=3, prior="blend"), init=base, keep_denoiser=True, log=lambda *a: None)
+    assert meta["decoder_steps"] == 3
+    a, _, _ = load(base)
+    b, _, _ = load(out)
+    assert b.cfg == a.cfg  # the latent scale too: E did not change
+    for part, same in (("E", True), ("denoiser", True), ("D", False)):
+        sa, sb = getattr(a, part).state_dict(), getattr(b, part).state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa) is same, part

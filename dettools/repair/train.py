@@ -57,10 +57,11 @@ class TrainConfig:
     # it, the denoiser at all of it, whichever comes first, the step counts or the clock
     minutes: float | None = None
     ae_share: float = 0.45
+    decoder_steps: int = 0  # phase 3: D alone on E's frozen latents (a sharper decoder for a trained model)
 
     def __post_init__(self):
         check(self.mode in ("diffusion", "regress"), "mode", "'diffusion' or 'regress'", self.mode)
-        check(self.ae_steps >= 0 and self.steps >= 0, "ae_steps/steps", ">= 0", (self.ae_steps, self.steps))
+        check(self.ae_steps >= 0 and self.steps >= 0 and self.decoder_steps >= 0, "ae_steps/steps/decoder_steps", ">= 0", (self.ae_steps, self.steps, self.decoder_steps))
         check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
         check(self.lr > 0, "lr", "> 0", self.lr)
         check(0 <= self.jitter <= 0.5, "jitter", "in [0, 0.5] crop sides", self.jitter)
@@ -351,52 +352,83 @@ def _train(logs, out, cfg, model, mcfg, state, opt_tensors, t_start, ckpt, cache
         state = {"phase": "denoiser", "step": 0, "seconds": time.time() - t_start}
         opt_tensors = {}
         stats["ae_seconds"] = round(time.time() - t0, 1)
-    # phase 2: E and D frozen
-    for p in list(model.E.parameters()) + list(model.D.parameters()):
-        p.requires_grad_(False)
-    opt = torch.optim.Adam(model.denoiser.parameters(), lr=cfg.lr * 0.5)
-    _restore_optim(opt, opt_tensors)
-    model.eval()
-    Z = clips.latents(model.encode) if state["step"] < cfg.steps else []  # once: E is frozen from here on
-    pool = _prior_pool(clips, Z, model, cfg, rng, progress) if Z and cfg.prior != "blend" else {}
-    t1 = time.time()
-    while state["step"] < cfg.steps and not out_of_time(1.0):
-        if pool and rng.random() < cfg.prior_share:
-            g = int(rng.choice(list(pool)))
-            batch = [pool[g][int(j)] for j in rng.integers(0, len(pool[g]), cfg.batch)]
-            z0 = torch.stack([b[0] for b in batch])  # (B, T, C, h, w)
-            gap = torch.stack([b[1] for b in batch])  # (B, T)
-            prior = torch.stack([b[2] for b in batch])  # (B, T, C, h, w): z0 with the gap's warp prior
-        else:
-            batch = []
-            g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
-            while len(batch) < cfg.batch:
-                c = clips.random_clip(rng, Z, mcfg.context, g)
-                if c is not None:
-                    batch.append(c)
-            z0 = torch.stack([b[0] for b in batch])
-            gap = torch.stack([b[1] for b in batch])
-            prior = blend_prior(z0, gap)
-        B = z0.shape[0]
-        g5 = gap[:, :, None, None, None]
-        if mcfg.mode == "regress":
-            l = torch.full((B,), mcfg.steps)
-            x = torch.where(g5, torch.zeros_like(z0), z0)
-        else:
-            l = torch.randint(1, mcfg.steps + 1, (B,))
-            x = torch.where(g5, model.schedule.noise(z0, l, torch.randn_like(z0)), z0)
-        pred = model.denoiser(x, prior, gap, l)
-        loss = ((pred - z0) ** 2 * g5).sum() / (g5.sum() * z0[0, 0].numel())
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        state["step"] += 1
-        if progress:
-            progress(mcfg.mode, state["step"], cfg.steps, loss.item())
-        if state["step"] % cfg.checkpoint_every == 0:
-            checkpoint(opt)
-    stats["denoiser_seconds"] = round(time.time() - t1, 1)
-    stats["denoiser_steps"] = state["step"]
+    if state["phase"] == "denoiser":
+        # phase 2: E and D frozen
+        for p in list(model.E.parameters()) + list(model.D.parameters()):
+            p.requires_grad_(False)
+        opt = torch.optim.Adam(model.denoiser.parameters(), lr=cfg.lr * 0.5)
+        _restore_optim(opt, opt_tensors)
+        model.eval()
+        Z = clips.latents(model.encode) if state["step"] < cfg.steps else []  # once: E is frozen from here on
+        pool = _prior_pool(clips, Z, model, cfg, rng, progress) if Z and cfg.prior != "blend" else {}
+        t1 = time.time()
+        while state["step"] < cfg.steps and not out_of_time(1.0):
+            if pool and rng.random() < cfg.prior_share:
+                g = int(rng.choice(list(pool)))
+                batch = [pool[g][int(j)] for j in rng.integers(0, len(pool[g]), cfg.batch)]
+                z0 = torch.stack([b[0] for b in batch])  # (B, T, C, h, w)
+                gap = torch.stack([b[1] for b in batch])  # (B, T)
+                prior = torch.stack([b[2] for b in batch])  # (B, T, C, h, w): z0 with the gap's warp prior
+            else:
+                batch = []
+                g = int(rng.integers(3, mcfg.max_gap + 1))  # one gap length per batch: clips stack
+                while len(batch) < cfg.batch:
+                    c = clips.random_clip(rng, Z, mcfg.context, g)
+                    if c is not None:
+                        batch.append(c)
+                z0 = torch.stack([b[0] for b in batch])
+                gap = torch.stack([b[1] for b in batch])
+                prior = blend_prior(z0, gap)
+            B = z0.shape[0]
+            g5 = gap[:, :, None, None, None]
+            if mcfg.mode == "regress":
+                l = torch.full((B,), mcfg.steps)
+                x = torch.where(g5, torch.zeros_like(z0), z0)
+            else:
+                l = torch.randint(1, mcfg.steps + 1, (B,))
+                x = torch.where(g5, model.schedule.noise(z0, l, torch.randn_like(z0)), z0)
+            pred = model.denoiser(x, prior, gap, l)
+            loss = ((pred - z0) ** 2 * g5).sum() / (g5.sum() * z0[0, 0].numel())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state["step"] += 1
+            if progress:
+                progress(mcfg.mode, state["step"], cfg.steps, loss.item())
+            if state["step"] % cfg.checkpoint_every == 0:
+                checkpoint(opt)
+        stats["denoiser_seconds"] = round(time.time() - t1, 1)
+        stats["denoiser_steps"] = state["step"]
+        state = {"phase": "decoder", "step": 0, "seconds": time.time() - t_start}
+        opt_tensors = {}
+    # phase 3 (--decoder-steps): D alone on E's latents, E and the denoiser frozen: a sharper
+    # decoder of the same latents, so a trained model's denoiser stays valid
+    if cfg.decoder_steps:
+        t2 = time.time()
+        opt = torch.optim.Adam(model.D.parameters(), lr=cfg.lr * 0.5)
+        for p in model.D.parameters():
+            p.requires_grad_(True)
+        _restore_optim(opt, opt_tensors)
+        model.D.train()
+        while state["step"] < cfg.decoder_steps and not out_of_time(1.0):
+            x = clips.random_crops(rng, cfg.ae_batch, cfg.jitter)
+            with torch.no_grad():
+                z = model.E(x)
+            y = model.D(z)
+            loss = F.l1_loss(y, x) + F.mse_loss(y, x)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            state["step"] += 1
+            if progress:
+                progress("decoder", state["step"], cfg.decoder_steps, loss.item())
+            if state["step"] % cfg.checkpoint_every == 0:
+                checkpoint(opt)
+        model.D.eval()
+        for p in model.D.parameters():
+            p.requires_grad_(False)
+        stats["decoder_steps"] = state["step"]
+        stats["decoder_seconds"] = round(time.time() - t2, 1)
     stats["total_seconds"] = round(time.time() - t_start, 1)
     state = {"phase": "done", "step": state["step"]}
     meta = {"command": command, "train": asdict(cfg), "logs": [str(p) for p in logs], **stats}
