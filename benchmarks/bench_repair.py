@@ -48,6 +48,43 @@ from dettools.track import TrackConfig, track  # noqa: E402
 LEARNED = ["diffusion", "regress", "csdi"]
 
 
+def frame_quality(rep: Path, method: str = "diffusion") -> dict:
+    """The repaired frames of the injected interval against the true ones (/truth/camera/image):
+    the share ArUco read (an angle message whose samples is not 0: not interpolated), and PSNR
+    (dB) and SSIM (scikit-image), over the whole frame and over the block's box (the crop
+    square, 3 marker sides, round the marker in the true frame: what the model draws)."""
+    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+    from dettools import topics
+    from dettools.log.messages import decode_angle, decode_image
+    from dettools.repair.crops import CROP_SIDES
+
+    with LogReader(rep) as r:
+        (iv,) = r.intervals(topics.TRUTH_ANOMALY)
+        s = r.session()
+        inside = range(iv.start_frame, iv.end_frame)
+        truth = {i: decode_image(m.data) for i, (_, _, m) in enumerate(r.messages([topics.TRUTH_CAMERA_IMAGE], log_time_order=True)) if i in inside}
+        repd = {i: decode_image(m.data) for i, (_, _, m) in enumerate(r.messages([topics.repaired_image(method)], log_time_order=True)) if i in inside}
+        read = [decode_angle(m.data) for _, _, m in r.messages([topics.angle(method)])]
+    read = {a.frame: a.samples != 0 for a in read if a.frame in inside}
+    det = vision.make_detector(s["scene.dictionary"])
+    mid = int(s["scene.marker_id"])
+    out = {"frames": len(inside), "read": sum(read.values()), "psnr": [], "ssim": [], "psnr_box": [], "ssim_box": []}
+    for i in inside:
+        a, b = truth[i], repd[i]
+        out["psnr"].append(peak_signal_noise_ratio(a, b, data_range=255))
+        out["ssim"].append(structural_similarity(a, b, channel_axis=2, data_range=255))
+        m = vision.detect(det, cv2.cvtColor(a, cv2.COLOR_BGR2GRAY), mid)
+        if m is None:
+            continue
+        h = CROP_SIDES * float(vision.side(m.corners)) / 2
+        (cx, cy), (H, W) = m.center, a.shape[:2]
+        y0, y1, x0, x1 = max(0, int(cy - h)), min(H, int(cy + h)), max(0, int(cx - h)), min(W, int(cx + h))
+        out["psnr_box"].append(peak_signal_noise_ratio(a[y0:y1, x0:x1], b[y0:y1, x0:x1], data_range=255))
+        out["ssim_box"].append(structural_similarity(a[y0:y1, x0:x1], b[y0:y1, x0:x1], channel_axis=2, data_range=255))
+    return {k: float(np.mean(v)) if isinstance(v, list) and v else v for k, v in out.items()}
+
+
 def _run(args) -> list[dict]:
     path, samples, model, steps = args
     torch.set_num_threads(1)
@@ -58,9 +95,10 @@ def _run(args) -> list[dict]:
         track(fdd, TrackConfig(), tr, force=True)
         if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
             repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model, steps=steps)
-            return [r for r in score_log(rep)[0] if r["method"] == "diffusion"]
+            return [r for r in score_log(rep)[0] if r["method"] == "diffusion"] + [{"method": "diffusion:frames", **frame_quality(rep)}]
         repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps)
         rows, _ = score_log(rep)
+        rows.append({"method": "diffusion:frames", **frame_quality(rep)})
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
         repair_video(tr, "diffusion", paper, samples=samples or 1, steps=steps, prior="blend", force=True)
         rows += [{**r, "method": "diffusion-blend"} for r in score_log(paper)[0] if r["method"] == "diffusion"]
@@ -123,9 +161,13 @@ def grid(a) -> None:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
         results = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps) for p in paths]), total=len(jobs), description="detect, track, repair"))
     cells, extra = {}, {}
+    frames: dict = {}
     for job, rows in zip(jobs, results):
         speed, dur, _ = job["name"].split("-")
         for r in rows:
+            if r["method"] == "diffusion:frames":
+                frames.setdefault((speed, dur), []).append(r)
+                continue
             if r.get("rmse") is not None:
                 cells.setdefault((speed, dur), {}).setdefault(r["method"], []).append(r["rmse"])
             if r["method"] in ("diffusion", "csdi", "diffusion-blend"):
@@ -137,6 +179,7 @@ def grid(a) -> None:
                     e["width"].append(r["band_width"])
     name = f"results-{Path(a.model).stem}-samples{a.samples or 'default'}-steps{a.steps}.json" if a.model else "results.json"
     (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
+    print_frame_quality(frames)
     if a.model:
         for (speed, dur), ms in sorted(cells.items()):
             print(f"{speed} {dur} s: diffusion ({a.model}) RMSE {np.mean(ms['diffusion']):.2f} deg over {len(ms['diffusion'])} logs")
@@ -158,6 +201,22 @@ def grid(a) -> None:
     for m, e in extra.items():
         band = f"the truth inside its 5-95% band on {100 * np.mean(e['band']):.0f}% of them (nominal 90%), mean width {np.mean(e['width']):.2f} deg" if e["band"] else "no band"
         c.print(f"{m}: an angle on {100 * e['covered'] / max(1, e['frames']):.1f}% of the gap frames; {band}")
+
+
+def print_frame_quality(frames: dict) -> None:
+    """Per cell: the share of the diffusion's repaired frames ArUco read, PSNR and SSIM."""
+    t = Table(title="Diffusion's repaired frames against the true ones (mean over the cell's logs)")
+    for c in ("cell", "ArUco read", "PSNR dB, frame", "SSIM, frame", "PSNR dB, block box", "SSIM, block box"):
+        t.add_column(c, justify="left" if c == "cell" else "right")
+    tot = [0, 0]
+    for (speed, dur), fs in sorted(frames.items()):
+        n, rd = sum(f["frames"] for f in fs), sum(f["read"] for f in fs)
+        tot[0] += n
+        tot[1] += rd
+        t.add_row(f"{speed} {dur} s", f"{100 * rd / n:.1f}%", *[f"{np.mean([f[k] for f in fs]):.2f}" if "psnr" in k else f"{np.mean([f[k] for f in fs]):.3f}" for k in ("psnr", "ssim", "psnr_box", "ssim_box")])
+    if tot[0]:
+        t.add_row("all", f"{100 * tot[1] / tot[0]:.1f}%", "", "", "", "")
+    Console(width=180).print(t)
 
 
 def main():
@@ -184,6 +243,7 @@ def main():
                 for r in rs]
     ae = ae_check(paths[len(jobs):])
     (out / "results.json").write_text(json.dumps({"rows": rows, "ae": ae}, indent=1, default=str))
+    rows = [r for r in rows if r["method"] != "diffusion:frames"]
     methods = sorted({r["method"] for r in rows})
     classical = [m for m in methods if m in METHODS]
     mean_rmse = {m: np.mean([r["rmse"] for r in rows if r["method"] == m and r.get("rmse") is not None]) for m in methods}
