@@ -64,7 +64,7 @@ bench-track: $(STAMP)
 	$(BIN)/python benchmarks/bench_track.py
 
 # The shipped repair models (dettools/models/): 24 clean 5 s sim sessions, seeds 10000-10023
-# (the benchmarks and tests use other seeds), then `det train`. About 25 minutes on 2 cores.
+# (the benchmarks and tests use other seeds), then `det train`. About an hour on 2 cores.
 TRAIN_SEEDS := $(shell seq 10000 10023)
 train-logs: $(STAMP)
 	mkdir -p logs/train
@@ -73,13 +73,15 @@ train-logs: $(STAMP)
 
 # The autoencoder first (shared by both frame models), then each model on its latents: first
 # with the blend prior only (the paper's conditioning), then fine-tuned with the GP warp prior
-# (docs/repair.md). Then the replay policy (PPO, simulation only: no logs).
+# (docs/repair.md), then its decoder sharpened alone (--decoder-steps). Then the replay policy (PPO, simulation only: no logs).
 models: train-logs
 	$(BIN)/det train --logs 'logs/train/*.mcap' --ae-steps 1500 --steps 0 -o logs/train/autoencoder.safetensors --force
 	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --prior blend --steps 1500 -o logs/train/diffusion-blend.safetensors --force
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-blend.safetensors --keep-denoiser --prior gp --steps 4000 -o dettools/models/sim-diffusion.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-blend.safetensors --keep-denoiser --prior gp --steps 4000 -o logs/train/diffusion-gp.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/diffusion-gp.safetensors --keep-denoiser --steps 0 --decoder-steps 4151 -o dettools/models/sim-diffusion.safetensors --force
 	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/autoencoder.safetensors --mode regress --prior blend --steps 800 -o logs/train/regress-blend.safetensors --force
-	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o dettools/models/sim-regress.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-blend.safetensors --keep-denoiser --mode regress --prior gp --steps 2000 -o logs/train/regress-gp.safetensors --force
+	$(BIN)/det train --logs 'logs/train/*.mcap' --init logs/train/regress-gp.safetensors --keep-denoiser --mode regress --steps 0 --decoder-steps 4151 -o dettools/models/sim-regress.safetensors --force
 	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors --force
 	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors --force
 	$(BIN)/det train-policy --timesteps 200000 --envs 2 --in-hand -o dettools/models/sim-policy-in-hand.safetensors --force
