@@ -184,6 +184,9 @@ def grid(a) -> None:
         for (speed, dur), ms in sorted(cells.items()):
             print(f"{speed} {dur} s: diffusion ({a.model}) RMSE {np.mean(ms['diffusion']):.2f} deg over {len(ms['diffusion'])} logs")
         print(f"geometric mean over cells: {float(np.exp(np.mean([np.log(np.mean(ms['diffusion'])) for ms in cells.values()]))):.3f} deg")
+        e = extra.get("diffusion")
+        if e and e["band"]:  # --samples N > 1
+            print(f"the truth inside the 5-95% band on {100 * np.mean(e['band']):.0f}% of the gap frames (nominal 90%), mean width {np.mean(e['width']):.2f} deg")
         return
     t = Table(title=f"Occlusion repair RMSE (deg, mean over {a.per_cell} held-out logs per cell) against the IMU")
     for c in ["cell", *CELL_METHODS, "diff/best(spline,fft)"]:

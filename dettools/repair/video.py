@@ -46,6 +46,7 @@ from dettools.repair.train import to_bgr, to_tensor
 from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = ("diffusion", "regress")
+DECODE_BATCH = 8  # crops D decodes at once (_fill)
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
@@ -206,8 +207,12 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
             prior[gap] = model.encode(to_tensor(warp))
         prior = prior[None].expand(samples, *z.shape)
     filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
+    zg = filled[:, gap].reshape(-1, *z.shape[1:])  # (N (e - s), C, h, w)
     with torch.no_grad():
-        x = model.decode(filled[:, gap].reshape(-1, *z.shape[1:]))
+        # a few crops at a time: D's full-resolution activations are 2 MB a crop and channel, and
+        # a whole gap's worth (8 samples x 30 frames: 0.5 GB a layer) runs out of cache, which
+        # made decoding them in one batch 2x slower on 2 cores (docs/repair.md, "Speed")
+        x = torch.cat([model.decode(zg[k : k + DECODE_BATCH]) for k in range(0, len(zg), DECODE_BATCH)])
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
 
 
