@@ -86,7 +86,7 @@ def frame_quality(rep: Path, method: str = "diffusion") -> dict:
 
 
 def _run(args) -> list[dict]:
-    path, samples, model, steps = args
+    path, samples, model, steps, decode = args
     torch.set_num_threads(1)
     d = path.with_suffix("")
     fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
@@ -94,9 +94,9 @@ def _run(args) -> list[dict]:
         detect(path, DEFAULT, fdd, force=True)
         track(fdd, TrackConfig(), tr, force=True)
         if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
-            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model, steps=steps)
+            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model, steps=steps, decode=decode)
             return [r for r in score_log(rep)[0] if r["method"] == "diffusion"] + [{"method": "diffusion:frames", **frame_quality(rep)}]
-        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps)
+        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps, decode=decode)
         rows, _ = score_log(rep)
         rows.append({"method": "diffusion:frames", **frame_quality(rep)})
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
@@ -159,7 +159,7 @@ def grid(a) -> None:
                              "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
-        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps) for p in paths]), total=len(jobs), description="detect, track, repair"))
+        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps, a.decode) for p in paths]), total=len(jobs), description="detect, track, repair"))
     cells, extra = {}, {}
     frames: dict = {}
     for job, rows in zip(jobs, results):
@@ -177,7 +177,7 @@ def grid(a) -> None:
                 if r.get("band_coverage") is not None:
                     e["band"].append(r["band_coverage"])
                     e["width"].append(r["band_width"])
-    name = f"results-{Path(a.model).stem}-samples{a.samples or 'default'}-steps{a.steps}.json" if a.model else "results.json"
+    name = f"results-{Path(a.model).stem}-samples{a.samples or 'default'}-steps{a.steps}-{a.decode}.json" if a.model else "results.json"
     (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
     print_frame_quality(frames)
     if a.model:
@@ -228,6 +228,7 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--samples", type=int, default=None, help="draws per gap (default: det repair's, 1 for diffusion, 8 for csdi)")
     ap.add_argument("--steps", type=int, default=10, help="diffusion sampling steps (default: det repair's)")
+    ap.add_argument("--decode", choices=["residual", "direct"], default="residual", help="the frame models' decode (default: det repair's)")
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)
@@ -242,7 +243,7 @@ def main():
     clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
-        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None, a.steps) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
+        rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None, a.steps, a.decode) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
                 for r in rs]
     ae = ae_check(paths[len(jobs):])
     (out / "results.json").write_text(json.dumps({"rows": rows, "ae": ae}, indent=1, default=str))

@@ -422,8 +422,10 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
               help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form: the gap's end latents blended). Default: what the model was trained with.")
 @click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), default=1.0, show_default=True,
               help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
+@click.option("--decode", type=click.Choice(["residual", "direct"]), default="residual", show_default=True,
+              help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
 @_batch_options
-def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, strength, out, force, jobs, ray):
+def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, strength, decode, out, force, jobs, ray):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
@@ -437,13 +439,13 @@ def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, streng
     from dettools.repair import repair
 
     params = {"methods": list(methods), "model": model, "csdi_model": csdi_model, "samples": samples, "seed": seed, "steps": steps,
-              "prior": prior, "strength": strength}
+              "prior": prior, "strength": strength, "decode": decode}
     if _batch(logs, out, force, jobs, ray, _repair_task, params, models=[model, csdi_model], label="repair"):
         return
     log = _log(logs)
     with _Progress("repair") as p:
         results = repair(log, list(methods), out, force=force, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps,
-                         prior=prior, strength=strength, progress=p)
+                         prior=prior, strength=strength, decode=decode, progress=p)
     for r in results:
         if "filled" in r:
             click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
@@ -709,10 +711,11 @@ def _track_task(src, dest, image_topic, dictionary, marker_id):
     track(src, TrackConfig(dictionary=dictionary, marker_id=marker_id), dest, force=True, image_topic=image_topic)
 
 
-def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength):
+def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength, decode):
     from dettools.repair import repair
 
-    repair(src, methods, dest, force=True, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, prior=prior, strength=strength)
+    repair(src, methods, dest, force=True, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, prior=prior, strength=strength,
+           decode=decode)
 
 
 def _replay_task(src, dest, target, controller, policy, in_hand):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from dettools import topics
 from dettools.detect import DEFAULT, detect
@@ -141,3 +142,41 @@ def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log)
         assert abs(full - box) < 0.01, (full, box)
         checked += 1
     assert checked >= 10
+
+
+class _LossyModel:
+    """A stand-in for the model: E averages 4x4 blocks, D repeats them (a lossy, linear round
+    trip, as a real autoencoder blurs), and the 'denoiser' returns the prior's latents plus
+    `shift` in the gap: it keeps the prior (shift 0) or changes it."""
+
+    def __init__(self, shift: float = 0.0):
+        self.shift = shift
+
+    def encode(self, x):  # (T, 3, R, R) -> (T, 3, R/4, R/4)
+        return torch.nn.functional.avg_pool2d(x, 4)
+
+    def decode(self, z):  # (T, 3, R/4, R/4) -> (T, 3, R, R)
+        return torch.nn.functional.interpolate(z, scale_factor=4, mode="nearest")
+
+    def sample(self, z, gap, generator=None, steps=10, prior=None, strength=1.0):
+        out = prior.clone()
+        out[gap] += self.shift
+        return out
+
+
+def test_residual_decode_keeps_the_prior_where_the_model_does_and_adds_what_it_changes():
+    from dettools.repair.video import _fill
+
+    rng = np.random.default_rng(0)
+    R, K, s, e, n = 16, 2, 2, 5, 8
+    crop = {i: rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for i in range(n)}
+    warp = rng.integers(40, 216, (e - s, R, R, 3), dtype=np.uint8)  # a sharp prior, unlike D's output
+    gen = torch.Generator().manual_seed(0)
+    direct = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, residual=False)[0]
+    kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, residual=True)
+    assert np.abs(direct.astype(int) - warp).mean() > 10  # D's round trip blurs the prior...
+    for sample in kept:  # ...the residual decode gives it back, every sample, where z keeps the prior
+        assert np.abs(sample.astype(int) - warp).max() <= 1
+    changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, residual=True)[0]
+    # the model's change, D(0.1) = 0.1 in [-1, 1], is 12.75 grey levels on top of the prior
+    assert abs((changed.astype(int) - warp).mean() - 12.75) < 1

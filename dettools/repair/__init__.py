@@ -16,7 +16,8 @@ DEFAULT_STEPS = 10  # diffusion sampling steps (of the L = 100 of a full chain)
 
 
 def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int | None = None, seed: int = 0,
-           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, progress=None) -> list[dict]:
+           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, decode: str = "residual",
+           progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
     log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains, and
     every channel's provenance names `log`, not a temporary. samples None: DEFAULT_SAMPLES."""
@@ -43,7 +44,7 @@ def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_m
             if not last:
                 temps.append(dest)
             results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples or DEFAULT_SAMPLES["diffusion"], seed=seed, steps=steps,
-                                                           prior=prior, strength=strength, force=True, progress=progress, origin=log)})
+                                                           prior=prior, strength=strength, decode=decode, force=True, progress=progress, origin=log)})
             src = dest
         if angles:
             results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples or DEFAULT_SAMPLES["csdi"], seed=seed, origin=log)

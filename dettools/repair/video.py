@@ -6,7 +6,9 @@ For each interval (S, E) of /fdd/intervals:
    across the interval;
 2. the crops of Clip_A's last `context` frames and Clip_B's first `context` frames are encoded,
    z_t = E(v_t); the denoiser fills the latents of frames S..E-1 (N samples for diffusion, one
-   prediction for regress), D decodes them;
+   prediction for regress), D decodes them: by default as the warp prior's pixels plus what
+   the model changed in them, warp + D(z) - D(E(warp)), so D's own round-trip error cancels
+   where the model keeps the prior (--decode residual; _fill);
 3. each repaired crop is pasted back over a background made from frames S-1 and E with their
    blocks inpainted away (crops.py).
 
@@ -46,12 +48,13 @@ from dettools.repair.train import to_bgr, to_tensor
 from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = ("diffusion", "regress")
+DECODES = ("residual", "direct")  # how a filled gap's latents become pixels (_fill)
 DECODE_BATCH = 8  # crops D decodes at once (_fill)
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
-                 seed: int = 0, steps: int = 10, prior: str | None = None, strength: float = 1.0,
+                 seed: int = 0, steps: int = 10, prior: str | None = None, strength: float = 1.0, decode: str = "residual",
                  force: bool = False, progress=None, origin: str | Path | None = None) -> dict:
     """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>. origin: the log the
     provenance names, when `log` is an intermediate of `repair()`.
@@ -60,13 +63,17 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
     baseline (baselines.METHODS) whose fill of the valid frames' yaw turns the nearest valid
     crops into a warp prior (_warp_prior); None: what the model was trained with (its
     metadata; "blend" for a model from before the warp prior). strength: where the diffusion
-    chain starts (1 = pure noise; < 1 from the noised prior, SDEdit)."""
+    chain starts (1 = pure noise; < 1 from the noised prior, SDEdit). decode: "residual" (the
+    warp prior's pixels plus what the model changed, D(z) - D(E(warp)); _fill) or "direct"
+    (D(z) alone); with the blend prior there is no warp and both are D(z)."""
     if method not in LEARNED:
         raise InputError(log, f"unknown learned method {method!r}")
     if samples < 1:
         raise InputError(log, f"--samples must be >= 1, got {samples}")
     if not 0.0 < strength <= 1.0:
         raise ConfigError("strength", "in (0, 1]", strength)
+    if decode not in DECODES:
+        raise ConfigError("decode", " or ".join(DECODES), decode)
     model_path = Path(model_path) if model_path else DEFAULT_MODELS[method]
     model, meta, _ = load(model_path)
     prior = prior or meta.get("train", {}).get("prior", "blend")
@@ -127,7 +134,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
             crop = {i: win.crop(img, i, R) for i, img in frames.items()}
             plates = {i: crops_.without_block(frames[i], corners[i] if ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
             wp = None if prior == "blend" else _warp_prior(crop, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
-            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, wp, strength)
+            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, wp, strength, residual=decode == "residual")
             bg_a = plates.get(s - 1, plates.get(e))
             bg_b = plates.get(e, bg_a)
             for j, i in enumerate(range(s, e)):
@@ -145,7 +152,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         kept.clear()
         ang = _angles(yaw, yaw_s, fit, n)
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": seed,
-                  "steps": steps, "prior": prior, "strength": strength, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
+                  "steps": steps, "prior": prior, "strength": strength, "decode": decode, "window_side_px": round(win.side, 1), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
         prov = provenance("det repair", params, [origin or log, model_path])
         with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=2 * Path(log).stat().st_size) as w_:
             def on_frame(i, msg):
@@ -185,9 +192,15 @@ def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.n
     return crops_.warp([(crop[i], crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, R), ynw[i]) for i in src], target)
 
 
-def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, strength: float = 1.0) -> list[np.ndarray]:
+def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, strength: float = 1.0,
+          residual: bool = True) -> list[np.ndarray]:
     """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8. `warp`
-    (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample)."""
+    (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample).
+
+    residual (with a warp): each crop is warp + D(z) - D(E(warp)), the prior's own pixels plus
+    what the model changed in them. D's round trip turns the marker by about 0.6 deg (its
+    error, not the model's); where z keeps the prior that error cancels and the marker is the
+    valid crop's, turned exactly; where z moves away, the change is D's. docs/repair.md."""
     before = list(range(max(0, s - K), s))
     after = list(range(e, min(n, e + K)))
     # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
@@ -212,7 +225,11 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
         # a few crops at a time: D's full-resolution activations are 2 MB a crop and channel, and
         # a whole gap's worth (8 samples x 30 frames: 0.5 GB a layer) runs out of cache, which
         # made decoding them in one batch 2x slower on 2 cores (docs/repair.md, "Speed")
-        x = torch.cat([model.decode(zg[k : k + DECODE_BATCH]) for k in range(0, len(zg), DECODE_BATCH)])
+        x = torch.cat([model.decode(zg[k : k + DECODE_BATCH]) for k in range(0, len(zg), DECODE_BATCH)])  # (N (e - s), 3, R, R)
+        if warp is not None and residual:
+            zp = prior[0, gap]  # (e - s, C, h, w): E(warp)
+            rt = torch.cat([model.decode(zp[k : k + DECODE_BATCH]) for k in range(0, len(zp), DECODE_BATCH)])  # D(E(warp))
+            x = (to_tensor(warp) - rt).repeat(samples, 1, 1, 1) + x  # sample-major, as zg
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
 
 
