@@ -711,7 +711,7 @@ def _track_task(src, dest, image_topic, dictionary, marker_id):
     track(src, TrackConfig(dictionary=dictionary, marker_id=marker_id), dest, force=True, image_topic=image_topic)
 
 
-def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength, decode):
+def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength, decode="residual"):
     from dettools.repair import repair
 
     repair(src, methods, dest, force=True, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, prior=prior, strength=strength,

@@ -87,7 +87,7 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
         assert [sha256(p) for p in fdd] == [sha256(local / "fdd" / p.name) for p in fdd]  # Ray or not, the same bytes
         res = run_batch(_track_task, fdd, tmp_path / "ray" / "trk", {"image_topic": "/camera/image", "dictionary": None, "marker_id": None}, cfg)
         assert res["done"] == 3 and not res["failed"]
-        params = {"methods": ["spline", "gp"], "model": None, "csdi_model": None, "samples": 2, "seed": 0, "steps": 20, "prior": None, "strength": 1.0}
+        params = {"methods": ["spline", "gp"], "model": None, "csdi_model": None, "samples": 2, "seed": 0, "steps": 20, "prior": None, "strength": 1.0, "decode": "residual"}
         res = run_batch(_repair_task, sorted((tmp_path / "ray" / "trk").glob("*.mcap")), tmp_path / "ray" / "rep", params, cfg)
         assert res["done"] == 3 and not res["failed"] and len(list((tmp_path / "ray" / "rep").glob("*.mcap"))) == 3
         from dettools.report import score
