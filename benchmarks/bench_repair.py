@@ -37,10 +37,10 @@ from bench_fdd import _make, plan  # noqa: E402
 from dettools import vision  # noqa: E402
 from dettools.detect import DEFAULT, detect  # noqa: E402
 from dettools.log import LogReader  # noqa: E402
-from dettools.repair import repair  # noqa: E402
 from dettools.repair.baselines import METHODS  # noqa: E402
 from dettools.repair.model import load  # noqa: E402
 from dettools.repair.train import Clips, to_bgr, to_tensor  # noqa: E402
+from dettools.repair import DECODES, repair  # noqa: E402
 from dettools.repair.video import DEFAULT_MODELS, repair_video  # noqa: E402
 from dettools.report import score_log  # noqa: E402
 from dettools.track import TrackConfig, track  # noqa: E402
@@ -228,7 +228,7 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--samples", type=int, default=None, help="draws per gap (default: det repair's, 1 for diffusion, 8 for csdi)")
     ap.add_argument("--steps", type=int, default=10, help="diffusion sampling steps (default: det repair's)")
-    ap.add_argument("--decode", choices=["residual", "direct"], default="residual", help="the frame models' decode (default: det repair's)")
+    ap.add_argument("--decode", choices=DECODES, default=DECODES[0], help="the frame models' decode (default: det repair's)")
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)

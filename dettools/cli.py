@@ -18,6 +18,7 @@ os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from dettools import __version__
 from dettools.errors import DetError
+from dettools.repair import DECODES  # a constant; the stage itself is imported by its command
 
 
 class _Group(click.Group):
@@ -422,7 +423,7 @@ LEARNED_METHODS = ["diffusion", "regress", "csdi"]
               help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form: the gap's end latents blended). Default: what the model was trained with.")
 @click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), default=1.0, show_default=True,
               help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
-@click.option("--decode", type=click.Choice(["residual", "direct"]), default="residual", show_default=True,
+@click.option("--decode", type=click.Choice(DECODES), default=DECODES[0], show_default=True,
               help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
 @_batch_options
 def repair(logs, methods, model, csdi_model, samples, seed, steps, prior, strength, decode, out, force, jobs, ray):
@@ -711,7 +712,7 @@ def _track_task(src, dest, image_topic, dictionary, marker_id):
     track(src, TrackConfig(dictionary=dictionary, marker_id=marker_id), dest, force=True, image_topic=image_topic)
 
 
-def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength, decode="residual"):
+def _repair_task(src, dest, methods, model, csdi_model, samples, seed, steps, prior, strength, decode):
     from dettools.repair import repair
 
     repair(src, methods, dest, force=True, model=model, csdi_model=csdi_model, samples=samples, seed=seed, steps=steps, prior=prior, strength=strength,

@@ -8,15 +8,18 @@ from pathlib import Path
 
 
 # Draws per gap when none is asked for. The frame repair's samples barely differ once the warp
-# prior fixes the turn (their 5-95% band held the truth on 7% of gap frames, docs/repair.md),
+# prior fixes the turn (their 5-95% band held the truth on 2% of gap frames, docs/repair.md),
 # and on the tuning logs one draw of 10 steps scored the same RMSE as the median of 8 draws of
 # 20, at an eighth of the cost; the 1-D csdi imputer is cheap and its draws do differ.
 DEFAULT_SAMPLES = {"diffusion": 1, "csdi": 8}
 DEFAULT_STEPS = 10  # diffusion sampling steps (of the L = 100 of a full chain)
+# How the frame models turn a filled gap's latents into pixels (video._fill), the default first:
+# residual = the warp prior plus D(z) - D(E(warp)); direct = D(z) alone.
+DECODES = ("residual", "direct")
 
 
 def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int | None = None, seed: int = 0,
-           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, decode: str = "residual",
+           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, decode: str = DECODES[0],
            progress=None) -> list[dict]:
     """Every method in one command: each learned method is one pass over the video (a temporary
     log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains, and

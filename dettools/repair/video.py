@@ -40,6 +40,7 @@ from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter, provenance
 from dettools.models import shipped
+from dettools.repair import DECODES
 from dettools.repair import crops as crops_
 from dettools.repair.angles import MIN_VALID
 from dettools.repair.baselines import METHODS
@@ -48,13 +49,12 @@ from dettools.repair.train import to_bgr, to_tensor
 from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = ("diffusion", "regress")
-DECODES = ("residual", "direct")  # how a filled gap's latents become pixels (_fill)
 DECODE_BATCH = 8  # crops D decodes at once (_fill)
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 
 
 def repair_video(log: str | Path, method: str, out: str | Path, model_path: str | Path | None = None, samples: int = 1,
-                 seed: int = 0, steps: int = 10, prior: str | None = None, strength: float = 1.0, decode: str = "residual",
+                 seed: int = 0, steps: int = 10, prior: str | None = None, strength: float = 1.0, decode: str = DECODES[0],
                  force: bool = False, progress=None, origin: str | Path | None = None) -> dict:
     """Write `out`: `log` plus /camera/repaired/<method> and /angle/<method>. origin: the log the
     provenance names, when `log` is an intermediate of `repair()`.
@@ -215,22 +215,26 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
     gb = gap[None].expand(samples, -1).clone()
     prior = None
     if warp is not None:
+        xw = to_tensor(warp)  # (e - s, 3, R, R)
         with torch.no_grad():
+            zw = model.encode(xw)  # (e - s, C, h, w): E(warp)
             prior = z.clone()
-            prior[gap] = model.encode(to_tensor(warp))
+            prior[gap] = zw
         prior = prior[None].expand(samples, *z.shape)
     filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
-    zg = filled[:, gap].reshape(-1, *z.shape[1:])  # (N (e - s), C, h, w)
-    with torch.no_grad():
-        # a few crops at a time: D's full-resolution activations are 2 MB a crop and channel, and
-        # a whole gap's worth (8 samples x 30 frames: 0.5 GB a layer) runs out of cache, which
-        # made decoding them in one batch 2x slower on 2 cores (docs/repair.md, "Speed")
-        x = torch.cat([model.decode(zg[k : k + DECODE_BATCH]) for k in range(0, len(zg), DECODE_BATCH)])  # (N (e - s), 3, R, R)
-        if warp is not None and residual:
-            zp = prior[0, gap]  # (e - s, C, h, w): E(warp)
-            rt = torch.cat([model.decode(zp[k : k + DECODE_BATCH]) for k in range(0, len(zp), DECODE_BATCH)])  # D(E(warp))
-            x = (to_tensor(warp) - rt).repeat(samples, 1, 1, 1) + x  # sample-major, as zg
+    x = _decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N (e - s), 3, R, R), sample-major
+    if warp is not None and residual:
+        x = (xw - _decode(model, zw)).repeat(samples, 1, 1, 1) + x  # warp - D(E(warp)), once per sample
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
+
+
+def _decode(model, z: torch.Tensor) -> torch.Tensor:
+    """D on (M, C, h, w) latents -> (M, 3, R, R), DECODE_BATCH at a time: D's full-resolution
+    activations are 2 MB a crop and channel, and a whole gap's worth (8 samples x 30 frames:
+    0.5 GB a layer) runs out of cache; decoding 8 at a time took make bench's 8 x 20 row from
+    11.2-11.9 s to 4.8-5.4 s (docs/repair.md, "Speed")."""
+    with torch.no_grad():
+        return torch.cat([model.decode(z[k : k + DECODE_BATCH]) for k in range(0, len(z), DECODE_BATCH)])
 
 
 def _around(centre, side: float, shape) -> tuple[int, int, int, int]:
