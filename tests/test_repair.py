@@ -86,3 +86,17 @@ def test_several_methods_in_one_pass_and_the_input_is_safe(sim_log, tmp_path):
         assert r.count(topics.FDD_INTERVALS) == 0 and topics.FDD_INTERVALS in r.channels()
         assert r.count(topics.angle("linear")) == r.count(topics.angle("spline")) == 100
         assert r.channels()[topics.angle("spline")].metadata["input"] == "t.mcap"
+
+
+def test_period_is_found_finer_than_the_fft_grid_and_the_gp_continues_a_turn_past_one_period():
+    """L3 (gamma = 0.03 per frame: a 1.11 s period) with a 1.5 s gap, longer than the period.
+    An FFT of the 5 s grid has 0.2 Hz bins (periods 1.0 or 1.25 s); the Lomb-Scargle peak is
+    within 1%, and the GP started there carries the turn across the gap."""
+    from dettools.repair.baselines import period
+
+    gap = (T >= 1.75) & (T < 3.25)
+    truth = 20 * np.sin(2 * np.pi * 0.03 * np.arange(150))
+    y = truth + np.random.default_rng(2).normal(0, 0.5, 150)
+    assert abs(period(T[~gap], y[~gap]) - 1 / 0.9) < 0.01 / 0.9
+    est = METHODS["gp"](T[~gap], y[~gap], T[gap])
+    assert np.sqrt(np.mean((est - truth[gap]) ** 2)) < 1.0

@@ -4,6 +4,7 @@ untouched, the band from several samples, the same seed giving the same log."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -180,3 +181,24 @@ def test_residual_decode_keeps_the_prior_where_the_model_does_and_adds_what_it_c
     changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, residual=True)[0]
     # the model's change, D(0.1) = 0.1 in [-1, 1], is 12.75 grey levels on top of the prior
     assert abs((changed.astype(int) - warp).mean() - 12.75) < 1
+
+
+def test_residual_decode_at_the_frames_resolution_adds_the_change_to_the_full_size_prior():
+    """With warp_full (the prior cut at the frame's own resolution, P x P), the repaired crops
+    are P x P: that prior exactly where the model keeps it, plus the change resized to P."""
+    from dettools.repair.video import _fill
+
+    rng = np.random.default_rng(1)
+    R, P, K, s, e, n = 16, 40, 2, 2, 5, 8
+    crop = {i: rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for i in range(n)}
+    warp_full = rng.integers(40, 216, (e - s, P, P, 3), dtype=np.uint8)
+    warp = np.stack([cv2.resize(w, (R, R), interpolation=cv2.INTER_AREA) for w in warp_full])
+    gen = torch.Generator().manual_seed(0)
+    kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, warp_full, residual=True)
+    for sample in kept:
+        assert sample.shape == (e - s, P, P, 3)
+        assert np.abs(sample.astype(int) - warp_full).max() <= 1
+    changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=True)[0]
+    assert abs((changed.astype(int) - warp_full).mean() - 12.75) < 1
+    direct = _fill(_LossyModel(), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=False)[0]
+    assert direct.shape == (e - s, R, R, 3)  # direct decoding is D(z) alone, at R

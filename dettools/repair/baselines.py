@@ -125,25 +125,37 @@ def kalman(t, y, tq):
     return out[len(t):]
 
 
-def gp(t, y, tq, restarts: int = 3, seed: int = 0):
+def period(t, y) -> float:
+    """The period (s) of the strongest oscillation in the valid samples: the highest peak of the
+    Lomb-Scargle periodogram (scipy), on a grid of 2000 frequencies from half a cycle per span to
+    the Nyquist rate. Unlike an FFT of the samples interpolated onto the frame grid, its
+    resolution is not 1/span (0.2 Hz on a 5 s log, so a 0.9 Hz turn read as 1.0 Hz), and gaps
+    are not filled with a straight line first. Clipped to [4 dt, 4 span]."""
+    from scipy.signal import lombscargle
+
+    span = float(t.max() - t.min()) or 1.0
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    f = np.linspace(0.5 / span, 0.5 / dt, 2000)  # Hz
+    power = lombscargle(t, y - np.mean(y), 2 * np.pi * f)
+    return float(np.clip(1.0 / f[int(np.argmax(power))], 4 * dt, 4 * span))
+
+
+def gp(t, y, tq, restarts: int = 0, seed: int = 0):
     """Gaussian process (scikit-learn) with hyperparameters fitted on the valid samples: a
     Matern 5/2 kernel, and a quasi-periodic kernel (periodic x RBF) whose period starts at the
-    FFT peak of the valid samples; the one with the higher log marginal likelihood fills."""
+    Lomb-Scargle peak of the valid samples (`period`); the one with the higher log marginal
+    likelihood fills. restarts: random restarts of each hyperparameter search beyond that
+    start. Started at that peak, one search per kernel beat three restarts from the old FFT
+    peak on the tuning logs, in accuracy and in time (docs/repair.md, "Speed")."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
 
     span = float(t.max() - t.min()) or 1.0
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
-    grid = np.arange(t.min(), t.max() + dt / 2, dt)
-    yg = np.interp(grid, t, y) - np.mean(y)
-    spec = np.abs(np.fft.rfft(yg))
-    freqs = np.fft.rfftfreq(len(grid), dt)
-    k = int(np.argmax(spec[1:]) + 1) if len(spec) > 1 else 1
-    period = float(np.clip(1.0 / max(freqs[k], 1e-3), 4 * dt, 4 * span))
     kernels = [
         ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0)),
-        ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, period, (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span))
+        ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, period(t, y), (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span))
         + WhiteKernel(0.1, (1e-4, 10.0)),
     ]
     best = None

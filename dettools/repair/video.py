@@ -133,8 +133,9 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
             frames = {i: messages.decode_image(kept[i]) for i in range(max(0, s - K), min(n, e + K)) if i in kept}
             crop = {i: win.crop(img, i, R) for i, img in frames.items()}
             plates = {i: crops_.without_block(frames[i], corners[i] if ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
-            wp = None if prior == "blend" else _warp_prior(crop, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
-            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, wp, strength, residual=decode == "residual")
+            wp = None if prior == "blend" else _warp_prior(crop, frames, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
+            out_crops = _fill(model, crop, s, e, n, K, samples, gen, steps, *(wp or (None, None)), strength=strength,
+                              residual=decode == "residual")
             bg_a = plates.get(s - 1, plates.get(e))
             bg_b = plates.get(e, bg_a)
             for j, i in enumerate(range(s, e)):
@@ -173,12 +174,15 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.ndarray, tsec: np.ndarray, s: int, e: int,
-                K: int, R: int, fill) -> np.ndarray | None:
-    """(e - s, R, R, 3) uint8: for each gap frame, the nearest valid crops before and after the
-    gap turned about their marker to the yaw that `fill` (an angle baseline) gives from the
+def _warp_prior(crop: dict, frames: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.ndarray, tsec: np.ndarray, s: int,
+                e: int, K: int, R: int, fill) -> tuple[np.ndarray, np.ndarray] | None:
+    """The warp prior of gap s..e-1: for each gap frame, the nearest valid crops before and after
+    the gap turned about their marker to the yaw that `fill` (an angle baseline) gives from the
     valid frames within crops.PRIOR_SPAN of the gap, blended by the frame's place in the gap.
-    None where no basis (fewer than MIN_VALID valid yaws there, or no valid crop near the gap)."""
+    Returns it twice: (e - s, R, R, 3) uint8 from the R x R crops (what E encodes) and
+    (e - s, P, P, 3) uint8 from the same squares at the frame's own resolution, P = the window's
+    side in pixels (what residual decoding adds the model's change to, _fill). None where no
+    basis (fewer than MIN_VALID valid yaws there, or no valid crop near the gap)."""
     src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and okv[i]][:1]
     src += [i for i in range(e, e + K) if i in crop and okv[i]][:1]
     if not src or okv.sum() < MIN_VALID:
@@ -189,18 +193,26 @@ def _warp_prior(crop: dict, corners: np.ndarray, win, ynw: np.ndarray, okv: np.n
     if near.sum() < MIN_VALID:
         return None
     target = fill(tsec[near], ynw[near], tsec[s:e])  # (e - s,) deg, the prior's yaw
-    return crops_.warp([(crop[i], crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, R), ynw[i]) for i in src], target)
+    P = max(2, int(round(win.side)))
+
+    def turned(size: int, crop_of) -> np.ndarray:
+        return crops_.warp([(crop_of(i), crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, size), ynw[i]) for i in src], target)
+
+    return turned(R, crop.get), turned(P, lambda i: win.crop(frames[i], i, P))
 
 
-def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, strength: float = 1.0,
-          residual: bool = True) -> list[np.ndarray]:
+def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, warp_full=None,
+          strength: float = 1.0, residual: bool = True) -> list[np.ndarray]:
     """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8. `warp`
     (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample).
 
     residual (with a warp): each crop is warp + D(z) - D(E(warp)), the prior's own pixels plus
     what the model changed in them. D's round trip turns the marker by about 0.6 deg (its
     error, not the model's); where z keeps the prior that error cancels and the marker is the
-    valid crop's, turned exactly; where z moves away, the change is D's. docs/repair.md."""
+    valid crop's, turned exactly; where z moves away, the change is D's. With `warp_full`
+    (e - s, P, P, 3), the same prior at the frame's resolution, the crops are P x P: warp_full
+    plus the change D(z) - D(E(warp)) resized to P, so the prior's marker is not resampled to R
+    and back before ArUco reads it. docs/repair.md."""
     before = list(range(max(0, s - K), s))
     after = list(range(e, min(n, e + K)))
     # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
@@ -223,7 +235,12 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
         prior = prior[None].expand(samples, *z.shape)
     filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
     x = _decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N (e - s), 3, R, R), sample-major
-    if warp is not None and residual:
+    if warp is not None and residual and warp_full is not None:
+        change = x - _decode(model, zw).repeat(samples, 1, 1, 1)  # D(z) - D(E(warp)), (N (e - s), 3, R, R)
+        P = warp_full.shape[1]
+        change = torch.nn.functional.interpolate(change, size=(P, P), mode="bilinear", align_corners=False)  # (N (e - s), 3, P, P)
+        x = to_tensor(warp_full).repeat(samples, 1, 1, 1) + change
+    elif warp is not None and residual:
         x = (xw - _decode(model, zw)).repeat(samples, 1, 1, 1) + x  # warp - D(E(warp)), once per sample
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
 
