@@ -196,9 +196,11 @@ def test_residual_decode_at_the_frames_resolution_adds_the_change_to_the_full_si
     gen = torch.Generator().manual_seed(0)
     kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, warp_full, residual=True)
     for sample in kept:
+        sample = np.stack([sample[j] for j in range(len(sample))])
         assert sample.shape == (e - s, P, P, 3)
         assert np.abs(sample.astype(int) - warp_full).max() <= 1
     changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=True)[0]
-    assert abs((changed.astype(int) - warp_full).mean() - 12.75) < 1
+    changed = np.stack([changed[j] for j in range(len(changed))])
+    assert abs((changed.astype(int) - warp_full).mean() - 12.75) < 0.5
     direct = _fill(_LossyModel(), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=False)[0]
     assert direct.shape == (e - s, R, R, 3)  # direct decoding is D(z) alone, at R

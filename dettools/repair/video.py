@@ -97,11 +97,12 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         valid = valid_mask(r, n)
         # one decoding pass: the marker on every frame (the window, and the angle outside the
         # intervals), and the JPEG bytes of the frames each interval needs (its context, its two
-        # plates): compressed, so memory grows by about 0.1 MB a kept frame, not 1.5
+        # plates; not its own frames, which the model ignores): compressed, so memory grows by
+        # about 0.1 MB a kept frame, not 1.5
         K = model.cfg.context
         need = set()
         for s, e in intervals:
-            need.update(range(max(0, s - K), min(n, e + K)), {s - 1, e})
+            need.update(range(max(0, s - K), s), range(e, min(n, e + K)), {s - 1, e})
         kept: dict[int, bytes] = {}
 
         def keep(i, msg, img):
@@ -130,7 +131,7 @@ def repair_video(log: str | Path, method: str, out: str | Path, model_path: str 
         written: dict[int, bytes] = {}  # frame -> the /camera/repaired/<method> message
         yaw_s: dict[int, np.ndarray] = {}  # frame -> (samples,) yaw deg, NaN where ArUco read nothing
         for s, e in intervals:
-            frames = {i: messages.decode_image(kept[i]) for i in range(max(0, s - K), min(n, e + K)) if i in kept}
+            frames = {i: messages.decode_image(kept[i]) for i in [*range(max(0, s - K), s), *range(e, min(n, e + K))] if i in kept}
             crop = {i: win.crop(img, i, R) for i, img in frames.items()}
             plates = {i: crops_.without_block(frames[i], corners[i] if ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
             wp = None if prior == "blend" else _warp_prior(crop, frames, corners, win, ynw, okv, tsec, s, e, K, R, METHODS[prior])
@@ -203,7 +204,8 @@ def _warp_prior(crop: dict, frames: dict, corners: np.ndarray, win, ynw: np.ndar
 
 def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, warp_full=None,
           strength: float = 1.0, residual: bool = True) -> list[np.ndarray]:
-    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8. `warp`
+    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8 (or of
+    _Composite, P x P, with warp_full). `warp`
     (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample).
 
     residual (with a warp): each crop is warp + D(z) - D(E(warp)), the prior's own pixels plus
@@ -218,10 +220,10 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
     # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
     before = before or [after[0]] * K
     after = after or [before[-1]] * K
-    order = before + list(range(s, e)) + after
-    with torch.no_grad():
-        z = model.encode(to_tensor(np.stack([crop[i] for i in order])))  # (T, C, h, w)
-    gap = torch.zeros(len(order), dtype=torch.bool)
+    with torch.no_grad():  # the gap frames' own latents are ignored (model.sample): zeros, not E of the anomaly
+        zc = model.encode(to_tensor(np.stack([crop[i] for i in before + after])))  # (2K, C, h, w)
+        z = torch.cat([zc[: len(before)], zc.new_zeros(e - s, *zc.shape[1:]), zc[len(before) :]])  # (T, C, h, w)
+    gap = torch.zeros(len(z), dtype=torch.bool)
     gap[len(before) : len(before) + e - s] = True
     zb = z[None].expand(samples, *z.shape).clone()
     gb = gap[None].expand(samples, -1).clone()
@@ -236,13 +238,30 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
     filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
     x = _decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N (e - s), 3, R, R), sample-major
     if warp is not None and residual and warp_full is not None:
-        change = x - _decode(model, zw).repeat(samples, 1, 1, 1)  # D(z) - D(E(warp)), (N (e - s), 3, R, R)
-        P = warp_full.shape[1]
-        change = torch.nn.functional.interpolate(change, size=(P, P), mode="bilinear", align_corners=False)  # (N (e - s), 3, P, P)
-        x = to_tensor(warp_full).repeat(samples, 1, 1, 1) + change
-    elif warp is not None and residual:
+        change = (x - _decode(model, zw).repeat(samples, 1, 1, 1)) * 127.5  # D(z) - D(E(warp)), (N (e - s), 3, R, R), grey levels
+        change = change.permute(0, 2, 3, 1).numpy()  # (N (e - s), R, R, 3)
+        return [_Composite(warp_full, change[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
+    if warp is not None and residual:
         x = (xw - _decode(model, zw)).repeat(samples, 1, 1, 1) + x  # warp - D(E(warp)), once per sample
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
+
+
+class _Composite:
+    """One sample's repaired crops at the frame's resolution, made one at a time (_fill):
+    crop j is warp_full[j] (P, P, 3) uint8 plus change[j] (R, R, 3) float32, grey levels,
+    resized to P. Lazily, because N samples x (e - s) crops of P x P (P = 348 px on make
+    bench's log) would hold 0.1-0.3 GB."""
+
+    def __init__(self, warp_full: np.ndarray, change: np.ndarray):
+        self.warp_full, self.change = warp_full, change
+
+    def __len__(self) -> int:
+        return len(self.change)
+
+    def __getitem__(self, j: int) -> np.ndarray:
+        P = self.warp_full.shape[1]
+        up = cv2.resize(self.change[j], (P, P), interpolation=cv2.INTER_LINEAR)
+        return cv2.add(self.warp_full[j], up, dtype=cv2.CV_8U)  # saturating, rounded
 
 
 def _decode(model, z: torch.Tensor) -> torch.Tensor:
