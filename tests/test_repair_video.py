@@ -177,8 +177,10 @@ def test_residual_decode_keeps_the_prior_where_the_model_does_and_adds_what_it_c
     kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, residual=True)
     assert np.abs(direct.astype(int) - warp).mean() > 10  # D's round trip blurs the prior...
     for sample in kept:  # ...the residual decode gives it back, every sample, where z keeps the prior
+        sample = np.stack([sample[j] for j in range(len(sample))])
         assert np.abs(sample.astype(int) - warp).max() <= 1
     changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, residual=True)[0]
+    changed = np.stack([changed[j] for j in range(len(changed))])
     # the model's change, D(0.1) = 0.1 in [-1, 1], is 12.75 grey levels on top of the prior
     assert abs((changed.astype(int) - warp).mean() - 12.75) < 1
 

@@ -204,17 +204,17 @@ def _warp_prior(crop: dict, frames: dict, corners: np.ndarray, win, ynw: np.ndar
 
 def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, steps: int, warp=None, warp_full=None,
           strength: float = 1.0, residual: bool = True) -> list[np.ndarray]:
-    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8 (or of
-    _Composite, P x P, with warp_full). `warp`
-    (e - s, R, R, 3), encoded, is the prior of the gap's latents (model.sample).
+    """Repaired crops of frames s..e-1 for each sample: a list of (e - s, R, R, 3) uint8, or of
+    _Composite (crop j by index) with residual decoding. `warp` (e - s, R, R, 3), encoded, is
+    the prior of the gap's latents (model.sample).
 
     residual (with a warp): each crop is warp + D(z) - D(E(warp)), the prior's own pixels plus
     what the model changed in them. D's round trip turns the marker by about 0.6 deg (its
     error, not the model's); where z keeps the prior that error cancels and the marker is the
     valid crop's, turned exactly; where z moves away, the change is D's. With `warp_full`
-    (e - s, P, P, 3), the same prior at the frame's resolution, the crops are P x P: warp_full
-    plus the change D(z) - D(E(warp)) resized to P, so the prior's marker is not resampled to R
-    and back before ArUco reads it. docs/repair.md."""
+    (e - s, P, P, 3), the same prior at the frame's resolution (repair_video always gives it),
+    the crops are P x P: warp_full plus the change D(z) - D(E(warp)) resized to P, so the
+    prior's marker is not resampled to R and back before ArUco reads it. docs/repair.md."""
     before = list(range(max(0, s - K), s))
     after = list(range(e, min(n, e + K)))
     # a missing side (both cannot be: repair_video found a valid frame): the other side's nearest frame, repeated (see the module's docstring)
@@ -237,20 +237,19 @@ def _fill(model, crop: dict, s: int, e: int, n: int, K: int, samples: int, gen, 
         prior = prior[None].expand(samples, *z.shape)
     filled = model.sample(zb, gb, generator=gen, steps=steps, prior=prior, strength=strength)  # (N, T, C, h, w)
     x = _decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N (e - s), 3, R, R), sample-major
-    if warp is not None and residual and warp_full is not None:
+    if warp is not None and residual:
         change = (x - _decode(model, zw).repeat(samples, 1, 1, 1)) * 127.5  # D(z) - D(E(warp)), (N (e - s), 3, R, R), grey levels
         change = change.permute(0, 2, 3, 1).numpy()  # (N (e - s), R, R, 3)
-        return [_Composite(warp_full, change[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
-    if warp is not None and residual:
-        x = (xw - _decode(model, zw)).repeat(samples, 1, 1, 1) + x  # warp - D(E(warp)), once per sample
+        base = warp if warp_full is None else warp_full
+        return [_Composite(base, change[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
     return [to_bgr(x[k * (e - s) : (k + 1) * (e - s)]) for k in range(samples)]
 
 
 class _Composite:
     """One sample's repaired crops at the frame's resolution, made one at a time (_fill):
     crop j is warp_full[j] (P, P, 3) uint8 plus change[j] (R, R, 3) float32, grey levels,
-    resized to P. Lazily, because N samples x (e - s) crops of P x P (P = 348 px on make
-    bench's log) would hold 0.1-0.3 GB."""
+    resized to P (P = R without warp_full). Lazily: all N samples' crops of P x P at once
+    (P = 348 px on make bench's log) would hold about 0.1 GB for 8 draws over a 1 s gap."""
 
     def __init__(self, warp_full: np.ndarray, change: np.ndarray):
         self.warp_full, self.change = warp_full, change
