@@ -100,3 +100,15 @@ def test_period_is_found_finer_than_the_fft_grid_and_the_gp_continues_a_turn_pas
     assert abs(period(T[~gap], y[~gap]) - 1 / 0.9) < 0.01 / 0.9
     est = METHODS["gp"](T[~gap], y[~gap], T[gap])
     assert np.sqrt(np.mean((est - truth[gap]) ** 2)) < 1.0
+
+
+def test_period_and_gp_take_repeated_and_unordered_times():
+    """A sample spacing from the distinct times: repeated stamps are no zero step, and order
+    does not matter (the fit is the same on the reversed samples)."""
+    from dettools.repair.baselines import period
+
+    t = np.concatenate([[0.0, 0.0, 0.0, 0.0], T[1:60]])
+    y = 20 * np.sin(2 * np.pi * 0.9 * t)
+    assert np.isfinite(period(t, y)) and period(t, y) > 0
+    tq = np.array([2.1, 2.2])
+    np.testing.assert_allclose(METHODS["gp"](t[::-1].copy(), y[::-1].copy(), tq), METHODS["gp"](t, y, tq), atol=1e-3)

@@ -125,16 +125,24 @@ def kalman(t, y, tq):
     return out[len(t):]
 
 
+def _step(t) -> float:
+    """The median sample spacing (s) of `t`, in any order and with repeated times ignored; 1/30
+    where there is no spacing to take."""
+    d = np.diff(np.unique(t))
+    return float(np.median(d)) if len(d) else 1 / 30
+
+
 def period(t, y) -> float:
     """The period (s) of the strongest oscillation in the valid samples: the highest peak of the
     Lomb-Scargle periodogram (scipy), on a grid of 2000 frequencies from half a cycle per span to
     the Nyquist rate. Unlike an FFT of the samples interpolated onto the frame grid, its
     resolution is not 1/span (0.2 Hz on a 5 s log, so a 0.9 Hz turn read as 1.0 Hz), and gaps
-    are not filled with a straight line first. Clipped to [4 dt, 4 span]."""
+    are not filled with a straight line first. At least 4 dt; at most 2 span (the lowest
+    frequency searched)."""
     from scipy.signal import lombscargle
 
     span = float(t.max() - t.min()) or 1.0
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    dt = _step(t)
     f = np.linspace(0.5 / span, 0.5 / dt, 2000)  # Hz
     power = lombscargle(t, y - np.mean(y), 2 * np.pi * f)
     return float(np.clip(1.0 / f[int(np.argmax(power))], 4 * dt, 4 * span))
@@ -152,7 +160,7 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0):
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
 
     span = float(t.max() - t.min()) or 1.0
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1 / 30
+    dt = _step(t)
     kernels = [
         ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0)),
         ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, period(t, y), (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span))
