@@ -154,7 +154,7 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0):
     Lomb-Scargle peak of the valid samples (`period`); the one with the higher log marginal
     likelihood fills. restarts: random restarts of each hyperparameter search beyond that
     start. Started at that peak, one search per kernel beat three restarts from the old FFT
-    peak on the tuning logs, in accuracy and in time (docs/repair.md, "Speed")."""
+    peak on the tuning logs, in accuracy and in time (docs/repair.md, "Speed and the defaults")."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel

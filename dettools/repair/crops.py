@@ -55,9 +55,14 @@ class Window:
         return crop_at(frame, self.centre[i], self.side, R)
 
 
+def side_px(side: float) -> int:
+    """A window side (float, full-frame pixels) as the whole pixels of its square, at least 2."""
+    return max(2, int(round(side)))
+
+
 def crop_at(frame: np.ndarray, centre, side: float, R: int) -> np.ndarray:
     """(R, R, 3) uint8: a side x side square of `frame` centred at `centre`, resized to R."""
-    s = max(2, int(round(side)))
+    s = side_px(side)
     patch = cv2.getRectSubPix(frame, (s, s), (float(centre[0]), float(centre[1])))
     return cv2.resize(patch, (R, R), interpolation=cv2.INTER_AREA)
 
@@ -78,7 +83,7 @@ def feather_mask(size: int) -> np.ndarray:
 def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.ndarray:
     """`background` with `crop` (R, R, 3) resized to side x side and feathered in at `centre`."""
     h, w = background.shape[:2]
-    s = max(2, int(round(side)))
+    s = side_px(side)
     big = cv2.resize(crop, (s, s), interpolation=cv2.INTER_LINEAR).astype(np.float32)
     alpha = feather_mask(s)
     # as getRectSubPix places a crop: its pixel j at centre - (s - 1) / 2 + j
@@ -122,7 +127,7 @@ def rotate(crop: np.ndarray, centre, deg: float) -> np.ndarray:
 
 def in_crop(point, centre, side: float, R: int) -> np.ndarray:
     """A full-frame point in the coordinates of the R x R crop of side `side` at `centre`."""
-    s = max(2, int(round(side)))
+    s = side_px(side)
     return (np.asarray(point, float) - np.asarray(centre, float)) * R / s + (R - 1) / 2
 
 

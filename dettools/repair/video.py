@@ -194,7 +194,7 @@ def _warp_prior(crop: dict, frames: dict, corners: np.ndarray, win, ynw: np.ndar
     if near.sum() < MIN_VALID:
         return None
     target = fill(tsec[near], ynw[near], tsec[s:e])  # (e - s,) deg, the prior's yaw
-    P = max(2, int(round(win.side)))
+    P = crops_.side_px(win.side)
 
     def turned(size: int, crop_of) -> np.ndarray:
         return crops_.warp([(crop_of(i), crops_.in_crop(corners[i].mean(axis=0), win.centre[i], win.side, size), ynw[i]) for i in src], target)
@@ -267,7 +267,7 @@ def _decode(model, z: torch.Tensor) -> torch.Tensor:
     """D on (M, C, h, w) latents -> (M, 3, R, R), DECODE_BATCH at a time: D's full-resolution
     activations are 2 MB a crop and channel, and a whole gap's worth (8 samples x 30 frames:
     0.5 GB a layer) runs out of cache; decoding 8 at a time took make bench's 8 x 20 row from
-    11.2-11.9 s to 4.8-5.4 s (docs/repair.md, "Speed")."""
+    11.2-11.9 s to 4.8-5.4 s (docs/repair.md, "Speed and the defaults")."""
     with torch.no_grad():
         return torch.cat([model.decode(z[k : k + DECODE_BATCH]) for k in range(0, len(z), DECODE_BATCH)])
 
