@@ -8,8 +8,9 @@ complete and current: the folder's manifest (OUT/.dettools-batch.json) records, 
 sha256 of the input, of any model the pass reads, of the output itself, and the pass's
 parameters; the output is skipped when all four still match.
 
-The stages are not imported here: a task is a top-level function `task(src, dest, **params)`
-(picklable, so processes and Ray can ship it), given by the CLI.
+The stages are not imported here: a task is a stage's entry point, `stage.run(src, dest, cfg,
+force=...)` with cfg its frozen config dataclass (a top-level function and a picklable value, so
+processes and Ray can ship them), given by the caller.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from __future__ import annotations
 import json
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
@@ -37,8 +38,8 @@ class BatchConfig:
         check(self.ray is None or bool(self.ray.strip()), "ray", "auto or a cluster address (host:port or ray://host:port)", self.ray)
 
 
-def _key(src: Path, params: dict, models: list[str]) -> dict:
-    return {"input": src.name, "input_sha256": file_sha256(src), "parameters": json.dumps(params, sort_keys=True, default=str),
+def _key(src: Path, cfg, models: list[str]) -> dict:
+    return {"input": src.name, "input_sha256": file_sha256(src), "parameters": json.dumps(asdict(cfg), sort_keys=True, default=str),
             "models": {str(m): file_sha256(m) for m in models if m}}
 
 
@@ -49,11 +50,11 @@ def _current(entry: dict | None, key: dict, dest: Path) -> bool:
     return same and entry.get("output_sha256") == file_sha256(dest)
 
 
-def _call(task: Callable, src: str, dest: str, params: dict) -> tuple[str, str | None]:
+def _call(task: Callable, src: str, dest: str, cfg) -> tuple[str, str | None]:
     """Run one task (it replaces `dest` atomically: an old output stays until the new one is
     whole); a DetError comes back as its one-line message (other errors are bugs)."""
     try:
-        task(Path(src), Path(dest), **params)
+        task(Path(src), Path(dest), cfg, force=True)
         return src, None
     except DetError as e:
         return src, str(e)
@@ -70,11 +71,8 @@ def _init_worker(threads: int) -> None:
     cv2.setNumThreads(threads)
 
 
-def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: BatchConfig = BatchConfig(), models: list[str] = (),
-        force: bool = False, progress=None) -> dict:
-    """Run `task` on every input into out_dir/<input name>. Returns {"done", "skipped",
-    "failed": [(input, why)]}. force: redo current outputs too."""
-    inputs = [Path(p) for p in inputs]
+def _check(inputs: list[Path], out_dir: Path) -> None:
+    """Inputs that exist, with distinct names, and an output folder that holds none of them."""
     names = [p.name for p in inputs]
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -82,16 +80,25 @@ def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: Ba
     for p in inputs:
         if not p.is_file():
             raise InputError(p, "no such file" if not p.exists() else "not a file")
-    out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputError(out_dir, "is a file; a batch writes into a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
     for p in inputs:
         if p.resolve().parent == out_dir.resolve():
             raise OutputError(out_dir, f"holds the input {p.name}; a pass never writes over its input")
+
+
+def run(task: Callable, inputs: list[Path], out_dir: Path, cfg, batch: BatchConfig = BatchConfig(), models: list[str] = (),
+        force: bool = False, progress=None) -> dict:
+    """task(src, out_dir/<src name>, cfg, force=True) for every input: a stage's `run` and its
+    config. Returns {"done", "skipped", "failed": [(input, why)], "out"}. models: files the
+    pass reads besides its input (an output is current only while they are unchanged);
+    force: redo current outputs too."""
+    inputs, out_dir = [Path(p) for p in inputs], Path(out_dir)
+    _check(inputs, out_dir)
     manifest_path = out_dir / MANIFEST
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
-    keys = {p.name: _key(p, params, list(models)) for p in inputs}
+    keys = {p.name: _key(p, cfg, list(models)) for p in inputs}
     todo = [p for p in inputs if force or not _current(manifest.get(p.name), keys[p.name], out_dir / p.name)]
     skipped = len(inputs) - len(todo)
     failed, done = [], 0
@@ -113,7 +120,7 @@ def run(task: Callable, inputs: list[Path], out_dir: Path, params: dict, cfg: Ba
         if progress:
             progress(skipped + done + len(failed), len(inputs))
 
-    for result in imap(_call, [(task, str(p), str(out_dir / p.name), params) for p in todo], cfg.jobs, cfg.ray):
+    for result in imap(_call, [(task, str(p), str(out_dir / p.name), cfg) for p in todo], batch.jobs, batch.ray):
         finished(*result)
     return {"done": done, "skipped": skipped, "failed": failed, "out": str(out_dir)}
 

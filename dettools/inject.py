@@ -24,16 +24,16 @@ import numpy as np
 from dettools import topics
 from dettools.errors import InputError, LogError, check
 from dettools.log import messages
+from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
-from dettools.log.writer import LogWriter, provenance
+from dettools.registry import KINDS
 
-KINDS = ("occlusion", "lighting", "noise", "out-of-frame")
 # The paper's (S_A, E_A) for anomalies of 0.5, 1 and 1.5 s in a 150-frame clip at 30 FPS.
 PAPER_INTERVALS = {0.5: (68, 83), 1.0: (60, 90), 1.5: (52, 97)}
 # strength, per kind: occlusion opacity; lighting brightness factor (0.05 = 95% darker);
 # noise final salt-and-pepper density; out-of-frame how far out (1 = fully out of frame).
-# ArUco still reads a marker at 10% brightness (measured on sim logs, 240 and 720 px); at 6% it
-# no longer does, so the lighting default is 5%: the paper says this anomaly loses the marker.
+# The lighting default is dark enough that ArUco loses the marker, as the paper says this anomaly
+# does (docs/paper-notes.md has the measurement).
 DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0}
 
 
@@ -198,35 +198,30 @@ class _OutOfFrame:
 
 def _interval_ns(frame_times: np.ndarray, s: int, e: int) -> tuple[int, int]:
     """Log times of frames s and e; e may be the frame count (one period after the last)."""
-    if e < len(frame_times):
-        end = int(frame_times[e])
-    else:
-        period = int(np.median(np.diff(frame_times))) if len(frame_times) > 1 else 33_333_333
-        end = int(frame_times[-1]) + period
+    end = int(frame_times[e]) if e < len(frame_times) else int(frame_times[-1]) + LogReader.frame_period_ns(frame_times)
     return int(frame_times[s]), end
 
 
-def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = False, progress=None) -> messages.Interval:
-    """Write `out`: `log` with the anomaly `cfg` injected into /camera/image. Returns the interval."""
-    with LogReader(log) as r:
-        r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
+def _check_interval(r: LogReader, s: int, e: int, n: int) -> None:
+    """[s, e) lies in the clip and overlaps no anomaly injected before."""
+    if e > n:
+        raise InputError(r.path, f"interval {s}:{e} is outside the clip (frames 0:{n})")
+    for iv in r.intervals(topics.TRUTH_ANOMALY):
+        if iv.start_frame < e and s < iv.end_frame:
+            raise InputError(r.path, f"interval {s}:{e} overlaps the {iv.kind} already injected at {iv.start_frame}:{iv.end_frame}")
+
+
+def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = False, progress=None) -> messages.Interval:
+    """Write `dest`: `src` with the anomaly `cfg` injected into /camera/image. Returns the interval."""
+    with Pass(src, dest, "det inject", reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, force=force) as p:
+        r = p.reader
         times = r.frame_times()
-        n = len(times)
-        s, e = cfg.start_frame, cfg.end_frame
-        if e > n:
-            raise InputError(log, f"interval {s}:{e} is outside the clip (frames 0:{n})")
-        existing = r.intervals(topics.TRUTH_ANOMALY)
-        start_ns, end_ns = _interval_ns(times, s, e)
-        for iv in existing:
-            if iv.start_frame < e and s < iv.end_frame:
-                raise InputError(log, f"interval {s}:{e} overlaps the {iv.kind} already injected at {iv.start_frame}:{iv.end_frame}")
-        has_truth = topics.TRUTH_CAMERA_IMAGE in r.channels()
-        quality = cfg.jpeg_quality or int(r.session().get("jpeg_quality", 90) or 90)
+        n, s, e = len(times), cfg.start_frame, cfg.end_frame
+        _check_interval(r, s, e, n)
+        quality = cfg.jpeg_quality or r.jpeg_quality()
         rng = np.random.default_rng(cfg.seed)
         effect = None
-        params = {**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}
-        prov = provenance("det inject", params, [log])
-        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+        with p.writer({**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}) as w:
             w.declare(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
 
             def on_frame(i, msg):
@@ -235,24 +230,22 @@ def inject(log: str | Path, cfg: InjectConfig, out: str | Path, force: bool = Fa
                 if s <= i < e:
                     img = messages.decode_image(data)
                     if img is None:
-                        raise LogError(log, f"{topics.CAMERA_IMAGE} frame {i} does not decode as an image")
+                        raise LogError(src, f"{topics.CAMERA_IMAGE} frame {i} does not decode as an image")
                     if effect is None:
-                        effect = _make_effect(cfg, img.shape[:2], rng, r, log)
-                    p = (i - s + 0.5) / (e - s)
-                    data = messages.encode_image(msg.log_time, effect(img, p), quality)
+                        effect = _make_effect(cfg, img.shape[:2], rng, r, src)
+                    data = messages.encode_image(msg.log_time, effect(img, (i - s + 0.5) / (e - s)), quality)
                 w.write(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE, data, msg.log_time, sequence=msg.sequence, publish_time=msg.publish_time)
                 if progress:
                     progress(i + 1, n)
 
             # the input's camera channel moves, byte for byte, to the truth topic (once: a second
-            # injection keeps the first truth); our corrupted stream takes its place
-            if has_truth:
+            # injection keeps the first truth); the corrupted stream takes its place
+            if topics.TRUTH_CAMERA_IMAGE in r.channels():
                 w.copy_forward(r, on_frame, skip={topics.CAMERA_IMAGE})
             else:
                 w.copy_forward(r, on_frame, rename={topics.CAMERA_IMAGE: topics.TRUTH_CAMERA_IMAGE})
-            iv = messages.Interval(s, e, start_ns, end_ns, cfg.kind, {**effect.detail(), "seed": cfg.seed, "strength": cfg.level})
+            iv = messages.Interval(s, e, *_interval_ns(times, s, e), cfg.kind, {**effect.detail(), "seed": cfg.seed, "strength": cfg.level})
             w.write_interval(topics.TRUTH_ANOMALY, iv)
-            w.add_pass(prov)
     return iv
 
 

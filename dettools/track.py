@@ -18,18 +18,18 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from dettools import topics, vision
 from dettools.errors import InputError, check
 from dettools.log import messages
+from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
-from dettools.log.writer import LogWriter, provenance
 
 
 @dataclass(frozen=True)
 class TrackConfig:
+    image_topic: str = topics.CAMERA_IMAGE  # the camera topic read (output_topic names what it writes)
     dictionary: str | None = None  # None: autodetect
     marker_id: int | None = None  # None: the one seen most often
 
@@ -40,6 +40,7 @@ class TrackConfig:
             except ValueError:
                 check(False, "dictionary", "an OpenCV ArUco dictionary name such as DICT_4X4_50", self.dictionary)
         check(self.marker_id is None or self.marker_id >= 0, "marker_id", ">= 0", self.marker_id)
+        check(self.image_topic.startswith("/"), "image_topic", "a topic such as /camera/image", self.image_topic)
 
 
 def output_topic(image_topic: str) -> str:
@@ -68,18 +69,10 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
     image (for a caller that needs some of them: one pass instead of two)."""
     times = r.frame_times(topic)
     n = len(times)
-    dictionary, marker_id = cfg.dictionary, cfg.marker_id
-    if dictionary is None:
-        sample = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in r.sample_frames(topic)]
-        found = vision.autodetect(sample)
-        if found is None:
-            raise InputError(r.path, f"no ArUco marker found on {topic} (tried {', '.join(vision.AUTODETECT)}); give --dictionary")
-        dictionary = found[0]
-        marker_id = found[1] if marker_id is None else marker_id
+    dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
     det = vision.make_detector(dictionary)
     corners = np.full((n, 4, 2), np.nan)
-    for i, msg, img in r.frames(topic):
-        m = vision.detect(det, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
+    for i, msg, img, _, m in vision.scan(r.frames(topic), det, marker_id):
         if m is not None:
             corners[i] = m.corners
         if on_frame is not None:
@@ -117,27 +110,20 @@ def align(r: LogReader, times: np.ndarray, yaw: np.ndarray) -> dict:
     return fit
 
 
-def track(log: str | Path, cfg: TrackConfig, out: str | Path, force: bool = False, image_topic: str = topics.CAMERA_IMAGE, progress=None) -> dict:
-    """Write `out`: `log` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
-    dest = output_topic(image_topic)
-    with LogReader(log) as r:
-        r.require(image_topic, topics.SCHEMA_IMAGE)
-        if dest in r.channels():
-            raise InputError(log, f"already has {dest}")
-        times, yaw, dictionary, marker_id = marker_yaws(r, image_topic, cfg, progress)
-        n = len(times)
+def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None) -> dict:
+    """Write `dest`: `src` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
+    out_topic = output_topic(cfg.image_topic)
+    with Pass(src, dest, "det track", reads={cfg.image_topic: topics.SCHEMA_IMAGE}, adds=[out_topic], force=force) as p:
+        times, yaw, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress)
         ok = ~np.isnan(yaw)
         if not ok.any():
-            raise InputError(log, f"the marker ({dictionary}, id {marker_id}) is never found on {image_topic}")
-        fit = align(r, times, yaw)
+            raise InputError(src, f"the marker ({dictionary}, id {marker_id}) is never found on {cfg.image_topic}")
+        fit = align(p.reader, times, yaw)
         angle = fit["sign"] * yaw + fit["offset_deg"]
-        params = {**asdict(cfg), "image_topic": image_topic, "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}
-        prov = provenance("det track", params, [log])
-        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size) as w:
+        with p.writer({**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}) as w:
             def on_frame(i, msg):
                 if ok[i]:
-                    w.write_angle(dest, messages.Angle(msg.log_time, float(angle[i]), frame=i))
+                    w.write_angle(out_topic, messages.Angle(msg.log_time, float(angle[i]), frame=i))
 
-            w.copy_forward(r, on_frame, frame_topic=image_topic)
-            w.add_pass(prov)
-    return {**fit, "topic": dest, "frames": n, "found": int(ok.sum()), "dictionary": dictionary, "marker_id": marker_id}
+            w.copy_forward(p.reader, on_frame, frame_topic=cfg.image_topic)
+    return {**fit, "topic": out_topic, "frames": len(times), "found": int(ok.sum()), "dictionary": dictionary, "marker_id": marker_id}

@@ -111,3 +111,26 @@ def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[
         if counts and max(counts.values()) >= max(1, len(grays) // 2):
             break  # good enough: later dictionaries are rarer, and each try costs a pass
     return max(counts, key=counts.get) if counts else None
+
+
+def identify(reader, topic: str, dictionary: str | None = None, marker_id: int | None = None) -> tuple[str, int | None]:
+    """(dictionary, marker id) of the marker a pass follows on `topic`: the given ones, or the
+    pair seen most often on a few frames spread over the log's start (autodetect). marker_id
+    None with a dictionary given: the largest marker of that dictionary in each frame. An
+    InputError naming the log when no marker of any known dictionary is seen."""
+    if dictionary is not None:
+        return dictionary, marker_id
+    from dettools.errors import InputError
+
+    found = autodetect([cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in reader.sample_frames(topic)])
+    if found is None:
+        raise InputError(reader.path, f"no ArUco marker found on {topic} (tried {', '.join(AUTODETECT)}); give --dictionary")
+    return found[0], found[1] if marker_id is None else marker_id
+
+
+def scan(frames, detector: Detector, marker_id: int | None):
+    """(frame index, message, BGR image, grey image, Marker or None) for each of `frames`
+    (LogReader.frames): the one marker scan detect, track and repair share."""
+    for i, msg, img in frames:
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        yield i, msg, img, gray, detect(detector, gray, marker_id)

@@ -21,6 +21,9 @@ from dettools.errors import LogError
 from dettools.log import messages
 
 MAGIC = b"\x89MCAP0\r\n"
+DEFAULT_FPS = 30.0  # a log of a single frame has no rate of its own: the paper's 30 FPS
+DEFAULT_PERIOD_NS = 33_333_333
+DEFAULT_JPEG_QUALITY = 90
 # What a damaged file can make mcap-python raise besides McapError (struct unpacking, bad zstd
 # frames, bad UTF-8 in strings, absurd lengths).
 _READ_ERRORS = (McapError, OSError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError,
@@ -153,6 +156,21 @@ class LogReader:
         """log_time (ns, int64) of every frame of `topic`, in frame order."""
         self.require(topic, topics.SCHEMA_IMAGE)
         return self._ns([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], topic)
+
+    @staticmethod
+    def frame_period_ns(times: np.ndarray) -> int:
+        """The frame period of frame times `times` (their median step); one frame: 1/30 s."""
+        return int(np.median(np.diff(times))) if len(times) > 1 else DEFAULT_PERIOD_NS
+
+    @staticmethod
+    def frame_rate(times: np.ndarray) -> float:
+        """Frames per second over frame times `times` (n - 1 steps over the span); one frame: 30."""
+        return (len(times) - 1) / ((times[-1] - times[0]) / 1e9) if len(times) > 1 else DEFAULT_FPS
+
+    def jpeg_quality(self) -> int:
+        """The JPEG quality the session was recorded at (90 where the session does not say): the
+        quality a pass re-encodes frames at, so a repaired frame looks like its neighbours."""
+        return int(self.session().get("jpeg_quality", DEFAULT_JPEG_QUALITY) or DEFAULT_JPEG_QUALITY)
 
     def _ns(self, times: list[int], topic: str) -> np.ndarray:
         """Log times as int64 ns; a time past 2**63 ns (the year 2262) is a damaged stamp."""

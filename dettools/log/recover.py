@@ -153,3 +153,28 @@ def recover(broken: str | Path, out: str | Path, force: bool = False, progress=N
     summary["bytes"] = size
     summary["path"] = str(out)
     return summary
+
+
+def describe(r: dict, out: str | Path) -> list[str]:
+    """The two lines `det recover` prints for a result of recover(): what was written, and
+    what was lost."""
+    from datetime import datetime, timezone
+
+    span = ""
+    if r["last_log_time_ns"] is not None:
+        t = datetime.fromtimestamp(r["last_log_time_ns"] / 1e9, timezone.utc).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+        span = f", up to log time {t}"
+    lost = []
+    if r["cut"]:
+        lost.append(f"the tail ({r['cut']})")
+    if r["chunks"]:
+        lost.append(f"{r['chunks']} damaged chunks")
+    if r["records"]:
+        lost.append(f"{r['records']} damaged records")
+    if r["orphan_messages"]:
+        lost.append(f"{r['orphan_messages']} messages whose channel was lost")
+    if not r["complete"] and not r["cut"]:
+        lost.append("whatever followed the last complete chunk (the file ends without a summary: an unfinished recording)")
+    topics_ = ", ".join(f"{t} {n}" for t, n in sorted(r["topics"].items()))
+    return [f"wrote {out}: {r['messages']} messages on {len(r['topics'])} topics{span} ({topics_})",
+            "lost: " + ("; ".join(lost) if lost else "nothing (the file was whole)")]

@@ -28,11 +28,11 @@ import numpy as np
 from dettools import topics
 from dettools.errors import InputError, check
 from dettools.log import messages
+from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
-from dettools.log.writer import LogWriter, provenance
 from dettools.models import shipped
+from dettools.registry import CONTROLLERS
 
-CONTROLLERS = ("policy", "hold", "feed-forward", "pi")
 DEFAULT_POLICY = shipped("sim-policy")
 
 
@@ -61,7 +61,7 @@ def make_controller(cfg: ReplayConfig):
 
 
 class Stepper:
-    """One replay, a control step at a time: the same steps as run(), for a caller that writes
+    """One replay, a control step at a time: the same steps as drive(), for a caller that writes
     each step as it goes (replay: memory does not grow with the log's length)."""
 
     def __init__(self, controller, hand, targets: np.ndarray):
@@ -83,7 +83,7 @@ class Stepper:
         return {"yaw": self.yaw, "palm": self.palm, "dropped_at": self.dropped_at}
 
 
-def run(controller, hand, targets: np.ndarray, on_step=None) -> dict:
+def drive(controller, hand, targets: np.ndarray, on_step=None) -> dict:
     """Drive `hand` along `targets` (n,) deg relative to the start; per-step arrays of the run."""
     sim = Stepper(controller, hand, targets)
     for k in range(len(targets)):
@@ -102,27 +102,30 @@ def palm_share(yaw: np.ndarray, palm: np.ndarray) -> float:
     return float(np.sum(p * y) / den) if den > 0 else float("nan")
 
 
-def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = False, progress=None) -> dict:
-    """Write `out`: `log` plus the replay's channels (module docstring)."""
+def _targets(r: LogReader, target: str) -> tuple[np.ndarray, np.ndarray]:
+    """(frame times ns, the target angle at each frame, deg): the angle topic interpolated."""
+    times = r.frame_times()
+    ta, aa = r.angles(target)
+    ok = np.isfinite(aa)
+    if ok.sum() < 2 or len(times) < 2:
+        raise InputError(r.path, f"{target} has {int(ok.sum())} finite samples: at least 2 are needed to replay")
+    return times, np.interp(times, ta[ok], aa[ok])
+
+
+def run(src: str | Path, dest: str | Path, cfg: ReplayConfig = ReplayConfig(), *, force: bool = False, progress=None) -> dict:
+    """Write `dest`: `src` plus the replay's channels (module docstring)."""
     from dettools.replay.hand import Hand, HandConfig
     from dettools.replay.visuals import body_shapes
 
     controller = make_controller(cfg)
     name = topics.replay_name(cfg.target)
-    with LogReader(log) as r:
-        if cfg.target not in r.channels():
-            raise InputError(log, f"no {cfg.target} to replay (has: {', '.join(t for t in sorted(r.channels()) if 'angle' in t) or 'no angle topic'})")
-        for t in (topics.robot_angle(name), topics.robot_state(name), topics.robot_tf(name), topics.robot_scene(name)):
-            if t in r.channels():
-                raise InputError(log, f"already has {t}")
-        r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
-        times = r.frame_times()
-        ta, aa = r.angles(cfg.target)
-        ok = np.isfinite(aa)
-        if ok.sum() < 2 or len(times) < 2:
-            raise InputError(log, f"{cfg.target} has {int(ok.sum())} finite samples: at least 2 are needed to replay")
-        fps = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
-        target_abs = np.interp(times, ta[ok], aa[ok])  # (n,) the target at each frame
+    adds = [topics.robot_angle(name), topics.robot_state(name), topics.robot_tf(name), topics.robot_scene(name)]
+    with LogReader(src) as r:
+        if cfg.target not in r.channels():  # before Pass's checks: this message lists what there is
+            raise InputError(src, f"no {cfg.target} to replay (has: {', '.join(t for t in sorted(r.channels()) if 'angle' in t) or 'no angle topic'})")
+    with Pass(src, dest, "det replay", adds=adds, reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, force=force) as p:
+        times, target_abs = _targets(p.reader, cfg.target)
+        fps = LogReader.frame_rate(times)
         offset = float(np.median(target_abs))  # the settled pose stands for the target's median
         hand = Hand(HandConfig(fps=float(fps), in_hand=cfg.in_hand))
         sim = Stepper(controller, hand, target_abs - offset)  # stepped as each frame is copied: nothing kept per frame but 2 floats
@@ -133,27 +136,24 @@ def replay(log: str | Path, cfg: ReplayConfig, out: str | Path, force: bool = Fa
         shapes = [(frame(b), s) for b, s in body_shapes(hand.model, hand.bodies)]
         params = {"target": cfg.target, "controller": cfg.controller, "policy": getattr(controller, "path", None), "in_hand": cfg.in_hand,
                   "fps": round(fps, 3), "substeps": hand.cfg.substeps, "offset_deg": round(offset, 4), "asset": "gymnasium-robotics hand/manipulate_block.xml"}
-        prov = provenance("det replay", params, [log] + ([controller.path] if hasattr(controller, "path") else []))
-        state_meta = {**prov, "joints": json.dumps(hand.joints)}
-        with LogWriter(out, force=force, provenance=prov, inputs=[log], expected_bytes=Path(log).stat().st_size + 4000 * len(times)) as w:
+        models = [controller.path] if hasattr(controller, "path") else []
+        with p.writer(params, models=models, extra_bytes=4000 * len(times)) as w:
             def on_frame(i, msg):
                 t = msg.log_time
                 sim.step(i)
-                dropped, q, poses = hand.dropped, hand.joint_positions(), hand.poses()
                 if i == 0:  # frame-locked entities without a lifetime: one message draws the whole replay
                     w.write(topics.robot_scene(name), topics.SCHEMA_SCENE_UPDATE, messages.encode_scene(t, shapes), t)
                 block = sim.yaw[i] + offset
                 w.write_angle(topics.robot_angle(name), messages.Angle(t, block, frame=i))
                 w.write(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE,
-                        messages.RobotState(t, i, target_abs[i], block, sim.palm[i], dropped, tuple(q)).encode(), t, sequence=i)
+                        messages.RobotState(t, i, target_abs[i], block, sim.palm[i], hand.dropped, tuple(hand.joint_positions())).encode(), t, sequence=i)
                 w.write(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS,
-                        messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(frame(b), p, qq) for b, p, qq in poses]), t, sequence=i)
+                        messages.encode_transforms(t, topics.WORLD_FRAME_ID, [(frame(b), pos, q) for b, pos, q in hand.poses()]), t, sequence=i)
                 if progress:
                     progress(i + 1, len(times))
 
-            w.declare(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE, state_meta)
-            w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
-            w.add_pass(prov)
+            w.declare(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE, {**w.provenance, "joints": json.dumps(hand.joints)})
+            w.copy_forward(p.reader, on_frame, frame_topic=topics.CAMERA_IMAGE)
     res = sim.result()
     err = res["yaw"] - (target_abs - offset)
     return {"target": cfg.target, "name": name, "controller": cfg.controller, "frames": len(times), "rmse_deg": float(np.sqrt(np.mean(err**2))),

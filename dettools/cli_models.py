@@ -1,0 +1,117 @@
+"""`det train` and `det train-policy`: the commands that make the models the passes use (thin:
+they parse options and call dettools.repair's and dettools.replay's training)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from dettools import registry
+from dettools.cli_util import Default, Progress, command_line, refuse_existing
+
+TRAIN = "dettools.repair.train:TrainConfig"
+
+
+@click.command()
+@click.option("--logs", "pattern", required=True, help="Clean logs to train on: a glob (quote it), e.g. 'logs/train/*.mcap'.")
+@click.option("--mode", type=click.Choice(registry.TRAIN_MODES), cls=Default, config=TRAIN,
+              help="regress: the same network as a deterministic regressor; csdi: the 1-D imputer on the angle series (the two learned references).")
+@click.option("--init", type=click.Path(dir_okay=False), default=None, help="Reuse the autoencoder of this model (skips phase 1).")
+@click.option("--keep-denoiser", is_flag=True, help="With --init: start the denoiser from its weights too (fine-tune) instead of afresh.")
+@click.option("--prior", type=click.Choice(registry.PRIORS), cls=Default, config=TRAIN,
+              help="What the denoiser is conditioned on: the valid crops turned to this baseline's angle (3 in 4 batches), or 'blend' only (the paper's form).")
+@click.option("--prior-pool", type=click.IntRange(1), cls=Default, config=TRAIN,
+              help="Windows per gap length whose warp prior is fitted before training (a GP fit each: fewer is faster).")
+@click.option("--ae-steps", type=click.IntRange(0), cls=Default, config=TRAIN)
+@click.option("--minutes", type=click.FloatRange(0, min_open=True), default=None,
+              help="A wall-clock budget for the whole run: the autoencoder stops at 45% of it, the denoiser at 100% (or at their step counts, if sooner).")
+@click.option("--steps", type=click.IntRange(0), cls=Default, config=TRAIN, help="Denoiser steps (csdi: its training steps).")
+@click.option("--decoder-steps", type=click.IntRange(0), cls=Default, config=TRAIN,
+              help="Then D alone on E's frozen latents (a sharper decoder; the denoiser stays valid), e.g. with --init M --keep-denoiser --steps 0.")
+@click.option("--seed", type=int, cls=Default, config=TRAIN)
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
+@click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
+def train(pattern, init, keep_denoiser, out, force, **o):
+    """Train the learned repair on clean logs (self-supervised: gaps cut at random, no IMU).
+
+    Resumable: a checkpoint OUT.ckpt is kept while training; the same command resumes it.
+    The logs are read as a stream into a crop store on disk, OUT.crops/ (about 86 kB a frame,
+    removed at the end), so the training set may be larger than memory.
+
+    \b
+    Example:
+      det train --logs 'logs/train/*.mcap' -o models/mine.safetensors
+      det train --logs 'logs/train/*.mcap' --minutes 30 --ae-steps 5000 --steps 5000 -o models/mine.safetensors
+      det train --logs 'logs/train/*.mcap' --mode regress --init models/mine.safetensors -o models/mine-regress.safetensors
+    """
+    import glob
+
+    from dettools.errors import InputError
+
+    refuse_existing(out, force)
+    paths = sorted(Path(p) for p in glob.glob(pattern))
+    if not paths:
+        raise InputError(pattern, "matches no file")
+    bars: dict = {}
+
+    def progress(phase, done, total, loss):
+        if phase not in bars:
+            for b in bars.values():
+                b.__exit__()
+            bars[phase] = Progress(phase)
+        bars[phase](done, total)
+
+    try:
+        meta = _train(paths, Path(out), o, init, keep_denoiser, command_line(skip="--force"), progress)
+    finally:
+        for b in bars.values():
+            b.__exit__()
+    if meta is None:
+        click.echo(f"wrote {out}")
+        return
+    dec = f", {meta['decoder_seconds']} s decoder" if meta.get("decoder_steps") else ""
+    click.echo(f"wrote {out} ({meta.get('ae_seconds', 0)} s autoencoder, {meta.get('denoiser_seconds', 0)} s {o['mode']}, "
+               f"{meta.get('denoiser_steps', 0)} steps{dec}; {meta['total_seconds']} s in all)")
+
+
+def _train(paths, out, o: dict, init, keep_denoiser: bool, command: str, progress) -> dict | None:
+    """The training run `det train` asked for: csdi's (returns None), or the frame model's."""
+    from dettools.errors import InputError
+
+    if o["mode"] == "csdi":
+        from dettools.repair.csdi import train_csdi
+
+        train_csdi(paths, out, steps=o["steps"], seed=o["seed"], command=command, progress=progress)
+        return None
+    from dettools.repair.train import TrainConfig
+    from dettools.repair.train import train as run
+
+    if keep_denoiser and not init:
+        raise InputError(out, "--keep-denoiser needs --init")
+    return run(paths, out, TrainConfig(**o), init=Path(init) if init else None, keep_denoiser=keep_denoiser, command=command, progress=progress)
+
+@click.command("train-policy")
+@click.option("--timesteps", type=click.IntRange(1), default=300_000, help="Environment steps of PPO (one step = one 1/30 s control step).")
+@click.option("--envs", type=click.IntRange(1, 64), default=2, help="Simulations in parallel (processes).")
+@click.option("--in-hand", is_flag=True, help="Train the fingers-only ablation (wrist held).")
+@click.option("--seed", type=int, default=0)
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The policy to write (.safetensors).")
+@click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
+def train_policy(timesteps, envs, in_hand, seed, out, force):
+    """Train the replay's policy with PPO (stable-baselines3) on random targets in simulation.
+
+    \b
+    Example:
+      det train-policy --timesteps 300000 -o models/my-policy.safetensors
+      det replay log.mcap --policy models/my-policy.safetensors -o robot.mcap
+    """
+    from dettools.replay.policy import PolicyConfig
+    from dettools.replay.policy import train_policy as run
+
+    refuse_existing(out, force)
+    with Progress("PPO") as p:
+        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command_line(skip="--force"), progress=p)
+    click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
+
+

@@ -1,0 +1,33 @@
+"""Names that several places list: repair methods, anomaly kinds, FDD presets, operator speeds,
+replay controllers. Light on purpose (no numpy, no stage): the CLI imports it for its choices,
+and the stages, benchmarks and tests take their lists from here."""
+
+# --- repair methods (det repair --method): each writes /angle/<method> -------------------------
+# angle baselines: fills of the tracked angle series (repair/baselines.py)
+ANGLE_METHODS = ("linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp")
+# learned frame repair: reconstructs the frames (also writes /camera/repaired/<method>)
+VIDEO_METHODS = ("diffusion", "regress")
+# learned fill of the angle series (repair/csdi): a model file, several draws
+LEARNED_ANGLE_METHODS = ("csdi",)
+LEARNED_METHODS = VIDEO_METHODS + LEARNED_ANGLE_METHODS
+METHODS = ANGLE_METHODS + LEARNED_METHODS  # every method, in the order the README lists them
+# the frame models' conditioning (det repair/train --prior): 'blend' or an angle baseline's fill
+PRIORS = ("blend", *ANGLE_METHODS)
+# how a frame model turns its filled latents into pixels, the default first (repair/diffusion)
+DECODES = ("residual", "direct")
+TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
+
+# --- anomalies (det inject --kind) ---------------------------------------------------------------
+KINDS = ("occlusion", "lighting", "noise", "out-of-frame")
+
+# --- detection presets (det detect --preset) -----------------------------------------------------
+PRESETS = ("default", "paper")
+
+# --- the simulated operator's speeds (det record --speed): the paper's L1-L3, and L4 random -----
+SPEEDS = ("L1", "L2", "L3", "L4")
+
+# --- replay controllers (det replay --controller) ------------------------------------------------
+CONTROLLERS = ("policy", "hold", "feed-forward", "pi")
+
+# --- the paper's experiments (det experiment NAME) -----------------------------------------------
+EXPERIMENTS = ("anomaly-types", "speeds", "durations")
