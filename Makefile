@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench bench-scale bench-replay bench-fdd bench-track node clean train-logs models experiments
+.PHONY: demo test lint bench bench-scale bench-replay bench-fdd bench-track node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,8 +31,13 @@ demo: $(STAMP)
 	$(BIN)/det info logs/demo/robot-gt.mcap
 	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report --force
 
-test: $(STAMP) node
-	$(BIN)/pytest
+# lint first (ruff, with the rules in pyproject.toml), then every test; the Node reader's tests
+# must run, not skip (DET_REQUIRE_NODE: the harness is installed by the `node` target)
+test: $(STAMP) node lint
+	DET_REQUIRE_NODE=1 $(BIN)/pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check dettools tests benchmarks
 
 # one table of every speed benchmark, as ratios against references measured in the same run
 bench: $(STAMP)

@@ -108,7 +108,8 @@ def main():
 
     # 4. FDD speed on the 720p log, against decoding the same JPEGs alone (detect decodes twice:
     # its forward and backward passes)
-    from dettools.detect import DEFAULT, PAPER, detect
+    from dettools import detect
+    from dettools.detect import DEFAULT, PAPER
     from dettools.log.messages import decode_image
 
     def decode_all():
@@ -117,50 +118,51 @@ def main():
 
     t_dec = best_of(3, decode_all)
     for name, cfg in (("default", DEFAULT), ("paper", PAPER)):
-        t_fdd = best_of(2, lambda: detect(log, cfg, tmp / "fdd.mcap", force=True))
+        t_fdd = best_of(2, lambda cfg=cfg: detect.run(log, tmp / "fdd.mcap", cfg, force=True))
         n = len(payloads)
         rows.append((f"detect ({name}) 720p", f"{n / t_fdd:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_fdd:.2f}x"))
 
     # 5. track, repair and replay on the log with a 1 s occlusion (the paper's 60:90)
-    from dettools.inject import InjectConfig, inject
-    from dettools.repair import repair
-    from dettools.repair.baselines import METHODS
-    from dettools.replay import ReplayConfig, replay
-    from dettools.track import TrackConfig, track
+    from dettools import inject, repair, replay, track
+    from dettools.inject import InjectConfig
+    from dettools.registry import ANGLE_METHODS as METHODS
+    from dettools.repair.config import RepairConfig
+    from dettools.replay import ReplayConfig
+    from dettools.track import TrackConfig
 
     occl, fdd, trk = tmp / "occl.mcap", tmp / "occl.fdd.mcap", tmp / "occl.trk.mcap"
-    inject(log, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), occl, force=True)
-    detect(occl, DEFAULT, fdd, force=True)
-    t_trk = best_of(2, lambda: track(fdd, TrackConfig(), trk, force=True))
+    inject.run(log, occl, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), force=True)
+    detect.run(occl, fdd, DEFAULT, force=True)
+    t_trk = best_of(2, lambda: track.run(fdd, trk, TrackConfig(), force=True))
     rows.append(("track 720p", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
     gap_s = 30 / 30.0
-    t_base = best_of(2, lambda: repair(trk, list(METHODS), tmp / "base.mcap", force=True))
+    t_base = best_of(2, lambda: repair.run(trk, tmp / "base.mcap", RepairConfig(methods=METHODS), force=True))
     rows.append((f"repair, {len(METHODS)} angle baselines, 1 s gap", f"{t_base:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_base:.2f}x"))
-    t_diff = best_of(2, lambda: repair(trk, ["diffusion"], tmp / "diff.mcap", force=True))
+    t_diff = best_of(2, lambda: repair.run(trk, tmp / "diff.mcap", RepairConfig(methods=("diffusion",)), force=True))
     rows.append(("repair, diffusion (defaults: 1 draw, 10 steps), 1 s gap, whole pass", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
     # the same pass over the clean session (FDD finds no interval there): what any pass over 5 s
     # of video costs; the difference is the gap's own work
     clean_fdd, clean_trk = tmp / "clean.fdd.mcap", tmp / "clean.trk.mcap"
-    detect(log, DEFAULT, clean_fdd, force=True)
-    track(clean_fdd, TrackConfig(), clean_trk, force=True)
+    detect.run(log, clean_fdd, DEFAULT, force=True)
+    track.run(clean_fdd, clean_trk, TrackConfig(), force=True)
     with LogReader(clean_trk) as r:
         clean = not r.intervals(topics.FDD_INTERVALS)
     if clean:
-        t_none = best_of(2, lambda: repair(clean_trk, ["diffusion"], tmp / "diff-clean.mcap", force=True))
+        t_none = best_of(2, lambda: repair.run(clean_trk, tmp / "diff-clean.mcap", RepairConfig(methods=("diffusion",)), force=True))
         t_gap = t_diff - t_none
         rows.append(("  of which the gap's own work (pass minus the pass over the clean log)", f"{t_gap:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_gap:.2f}x"))
     else:
         rows.append(("  of which the gap's own work", "-", "FDD flagged the clean log: no reference", "-"))
-    t_d8 = best_of(1, lambda: repair(trk, ["diffusion"], tmp / "diff8.mcap", force=True, samples=8, steps=20))
+    t_d8 = best_of(1, lambda: repair.run(trk, tmp / "diff8.mcap", RepairConfig(methods=("diffusion",), samples=8, steps=20), force=True))
     rows.append(("repair, diffusion (8 draws, 20 steps), 1 s gap, whole pass", f"{t_d8:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_d8:.2f}x"))
-    t_rep = best_of(1, lambda: replay(tmp / "diff.mcap", ReplayConfig(target="/angle/diffusion"), tmp / "robot.mcap", force=True))
+    t_rep = best_of(1, lambda: replay.run(tmp / "diff.mcap", tmp / "robot.mcap", ReplayConfig(target="/angle/diffusion"), force=True))
     clip_s = n / 30.0
     rows.append(("replay 5 s on the hand (policy; whole pass)", f"{t_rep:.2f} s", f"real time ({clip_s:g} s)", f"{clip_s / t_rep:.2f}x"))
 
     # 6. batch: 8 logs through detect, 1 worker against 2
+    from dettools import detect as detect_stage
     from dettools.batch import BatchConfig
     from dettools.batch import run as run_batch
-    from dettools.cli import _detect_task
 
     logs8 = []
     for k in range(8):
@@ -168,11 +170,10 @@ def main():
         p.parent.mkdir(exist_ok=True)
         record_sim(SimConfig(seconds=5.0, width=720, height=720, seed=100 + k), p, force=True)
         logs8.append(p)
-    params = {"preset": "default", "overrides": {}, "image_topic": topics.CAMERA_IMAGE}
     times = {}
     for jobs in (1, 2):
         t = time.perf_counter()
-        res = run_batch(_detect_task, logs8, tmp / f"batch-{jobs}", params, BatchConfig(jobs=jobs), force=True)
+        res = run_batch(detect_stage.run, logs8, tmp / f"batch-{jobs}", detect_stage.DEFAULT, BatchConfig(jobs=jobs), force=True)
         times[jobs] = time.perf_counter() - t
         assert res["done"] == 8, res
     rows.append(("batch: 8 logs through detect, --jobs 2", f"{times[2]:.1f} s", f"--jobs 1 ({times[1]:.1f} s)", f"{times[1] / times[2]:.2f}x"))

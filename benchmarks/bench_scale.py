@@ -32,8 +32,8 @@ from dettools.record.sim import SimConfig, record_sim
 
 # each prints the seconds of the pass itself (imports excluded: they would count against the short log)
 PASS = {
-    "detect": "from dettools.detect import DEFAULT, detect; t = time.perf_counter(); detect(sys.argv[1], DEFAULT, sys.argv[2], force=True)",
-    "track": "from dettools.track import TrackConfig, track; t = time.perf_counter(); track(sys.argv[1], TrackConfig(), sys.argv[2], force=True)",
+    "detect": "from dettools import detect; t = time.perf_counter(); detect.run(sys.argv[1], sys.argv[2], detect.DEFAULT, force=True)",
+    "track": "from dettools import track; t = time.perf_counter(); track.run(sys.argv[1], sys.argv[2], track.TrackConfig(), force=True)",
     # det train reads its logs as a stream into a crop store on disk (train.Clips); a few steps
     # of each phase, so the figure is the reading's (the steps cost the same on any data set)
     "train": "from pathlib import Path; from dettools.repair.train import TrainConfig, train; t = time.perf_counter(); "
@@ -61,7 +61,7 @@ def long_log(clip: Path, out: Path, minutes: float) -> int:
         for rep in range(reps):
             shift = rep * period
             j = 0
-            for i, (t, data) in enumerate(frames):
+            for t, data in frames:
                 if k >= n:
                     break
                 while j < len(imu) and imu[j][0] < t:

@@ -15,17 +15,17 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from dettools import topics
+from dettools import topics, track
 from dettools.log import LogReader
 from dettools.record.sim import SimConfig, record_sim
-from dettools.track import TrackConfig, track
+from dettools.track import TrackConfig
 
 
 def one(args):
     speed, seed, tmp = args
     log, out = Path(tmp) / f"{speed}-{seed}.mcap", Path(tmp) / f"{speed}-{seed}.t.mcap"
     record_sim(SimConfig(speed=speed, seed=seed), log)
-    fit = track(log, TrackConfig(), out)
+    fit = track.run(log, out, TrackConfig())
     with LogReader(out) as r:
         t, a = r.angles(topics.ANGLE_CAMERA)
         ti, ai = r.angles(topics.IMU_ANGLE)

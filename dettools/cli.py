@@ -39,7 +39,9 @@ def main():
     vision-based telemanipulation (after the DET paper)."""
 
 
-SIM = "dettools.record.sim:SimConfig"
+# the config dataclasses the options' defaults are read from (cli_util.Default)
+SIM, FDD, REPAIR, REPLAY = ("dettools.record.sim:SimConfig", "dettools.detect:FddConfig", "dettools.repair.config:RepairConfig",
+                            "dettools.replay:ReplayConfig")
 
 
 # --- record ----------------------------------------------------------------------------------
@@ -208,9 +210,6 @@ def inject(log, kind, interval, duration, out, force, **o):
 
 
 # --- detect ----------------------------------------------------------------------------------
-FDD = "dettools.detect:FddConfig"
-
-
 @main.command()
 @click.option("--preset", type=click.Choice(registry.PRESETS), default="default", help="'paper': B=50, T=100, P=1000, k=3, first-frame baseline, grey levels (Algorithm 1 as written).")
 @click.option("--border", "-B", type=int, cls=Default, config=FDD, shown_only=True, help="B: edge mask width, pixels of a 720-pixel frame.")
@@ -265,9 +264,6 @@ def track(logs, out, force, jobs, ray, **o):
 
 
 # --- repair ----------------------------------------------------------------------------------
-REPAIR = "dettools.repair.config:RepairConfig"
-
-
 @main.command()
 @click.option("--method", "methods", multiple=True, required=True, type=click.Choice(registry.METHODS),
               help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
@@ -310,9 +306,6 @@ def repair(logs, methods, out, force, jobs, ray, **o):
 
 
 # --- replay ----------------------------------------------------------------------------------
-REPLAY = "dettools.replay:ReplayConfig"
-
-
 @main.command()
 @click.option("--target", cls=Default, config=REPLAY, help="The angle topic the hand follows: /imu/angle (GT-Robot) or /angle/<method> (Robot).")
 @click.option("--controller", type=click.Choice(registry.CONTROLLERS), cls=Default, config=REPLAY,

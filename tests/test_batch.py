@@ -8,11 +8,13 @@ import json
 import pytest
 from click.testing import CliRunner
 
+from dettools import detect, inject, repair, track
 from dettools.batch import MANIFEST, BatchConfig
 from dettools.batch import run as run_batch
-from dettools.cli import _detect_task, _repair_task, _track_task, main
-from dettools.inject import InjectConfig, inject
+from dettools.cli import main
+from dettools.inject import InjectConfig
 from dettools.record.sim import SimConfig, record_sim
+from dettools.repair.config import RepairConfig
 from tests.conftest import sha256
 
 
@@ -24,7 +26,7 @@ def logs(tmp_path_factory):
     for k, speed in enumerate(("L1", "L2", "L4")):
         raw, p = d / f"raw{k}.mcap.tmp", d / f"s{k}.mcap"
         record_sim(SimConfig(speed=speed, seed=70 + k, seconds=2.0, width=240, height=240), raw)
-        inject(raw, InjectConfig(kind="occlusion", start_frame=25, end_frame=40, seed=k), p)
+        inject.run(raw, p, InjectConfig(kind="occlusion", start_frame=25, end_frame=40, seed=k))
         raw.unlink()
         out.append(p)
     return out
@@ -75,20 +77,20 @@ def test_a_batch_refuses_its_inputs_folder_and_duplicate_names(logs, tmp_path):
 
 
 def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # the 'cluster' extra, which `make test` installs: a broken install fails here
     local = tmp_path / "local"
-    run_batch(_detect_task, logs, local / "fdd", {"preset": "default", "overrides": {}, "image_topic": "/camera/image"})
+    run_batch(detect.run, logs, local / "fdd", detect.DEFAULT)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     try:
         cfg = BatchConfig(ray="auto")
-        res = run_batch(_detect_task, logs, tmp_path / "ray" / "fdd", {"preset": "default", "overrides": {}, "image_topic": "/camera/image"}, cfg)
+        res = run_batch(detect.run, logs, tmp_path / "ray" / "fdd", detect.DEFAULT, cfg)
         assert res["done"] == 3 and not res["failed"]
         fdd = sorted((tmp_path / "ray" / "fdd").glob("*.mcap"))
         assert [sha256(p) for p in fdd] == [sha256(local / "fdd" / p.name) for p in fdd]  # Ray or not, the same bytes
-        res = run_batch(_track_task, fdd, tmp_path / "ray" / "trk", {"image_topic": "/camera/image", "dictionary": None, "marker_id": None}, cfg)
+        res = run_batch(track.run, fdd, tmp_path / "ray" / "trk", track.TrackConfig(), cfg)
         assert res["done"] == 3 and not res["failed"]
-        params = {"methods": ["spline", "gp"], "model": None, "csdi_model": None, "samples": 2, "seed": 0, "steps": 20, "prior": None, "strength": 1.0, "decode": "residual"}
-        res = run_batch(_repair_task, sorted((tmp_path / "ray" / "trk").glob("*.mcap")), tmp_path / "ray" / "rep", params, cfg)
+        rcfg = RepairConfig(methods=("spline", "gp"), samples=2, steps=20)
+        res = run_batch(repair.run, sorted((tmp_path / "ray" / "trk").glob("*.mcap")), tmp_path / "ray" / "rep", rcfg, cfg)
         assert res["done"] == 3 and not res["failed"] and len(list((tmp_path / "ray" / "rep").glob("*.mcap"))) == 3
         from dettools.report import score
 
@@ -100,7 +102,7 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
         exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, methods=("spline", "diffusion"), ray="auto"),
                              tmp_path / "exp")
         assert exp["failed"] == [] and len(list((tmp_path / "exp" / "logs" / "durations").glob("*.mcap"))) == 3
-        again = run_batch(_detect_task, logs, tmp_path / "ray" / "fdd", {"preset": "default", "overrides": {}, "image_topic": "/camera/image"}, cfg)
+        again = run_batch(detect.run, logs, tmp_path / "ray" / "fdd", detect.DEFAULT, cfg)
         assert again["skipped"] == 3 and again["done"] == 0
     finally:
         ray.shutdown()

@@ -28,9 +28,13 @@ def test_record_inject_info(tmp_path):
     assert r.exit_code == 0, r.output
     r = run("info", out, "--json")
     d = json.loads(r.stdout)
-    assert d["intervals"] == [{"topic": "/truth/anomaly", "kind": "occlusion", "start_frame": 68, "end_frame": 83,
-                               "start_s": pytest.approx(68 / 30, abs=1e-3), "end_s": pytest.approx(83 / 30, abs=1e-3),
-                               "detail": d["intervals"][0]["detail"]}]
+    (iv,) = d["intervals"]
+    detail = iv.pop("detail")
+    assert iv == {"topic": "/truth/anomaly", "kind": "occlusion", "start_frame": 68, "end_frame": 83,
+                  "start_s": pytest.approx(68 / 30, abs=1e-3), "end_s": pytest.approx(83 / 30, abs=1e-3)}
+    # the occlusion's own description: seeded (seed 0), fully opaque by default, from one edge
+    assert detail["seed"] == 0 and detail["strength"] == 1.0 and detail["opacity"] == 1.0
+    assert detail["edge"] in ("left", "top", "right", "bottom") and len(detail["color_bgr"]) == 3
     rates = {c["topic"]: c["rate_hz"] for c in d["channels"]}
     assert rates[topics.CAMERA_IMAGE] == pytest.approx(30, abs=0.01) and rates[topics.IMU_ANGLE] == pytest.approx(100, abs=0.5)
     assert d["session"]["speed"] == "L4" and [p["tool"] for p in d["passes"]] == ["det record --source sim", "det inject"]
@@ -90,9 +94,26 @@ def test_bad_input_one_line_nonzero_nothing_written(bad_inputs, tmp_path, case):
 
 
 def test_help_has_examples():
-    for cmd in ("record", "import", "info", "inject"):
+    for cmd in main.commands:
         r = run(cmd, "--help")
-        assert r.exit_code == 0 and "Examples:" in r.stdout and "det " + cmd in r.stdout
+        assert r.exit_code == 0 and ("Examples:" in r.stdout or "Example:" in r.stdout) and "det " + cmd in r.stdout, cmd
+
+
+def test_option_defaults_are_the_config_dataclasses():
+    """The CLI reads its defaults from the stages' configs (cli_util.Default): --help shows them,
+    and a command given no option builds the config's own defaults."""
+    from dettools.detect import FddConfig
+    from dettools.record.sim import SimConfig
+    from dettools.repair.config import RepairConfig
+    from dettools.replay import ReplayConfig
+
+    assert f"[default: {SimConfig().amplitude_deg}]" in run("record", "--help").stdout
+    assert f"[default: {RepairConfig().steps};" in run("repair", "--help").stdout
+    assert f"[default: {ReplayConfig().target}]" in run("replay", "--help").stdout
+    detect_help = " ".join(run("detect", "--help").stdout.split())
+    assert f"[default: {FddConfig().threshold}]" in detect_help and f"[default: {FddConfig().image_topic}]" in detect_help
+    defaults = {o.name: o.get_default(None) for o in main.commands["replay"].params if hasattr(o, "config_default")}
+    assert ReplayConfig(**defaults) == ReplayConfig()
 
 
 def test_bad_option_values_are_click_errors(sim_log, tmp_path):

@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-from dettools.detect import DEFAULT, detect
-from dettools.inject import InjectConfig, inject
+from dettools import detect, inject, repair, replay, track
+from dettools.inject import InjectConfig
 from dettools.log.recover import recover
-from dettools.repair import repair
-from dettools.replay import ReplayConfig, replay
-from dettools.track import TrackConfig, track
+from dettools.repair.config import RepairConfig
+from dettools.replay import ReplayConfig
+from dettools.track import TrackConfig
 from tests.conftest import sha256
 
 
@@ -21,19 +21,19 @@ def test_every_pass_twice_gives_the_same_bytes(sim_log, tmp_path):
         return a
 
     def injected(src, out):
-        inject(src, InjectConfig(kind="noise", start_frame=40, end_frame=60, seed=3), out)
+        inject.run(src, out, InjectConfig(kind="noise", start_frame=40, end_frame=60, seed=3))
 
     def detected(src, out):
-        detect(src, DEFAULT, out)
+        detect.run(src, out, detect.DEFAULT)
 
     def tracked(src, out):
-        track(src, TrackConfig(), out)
+        track.run(src, out, TrackConfig())
 
     def repaired(src, out):
-        repair(src, ["spline", "fft", "smoothing-spline", "kalman", "gp", "csdi", "diffusion"], out, samples=2, seed=5)
+        repair.run(src, out, RepairConfig(methods=("spline", "fft", "smoothing-spline", "kalman", "gp", "csdi", "diffusion"), samples=2, seed=5))
 
     def replayed(src, out):
-        replay(src, ReplayConfig(target="/angle/diffusion"), out)
+        replay.run(src, out, ReplayConfig(target="/angle/diffusion"))
 
     def recovered(src, out):
         recover(src, out)

@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from dettools import topics
+from dettools import inject, topics
 from dettools.errors import ConfigError, InputError
-from dettools.inject import InjectConfig, inject
+from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.record.scene import DICTIONARIES
 from tests.conftest import sha256
@@ -32,7 +32,7 @@ def injected(sim_log, tmp_path_factory):
     d = tmp_path_factory.mktemp("inj")
     before = sha256(sim_log)
     out = {k: d / f"{k}.mcap" for k in KINDS}
-    ivs = {k: inject(sim_log, InjectConfig(k, 60, 90, seed=3), out[k]) for k in KINDS}
+    ivs = {k: inject.run(sim_log, out[k], InjectConfig(k, 60, 90, seed=3)) for k in KINDS}
     assert sha256(sim_log) == before  # a pass never modifies its input
     return out, ivs
 
@@ -100,18 +100,18 @@ def test_out_of_frame_leaves_the_empty_table(sim_log, injected):
 def test_second_injection_keeps_the_first_truth(sim_log, injected, tmp_path):
     out, _ = injected
     twice = tmp_path / "twice.mcap"
-    inject(out["occlusion"], InjectConfig("noise", 10, 20), twice)
+    inject.run(out["occlusion"], twice, InjectConfig("noise", 10, 20))
     assert _frames(twice, topics.TRUTH_CAMERA_IMAGE) == _frames(sim_log)
     with LogReader(twice) as r:
         assert [(i.kind, i.start_frame) for i in r.intervals(topics.TRUTH_ANOMALY)] == [("noise", 10), ("occlusion", 60)]  # in log-time order
     with pytest.raises(InputError, match=r"interval 80:95 overlaps the occlusion already injected at 60:90"):
-        inject(out["occlusion"], InjectConfig("noise", 80, 95), tmp_path / "x.mcap")
+        inject.run(out["occlusion"], tmp_path / "x.mcap", InjectConfig("noise", 80, 95))
     assert not (tmp_path / "x.mcap").exists()
 
 
 def test_bad_intervals_and_missing_plate(sim_log, tmp_path):
     with pytest.raises(InputError, match=r"session.mcap: interval 90:120 is outside the clip \(frames 0:100\)"):
-        inject(sim_log, InjectConfig("noise", 90, 120), tmp_path / "x.mcap")
+        inject.run(sim_log, tmp_path / "x.mcap", InjectConfig("noise", 90, 120))
     with pytest.raises(ConfigError, match="interval"):
         InjectConfig("noise", 50, 50)
     with pytest.raises(ConfigError, match="kind"):
@@ -120,7 +120,7 @@ def test_bad_intervals_and_missing_plate(sim_log, tmp_path):
 
 
 def test_anomaly_at_the_end_of_the_clip(sim_log, tmp_path):
-    iv = inject(sim_log, InjectConfig("lighting", 95, 100), tmp_path / "end.mcap")
+    iv = inject.run(sim_log, tmp_path / "end.mcap", InjectConfig("lighting", 95, 100))
     with LogReader(tmp_path / "end.mcap") as r:
         ft = r.frame_times()
     assert iv.end_frame == 100 and iv.end_ns == ft[-1] + round(1e9 / 30)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dettools import topics
+from dettools import inject, topics, track
 from dettools.detect import DEFAULT, detect
 from dettools.errors import InputError
-from dettools.inject import InjectConfig, inject
+from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.log.writer import LogWriter
-from dettools.track import TrackConfig, fit_sign_offset, output_topic, track
+from dettools.track import TrackConfig, fit_sign_offset, output_topic
 
 
 def test_fit_sign_offset_known_answer():
@@ -34,7 +34,7 @@ def test_tracking_matches_the_imu_on_clean_frames(tmp_path, speed, seed):
 
     log, out = tmp_path / "s.mcap", tmp_path / "t.mcap"
     record_sim(SimConfig(speed=speed, seed=seed, seconds=2.0), log)
-    fit = track(log, TrackConfig(), out)
+    fit = track.run(log, out, TrackConfig())
     assert fit["frames"] == 60 and fit["found"] >= 58
     with LogReader(out) as r:
         t, a = r.angles(topics.ANGLE_CAMERA)
@@ -48,9 +48,9 @@ def test_tracking_matches_the_imu_on_clean_frames(tmp_path, speed, seed):
 
 def test_frames_without_the_marker_have_no_message(sim_log, tmp_path):
     src, fdd, out = tmp_path / "i.mcap", tmp_path / "f.mcap", tmp_path / "t.mcap"
-    inject(sim_log, InjectConfig("lighting", 60, 90), src)
+    inject.run(sim_log, src, InjectConfig("lighting", 60, 90))
     detect(src, DEFAULT, fdd)
-    fit = track(fdd, TrackConfig(), out)
+    fit = track.run(fdd, out, TrackConfig())
     with LogReader(out) as r:
         _, _, m = next(r.messages([topics.ANGLE_CAMERA]))
         frames = [__import__("json").loads(m.data)["frame"] for _, _, m in r.messages([topics.ANGLE_CAMERA], log_time_order=True)]
@@ -67,4 +67,4 @@ def test_no_marker_at_all_is_a_clear_error(tmp_path):
         for i in range(5):
             w.write_image(topics.CAMERA_IMAGE, i * 33_000_000, messages.encode_image(i * 33_000_000, np.zeros((64, 64, 3), np.uint8), 90), i)
     with pytest.raises(InputError, match="no ArUco marker found on /camera/image"):
-        track(log, TrackConfig(), tmp_path / "t.mcap")
+        track.run(log, tmp_path / "t.mcap", TrackConfig())

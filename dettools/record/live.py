@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
+
 from dettools import topics
 from dettools.errors import InputError, check
 from dettools.log import messages
@@ -79,6 +81,88 @@ def _stop_on_signals(stop: list[str]):
             signal.signal(s, h if h is not None else signal.SIG_DFL)  # None: set outside Python
 
 
+class _Recording:
+    """The state of one live recording: the writer, the frame and IMU counts, the IMU samples
+    not yet written. Only the recording thread writes; the IMU's reader thread only fills its
+    own queue, which read() drains."""
+
+    def __init__(self, cfg: LiveConfig, w: LogWriter, camera: CameraSource, imu):
+        self.cfg, self.w, self.camera, self.imu = cfg, w, camera, imu
+        self.frames = self.imu_samples = 0
+        self.first_ns = self.last_ns = 0
+        self.shape = (0, 0)
+        self.pending: deque[tuple[int, float]] = deque()  # IMU samples not yet written, oldest first
+
+    def session(self, **extra) -> None:
+        """A session record: what is known now (the last one written is the log's)."""
+        c = self.cfg
+        self.w.add_metadata(topics.META_SESSION, {"source": "camera", "camera": c.source, "imu": c.imu or "", **extra})
+
+    def write_imu(self, before_ns: float) -> None:
+        while self.pending and self.pending[0][0] < before_ns:
+            t_ns, angle = self.pending.popleft()
+            self.w.write_angle(topics.IMU_ANGLE, messages.Angle(t_ns, angle))
+            self.imu_samples += 1
+
+    def start_time(self) -> str:
+        return datetime.fromtimestamp(self.first_ns / _NS, timezone.utc).isoformat(timespec="milliseconds")
+
+    def frame(self, t_ns: int, frame: np.ndarray, out: Path) -> str | None:
+        """Write one frame stamped t_ns (after the IMU samples stamped before it); a reason to
+        stop, or None."""
+        cfg = self.cfg
+        if self.frames == 0:
+            self.first_ns, self.shape = t_ns, frame.shape[:2]
+            # what is known now, so that a log recovered after a crash says what it is; the
+            # full record at the end supersedes it (LogReader.session: the last one)
+            self.session(width=self.shape[1], height=self.shape[0], start_time=self.start_time(), fps_nominal=round(self.camera.fps, 3),
+                         jpeg_quality=cfg.jpeg_quality, stopped_by="unfinished")
+        elif cfg.seconds is not None and t_ns - self.first_ns >= cfg.seconds * _NS:
+            return "seconds"
+        # the IMU samples stamped before this frame, then the frame: the file stays in log-time
+        # order, as a streaming reader (Foxglove without the index) wants it
+        if self.imu is not None:
+            self.pending.extend(self.imu.read())
+            self.write_imu(t_ns)
+        self.w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=self.frames)
+        self.frames, self.last_ns = self.frames + 1, t_ns
+        if self.frames % 30 == 0 and shutil.disk_usage(out.parent).free < _MIN_FREE:  # stop in time to finish the file
+            return "disk nearly full"
+        return None
+
+    def run(self, stop: list[str], out: Path, progress) -> str:
+        """Frames until a stop; the reason."""
+        while True:
+            if stop:  # 1. stop requested by a signal
+                return stop[0]
+            got = self.camera.read()  # 2. the next frame, stamped on delivery (blocks up to a frame period)
+            if got is None:
+                return "end of video" if self.camera.is_file else "camera stopped"
+            why = self.frame(*got, out)  # 3. the IMU samples before it, then the frame
+            if why:
+                return why
+            if progress:
+                progress(self.frames)
+            if self.imu is not None and self.imu.error is not None:
+                return f"imu failed: {self.imu.error}"
+
+    def finish(self, stopped_by: str) -> dict:
+        """The IMU samples that arrived up to the stop, and the full session record."""
+        if self.imu is not None:  # closed now
+            self.pending.extend(self.imu.read())
+            self.write_imu(float("inf"))
+        # as for sim, seconds = frames / fps: the span of the stamps plus one frame period
+        n = self.frames
+        fps = (n - 1) * _NS / (self.last_ns - self.first_ns) if n > 1 and self.last_ns > self.first_ns else self.camera.fps
+        bad_lines = self.imu.bad_lines if self.imu is not None else 0
+        self.session(start_time=self.start_time(), width=self.shape[1], height=self.shape[0],
+                     fps=round(fps, 3),  # measured from the frame stamps
+                     fps_nominal=round(self.camera.fps, 3),  # what the device or file says
+                     frames=n, seconds=round(n / fps, 3), jpeg_quality=self.cfg.jpeg_quality, imu_samples=self.imu_samples,
+                     imu_bad_lines=bad_lines, stopped_by=stopped_by)
+        return {"frames": n, "imu_samples": self.imu_samples, "imu_bad_lines": bad_lines, "seconds": n / fps, "fps": fps, "stopped_by": stopped_by}
+
+
 def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=None) -> dict:
     """Record from the camera (and IMU) into `out` until a stop (see the module docstring).
     progress: optional callable(frames_so_far), called after each frame.
@@ -91,95 +175,12 @@ def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=
     camera = CameraSource(cfg.source, clock, cfg.width, cfg.height, cfg.fps)
     imu = parse_imu(cfg.imu, clock) if cfg.imu else None
     stop: list[str] = []  # filled by the signal handler
-    frames = imu_samples = 0
-    first_ns = last_ns = 0
-    shape = (0, 0)
-    pending: deque[tuple[int, float]] = deque()  # IMU samples not yet written, oldest first
-
-    # Only this thread writes; the IMU's reader thread only fills its queue.
     with _stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg)),
-                                                 partial=True, flush_s=cfg.flush_s) as w:
-
-        def write_imu(before_ns: float) -> None:
-            nonlocal imu_samples
-            while pending and pending[0][0] < before_ns:
-                t_ns, angle = pending.popleft()
-                w.write_angle(topics.IMU_ANGLE, messages.Angle(t_ns, angle))
-                imu_samples += 1
-
+                                           partial=True, flush_s=cfg.flush_s) as w:
+        rec = _Recording(cfg, w, camera, imu)
         with camera, imu or nullcontext():
-            while True:
-                # 1. stop requested by a signal?
-                if stop:
-                    stopped_by = stop[0]
-                    break
-                # 2. the next frame, stamped on delivery (blocks for up to a frame period)
-                got = camera.read()
-                if got is None:
-                    stopped_by = "end of video" if camera.is_file else "camera stopped"
-                    break
-                t_ns, frame = got
-                if frames == 0:
-                    first_ns, shape = t_ns, frame.shape[:2]
-                    # what is known now, so that a log recovered after a crash says what it is;
-                    # the full record at the end supersedes it (LogReader.session: the last one)
-                    w.add_metadata(topics.META_SESSION, {"source": "camera", "camera": cfg.source, "imu": cfg.imu or "", "width": shape[1], "height": shape[0],
-                                                         "start_time": datetime.fromtimestamp(first_ns / _NS, timezone.utc).isoformat(timespec="milliseconds"),
-                                                         "fps_nominal": round(camera.fps, 3), "jpeg_quality": cfg.jpeg_quality, "stopped_by": "unfinished"})
-                elif cfg.seconds is not None and t_ns - first_ns >= cfg.seconds * _NS:
-                    stopped_by = "seconds"
-                    break
-                # 3. the IMU samples stamped before this frame, then the frame: the file stays in
-                # log-time order, as a streaming reader (Foxglove without the index) wants it
-                if imu is not None:
-                    pending.extend(imu.read())
-                    write_imu(t_ns)
-                w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=frames)
-                frames, last_ns = frames + 1, t_ns
-                if frames % 30 == 0 and shutil.disk_usage(Path(out).parent).free < _MIN_FREE:  # stop in time to finish the file
-                    stopped_by = "disk nearly full"
-                    break
-                if progress:
-                    progress(frames)
-                if imu is not None and imu.error is not None:
-                    stopped_by = f"imu failed: {imu.error}"
-                    break
-        if frames == 0:
+            stopped_by = rec.run(stop, Path(out), progress)
+        if rec.frames == 0:
             raise InputError(cfg.source, f"the camera gave no frame (stopped by: {stopped_by})")
-        # the IMU is closed now: write the samples that arrived up to the stop
-        if imu is not None:
-            pending.extend(imu.read())
-            write_imu(float("inf"))
-
-        # as for sim, seconds = frames / fps: the span of the stamps plus one frame period
-        fps = (frames - 1) * _NS / (last_ns - first_ns) if frames > 1 and last_ns > first_ns else camera.fps
-        seconds = frames / fps
-        bad_lines = imu.bad_lines if imu is not None else 0
-        w.add_metadata(
-            topics.META_SESSION,
-            {
-                "source": "camera",
-                "camera": cfg.source,
-                "imu": cfg.imu or "",
-                "start_time": datetime.fromtimestamp(first_ns / _NS, timezone.utc).isoformat(timespec="milliseconds"),
-                "width": shape[1],
-                "height": shape[0],
-                "fps": round(fps, 3),  # measured from the frame stamps
-                "fps_nominal": round(camera.fps, 3),  # what the device or file says
-                "frames": frames,
-                "seconds": round(seconds, 3),
-                "jpeg_quality": cfg.jpeg_quality,
-                "imu_samples": imu_samples,
-                "imu_bad_lines": bad_lines,
-                "stopped_by": stopped_by,
-            },
-        )
-    return {
-        "path": str(out),
-        "frames": frames,
-        "imu_samples": imu_samples,
-        "imu_bad_lines": bad_lines,
-        "seconds": seconds,
-        "fps": fps,
-        "stopped_by": stopped_by,
-    }
+        summary = rec.finish(stopped_by)
+    return {"path": str(out), **summary}
