@@ -36,7 +36,7 @@ class Detector:
     def __init__(self, name: str):
         def make(**params):
             p = cv2.aruco.DetectorParameters()
-            # sub-pixel corners: the angle error drops from ~1 deg to a few tenths at 100+ px markers
+            # sub-pixel corners: the angle is read from the corners, so their precision is its own
             p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
             for k, v in params.items():
                 setattr(p, k, v)

@@ -99,6 +99,46 @@ def _new_lost() -> dict:
     return {"records": 0, "chunks": 0, "orphan_messages": 0, "cut": None, "complete": False, "why": []}
 
 
+class _Salvage:
+    """The records found so far: the definitions (schemas, channels) by id, the messages kept
+    per topic, the latest log time."""
+
+    def __init__(self, w: LogWriter):
+        self.w = w
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.kept: dict[str, int] = {}
+        self.last_ns: int | None = None
+
+    def define(self, rec) -> bool:
+        """Keep a schema or channel (the first of an id); False for any other record."""
+        if isinstance(rec, Schema):
+            self.schemas.setdefault(rec.id, rec)
+        elif isinstance(rec, Channel):
+            self.channels.setdefault(rec.id, rec)
+        else:
+            return False
+        return True
+
+    def add(self, rec, lost: dict) -> None:
+        """Copy one record to the new log: a message whose channel (and schema) is known, an
+        attachment, a metadata record; a message of an unknown channel is counted as lost."""
+        if self.define(rec):
+            return
+        if isinstance(rec, Message):
+            ch = self.channels.get(rec.channel_id)
+            if ch is None or (ch.schema_id and ch.schema_id not in self.schemas):
+                lost["orphan_messages"] += 1
+                return
+            self.w.copy(self.schemas.get(ch.schema_id), ch, rec)
+            self.kept[ch.topic] = self.kept.get(ch.topic, 0) + 1
+            self.last_ns = rec.log_time if self.last_ns is None else max(self.last_ns, rec.log_time)
+        elif isinstance(rec, Attachment):
+            self.w.add_attachment(rec.name, rec.media_type, rec.data, rec.log_time)
+        elif isinstance(rec, Metadata):
+            self.w.add_metadata(rec.name, dict(rec.metadata))
+
+
 def recover(broken: str | Path, out: str | Path, force: bool = False, progress=None) -> dict:
     """Write `out` with every complete message of `broken` (never modified); return what was
     kept and what was lost."""
@@ -107,47 +147,26 @@ def recover(broken: str | Path, out: str | Path, force: bool = False, progress=N
         raise LogError(broken, "no such file" if not broken.exists() else "not a file")
     size = broken.stat().st_size
     lost = _new_lost()
-    kept: dict[str, int] = {}
-    last_ns = None
     params = {"source": broken.name}
     with open(broken, "rb") as f:
         if f.read(len(MAGIC)) != MAGIC:
             raise LogError(broken, "not an MCAP file (bad magic): nothing to recover")
         with LogWriter(out, force=force, provenance=provenance("det recover", params, [broken]), inputs=[broken], expected_bytes=size) as w:
+            found = _Salvage(w)
             # the definitions outside chunks first (the summary section's, if it survived), so a
             # damaged chunk that defined a channel does not orphan every later message of it
-            schemas: dict[int, Schema] = {}
-            channels: dict[int, Channel] = {}
             for rec in _records(f, size, _new_lost(), summary=True):
-                if isinstance(rec, Schema):
-                    schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Channel):
-                    channels.setdefault(rec.id, rec)
+                found.define(rec)
             for rec in _records(f, size, lost):
-                if isinstance(rec, Schema):
-                    schemas.setdefault(rec.id, rec)
-                elif isinstance(rec, Channel):
-                    channels.setdefault(rec.id, rec)
-                elif isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None or (ch.schema_id and ch.schema_id not in schemas):
-                        lost["orphan_messages"] += 1
-                        continue
-                    w.copy(schemas.get(ch.schema_id), ch, rec)
-                    kept[ch.topic] = kept.get(ch.topic, 0) + 1
-                    last_ns = rec.log_time if last_ns is None else max(last_ns, rec.log_time)
-                    if progress:
-                        progress(f.tell(), size)
-                elif isinstance(rec, Attachment):
-                    w.add_attachment(rec.name, rec.media_type, rec.data, rec.log_time)
-                elif isinstance(rec, Metadata):
-                    w.add_metadata(rec.name, dict(rec.metadata))
+                found.add(rec, lost)
+                if progress and isinstance(rec, Message):
+                    progress(f.tell(), size)
             if progress:
                 progress(size, size)
-            if not kept:
+            if not found.kept:
                 raise LogError(broken, "no complete message to recover" + (f" ({lost['cut']})" if lost["cut"] else ""))
-            summary = {"messages": sum(kept.values()), "topics": kept, "last_log_time_ns": last_ns, **{k: v for k, v in lost.items() if k != "why"},
-                       "why": lost["why"][:20]}
+            summary = {"messages": sum(found.kept.values()), "topics": found.kept, "last_log_time_ns": found.last_ns,
+                       **{k: v for k, v in lost.items() if k != "why"}, "why": lost["why"][:20]}
             w.add_pass({**w.provenance, "recovered": str(summary["messages"]), "damaged_chunks": str(lost["chunks"]),
                         "damaged_records": str(lost["records"]), "orphan_messages": str(lost["orphan_messages"]), "cut": lost["cut"] or ""})
     summary["bytes"] = size

@@ -25,6 +25,7 @@ from dettools.errors import DetError, OutputError
 from dettools.log import messages
 
 _SERIAL = itertools.count()  # temporary names stay unique within a process
+CHUNK_SIZE = 1 << 20  # bytes of messages per chunk (a chunk is the unit of compression and of a crash's loss)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -93,7 +94,6 @@ class LogWriter:
         inputs: list[str | Path] = (),
         expected_bytes: int = 0,
         compression: str = "zstd",
-        chunk_size: int = 1 << 20,
         partial: bool = False,
         flush_s: float | None = None,
     ):
@@ -127,7 +127,7 @@ class LogWriter:
             self._file = open(self._tmp, "wb")
         except OSError as e:
             raise OutputError(self.path, f"cannot be written ({e.strerror or e})") from None
-        self._mcap = Writer(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._mcap = Writer(self._file, chunk_size=CHUNK_SIZE, compression=_COMPRESSION[compression])
         self._mcap.start(profile=topics.PROFILE, library=f"dettools/{__version__}; mcap-python")
         self._schema_ids: dict[tuple[str, str, bytes], int] = {}
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)

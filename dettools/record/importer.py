@@ -166,8 +166,8 @@ def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, pr
             n, shape = i + 1, img.shape
             if progress:
                 progress(n, count)
-        for k in range(k, imu_ns.size):
-            w.write_angle(topics.IMU_ANGLE, messages.Angle(int(imu_ns[k]), float(imu_a[k])))
+        for j in range(k, imu_ns.size):  # the samples after the last frame
+            w.write_angle(topics.IMU_ANGLE, messages.Angle(int(imu_ns[j]), float(imu_a[j])))
         if plate is not None:
             if plate.shape != shape:
                 raise InputError(cfg.background, f"is {plate.shape[1]}x{plate.shape[0]}, the frames are {shape[1]}x{shape[0]}")

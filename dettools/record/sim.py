@@ -146,6 +146,6 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
             w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=i)
             if progress:
                 progress(i + 1, cfg.frames)
-        for k in range(k, len(ti)):
-            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
+        for j in range(k, len(ti)):  # the samples after the last frame
+            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[j]), float(ai[j])))
     return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}

@@ -5,9 +5,8 @@ the log (the IMU, or any /angle/<method>), driven by a controller: the learned p
 One control step per camera frame, at the frame's log time (hand.py sets the physics step so).
 The target at a frame is the angle topic interpolated at its time (an IMU at 100 Hz, a method's
 angle at the frame times). The block's settled pose stands for the target's median over the
-log: the wrist reaches about -11 to +17 deg of block yaw from there and a 5 s clip of the
-simulated operator spans up to 40 deg, so centring the target on the reach matters more than
-where the clip starts (docs/replay.md).
+log: the wrist's reach is narrower than an operator's turns, so the target is centred on the
+reach rather than started from the clip's first angle (docs/replay.md has the reach).
 
 Writes, for the target <name> (topics.replay_name):
 - /robot/<name>/angle  dettools.Angle, the block's yaw in the target's convention;

@@ -3,8 +3,8 @@ policy (policy.py). Each is an object with reset(hand) and act(hand, target_deg)
 the target is the desired block yaw in degrees relative to the settled pose (hand.py).
 
 - hold: the home pose, whatever the target (the floor any controller must beat);
-- feed-forward: the wrist WRJ1 turned by the target (the block yaw follows the palm's, -1 deg of
-  block per deg of WRJ1, measured: docs/replay.md), fingers at home;
+- feed-forward: the wrist WRJ1 turned by the target (the block's yaw follows the palm's, one for
+  one and opposite in sign: docs/replay.md), fingers at home;
 - PI: the same wrist command plus a PI loop closed on the block's measured yaw.
 """
 
@@ -46,8 +46,7 @@ class PI:
     """u = target + kp e + ki sum(e dt), e = target - yaw (deg), sent to the wrist as FeedForward
     sends the target. The integral stops growing while the wrist is at a limit (anti-windup)."""
 
-    # picked on synthetic targets (steps, and 15 deg sines at 0.2 and 0.4 Hz), never on the
-    # benchmark's trajectories: the best sine RMSE of kp 0.3-1.0 x ki 1-6/s (docs/replay.md)
+    # gains chosen on synthetic targets, never on the benchmark's trajectories (docs/replay.md)
     kp: float = 1.0
     ki: float = 3.0  # 1/s
     name: str = "pi"
