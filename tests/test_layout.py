@@ -12,15 +12,12 @@ from pathlib import Path
 import pytest
 
 from dettools import topics
-from dettools.repair.angles import LEARNED_ANGLE
-from dettools.repair.baselines import METHODS as BASELINES
-from dettools.repair.video import LEARNED as LEARNED_VIDEO
+from dettools.registry import METHODS, VIDEO_METHODS
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
 SCHEMAS = ROOT / "schemas"
 
-METHODS = [*BASELINES, *LEARNED_VIDEO, *LEARNED_ANGLE]  # every /angle/<method> that repair writes
 ROBOTS = ["imu", *METHODS]  # replay targets: topics.replay_name of /imu/angle and of each /angle/<method>
 PANEL_TYPES = {"Image", "Plot", "3D", "StateTransitions", "RawMessages", "Indicator", "Table", "Tab"}
 TIMESTAMP_METHODS = {"receiveTime", "publishTime", "headerStamp"}
@@ -28,15 +25,9 @@ PLOTTABLE = {"number", "integer", "boolean"}  # what a Plot series can draw
 STATES = PLOTTABLE | {"string"}  # a State Transitions series takes any primitive
 
 
-def robot_scene(name: str) -> str:
-    # /robot/<name>/scene (foxglove.SceneUpdate) is being added to topics; accept the name pattern until then.
-    fn = getattr(topics, "robot_scene", None)
-    return fn(name) if fn else f"/robot/{name}/scene"
-
-
-IMAGE_TOPICS = {topics.CAMERA_IMAGE, topics.TRUTH_CAMERA_IMAGE, *(topics.repaired_image(m) for m in LEARNED_VIDEO)}
+IMAGE_TOPICS = {topics.CAMERA_IMAGE, topics.TRUTH_CAMERA_IMAGE, *(topics.repaired_image(m) for m in VIDEO_METHODS)}
 ANNOTATION_TOPICS = {topics.FDD_ANNOTATIONS}
-SCENE_TOPICS = {t for n in ROBOTS for t in (topics.robot_tf(n), robot_scene(n))}
+SCENE_TOPICS = {t for n in ROBOTS for t in (topics.robot_tf(n), topics.robot_scene(n))}
 # JSON topics, with the schema (the file in schemas/) their messages follow
 JSON_TOPICS = {
     topics.IMU_ANGLE: topics.SCHEMA_ANGLE,
@@ -81,7 +72,7 @@ def leaves(node, where="layout"):
 
 def all_leaves(layout):
     ids = leaves(layout["layout"])
-    for pid, cfg in panels(layout, "Tab").items():  # panels inside tabs (none today)
+    for pid, cfg in panels(layout, "Tab").items():  # panels inside tabs (the layout may have none)
         for tab in cfg.get("tabs", []):
             if tab.get("layout") is not None:
                 ids += leaves(tab["layout"], f"{pid}.tabs")
@@ -211,5 +202,5 @@ def test_3d(layout):
         for t in cfg.get("topics", {}):
             assert t in SCENE_TOPICS, f"{pid}: {t} is not a /robot/<name>/tf or /scene topic"
         for name in ("diffusion", "imu"):
-            for t in (topics.robot_tf(name), robot_scene(name)):
+            for t in (topics.robot_tf(name), topics.robot_scene(name)):
                 assert cfg["topics"].get(t, {}).get("visible") is True, f"{pid}: {t} not visible"
