@@ -33,7 +33,8 @@ from mcap.reader import make_reader
 ROOT = Path(__file__).resolve().parents[1]
 ALL = ["spline", "fft", "fft-iterative", "linear", "smoothing-spline", "kalman", "gp", "diffusion", "regress", "csdi"]
 
-# (name, det arguments with {d} for the folder): the demo's pipeline on every anomaly kind
+# (name, det arguments with {d} for the folder): the demo's pipeline on every anomaly kind, with
+# the paper's preset of detect beside the default and a classical controller beside the policy
 def steps(kind: str, seed: int) -> list[tuple[str, list[str]]]:
     k = kind
     return [
@@ -48,7 +49,17 @@ def steps(kind: str, seed: int) -> list[tuple[str, list[str]]]:
     ]
 
 
-PLAN = [s for i, kind in enumerate(["occlusion", "lighting", "noise", "out-of-frame"]) for s in steps(kind, i)]
+# `make demo`'s own commands, exactly
+DEMO = [
+    ("demo-session", ["record", "--source", "sim", "--speed", "L2", "--seed", "0", "-o", "{d}/demo-session.mcap"]),
+    ("demo-occlusion", ["inject", "{d}/demo-session.mcap", "--kind", "occlusion", "--interval", "60:90", "-o", "{d}/demo-occlusion.mcap"]),
+    ("demo-detected", ["detect", "{d}/demo-occlusion.mcap", "-o", "{d}/demo-detected.mcap"]),
+    ("demo-tracked", ["track", "{d}/demo-detected.mcap", "-o", "{d}/demo-tracked.mcap"]),
+    ("demo-repaired", ["repair", "{d}/demo-tracked.mcap", *sum((["--method", m] for m in ALL), []), "-o", "{d}/demo-repaired.mcap"]),
+    ("demo-robot", ["replay", "{d}/demo-repaired.mcap", "--target", "/angle/diffusion", "-o", "{d}/demo-robot.mcap"]),
+    ("demo-robot-gt", ["replay", "{d}/demo-robot.mcap", "--target", "/imu/angle", "-o", "{d}/demo-robot-gt.mcap"]),
+]
+PLAN = DEMO + [s for i, kind in enumerate(["occlusion", "lighting", "noise", "out-of-frame"]) for s in steps(kind, i)]
 
 
 def make(folder: Path, package_root: Path) -> None:

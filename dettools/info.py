@@ -83,36 +83,143 @@ def info(path: str | Path) -> dict:
         }
 
 
-def render(d: dict, console) -> None:
-    """Print `info()` as tables on a rich Console."""
+# --- rendering: sized for an 80-column terminal ----------------------------------------------
+# Topic names are never cut (their column does not wrap); a long schema name folds onto a second
+# line; each pass's parameters are one wrapped line of key=value, values shortened (the full
+# set is in `det info --json`).
+SESSION_KEYS = ("source", "speed", "trajectory", "gamma", "seed", "width", "height", "fps", "frames", "video", "imu")
+VALUE_CHARS = 40  # a parameter's value is cut to this many characters ("…" marks the cut)
+
+
+def short_value(v, limit: int = VALUE_CHARS) -> str:
+    """A parameter value for one line: JSON's spelling of null/true/false, floats in %g, a path
+    to a file by its name, a list joined with commas (up to twice `limit`, then how many more),
+    a string with spaces in quotes; anything else cut to `limit` characters."""
+    if isinstance(v, (list, tuple)):
+        text = ""
+        for k, part in enumerate(short_value(x, limit) for x in v):
+            longer = f"{text},{part}" if k else part
+            if len(longer) > 2 * limit:
+                return f"{text},…(+{len(v) - k})"
+            text = longer
+        return text
+    if v is None or isinstance(v, bool):
+        text = json.dumps(v)
+    elif isinstance(v, float):
+        text = f"{v:g}"
+    elif isinstance(v, dict):
+        text = json.dumps(v, sort_keys=True)
+    else:
+        text = str(v)
+        if " " in text:  # quoted, the cut inside the quotes
+            return '"' + _cut(text, limit - 2) + '"'
+        if "/" in text and "." in Path(text).name:  # a file: its name says which
+            text = Path(text).name
+    return _cut(text, limit)
+
+
+def _cut(text: str, limit: int) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def parameter_line(params) -> str:
+    """A pass's parameters as `key=value key=value`, keys sorted."""
+    if not isinstance(params, dict):
+        return short_value(params)
+    return " ".join(f"{k}={short_value(params[k])}" for k in sorted(params))
+
+
+def _pass_of_channel(d: dict) -> dict[str, int]:
+    """topic -> number (from 1) of the pass that made it: the pass whose tool, input and
+    parameters the channel's provenance metadata names."""
+    def key(tool, inp, params) -> tuple:
+        return tool or "", inp or "", json.dumps(params, sort_keys=True)
+
+    number = {key(p.get("tool"), p.get("input"), p.get("parameters", {})): i for i, p in enumerate(d["passes"], 1)}
+    out = {}
+    for c in d["channels"]:
+        meta = c["metadata"]
+        try:
+            params = json.loads(meta.get(topics.PROV_PARAMETERS, "{}"))
+        except ValueError:
+            continue
+        k = key(meta.get(topics.PROV_TOOL), meta.get("input"), params)
+        if k in number:
+            out[c["topic"]] = number[k]
+    return out
+
+
+def _channels_table(d: dict):
     from rich.table import Table
 
-    console.print(f"[bold]{d['file']}[/]  {d['size_bytes'] / 1e6:.1f} MB  {d['library']}")
+    made_by = _pass_of_channel(d)
+    title = "channels" + ("" if d["rates_exact"] else " (rates from the chunk index, approximate)")
+    t = Table(title=title, title_justify="left", show_edge=False)
+    t.add_column("topic", no_wrap=True)
+    t.add_column("schema", overflow="fold")
+    t.add_column("msgs", justify="right", no_wrap=True)
+    t.add_column("Hz", justify="right", no_wrap=True)
+    t.add_column("pass", justify="right", no_wrap=True)
+    for c in d["channels"]:
+        rate = "" if c["rate_hz"] is None else f"{c['rate_hz']:.2f}"
+        t.add_row(c["topic"], c["schema"], str(c["messages"]), rate, str(made_by.get(c["topic"], "")))
+    return t
+
+
+def _encodings_line(d: dict) -> str:
+    counts: dict[str, int] = {}
+    for c in d["channels"]:
+        counts[c["message_encoding"]] = counts.get(c["message_encoding"], 0) + 1
+    return "message encodings: " + ", ".join(f"{e} ({n} channel{'' if n == 1 else 's'})" for e, n in counts.items())
+
+
+def _passes_table(d: dict):
+    """A numbered line per pass (tool, version, inputs), its parameters wrapped beneath it."""
+    from rich.table import Table
+    from rich.text import Text
+
+    t = Table.grid(padding=(0, 1))
+    t.add_column(justify="right", no_wrap=True)
+    t.add_column(overflow="fold")
+    for i, p in enumerate(d["passes"], 1):
+        inputs = [x for x in str(p.get("input", "") or "").split(",") if x]
+        head = Text(" ".join(x for x in (p.get("tool", ""), p.get("version", "")) if x), style="bold")
+        if inputs:
+            head.append(" on " + ", ".join(inputs))
+        t.add_row(str(i), Text.assemble(head, "\n", parameter_line(p.get("parameters", {}))))
+    return t
+
+
+def _intervals_table(d: dict):
+    from rich.table import Table
+
+    t = Table(title="anomaly intervals [start_frame, end_frame)", title_justify="left", show_edge=False)
+    for col in ("topic", "kind", "frames", "seconds"):
+        t.add_column(col, no_wrap=col == "topic")
+    for iv in d["intervals"]:
+        t.add_row(iv["topic"], iv["kind"], f"{iv['start_frame']}:{iv['end_frame']}", f"{iv['start_s']:.3f}-{iv['end_s']:.3f}")
+    return t
+
+
+def render(d: dict, console) -> None:
+    """Print `info()` on a rich Console: a header, the session, then channels, passes and
+    anomaly intervals as tables (every channel names the pass that made it)."""
+    from rich.markup import escape
+
+    console.print(f"[bold]{escape(d['file'])}[/]  {d['size_bytes'] / 1e6:.1f} MB  {escape(str(d['library']))}")
     console.print(f"duration {d['duration_s']:.3f} s   {d['start']} .. {d['end']}   {d['messages']} messages in {d['chunks']} chunks")
     s = d["session"]
     if s:
-        keys = ["source", "speed", "trajectory", "gamma", "seed", "width", "height", "fps", "frames", "video", "imu"]
-        console.print("session: " + "  ".join(f"{k}={s[k]}" for k in keys if s.get(k) not in (None, "")))
-    def table(title, columns, rows, right=()):
-        t = Table(title=title, title_justify="left")
-        for col in columns:
-            t.add_column(col, justify="right" if col in right else "left")
-        for row in rows:
-            t.add_row(*row)
-        console.print(t)
-
-    rate = lambda c: "" if c["rate_hz"] is None else f"{c['rate_hz']:.2f}"  # noqa: E731
-    table("channels" + ("" if d["rates_exact"] else " (rates from the chunk index, approximate)"),
-          ("topic", "schema", "encoding", "messages", "rate Hz", "made by"),
-          [(c["topic"], c["schema"], c["message_encoding"], str(c["messages"]), rate(c), c["metadata"].get(topics.PROV_TOOL, "")) for c in d["channels"]],
-          right=("messages", "rate Hz"))
+        console.print(escape("session: " + "  ".join(f"{k}={s[k]}" for k in SESSION_KEYS if s.get(k) not in (None, ""))))
+    console.print(_channels_table(d))
+    if d["channels"]:
+        console.print(_encodings_line(d))
     if d["passes"]:
-        table("passes", ("tool", "version", "input", "parameters"),
-              [(p.get("tool", ""), p.get("version", ""), p.get("input", ""), json.dumps(p.get("parameters", {}), sort_keys=True)) for p in d["passes"]])
+        console.print("passes (every parameter: det info --json)")
+        console.print(_passes_table(d))
     if d["intervals"]:
-        table("anomaly intervals [start_frame, end_frame)", ("topic", "kind", "frames", "seconds"),
-              [(iv["topic"], iv["kind"], f"{iv['start_frame']}:{iv['end_frame']}", f"{iv['start_s']:.3f}-{iv['end_s']:.3f}") for iv in d["intervals"]])
+        console.print(_intervals_table(d))
     else:
         console.print("anomaly intervals: none")
     if d["attachments"]:
-        console.print("attachments: " + ", ".join(f"{a['name']} ({a['media_type']}, {a['bytes']} B)" for a in d["attachments"]))
+        console.print(escape("attachments: " + ", ".join(f"{a['name']} ({a['media_type']}, {a['bytes']} B)" for a in d["attachments"])))

@@ -34,6 +34,28 @@ def test_intervals_are_the_papers_on_its_clips_and_centred_elsewhere():
         interval(20, 30.0, 1.0)
 
 
+def test_the_experiments_and_methods_are_the_registrys():
+    from dettools import registry
+
+    assert tuple(EXPERIMENTS) == registry.EXPERIMENTS and tuple(PAPER) == registry.EXPERIMENTS
+    assert ExperimentConfig().methods == registry.METHODS
+    assert EXPERIMENTS["speeds"]["speeds"] == registry.SPEEDS and EXPERIMENTS["anomaly-types"]["kinds"] == registry.KINDS
+
+
+def test_paper_comparison_sets_the_papers_number_beside_ours():
+    from dettools.experiment import paper_comparison
+    from dettools.report import summarize
+
+    rows = [{"log": f"{d}-{i}.mcap", "kind": "lighting", "speed": "L4", "duration": d, "window": "0:1", "method": m, "frames": 30, "covered": 30,
+             "rmse": d + i, "ssi": 1.0, "esi": 2.0} for d in (0.5, 1.0) for i in (0, 1) for m in ("diffusion", "fft", "spline")]
+    lines = paper_comparison("durations", summarize(rows, []))
+    assert lines[0] == ("| duration | diffusion RMSE (deg) | fft RMSE (deg) | spline RMSE (deg) | diffusion SSI | fft SSI | spline SSI "
+                        "| diffusion ESI | fft ESI | spline ESI |")
+    # 0.5 s: ours the mean of 0.5 and 1.5 over the two logs; the paper's Table III beside it
+    assert lines[2] == "| 0.5 s | 1.00 (5.08) | 1.00 (21.73) | 1.00 (4.99) | 1.00 (2.05) | 1.00 (8.27) | 1.00 (1.39) | 2.00 (15.45) | 2.00 (47.22) | 2.00 (7.93) |"
+    assert lines[3].startswith("| 1 s | 1.50 (11.01) |") and len(lines) == 4
+
+
 def test_config_says_what_it_expected():
     with pytest.raises(ConfigError, match="experiment"):
         ExperimentConfig(names=("speed",))
@@ -97,11 +119,12 @@ def test_existing_output_is_refused_and_resume_checks_parameters(small_run, sim_
 
 
 def test_an_injected_log_is_refused_before_any_work(sim_log, tmp_path):
-    from dettools.inject import InjectConfig, inject
+    from dettools import inject
+    from dettools.inject import InjectConfig
 
     bad = tmp_path / "in" / "already.mcap"
     bad.parent.mkdir()
-    inject(sim_log, InjectConfig(kind="noise"), bad)
+    inject.run(sim_log, bad, InjectConfig(kind="noise"))
     res = CliRunner().invoke(main, ["experiment", "durations", "--logs", str(bad.parent), "-o", str(tmp_path / "out")])
     assert res.exit_code == 1 and "already.mcap: already has an injected anomaly" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()

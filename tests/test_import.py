@@ -57,7 +57,7 @@ def test_image_folder_in_natural_order(tmp_path):
     import_recording(ImportConfig(d, fps=10), out)
     with LogReader(out) as log:
         vals = [int(img[0, 0, 0]) for _, _, img in log.frames()]
-    assert [abs(v - e) < 5 for v, e in zip(vals, (20, 40, 200))] == [True] * 3
+    assert len(vals) == 3 and all(abs(v - e) < 5 for v, e in zip(vals, (20, 40, 200))), vals  # f1, f2, f10: not f1, f10, f2
     with pytest.raises(InputError, match="give --fps"):
         import_recording(ImportConfig(d), tmp_path / "p.mcap")
 

@@ -12,6 +12,7 @@ def test_rmse():
     x = np.array([1.0, 2.0, 3.0])
     assert metrics.rmse(x, x) == 0
     assert metrics.rmse(x, x + 2) == pytest.approx(2)
+    assert metrics.rmse(x, x[::-1]) == pytest.approx(np.sqrt(8 / 3))  # errors 2, 0, 2
     assert metrics.rmse([0, 0], [3, 4]) == pytest.approx(np.sqrt(12.5))
 
 
@@ -20,8 +21,11 @@ def test_ssi_is_zero_for_identical_and_grows_with_difference():
     assert metrics.ssi(x, x) == pytest.approx(0, abs=1e-9)
     assert metrics.ssi_cosine(x, x) == pytest.approx(100)
     assert metrics.ssi(x, 3 * x) == pytest.approx(0, abs=1e-9)  # magnitude spectra: scale-free
+    # an impulse has a flat magnitude spectrum: |F| = (1, 1, 1) over rfft's 3 bins of 4 samples;
+    # a constant has all of it in bin 0: (4, 0, 0). cosine = 4 / (sqrt(3) * 4) = 1 / sqrt(3)
+    assert metrics.ssi_cosine([1, 0, 0, 0], [1, 1, 1, 1]) == pytest.approx(100 / np.sqrt(3))
+    assert metrics.ssi([1, 0, 0, 0], [1, 1, 1, 1]) == pytest.approx(100 - 100 / np.sqrt(3))
     # two signals with disjoint spectra: cosine 0, SSI 100
-    assert metrics.ssi([1, 0, 0, 0], [1, 0, 0, 0]) == pytest.approx(0, abs=1e-9)
     a = np.cos(2 * np.pi * np.arange(8) / 8 * 1)  # all energy in bin 1
     b = np.cos(2 * np.pi * np.arange(8) / 8 * 3)  # all energy in bin 3
     assert metrics.ssi(a, b) == pytest.approx(100)

@@ -1,6 +1,9 @@
 """Our logs read by the TypeScript MCAP reader that the Foxglove app uses (@mcap/core under Node),
 with protobuf decoding from the FileDescriptorSet in the file, as Foxglove does it.
-The harness is tests/ts/read_log.mjs; `make test` installs it (npm ci)."""
+The harness is tests/ts/read_log.mjs; `make test` installs it (npm ci).
+
+These tests are marked `node`. Without Node.js or the harness they fail, never skip: a machine
+that cannot run them leaves them out by name, `pytest -m "not node"`."""
 
 from __future__ import annotations
 
@@ -11,16 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from dettools import topics
-from dettools.inject import InjectConfig, inject
+from dettools import inject, topics
+from dettools.inject import InjectConfig
 
 HARNESS = Path(__file__).parent / "ts" / "read_log.mjs"
-pytestmark = pytest.mark.skipif(shutil.which("node") is None, reason="Node.js is not installed")
+pytestmark = pytest.mark.node
 
 
 def read_ts(path) -> dict:
+    """The harness's JSON description of the log at `path` (a test failure if Node.js or the
+    harness is missing)."""
+    if shutil.which("node") is None:
+        pytest.fail("Node.js is not installed: install it and run `make node`, or leave these tests out with -m 'not node'")
     if not (HARNESS.parent / "node_modules").is_dir():
-        pytest.fail("tests/ts/node_modules is missing: run `make node` (npm ci in tests/ts)")
+        pytest.fail("tests/ts/node_modules is missing: run `make node` (npm ci in tests/ts), or leave these tests out with -m 'not node'")
     p = subprocess.run(["node", str(HARNESS), str(path)], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout)
@@ -47,7 +54,7 @@ def test_recorded_log_reads_in_mcap_core(sim_log):
 
 def test_injected_log_reads_in_mcap_core(sim_log, tmp_path):
     out = tmp_path / "inj.mcap"
-    inject(sim_log, InjectConfig("occlusion", 60, 90), out)
+    inject.run(sim_log, out, InjectConfig("occlusion", 60, 90))
     d = read_ts(out)
     ch = {c["topic"]: c for c in d["channels"]}
     for t in (topics.CAMERA_IMAGE, topics.TRUTH_CAMERA_IMAGE):

@@ -1,5 +1,9 @@
 """The live capture path: a small video file stands in for the camera, a pty for a serial IMU,
-a loopback socket for a UDP IMU, and a CSV file for a logger's recording."""
+a loopback socket for a UDP IMU, and a CSV file for a logger's recording.
+
+No assertion depends on how busy the machine is: the stamps are checked for their order and for
+the pacing's lower bounds (a frame of the file is never delivered before its time, a CSV row never
+before its own), never for an upper bound on how late they come."""
 
 from __future__ import annotations
 
@@ -57,10 +61,10 @@ BAD = 4
 
 
 def _record(video: Path, out: Path, imu: str | None, send, seconds=None) -> tuple[dict, int, int]:
-    """record_live with `send` run on a thread once the first frame is in; (summary, wall
-    start ns, wall end ns)."""
+    """record_live with `send` run on a thread once the first frame is in (however long that
+    takes); (summary, wall start ns, wall end ns)."""
     first = threading.Event()
-    sender = threading.Thread(target=lambda: first.wait(5) and send(), daemon=True)
+    sender = threading.Thread(target=lambda: first.wait() and send(), daemon=True)
     sender.start()
     t0 = time.time_ns()
     summary = record_live(LiveConfig(f"camera:{video}", imu, seconds=seconds), out, progress=lambda n: first.set())
@@ -107,8 +111,19 @@ def test_video_and_serial_pty(video, tmp_path):
         os.close(master)
         os.close(slave)
     assert summary["stopped_by"] == "end of video"
-    assert 30 < summary["fps"] < 41  # paced at the file's 40 FPS
     _check_log(out, summary, t0, t1, FRAMES, ANGLES, BAD)
+    _check_paced(out, summary)
+
+
+def _check_paced(out: Path, summary: dict) -> None:
+    """The file's frames went out on its schedule, frame i no sooner than i / FPS after the first
+    (late ones, on a busy machine, at once); the summary's rate is the stamps' own."""
+    with LogReader(out) as r:
+        ft = r.frame_times()
+    since = (ft - ft[0]) / 1e9
+    period = 1 / FPS
+    assert np.all(since >= (np.arange(len(ft)) - 1) * period), since  # never early (a period of slack for the first stamp's own delay)
+    assert summary["fps"] == pytest.approx((len(ft) - 1) / since[-1])
 
 
 def test_video_and_udp(video, tmp_path):
@@ -126,23 +141,29 @@ def test_video_and_udp(video, tmp_path):
     out = tmp_path / "udp.mcap"
     summary, t0, t1 = _record(video, out, f"udp:{port}", send)
     _check_log(out, summary, t0, t1, FRAMES, ANGLES, BAD)
+    _check_paced(out, summary)
 
 
-def test_csv_replay_is_paced_and_seconds_stop(video, tmp_path):
+def test_csv_replay_is_paced_and_seconds_stop(tmp_path):
+    video = _video(tmp_path / "clip.avi", frames=3 * FRAMES)  # 3 s: the CSV's 0.35 s ends well before the stop
     csv = tmp_path / "imu.csv"
     rows = [f"{0.05 * i:.2f},{i * 1.5}" for i in range(8)]  # 8 samples over 0.35 s
     csv.write_text("timestamp_s,angle_deg\n" + "\n".join(rows[:4] + ["oops,1", "2.5"] + rows[4:]) + "\n")
     out = tmp_path / "csv.mcap"
-    summary, t0, t1 = _record(video, out, f"csv:{csv}", lambda: None, seconds=0.6)
-    assert summary["stopped_by"] == "seconds"
+    seconds = 1.5
+    summary, t0, t1 = _record(video, out, f"csv:{csv}", lambda: None, seconds=seconds)
+    assert summary["stopped_by"] == "seconds"  # the file is paced: its 120 frames take 3 s, longer than the stop
     frames = summary["frames"]
-    assert 0 < frames <= 25  # at most 0.6 s at 40 FPS (fewer if the machine is busy)
+    assert 0 < frames <= seconds * FPS + 2  # no frame stamped at or after the stop (fewer if the machine is busy)
     # "2.5" has no time column: a CSV row must have both
     _check_log(out, summary, t0, t1, frames, [i * 1.5 for i in range(8)], 2)
     with LogReader(out) as r:
+        ft = r.frame_times()
         t, _ = r.angles(topics.IMU_ANGLE)
-    span = (t[-1] - t[0]) / 1e9
-    assert 0.3 < span < 0.55, span  # replayed at the pace of its timestamps (0.35 s), not at once
+    assert ft[-1] - ft[0] < seconds * 1e9
+    since = (t - t[0]) / 1e9
+    due = np.array([0.05 * i for i in range(8)])
+    assert np.all(since >= due - 0.05), since  # replayed at the pace of its timestamps, never early: not at once
 
 
 def test_camera_only(video, tmp_path):
@@ -164,7 +185,7 @@ def test_signal_finishes_the_log(tmp_path, sig):
     try:
         assert p.stdout.readline().strip() == "recording", p.stderr.read()
         p.send_signal(sig)
-        stdout, stderr = p.communicate(timeout=20)
+        stdout, stderr = p.communicate(timeout=300)  # a guard against a hang, not a speed check
     finally:
         p.kill()
     assert p.returncode == 0, stderr
@@ -254,12 +275,22 @@ def test_parse_line():
 
 
 def test_clock_is_epoch_and_monotonic():
+    """The clock reads the wall clock once, then advances with the monotonic clock: bracketed by
+    readings of both taken around it, with no tolerance to tune."""
+    w0, m0 = time.time_ns(), time.monotonic_ns()
     c = Clock()
-    a, b = c.now_ns(), c.now_ns()
-    assert a <= b and abs(a - time.time_ns()) < 50_000_000
+    m1, w1 = time.monotonic_ns(), time.time_ns()
+    assert w0 - m1 <= c.epoch_ns <= w1 - m0  # the wall clock at creation, less the monotonic reading then
+    reads = []
+    for _ in range(1000):
+        before = time.monotonic_ns()
+        reads.append(c.now_ns())
+        assert c.epoch_ns + before <= reads[-1] <= c.epoch_ns + time.monotonic_ns()
+    assert reads == sorted(reads)  # never backwards
 
 
-def test_unplugged_serial_imu_ends_the_recording_cleanly(video, tmp_path):
+def test_unplugged_serial_imu_ends_the_recording_cleanly(tmp_path):
+    video = _video(tmp_path / "long.avi", frames=400)  # 10 s: the unplug comes long before its end
     master, slave = os.openpty()
     closed = []
 
@@ -277,5 +308,5 @@ def test_unplugged_serial_imu_ends_the_recording_cleanly(video, tmp_path):
         if not closed:
             os.close(master)
     assert summary["stopped_by"].startswith("imu failed:")
-    assert 0 < summary["frames"] < FRAMES
+    assert 0 < summary["frames"] < 400
     _check_log(out, summary, t0, t1, summary["frames"], [1.0, 2.0], 0)

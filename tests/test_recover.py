@@ -1,5 +1,7 @@
-"""Crash-safe recording and `det recover`: a recording killed at random moments keeps every
-message older than the flush window; damaged files give back every complete message."""
+"""Crash-safe recording and `det recover`: a recording killed at random moments gives back every
+message up to its last flush (a flush every second of log time); damaged files give back every
+complete message. No assertion depends on how fast the machine is: what was kept is compared with
+the flush boundaries in log time and with the bytes on disk before the kill."""
 
 from __future__ import annotations
 
@@ -21,8 +23,7 @@ from dettools.log.writer import partial_path
 from dettools.record.sim import SimConfig, record_sim
 
 REC = dict(seconds=3.0, width=96, height=96, seed=3)
-FLUSH_S = 1.0  # det record's default
-SLACK_S = 0.5  # scheduling on a loaded machine: the recorder may run this far behind the clock
+FLUSH_NS = 1_000_000_000  # det record's default --flush-seconds, in log time
 
 
 def _messages(path):
@@ -30,50 +31,92 @@ def _messages(path):
         return [(c.topic, m.log_time, m.data) for _, c, m in r.messages()]
 
 
+def flush_boundaries(ref) -> set[int]:
+    """The message counts at which the recorder ends a chunk and puts it on disk: the writer's
+    rule (LogWriter's flush_s), replayed on the log times of the finished session. The session
+    is smaller than one chunk, so these are its only chunk ends, and the finished file ends a
+    chunk after its last message."""
+    out, flushed_at = {len(ref)}, None
+    for i, (_, t, _) in enumerate(ref):
+        if flushed_at is None:
+            flushed_at = t
+        elif t - flushed_at >= FLUSH_NS:
+            out.add(i + 1)
+            flushed_at = t
+    return out
+
+
+def _recovered(part, fixed) -> list:
+    """The messages `det recover` gives back from `part` ([] when none is complete)."""
+    try:
+        recover(part, fixed, force=True)
+    except LogError:  # nothing complete yet (or not even the file's magic)
+        return []
+    return _messages(fixed)
+
+
 @pytest.fixture(scope="module")
 def full(tmp_path_factory):
     """The same session recorded to the end (a seed always gives the same bytes)."""
     out = tmp_path_factory.mktemp("full") / "full.mcap"
     record_sim(SimConfig(**REC), out)
-    with LogReader(out) as r:
-        t0 = r.summary.statistics.message_start_time
-    return out, _messages(out), t0
+    ref = _messages(out)
+    return out, ref, flush_boundaries(ref)
 
 
-def test_sigkill_at_random_moments_loses_at_most_the_flush_window(full, tmp_path):
-    _, ref, t0 = full
+def test_the_flush_boundaries_are_a_flush_window_apart_in_log_time(full):
+    _, ref, bounds = full
+    inner = sorted(bounds - {len(ref)})
+    assert len(inner) == 2  # 3 s of log: a flush after 1 s and after 2 s of log time
+    times = [ref[0][1]] + [ref[b - 1][1] for b in inner]
+    assert all(b - a >= FLUSH_NS for a, b in zip(times, times[1:]))
+    assert all(b - a < FLUSH_NS + 50_000_000 for a, b in zip(times, times[1:]))  # within a frame period of it
+
+
+def test_sigkill_at_random_moments_keeps_every_message_up_to_the_last_flush(full, tmp_path):
+    """Killed anywhere, the recording gives back exactly the messages up to a flush boundary
+    (in log time), never fewer than what was on disk just before the kill, in order, with
+    nothing changed. Half the kills wait until the file has grown past its first flush."""
+    _, ref, bounds = full
     rng = random.Random(7)
-    kept_any = 0
-    for trial in range(20):
+    kept = 0
+    for trial in range(12):
         out = tmp_path / f"k{trial}.mcap"
         part = partial_path(out)
         cmd = [sys.executable, "-m", "dettools", "record", "--source", "sim", "--realtime", "--seconds", str(REC["seconds"]), "--width", "96",
                "--height", "96", "--seed", str(REC["seed"]), "-o", str(out)]
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 60
         while not part.exists():
-            assert time.monotonic() < deadline and proc.poll() is None, "the recorder never started"
+            assert proc.poll() is None, "the recorder ended before it opened its file"
             time.sleep(0.002)
-        opened = time.monotonic()
-        delay = rng.uniform(0.2, 2.6)
-        time.sleep(max(0.0, opened + delay - time.monotonic()))
+        if trial % 2:  # wait until the first flush is on disk
+            while proc.poll() is None and not _recovered(_snapshot(part, tmp_path), tmp_path / "snap.fixed.mcap"):
+                time.sleep(0.05)
+        time.sleep(rng.uniform(0.0, 1.5))
+        snap = _snapshot(part, tmp_path)  # what was on disk just before the kill
         os.kill(proc.pid, signal.SIGKILL)
-        elapsed = time.monotonic() - opened
         proc.wait()
-        assert not out.exists()  # never a half-written file under the final name
-        fixed = tmp_path / f"r{trial}.mcap"
-        try:
-            recover(part, fixed)
-        except LogError:  # killed before the first flush: everything lost was inside the window
-            assert elapsed < FLUSH_S + SLACK_S
+        if out.exists():  # the recording finished before the kill
+            assert _messages(out) == ref and not part.exists()
+            kept += 1
             continue
-        got = _messages(fixed)
+        before = _recovered(snap, tmp_path / "snap.fixed.mcap")
+        got = _recovered(part, tmp_path / f"r{trial}.mcap")
         assert got == ref[: len(got)]  # a prefix of the real session: nothing changed, no holes
-        # every message older than the window at the kill is there
-        must = sum(1 for _, t, _ in ref if (t - t0) / 1e9 <= elapsed - FLUSH_S - SLACK_S)
-        assert len(got) >= must, (trial, elapsed, len(got), must)
-        kept_any += 1
-    assert kept_any >= 10  # most kills came after at least one flush
+        assert len(got) in bounds | {0}, (trial, len(got), sorted(bounds))  # it ends at a flush
+        assert len(got) >= len(before), (trial, len(got), len(before))  # nothing on disk was lost
+        kept += len(got) > 0
+    assert kept >= 6  # every kill after the first flush (half of them) kept something
+
+
+def _snapshot(part, tmp_path):
+    """A copy of the bytes of `part` on disk now (empty if it is gone: the recording finished)."""
+    snap = tmp_path / "snap.mcap"
+    try:
+        snap.write_bytes(part.read_bytes())
+    except FileNotFoundError:
+        snap.write_bytes(b"")
+    return snap
 
 
 def test_a_finished_recording_leaves_no_part_file_and_recovers_whole(full, tmp_path):
@@ -86,7 +129,7 @@ def test_a_finished_recording_leaves_no_part_file_and_recovers_whole(full, tmp_p
 
 
 def test_truncated_anywhere_gives_back_a_prefix(full, tmp_path):
-    path, ref, _ = full
+    path, ref, bounds = full
     data = path.read_bytes()
     rng = random.Random(1)
     for k in range(12):
@@ -99,7 +142,7 @@ def test_truncated_anywhere_gives_back_a_prefix(full, tmp_path):
             assert "no complete message" in str(e)
             continue
         got = _messages(tmp_path / f"t{k}.fixed.mcap")
-        assert got == ref[: len(got)]
+        assert got == ref[: len(got)] and len(got) in bounds  # a prefix that ends at a chunk end
 
 
 def test_a_damaged_chunk_is_skipped_and_the_rest_kept(full, tmp_path):

@@ -7,16 +7,15 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
-pytest.importorskip("mujoco")
-
-from dettools import topics  # noqa: E402
-from dettools.errors import InputError  # noqa: E402
-from dettools.log import LogReader, messages  # noqa: E402
-from dettools.replay import ReplayConfig, palm_share, replay, run  # noqa: E402
-from dettools.replay.controllers import PI, FeedForward, Hold  # noqa: E402
-from dettools.replay.hand import Hand, HandConfig, quat_yaw  # noqa: E402
-from dettools.replay.policy import Actor, PolicyConfig, PolicyController, save_actor  # noqa: E402
+from dettools import topics
+from dettools.errors import InputError
+from dettools.log import LogReader, messages
+from dettools.replay import ReplayConfig, drive, palm_share, run
+from dettools.replay.controllers import PI, FeedForward, Hold
+from dettools.replay.hand import Hand, HandConfig, quat_yaw
+from dettools.replay.policy import Actor, PolicyConfig, PolicyController, save_actor
 
 
 @pytest.fixture(scope="module")
@@ -42,9 +41,9 @@ def test_reset_settles_the_block_in_the_hand(hand):
 
 def test_controllers_turn_the_block_toward_a_held_target(hand):
     target = np.full(60, 8.0)  # 2 s at +8 deg
-    hold = run(Hold(), hand, target)["yaw"]
-    ff = run(FeedForward(), hand, target)["yaw"]
-    pi = run(PI(), hand, target)
+    hold = drive(Hold(), hand, target)["yaw"]
+    ff = drive(FeedForward(), hand, target)["yaw"]
+    pi = drive(PI(), hand, target)
     assert abs(hold[-1]) < 1.0
     assert abs(ff[-1] - 8.0) < 3.0
     assert abs(pi["yaw"][-1] - 8.0) < 1.0 and pi["dropped_at"] is None  # the loop removes the offset
@@ -52,9 +51,11 @@ def test_controllers_turn_the_block_toward_a_held_target(hand):
 
 
 def test_in_hand_mode_holds_the_wrist(hand):
-    h = Hand(HandConfig(in_hand=True))
-    res = run(FeedForward(), h, np.full(30, 15.0))
-    assert abs(res["palm"]).max() < 0.5 and abs(res["yaw"][-1]) < 5.0
+    target = np.full(30, 15.0)
+    free = drive(FeedForward(), hand, target)
+    held = drive(FeedForward(), Hand(HandConfig(in_hand=True)), target)
+    assert abs(free["palm"]).max() > 10.0 and abs(free["yaw"][-1] - 15.0) < 3.0  # the same command turns a free wrist
+    assert abs(held["palm"]).max() < 0.5 and abs(held["yaw"][-1]) < 5.0  # the held one stays, and the block with it
 
 
 def test_palm_share_known_answer():
@@ -66,7 +67,6 @@ def test_palm_share_known_answer():
 
 def _policy(tmp_path, obs=73, act=20):
     p = tmp_path / "p.safetensors"
-    torch = pytest.importorskip("torch")
     torch.manual_seed(0)
     save_actor(Actor(obs, act, 16), PolicyConfig(hidden=16), p, {"command": "test"})
     return p
@@ -74,7 +74,7 @@ def _policy(tmp_path, obs=73, act=20):
 
 def test_replay_writes_one_state_per_frame_at_the_frame_times(sim_log, tmp_path):
     out = tmp_path / "r.mcap"
-    res = replay(sim_log, ReplayConfig(target=topics.IMU_ANGLE, controller="pi"), out)
+    res = run(sim_log, out, ReplayConfig(target=topics.IMU_ANGLE, controller="pi"))
     assert res["name"] == "imu" and res["frames"] == 100 and res["dropped_at"] is None
     with LogReader(out) as r:
         times = r.frame_times()
@@ -89,6 +89,7 @@ def test_replay_writes_one_state_per_frame_at_the_frame_times(sim_log, tmp_path)
     target = np.interp(times, ti, ai)
     assert json.loads(meta["parameters"])["offset_deg"] == pytest.approx(np.median(target), abs=1e-3)  # settled pose = the median
     assert np.sqrt(np.mean((a - target) ** 2)) == pytest.approx(res["rmse_deg"])
+    assert res["rmse_deg"] < np.sqrt(np.mean((target - np.median(target)) ** 2)) / 2  # it follows: a still hand scores twice this
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 
     ft = FrameTransforms()
@@ -101,7 +102,7 @@ def test_replay_draws_the_hand_and_block_in_the_transforms_frames(sim_log, tmp_p
     from mcap_protobuf.decoder import DecoderFactory
 
     out = tmp_path / "r.mcap"
-    replay(sim_log, ReplayConfig(controller="hold"), out)
+    run(sim_log, out, ReplayConfig(controller="hold"))
     with LogReader(out) as r:
         t0 = int(r.frame_times()[0])
         meta = r.channels()[topics.robot_scene("imu")].metadata
@@ -130,14 +131,14 @@ def test_replay_draws_the_hand_and_block_in_the_transforms_frames(sim_log, tmp_p
 
 def test_replay_refuses_a_missing_target_and_leaves_nothing(sim_log, tmp_path):
     with pytest.raises(InputError, match="no /angle/diffusion to replay"):
-        replay(sim_log, ReplayConfig(target="/angle/diffusion", controller="hold"), tmp_path / "x.mcap")
+        run(sim_log, tmp_path / "x.mcap", ReplayConfig(target="/angle/diffusion", controller="hold"))
     assert not (tmp_path / "x.mcap").exists()
 
 
 def test_policy_file_with_the_wrong_shapes_is_refused(sim_log, tmp_path):
     wrong = _policy(tmp_path, obs=10)
     with pytest.raises(InputError, match="expects 10 observations"):
-        replay(sim_log, ReplayConfig(controller="policy", policy=str(wrong)), tmp_path / "x.mcap")
+        run(sim_log, tmp_path / "x.mcap", ReplayConfig(controller="policy", policy=str(wrong)))
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"nonsense")
     with pytest.raises(InputError, match="bad.safetensors"):
@@ -147,31 +148,27 @@ def test_policy_file_with_the_wrong_shapes_is_refused(sim_log, tmp_path):
 
 def test_a_policy_file_replays(sim_log, tmp_path):
     p = _policy(tmp_path)
-    res = replay(sim_log, ReplayConfig(controller="policy", policy=str(p)), tmp_path / "r.mcap")
+    res = run(sim_log, tmp_path / "r.mcap", ReplayConfig(controller="policy", policy=str(p)))
     assert res["frames"] == 100 and np.isfinite(res["rmse_deg"])
 
 
 def test_train_policy_writes_an_actor_that_replays(tmp_path):
-    pytest.importorskip("stable_baselines3")
     from dettools.replay.policy import load_actor, train_policy
 
     out = tmp_path / "pol.safetensors"
     meta = train_policy(out, PolicyConfig(hidden=16, episode_s=1.0), timesteps=64, envs=1, command="test")
     actor, cfg, extra = load_actor(out)
     assert cfg.hidden == 16 and extra["command"] == "test" and meta["timesteps"] == 64
-    res = run(PolicyController(out), Hand(), np.zeros(10))
+    res = drive(PolicyController(out), Hand(), np.zeros(10))
     assert res["yaw"].shape == (10,) and np.isfinite(res["yaw"]).all()
 
 
+@pytest.mark.node
 def test_replayed_log_reads_in_mcap_core(sim_log, tmp_path):
-    import shutil
-
-    if shutil.which("node") is None:
-        pytest.skip("Node.js is not installed")
-    from tests.test_node_reader import read_ts
+    from tests.test_node_reader import read_ts  # fails, not skips, without Node.js
 
     out = tmp_path / "r.mcap"
-    replay(sim_log, ReplayConfig(controller="feed-forward"), out)
+    run(sim_log, out, ReplayConfig(controller="feed-forward"))
     d = read_ts(out)
     ch = {c["topic"]: c for c in d["channels"]}
     tf, st, ang = ch[topics.robot_tf("imu")], ch[topics.robot_state("imu")], ch[topics.robot_angle("imu")]

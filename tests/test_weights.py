@@ -13,5 +13,8 @@ def test_no_pickle_anywhere():
     bad = re.compile(r"\btorch\.load\(|\bimport pickle\b|\bpickle\.loads?\(|\bnp\.load\(.*allow_pickle=True|\bjoblib\.load\(|PPO\.load\(")
     found = [f"{p.relative_to(src)}:{i + 1}" for p in src.rglob("*.py") for i, line in enumerate(p.read_text().splitlines()) if bad.search(line)]
     assert not found, f"pickle-based loading in: {found}"
-    shipped = sorted(p.suffix for p in (src / "models").iterdir() if p.is_file() and p.name != "__init__.py")
-    assert set(shipped) <= {".safetensors", ".md"}, shipped
+    shipped = sorted(p.name for p in (src / "models").iterdir() if p.is_file() and p.name != "__init__.py")
+    assert {Path(n).suffix for n in shipped} <= {".safetensors", ".md"}, shipped
+    # the models the stages load by default are all there (an empty folder would pass the line above)
+    assert {"sim-diffusion.safetensors", "sim-regress.safetensors", "sim-csdi.safetensors", "sim-policy.safetensors",
+            "sim-policy-in-hand.safetensors"} <= set(shipped), shipped

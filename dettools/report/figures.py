@@ -13,7 +13,7 @@ import numpy as np
 
 from dettools import topics
 from dettools.log.reader import LogReader
-from dettools.report import ROBOT, scored_topics
+from dettools.report.scoring import ROBOT, scored_topics
 
 STYLE = {  # method -> (label, colour, line width, dash)
     "imu": ("IMU (truth)", "black", 2.2, "-"),
