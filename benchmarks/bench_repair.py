@@ -13,6 +13,8 @@ Prints, per method: RMSE (deg, mean and std over logs), the frames of the interv
 method has an angle (a learned frame repair has none where ArUco cannot read its output), SSI,
 ESI, and the RMSE as a ratio to the best classical baseline measured in the same run. Then
 the autoencoder's round trip on crops of clean held-out logs: ArUco detection and angle error.
+Every log's rows, at full precision, go to results.json in the run's folder (logs/bench/...):
+two versions are compared there, not on the rounded tables.
 """
 
 from __future__ import annotations
@@ -34,18 +36,17 @@ from rich.table import Table
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_fdd import _make, plan  # noqa: E402
 
-from dettools import vision  # noqa: E402
-from dettools.detect import DEFAULT, detect  # noqa: E402
+from dettools import detect, registry, track, vision  # noqa: E402
 from dettools.log import LogReader  # noqa: E402
+from dettools.repair import DECODES, RepairConfig, run  # noqa: E402
 from dettools.repair.baselines import METHODS  # noqa: E402
-from dettools.repair.model import load  # noqa: E402
-from dettools.repair.train import Clips, to_bgr, to_tensor  # noqa: E402
-from dettools.repair import DECODES, repair  # noqa: E402
-from dettools.repair.video import DEFAULT_MODELS, repair_video  # noqa: E402
+from dettools.repair.diffusion.checkpoint import load  # noqa: E402
+from dettools.repair.diffusion.data import Clips, to_bgr, to_tensor  # noqa: E402
+from dettools.repair.video import DEFAULT_MODELS  # noqa: E402
 from dettools.report import score_log  # noqa: E402
-from dettools.track import TrackConfig, track  # noqa: E402
+from dettools.track import TrackConfig  # noqa: E402
 
-LEARNED = ["diffusion", "regress", "csdi"]
+LEARNED = list(registry.LEARNED_METHODS)
 
 
 def frame_quality(rep: Path, method: str = "diffusion") -> dict:
@@ -91,16 +92,16 @@ def _run(args) -> list[dict]:
     d = path.with_suffix("")
     fdd, tr, rep, paper = (Path(f"{d}.{n}.mcap") for n in ("fdd", "trk", "rep", "paper"))
     try:
-        detect(path, DEFAULT, fdd, force=True)
-        track(fdd, TrackConfig(), tr, force=True)
+        detect.run(path, fdd, detect.DEFAULT, force=True)
+        track.run(fdd, tr, TrackConfig(), force=True)
         if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
-            repair(tr, ["diffusion"], rep, force=True, samples=samples, model=model, steps=steps, decode=decode)
+            run(tr, rep, RepairConfig(methods=("diffusion",), samples=samples, model=model, steps=steps, decode=decode), force=True)
             return [r for r in score_log(rep)[0] if r["method"] == "diffusion"] + [{"method": "diffusion:frames", **frame_quality(rep)}]
-        repair(tr, list(METHODS) + LEARNED, rep, force=True, samples=samples, steps=steps, decode=decode)
+        run(tr, rep, RepairConfig(methods=(*METHODS, *LEARNED), samples=samples, steps=steps, decode=decode), force=True)
         rows, _ = score_log(rep)
         rows.append({"method": "diffusion:frames", **frame_quality(rep)})
         # the same model conditioned as the paper describes (Clip_A and Clip_B only: the blend prior)
-        repair_video(tr, "diffusion", paper, samples=samples or 1, steps=steps, prior="blend", force=True)
+        run(tr, paper, RepairConfig(methods=("diffusion",), samples=samples or 1, steps=steps, prior="blend"), force=True)
         rows += [{**r, "method": "diffusion-blend"} for r in score_log(paper)[0] if r["method"] == "diffusion"]
     finally:
         for p in (fdd, tr, rep, paper):
@@ -227,7 +228,7 @@ def main():
     ap.add_argument("--per-kind", type=int, default=3)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--samples", type=int, default=None, help="draws per gap (default: det repair's, 1 for diffusion, 8 for csdi)")
-    ap.add_argument("--steps", type=int, default=10, help="diffusion sampling steps (default: det repair's)")
+    ap.add_argument("--steps", type=int, default=RepairConfig.steps, help="diffusion sampling steps (default: det repair's)")
     ap.add_argument("--decode", choices=DECODES, default=DECODES[0], help="the frame models' decode (default: det repair's)")
     ap.add_argument("--seed-offset", type=int, default=8000)
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")

@@ -10,7 +10,7 @@ import click
 from dettools import registry
 from dettools.cli_util import Default, Progress, command_line, refuse_existing
 
-TRAIN = "dettools.repair.train:TrainConfig"
+TRAIN = "dettools.repair.config:TrainConfig"
 
 
 @click.command()
@@ -78,18 +78,19 @@ def train(pattern, init, keep_denoiser, out, force, **o):
 def _train(paths, out, o: dict, init, keep_denoiser: bool, command: str, progress) -> dict | None:
     """The training run `det train` asked for: csdi's (returns None), or the frame model's."""
     from dettools.errors import InputError
+    from dettools.repair.config import CsdiTrainConfig, TrainConfig
 
     if o["mode"] == "csdi":
-        from dettools.repair.csdi import train_csdi
+        from dettools.repair.csdi.train import train as train_csdi
 
-        train_csdi(paths, out, steps=o["steps"], seed=o["seed"], command=command, progress=progress)
+        train_csdi(paths, out, CsdiTrainConfig(steps=o["steps"], seed=o["seed"]), command=command, progress=progress)
         return None
-    from dettools.repair.train import TrainConfig
-    from dettools.repair.train import train as run
+    from dettools.repair.diffusion.train import train as run
 
     if keep_denoiser and not init:
         raise InputError(out, "--keep-denoiser needs --init")
-    return run(paths, out, TrainConfig(**o), init=Path(init) if init else None, keep_denoiser=keep_denoiser, command=command, progress=progress)
+    return run(paths, out, TrainConfig(**o, init=Path(init) if init else None, keep_denoiser=keep_denoiser), command=command, progress=progress)
+
 
 @click.command("train-policy")
 @click.option("--timesteps", type=click.IntRange(1), default=300_000, help="Environment steps of PPO (one step = one 1/30 s control step).")

@@ -132,6 +132,18 @@ def test_train_refuses_a_pattern_that_matches_nothing(tmp_path):
 
 
 # --- errors ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("mode,frames", [("diffusion", 72), ("csdi", 112)])
+def test_train_refuses_logs_shorter_than_its_windows(tmp_path, mode, frames):
+    """A 2 s log holds no training window (diffusion's are up to 72 frames, csdi's 112): one
+    line saying so, not a search for a window that never ends, and no checkpoint or crop store."""
+    short = tmp_path / "short.mcap"
+    ok("record", "--source", "sim", "--seconds", "2", "--width", "160", "--height", "160", "-o", short)
+    out = tmp_path / "m.safetensors"
+    fails(["train", "--logs", short, "--mode", mode, "--ae-steps", "1", "--steps", "2", "--prior", "blend", "-o", out],
+          "short.mcap", f"needs {frames} consecutive frames", "longest run in these logs is 60")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["short.mcap"]
+
+
 @pytest.fixture(scope="module")
 def plain(tmp_path_factory) -> str:
     """A log whose frames have no marker: an imported folder of plain grey images."""

@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.writer import Writer
 
-from dettools import detect, inject, topics, track
+from dettools import detect, inject, repair, topics, track
 from dettools.detect import DEFAULT
 from dettools.errors import DetError
 from dettools.info import info
@@ -29,7 +29,7 @@ from dettools.inject import InjectConfig
 from dettools.log import LogReader, messages
 from dettools.log.writer import schema_spec
 from dettools.record.sim import SimConfig, record_sim
-from dettools.repair.angles import repair_angles
+from dettools.repair.config import RepairConfig
 from dettools.track import TrackConfig
 
 N_BYTES = 1400  # byte-level cases per pass (flips and truncations)
@@ -58,7 +58,7 @@ PASSES = {
     "info": lambda src, out: info(src),
     "detect": lambda src, out: detect.run(src, out, DEFAULT),
     "track": lambda src, out: track.run(src, out, TrackConfig()),
-    "repair": lambda src, out: repair_angles(src, ["linear", "spline"], out),
+    "repair": lambda src, out: repair.run(src, out, RepairConfig(methods=("linear", "spline"))),
 }
 INPUT = {"info": "raw", "detect": "raw", "track": "raw", "repair": "trk"}
 

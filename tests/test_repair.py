@@ -5,17 +5,29 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dettools import topics
-from dettools.detect import DEFAULT, detect
+from dettools import detect, inject, registry, topics, track
+from dettools.detect import DEFAULT
 from dettools.errors import InputError
-from dettools.inject import InjectConfig, inject
+from dettools.inject import InjectConfig
 from dettools.log import LogReader
-from dettools.repair.angles import repair_angles
+from dettools.repair import RepairConfig, angles
 from dettools.repair.baselines import METHODS
-from dettools.track import TrackConfig, track
+from dettools.track import TrackConfig
 
 T = np.arange(150) / 30
 GAP = (T >= 2) & (T < 3)
+
+
+def rmse(est, truth) -> float:
+    return float(np.sqrt(np.mean((np.asarray(est) - truth) ** 2)))
+
+
+def repair_angles(src, methods, out, force=False):
+    return angles.run(src, out, RepairConfig(methods=tuple(methods)), force=force)
+
+
+def test_the_baselines_are_the_registrys_angle_methods():
+    assert tuple(METHODS) == registry.ANGLE_METHODS
 
 
 def test_linear_and_spline_are_exact_where_they_must_be():
@@ -25,13 +37,26 @@ def test_linear_and_spline_are_exact_where_they_must_be():
     np.testing.assert_allclose(METHODS["spline"](T[~GAP], cubic[~GAP], T[GAP]), cubic[GAP], atol=1e-6)
 
 
-@pytest.mark.parametrize("method,tol", [("smoothing-spline", 1.0), ("kalman", 1.0), ("gp", 1.0), ("fft", 3.0), ("fft-iterative", 3.0), ("spline", 6.0), ("linear", 1.0)])
+@pytest.mark.parametrize("method,tol", [("smoothing-spline", 0.6), ("kalman", 0.6), ("gp", 0.6), ("linear", 0.6)])
 def test_slow_sinusoid_with_noise(method, tol):
-    """L1 (gamma = 0.002 per frame) with 0.5 deg noise and a 1 s gap."""
+    """L1 (gamma = 0.002 per frame) with 0.5 deg noise and a 1 s gap. No constant fill passes:
+    the best one (the gap's own mean of the truth) is 1.29 deg off."""
     truth = 20 * np.sin(2 * np.pi * 0.002 * np.arange(150))
     y = truth + np.random.default_rng(0).normal(0, 0.5, 150)
-    est = METHODS[method](T[~GAP], y[~GAP], T[GAP])
-    assert np.sqrt(np.mean((est - truth[GAP]) ** 2)) < tol
+    assert rmse(METHODS[method](T[~GAP], y[~GAP], T[GAP]), truth[GAP]) < tol
+    assert rmse(truth[GAP].mean(), truth[GAP]) > 2 * tol
+
+
+@pytest.mark.parametrize("method,noise,tol", [("linear", 0.5, 1.0), ("fft", 0.5, 1.0), ("fft-iterative", 0.5, 0.5), ("smoothing-spline", 0.5, 0.5),
+                                              ("kalman", 0.5, 0.5), ("gp", 0.5, 0.5), ("spline", 0.0, 0.05)])
+def test_one_cycle_sinusoid_is_filled_far_better_than_any_constant(method, noise, tol):
+    """One cycle over the 5 s log (band-limited on the frame grid) and a 1 s gap: the best
+    constant fill is 6.97 deg off. The interpolating spline passes through every noisy sample
+    (and carries their noise's slope across the gap: 3.4 deg here), so it is checked noiseless."""
+    truth = 20 * np.sin(2 * np.pi * np.arange(150) / 150)
+    y = truth + np.random.default_rng(0).normal(0, noise, 150)
+    assert rmse(METHODS[method](T[~GAP], y[~GAP], T[GAP]), truth[GAP]) < tol
+    assert rmse(truth[GAP].mean(), truth[GAP]) > 5 * tol
 
 
 def test_paper_fft_is_one_pass_and_iterating_helps_on_l2():
@@ -52,9 +77,9 @@ def test_stronger_baselines_beat_the_papers_on_a_faster_sine():
 
 def test_repair_pass_fills_every_frame(sim_log, tmp_path):
     src, fdd, tr, out = (tmp_path / f"{n}.mcap" for n in ("i", "f", "t", "r"))
-    inject(sim_log, InjectConfig("occlusion", 60, 90, seed=1), src)
-    detect(src, DEFAULT, fdd)
-    track(fdd, TrackConfig(), tr)
+    inject.run(sim_log, src, InjectConfig("occlusion", 60, 90, seed=1))
+    detect.run(src, fdd, DEFAULT)
+    track.run(fdd, tr, TrackConfig())
     with pytest.raises(InputError, match="no /fdd/intervals: run `det detect` first"):
         repair_angles(src, ["gp"], tmp_path / "x.mcap")
     (res,) = repair_angles(tr, ["gp"], out)
@@ -68,15 +93,16 @@ def test_repair_pass_fills_every_frame(sim_log, tmp_path):
     outside = [i for i in range(100) if not 55 <= i < 95 and t[i] in cam]
     assert all(a[i] == cam[t[i]] for i in outside)  # valid frames keep the tracked angle
     x = np.interp(t, ti, ai)
-    assert np.sqrt(np.mean((a[60:90] - x[60:90]) ** 2)) < 3.0
+    assert rmse(a[60:90], x[60:90]) < 3.0
+    assert rmse(x[60:90].mean(), x[60:90]) > 3.0  # no constant fill of the gap passes
 
 
 def test_several_methods_in_one_pass_and_the_input_is_safe(sim_log, tmp_path):
     from dettools.errors import ConfigError, OutputError
 
     fdd, tr, out = tmp_path / "f.mcap", tmp_path / "t.mcap", tmp_path / "r.mcap"
-    detect(sim_log, DEFAULT, fdd)  # a clean log: /fdd/intervals exists and is empty
-    track(fdd, TrackConfig(), tr)  # ... and survives the next pass
+    detect.run(sim_log, fdd, DEFAULT)  # a clean log: /fdd/intervals exists and is empty
+    track.run(fdd, tr, TrackConfig())  # ... and survives the next pass
     with pytest.raises(OutputError, match="is the input file"):
         repair_angles(tr, ["linear", "spline"], tr, force=True)
     with pytest.raises(ConfigError, match="each method once"):
@@ -104,11 +130,13 @@ def test_period_is_found_finer_than_the_fft_grid_and_the_gp_continues_a_turn_pas
 
 def test_period_and_gp_take_repeated_and_unordered_times():
     """A sample spacing from the distinct times: repeated stamps are no zero step, and order
-    does not matter (the fit is the same on the reversed samples)."""
+    does not matter (the fit is the same on the reversed samples). A 0.9 Hz sine over 3.3 s (three
+    cycles, as the frequency grid resolves the peak to 1%): its period is 1/0.9 s."""
     from dettools.repair.baselines import period
 
-    t = np.concatenate([[0.0, 0.0, 0.0, 0.0], T[1:60]])
+    t = np.concatenate([[0.0, 0.0, 0.0, 0.0], T[1:100]])
     y = 20 * np.sin(2 * np.pi * 0.9 * t)
-    assert np.isfinite(period(t, y)) and period(t, y) > 0
+    assert abs(period(t, y) - 1 / 0.9) < 0.01 / 0.9
+    assert period(t[::-1].copy(), y[::-1].copy()) == period(t, y)
     tq = np.array([2.1, 2.2])
     np.testing.assert_allclose(METHODS["gp"](t[::-1].copy(), y[::-1].copy(), tq), METHODS["gp"](t, y, tq), atol=1e-3)

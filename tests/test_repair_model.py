@@ -1,4 +1,5 @@
-"""The learned repair's pieces: crop geometry, the model's shapes, safetensors save and load."""
+"""The learned repair's pieces: crop geometry, the model's shapes, safetensors save and load,
+training (every phase, resuming, the clock budget, the crop store)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,11 @@ import torch
 
 from dettools.errors import InputError
 from dettools.repair import crops
-from dettools.repair.model import ModelConfig, RepairModel, Schedule, blend_prior, load, save
+from dettools.repair.config import CsdiTrainConfig, TrainConfig
+from dettools.repair.diffusion.checkpoint import load, save
+from dettools.repair.diffusion.nets import ModelConfig, RepairModel, blend_prior
+from dettools.repair.diffusion.pipeline import sample_latents
+from dettools.repair.diffusion.train import train
 
 
 def test_window_interpolates_the_centre_across_a_gap():
@@ -74,12 +79,6 @@ def test_blend_prior_is_linear_between_the_gap_ends():
     assert torch.allclose(p.flatten(), torch.arange(6.0))
 
 
-def test_schedule_noise_levels():
-    s = Schedule(100)
-    assert s.abar[0] > 0.99 and s.abar[-1] < 1e-3
-    assert torch.all(s.beta > 0) and torch.all(s.beta < 1)
-
-
 @pytest.mark.parametrize("mode", ["diffusion", "regress"])
 def test_sample_keeps_context_and_fills_the_gap(mode):
     torch.manual_seed(0)
@@ -87,7 +86,7 @@ def test_sample_keeps_context_and_fills_the_gap(mode):
     z = torch.randn(2, 9, 4, 4, 4)
     gap = torch.zeros(2, 9, dtype=torch.bool)
     gap[:, 3:6] = True
-    out = m.sample(z, gap, generator=torch.Generator().manual_seed(1), steps=5)
+    out = sample_latents(m, z, gap, generator=torch.Generator().manual_seed(1), steps=5)
     assert out.shape == z.shape
     assert torch.equal(out[~gap], z[~gap])
     assert torch.isfinite(out).all()
@@ -125,12 +124,17 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
 
 
 def test_csdi_trains_saves_loads_and_fills_only_the_gaps(sim_log, tmp_path):
-    from dettools.repair.csdi import CsdiConfig, fill, load_csdi, train_csdi
+    from dettools.log.writer import file_sha256
+    from dettools.repair.csdi.checkpoint import load_csdi
+    from dettools.repair.csdi.net import CsdiConfig
+    from dettools.repair.csdi.pipeline import fill
+    from dettools.repair.csdi.train import train as train_csdi
 
     p = tmp_path / "csdi.safetensors"
-    train_csdi([sim_log], p, CsdiConfig(width=16, blocks=2, context=8, max_gap=10, steps=10), steps=3, batch=4)
+    train_csdi([sim_log], p, CsdiTrainConfig(steps=3, batch=4), net=CsdiConfig(width=16, blocks=2, context=8, max_gap=10, steps=10), command="det train ...")
     model, meta = load_csdi(p)
     assert meta["steps"] == 3 and model.cfg.context == 8
+    assert meta["command"] == "det train ..." and meta["data_sha256"] == [file_sha256(sim_log)]
     angle = np.linspace(-20, 20, 60)
     valid = np.ones(60, bool)
     valid[25:35] = False
@@ -143,8 +147,6 @@ def test_csdi_trains_saves_loads_and_fills_only_the_gaps(sim_log, tmp_path):
 
 
 def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
-    from dettools.repair.train import TrainConfig, train
-
     out = tmp_path / "m.safetensors"
     tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
     cfg = TrainConfig(ae_steps=2, steps=3, ae_batch=2, batch=1, checkpoint_every=1, prior="spline", prior_pool=2)
@@ -154,25 +156,45 @@ def test_train_writes_a_model_and_resumes_after_a_crash(sim_log, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        train([sim_log], out, cfg, tiny, progress=crash)
+        train([sim_log], out, cfg, model=tiny, progress=crash)
     ckpt = tmp_path / "m.safetensors.ckpt"
     assert ckpt.exists() and not out.exists()
     seen = []
-    train([sim_log], out, cfg, tiny, progress=lambda p, d, t, l: seen.append((p, d)), log=lambda m: seen.append(m))
+    train([sim_log], out, cfg, model=tiny, command="det train x", progress=lambda p, d, t, l: seen.append((p, d)), log=lambda m: seen.append(m))
     assert any("resuming" in str(s) for s in seen)
     assert ("diffusion", 3) in seen and ("autoencoder", 1) not in seen  # picked up where it stopped
     model, extra, _ = load(out)
     assert not ckpt.exists() and extra["logs"] == [str(sim_log)] and model.cfg.latent_scale > 0
+    from dettools.log.writer import file_sha256
+
+    # the header names the data beside the command: the sha256 of each training log
+    assert extra["command"] == "det train x" and extra["data_sha256"] == [file_sha256(sim_log)]
+    assert extra["train"]["prior"] == "spline"
 
 
-def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path):
-    from dettools.repair.train import TrainConfig, train
+class _Clock:
+    """A stand-in for the time module: every reading is `tick` seconds after the last."""
 
+    def __init__(self, tick: float):
+        self.now, self.tick = 0.0, tick
+
+    def time(self) -> float:
+        self.now += self.tick
+        return self.now
+
+
+def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path, monkeypatch):
+    """With --minutes the autoencoder stops at ae_share of the budget and the denoiser at all of
+    it, before their step counts; on a clock that reads 0.5 s later each time it is asked, so
+    the stop does not depend on how fast this machine is."""
+    from dettools.repair.diffusion import train as train_mod
+
+    monkeypatch.setattr(train_mod, "time", _Clock(0.5))
     tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
     cfg = TrainConfig(ae_steps=10**6, steps=10**6, ae_batch=2, batch=1, prior="blend", minutes=0.1)  # 6 s
-    meta = train([sim_log], tmp_path / "m.safetensors", cfg, tiny)
-    assert 0 < meta["ae_steps"] < 10**6 and meta["denoiser_steps"] < 10**6
-    assert meta["total_seconds"] < 60  # stopped by the clock, not the step counts
+    meta = train([sim_log], tmp_path / "m.safetensors", cfg, model=tiny)
+    assert 0 < meta["ae_steps"] < 10**6 and 0 < meta["denoiser_steps"] < 10**6  # stopped by the clock, not the step counts
+    assert (tmp_path / "m.safetensors").exists()
 
 
 def test_crop_store_gives_the_crops_of_the_scaled_frames(sim_log, tmp_path):
@@ -183,7 +205,7 @@ def test_crop_store_gives_the_crops_of_the_scaled_frames(sim_log, tmp_path):
     from dettools import vision
     from dettools.log import LogReader
     from dettools.repair import crops as crops_
-    from dettools.repair.train import Clips
+    from dettools.repair.diffusion.data import Clips
 
     clips = Clips([sim_log], 128, tmp_path / "store", jitter=0.1)
     assert (tmp_path / "store" / "0.u8").stat().st_size == clips.frames(0) * clips.P**2 * 3
@@ -213,11 +235,8 @@ def test_crop_store_gives_the_crops_of_the_scaled_frames(sim_log, tmp_path):
 
 
 def test_training_leaves_no_store_behind(sim_log, tmp_path):
-    from dettools.repair.model import ModelConfig
-    from dettools.repair.train import TrainConfig, train
-
     out = tmp_path / "m.safetensors"
-    train([sim_log], out, TrainConfig(ae_steps=2, steps=2, prior="blend", checkpoint_every=1000), ModelConfig(), log=lambda *a: None)
+    train([sim_log], out, TrainConfig(ae_steps=2, steps=2, prior="blend", checkpoint_every=1000), model=ModelConfig(), log=lambda *a: None)
     assert out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors"]
 
@@ -229,7 +248,7 @@ def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log, tmp_path):
 
     from dettools import vision
     from dettools.log import LogReader
-    from dettools.repair.train import Clips
+    from dettools.repair.diffusion.data import Clips
 
     clips = Clips([sim_log], 128, tmp_path / "store")
     with LogReader(sim_log) as r:
@@ -251,7 +270,6 @@ def test_training_refuses_a_store_the_disk_cannot_hold(sim_log, tmp_path, monkey
     from collections import namedtuple
 
     from dettools.errors import OutputError
-    from dettools.repair.train import TrainConfig, train
 
     Usage = namedtuple("Usage", "total used free")
     monkeypatch.setattr(shutil, "disk_usage", lambda p: Usage(10**9, 10**9 - 10**6, 10**6))
@@ -263,13 +281,10 @@ def test_training_refuses_a_store_the_disk_cannot_hold(sim_log, tmp_path, monkey
 
 def test_decoder_steps_train_d_alone(sim_log, tmp_path):
     # --decoder-steps after a trained model: only D may change, so its denoiser stays valid
-    from dettools.repair.model import ModelConfig, RepairModel, load, save
-    from dettools.repair.train import TrainConfig, train
-
     base = tmp_path / "base.safetensors"
     save(RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6, latent_scale=1.7)), base)
     out = tmp_path / "sharper.safetensors"
-    meta = train([sim_log], out, TrainConfig(ae_steps=0, steps=0, decoder_steps=3, prior="blend"), init=base, keep_denoiser=True, log=lambda *a: None)
+    meta = train([sim_log], out, TrainConfig(ae_steps=0, steps=0, decoder_steps=3, prior="blend", init=base, keep_denoiser=True), log=lambda *a: None)
     assert meta["decoder_steps"] == 3
     a, _, _ = load(base)
     b, _, _ = load(out)
@@ -277,3 +292,22 @@ def test_decoder_steps_train_d_alone(sim_log, tmp_path):
     for part, same in (("E", True), ("denoiser", True), ("D", False)):
         sa, sb = getattr(a, part).state_dict(), getattr(b, part).state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa) is same, part
+
+
+def test_the_shipped_models_load_without_the_newer_header_fields():
+    """Models written before the header recorded the data's sha256 load as they are."""
+    from dettools.models import shipped
+    from dettools.repair.csdi.checkpoint import load_csdi
+
+    for mode in ("diffusion", "regress"):
+        model, extra, _ = load(shipped(f"sim-{mode}"))
+        assert model.cfg.mode == mode and "command" in extra
+    net, extra = load_csdi(shipped("sim-csdi"))
+    assert net.cfg.context >= 1 and "command" in extra
+
+
+def test_keep_denoiser_needs_init():
+    from dettools.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="`keep_denoiser` must be with init"):
+        TrainConfig(keep_denoiser=True)

@@ -9,23 +9,30 @@ import numpy as np
 import pytest
 import torch
 
-from dettools import topics
-from dettools.detect import DEFAULT, detect
-from dettools.errors import InputError
-from dettools.inject import InjectConfig, inject
+from dettools import detect, inject, topics, track
+from dettools.detect import DEFAULT
+from dettools.errors import ConfigError, InputError
+from dettools.inject import InjectConfig
 from dettools.log import LogReader
-from dettools.repair import repair
-from dettools.repair.model import ModelConfig, RepairModel, save
-from dettools.track import TrackConfig, track
+from dettools.repair import RepairConfig, run
+from dettools.repair.diffusion import pipeline
+from dettools.repair.diffusion.checkpoint import save
+from dettools.repair.diffusion.nets import ModelConfig, RepairModel
+from dettools.repair.diffusion.pipeline import Sampling, WarpPrior, fill
+from dettools.track import TrackConfig
+
+
+def repair(src, methods, out, **options):
+    return run(src, out, RepairConfig(methods=tuple(methods), **options))
 
 
 @pytest.fixture(scope="module")
 def tracked(sim_log, tmp_path_factory):
     d = tmp_path_factory.mktemp("video")
     src, fdd, tr = d / "i.mcap", d / "f.mcap", d / "t.mcap"
-    inject(sim_log, InjectConfig("occlusion", 60, 90, seed=1), src)
-    detect(src, DEFAULT, fdd)
-    track(fdd, TrackConfig(), tr)
+    inject.run(sim_log, src, InjectConfig("occlusion", 60, 90, seed=1))
+    detect.run(src, fdd, DEFAULT)
+    track.run(fdd, tr, TrackConfig())
     return tr
 
 
@@ -101,11 +108,35 @@ def test_bad_model_and_wrong_kind(tracked, tiny, tmp_path):
     assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "y.mcap").exists()
 
 
-def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
-    import shutil
+@pytest.mark.parametrize("options,match", [
+    ({"methods": ("diffusion", "diffusion")}, "each method once"),
+    ({"methods": ("splines",)}, "`method` must be one of"),
+    ({"methods": ()}, "at least one method"),
+    ({"methods": ("diffusion", "regress"), "model": "m.safetensors"}, "`model` must be with exactly one learned method"),
+    ({"methods": ("diffusion",), "samples": 0}, "`samples` must be >= 1"),
+    ({"methods": ("diffusion",), "steps": 1001}, r"`steps` must be in \[1, 1000\]"),
+    ({"methods": ("diffusion",), "prior": "cubic"}, "`prior` must be 'blend' or one of"),
+    ({"methods": ("diffusion",), "strength": 0.0}, r"`strength` must be in \(0, 1\]"),
+    ({"methods": ("diffusion",), "decode": "pixels"}, "`decode` must be residual or direct"),
+])
+def test_repair_config_checks_itself(options, match):
+    with pytest.raises(ConfigError, match=match):
+        RepairConfig(**options)
 
-    if shutil.which("node") is None:
-        pytest.skip("Node.js is not installed")
+
+def test_repair_config_defaults_and_draws():
+    import pickle
+
+    cfg = RepairConfig(methods=["gp", "diffusion", "csdi"])
+    assert cfg.methods == ("gp", "diffusion", "csdi") and cfg.frame_methods == ("diffusion",) and cfg.angle_methods == ("gp", "csdi")
+    assert (cfg.draws("diffusion"), cfg.draws("csdi")) == (1, 8) and RepairConfig(samples=3).draws("csdi") == 3
+    assert pickle.loads(pickle.dumps(cfg)) == cfg  # a batch worker receives it
+
+
+@pytest.mark.node
+def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
+    """Fails, never skips, without Node.js (tests/test_node_reader.py's policy): leave it out by
+    name with -m 'not node'."""
     from tests.test_node_reader import read_ts
 
     out = tmp_path / "r.mcap"
@@ -118,13 +149,12 @@ def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
 
 
 def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log):
-    # the repair reads each sample in the box round its pasted crop (video._around), not the
+    # the repair reads each draw in the box round its pasted crop (pipeline.around), not the
     # whole frame; on real frames the two readings must agree
-    import cv2
-
     from dettools import vision
     from dettools.repair import crops
-    from dettools.repair.video import _around, _yaw
+    from dettools.repair.diffusion.pipeline import around as _around
+    from dettools.repair.diffusion.pipeline import read_yaw as _yaw
 
     with LogReader(sim_log) as r:
         s = r.session()
@@ -148,10 +178,12 @@ def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log)
 class _LossyModel:
     """A stand-in for the model: E averages 4x4 blocks, D repeats them (a lossy, linear round
     trip, as a real autoencoder blurs), and the 'denoiser' returns the prior's latents plus
-    `shift` in the gap: it keeps the prior (shift 0) or changes it."""
+    `shift` in the gap: it keeps the prior (shift 0) or changes it (see _lossy)."""
 
-    def __init__(self, shift: float = 0.0):
-        self.shift = shift
+    def __init__(self, shift: float = 0.0, context: int = 2):
+        from types import SimpleNamespace
+
+        self.shift, self.cfg = shift, SimpleNamespace(context=context, mode="diffusion")
 
     def encode(self, x):  # (T, 3, R, R) -> (T, 3, R/4, R/4)
         return torch.nn.functional.avg_pool2d(x, 4)
@@ -159,50 +191,72 @@ class _LossyModel:
     def decode(self, z):  # (T, 3, R/4, R/4) -> (T, 3, R, R)
         return torch.nn.functional.interpolate(z, scale_factor=4, mode="nearest")
 
-    def sample(self, z, gap, generator=None, steps=10, prior=None, strength=1.0):
-        out = prior.clone()
-        out[gap] += self.shift
+
+@pytest.fixture
+def lossy(monkeypatch):
+    """pipeline.fill with _LossyModel's sampling: the prior plus the model's shift in the gap."""
+
+    def sample(model, z, gap, generator=None, steps=10, prior=None, strength=1.0):
+        out = (z if prior is None else prior).clone()
+        out[gap] += model.shift
         return out
 
+    monkeypatch.setattr(pipeline, "sample_latents", sample)
 
-def test_residual_decode_keeps_the_prior_where_the_model_does_and_adds_what_it_changes():
-    from dettools.repair.video import _fill
 
+def _clips(rng, R, K=2):
+    return [rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for _ in range(K)], [rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for _ in range(K)]
+
+
+def test_residual_decode_keeps_the_prior_where_the_model_does_and_adds_what_it_changes(lossy):
     rng = np.random.default_rng(0)
-    R, K, s, e, n = 16, 2, 2, 5, 8
-    crop = {i: rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for i in range(n)}
-    warp = rng.integers(40, 216, (e - s, R, R, 3), dtype=np.uint8)  # a sharp prior, unlike D's output
+    R, g = 16, 3
+    a, b = _clips(rng, R)
+    warp = WarpPrior(rng.integers(40, 216, (g, R, R, 3), dtype=np.uint8))  # a sharp prior, unlike D's output
     gen = torch.Generator().manual_seed(0)
-    direct = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, residual=False)[0]
-    kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, residual=True)
-    assert np.abs(direct.astype(int) - warp).mean() > 10  # D's round trip blurs the prior...
-    for sample in kept:  # ...the residual decode gives it back, every sample, where z keeps the prior
+    direct = fill(_LossyModel(), a, b, g, Sampling(samples=2, residual=False), gen, warp)[0]
+    kept = fill(_LossyModel(), a, b, g, Sampling(samples=2, residual=True), gen, warp)
+    assert np.abs(direct.astype(int) - warp.crops).mean() > 10  # D's round trip blurs the prior...
+    for sample in kept:  # ...the residual decode gives it back, every draw, where z keeps the prior
         sample = np.stack([sample[j] for j in range(len(sample))])
-        assert np.abs(sample.astype(int) - warp).max() <= 1
-    changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, residual=True)[0]
+        assert np.abs(sample.astype(int) - warp.crops).max() <= 1
+    changed = fill(_LossyModel(shift=0.1), a, b, g, Sampling(samples=1), gen, warp)[0]
     changed = np.stack([changed[j] for j in range(len(changed))])
     # the model's change, D(0.1) = 0.1 in [-1, 1], is 12.75 grey levels on top of the prior
-    assert abs((changed.astype(int) - warp).mean() - 12.75) < 1
+    assert abs((changed.astype(int) - warp.crops).mean() - 12.75) < 1
 
 
-def test_residual_decode_at_the_frames_resolution_adds_the_change_to_the_full_size_prior():
-    """With warp_full (the prior cut at the frame's own resolution, P x P), the repaired crops
+def test_residual_decode_at_the_frames_resolution_adds_the_change_to_the_full_size_prior(lossy):
+    """With warp.full (the prior cut at the frame's own resolution, P x P), the repaired crops
     are P x P: that prior exactly where the model keeps it, plus the change resized to P."""
-    from dettools.repair.video import _fill
-
     rng = np.random.default_rng(1)
-    R, P, K, s, e, n = 16, 40, 2, 2, 5, 8
-    crop = {i: rng.integers(0, 256, (R, R, 3), dtype=np.uint8) for i in range(n)}
-    warp_full = rng.integers(40, 216, (e - s, P, P, 3), dtype=np.uint8)
-    warp = np.stack([cv2.resize(w, (R, R), interpolation=cv2.INTER_AREA) for w in warp_full])
+    R, P, g = 16, 40, 3
+    a, b = _clips(rng, R)
+    full = rng.integers(40, 216, (g, P, P, 3), dtype=np.uint8)
+    warp = WarpPrior(np.stack([cv2.resize(w, (R, R), interpolation=cv2.INTER_AREA) for w in full]), full)
     gen = torch.Generator().manual_seed(0)
-    kept = _fill(_LossyModel(), crop, s, e, n, K, 2, gen, 10, warp, warp_full, residual=True)
+    kept = fill(_LossyModel(), a, b, g, Sampling(samples=2), gen, warp)
     for sample in kept:
         sample = np.stack([sample[j] for j in range(len(sample))])
-        assert sample.shape == (e - s, P, P, 3)
-        assert np.abs(sample.astype(int) - warp_full).max() <= 1
-    changed = _fill(_LossyModel(shift=0.1), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=True)[0]
+        assert sample.shape == (g, P, P, 3)
+        assert np.abs(sample.astype(int) - full).max() <= 1
+    changed = fill(_LossyModel(shift=0.1), a, b, g, Sampling(samples=1), gen, warp)[0]
     changed = np.stack([changed[j] for j in range(len(changed))])
-    assert abs((changed.astype(int) - warp_full).mean() - 12.75) < 0.5
-    direct = _fill(_LossyModel(), crop, s, e, n, K, 1, gen, 10, warp, warp_full, residual=False)[0]
-    assert direct.shape == (e - s, R, R, 3)  # direct decoding is D(z) alone, at R
+    assert abs((changed.astype(int) - full).mean() - 12.75) < 0.5
+    direct = fill(_LossyModel(), a, b, g, Sampling(samples=1, residual=False), gen, warp)[0]
+    assert direct.shape == (g, R, R, 3)  # direct decoding is D(z) alone, at R
+
+
+def test_a_gap_at_the_logs_start_takes_clip_b_for_both_sides(lossy):
+    """No Clip_A: its K frames are Clip_B's first, repeated (the model has only seen two-sided gaps)."""
+    seen = []
+
+    class Spy(_LossyModel):
+        def encode(self, x):
+            seen.append(x.shape[0])
+            return super().encode(x)
+
+    rng = np.random.default_rng(2)
+    _, b = _clips(rng, 16, K=2)
+    (out,) = fill(Spy(), [], b, 3, Sampling(samples=1, residual=False), torch.Generator().manual_seed(0))
+    assert seen == [4] and out.shape == (3, 16, 16, 3)  # 2 + 2 context crops encoded

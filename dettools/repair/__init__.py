@@ -1,56 +1,56 @@
-"""Stage 5, repair: fill the anomalous intervals, in angle space (baselines.py, angles.py) or in
-pixels (the learned frame repair: crops.py, model.py, train.py, video.py)."""
+"""Stage 5, repair: fill the detected anomalous intervals, in angle space (baselines.py and the
+csdi imputer, one pass: angles.py) or in pixels (the learned frame repair, one pass per method:
+video.py over diffusion/'s networks, scheduler and pipeline).
+
+    from dettools.repair import RepairConfig, run
+    run("tracked.mcap", "repaired.mcap", RepairConfig(methods=("spline", "gp", "diffusion")))
+
+Light at import (no torch): the CLI and batch workers import this module and its config; each
+pass imports what it needs when it runs.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+from dettools.repair.config import DECODES, DEFAULT_SAMPLES, DEFAULT_STEPS, RepairConfig
 
-# Draws per gap when none is asked for. The frame repair's samples barely differ once the warp
-# prior fixes the turn (their 5-95% band held the truth on 2% of gap frames, docs/repair.md),
-# and on the tuning logs one draw of 10 steps scored the same RMSE as the median of 8 draws of
-# 20, at an eighth of the cost; the 1-D csdi imputer is cheap and its draws do differ.
-DEFAULT_SAMPLES = {"diffusion": 1, "csdi": 8}
-DEFAULT_STEPS = 10  # diffusion sampling steps (of the L = 100 of a full chain)
-# How the frame models turn a filled gap's latents into pixels (video._fill), the default first:
-# residual = the warp prior plus D(z) - D(E(warp)); direct = D(z) alone.
-DECODES = ("residual", "direct")
+__all__ = ["DECODES", "DEFAULT_SAMPLES", "DEFAULT_STEPS", "RepairConfig", "run"]
 
 
-def repair(log, methods: list[str], out, force: bool = False, model=None, csdi_model=None, samples: int | None = None, seed: int = 0,
-           steps: int = DEFAULT_STEPS, prior: str | None = None, strength: float = 1.0, decode: str = DECODES[0],
-           progress=None) -> list[dict]:
-    """Every method in one command: each learned method is one pass over the video (a temporary
-    log beside `out`), then the angle baselines in one pass onto `out`. Only `out` remains, and
-    every channel's provenance names `log`, not a temporary. samples None: DEFAULT_SAMPLES."""
-    from dettools.errors import ConfigError, OutputError
-    from dettools.repair.angles import repair_angles
-    from dettools.repair.video import LEARNED, repair_video
+def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None) -> list[dict]:
+    """Write `dest`: `src` plus /angle/<method> for every method of cfg (and
+    /camera/repaired/<method> for the frame methods). Each frame method is one pass over the
+    video (a temporary log beside `dest`), then the angle methods one pass onto `dest`; only
+    `dest` remains, and every channel's provenance names `src`, not a temporary.
 
-    learned = [m for m in methods if m in LEARNED]
-    angles = [m for m in methods if m not in LEARNED]
-    if len(set(methods)) != len(methods):
-        raise ConfigError("method", "each method once", methods)
-    if model is not None and len(learned) != 1:
-        raise ConfigError("model", "with exactly one learned method (diffusion or regress)", model)
-    out = Path(out)
-    if out.exists() and not force:
-        raise OutputError(out, "already exists (use --force to overwrite)")
-    if out.exists() and out.resolve() == Path(log).resolve():
-        raise OutputError(out, "is the input file; a pass never modifies its input")
-    results, temps, src = [], [], Path(log)
+    Returns one dict per method, in cfg's order of passes: {"method", "topic", "filled",
+    "valid"} for an angle method, {"method", "intervals", "frames_repaired", "marker_read",
+    "samples", and the alignment fit} for a frame method."""
+    from dataclasses import replace
+
+    from dettools.errors import OutputError
+    from dettools.repair import angles, video
+
+    dest, src = Path(dest), Path(src)
+    if dest.exists() and not force:
+        raise OutputError(dest, "already exists (use --force to overwrite)")
+    if dest.exists() and dest.resolve() == src.resolve():
+        raise OutputError(dest, "is the input file; a pass never modifies its input")
+    frame, angle = cfg.frame_methods, cfg.angle_methods
+    results, temps, step_src = [], [], src
     try:
-        for k, m in enumerate(learned):
-            last = k == len(learned) - 1 and not angles
-            dest = out if last else out.with_name(f".{out.name}.{m}.tmp.mcap")
+        for k, m in enumerate(frame):
+            last = k == len(frame) - 1 and not angle
+            step_dest = dest if last else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
             if not last:
-                temps.append(dest)
-            results.append({"method": m, **repair_video(src, m, dest, model_path=model, samples=samples or DEFAULT_SAMPLES["diffusion"], seed=seed, steps=steps,
-                                                           prior=prior, strength=strength, decode=decode, force=True, progress=progress, origin=log)})
-            src = dest
-        if angles:
-            results += repair_angles(src, angles, out, force=True, model=csdi_model, samples=samples or DEFAULT_SAMPLES["csdi"], seed=seed, origin=log)
+                temps.append(step_dest)
+            one = replace(cfg, methods=(m,))
+            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src)})
+            step_src = step_dest
+        if angle:
+            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src)
     finally:
         for t in temps:
             if t.exists():

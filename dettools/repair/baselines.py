@@ -153,8 +153,7 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0):
     Matern 5/2 kernel, and a quasi-periodic kernel (periodic x RBF) whose period starts at the
     Lomb-Scargle peak of the valid samples (`period`); the one with the higher log marginal
     likelihood fills. restarts: random restarts of each hyperparameter search beyond that
-    start. Started at that peak, one search per kernel beat three restarts from the old FFT
-    peak on the tuning logs, in accuracy and in time (docs/repair.md, "Speed and the defaults")."""
+    start (none by default: docs/repair.md, "Speed and the defaults", says why)."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
@@ -178,6 +177,7 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0):
     return best[1].predict(np.asarray(tq)[:, None])
 
 
+# every angle baseline by its --method name, in registry.ANGLE_METHODS's order (tests/test_repair.py checks)
 METHODS = {
     "linear": linear,
     "spline": spline,

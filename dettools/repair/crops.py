@@ -109,7 +109,7 @@ def without_block(frame: np.ndarray, corners: np.ndarray | None, side: float) ->
     c = corners.mean(axis=0)
     cv2.circle(mask, (int(round(c[0])), int(round(c[1]))), int(round(side / 2)), 255, -1)
     # inpaint at a quarter of the resolution: the fill is smooth anyway, and full-size Telea
-    # inpainting of a 300 px disc takes a second
+    # inpainting costs far more (docs/repair.md, "Speed and the defaults")
     small = cv2.resize(frame, None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
     m_small = cv2.resize(mask, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST)
     filled = cv2.resize(cv2.inpaint(small, m_small, 3, cv2.INPAINT_TELEA), (frame.shape[1], frame.shape[0]), interpolation=cv2.INTER_LINEAR)
@@ -132,7 +132,7 @@ def in_crop(point, centre, side: float, R: int) -> np.ndarray:
 
 
 def warp(sources: list[tuple[np.ndarray, np.ndarray, float]], target: np.ndarray) -> np.ndarray:
-    """The warp prior of a gap (video._warp_prior, train.py): (g, R, R, 3) uint8. sources: the
+    """The warp prior of a gap (diffusion.pipeline and diffusion.data): (g, R, R, 3) uint8. sources: the
     nearest valid crop before the gap and/or after it, each (crop (R, R, 3), its marker's centre
     in crop pixels, its yaw deg); target (g,): the yaw each gap frame should show. Each source is
     turned to every target; with two, they are blended by the frame's place in the gap."""
@@ -140,7 +140,6 @@ def warp(sources: list[tuple[np.ndarray, np.ndarray, float]], target: np.ndarray
     turned = [np.stack([rotate(c, m, float(t) - y) for t in target]) for c, m, y in sources]
     if len(turned) == 1:
         return turned[0]
-    # cv2 blends uint8 with rounding in one pass; the same in numpy floats took 50-100x as long
-    # on a 348 px window (make bench's log)
+    # cv2 blends uint8 with rounding in one pass, far faster than numpy floats (docs/repair.md)
     w = np.arange(1, g + 1) / (g + 1)
     return np.stack([cv2.addWeighted(turned[0][j], 1 - w[j], turned[1][j], w[j], 0) for j in range(g)])

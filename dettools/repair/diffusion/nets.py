@@ -1,28 +1,30 @@
-"""The learned frame repair: an autoencoder (the paper's E and D) and a latent denoiser p_theta
-conditioned on the valid frames around a gap, small enough to train and run on 2 CPU cores.
+"""The networks of the learned frame repair: the autoencoder (the paper's E and D) and the latent
+denoiser p_theta conditioned on the valid frames around a gap, small enough to train and run on
+2 CPU cores. No sampling here (pipeline.py, scheduler.py) and no training (train.py).
 
 Paper symbols: v_t a frame (here the block's crop, dettools.repair.crops), z_t = E(v_t) its
-latent, z_t^l the latent after l of L forward-noising steps with variance schedule beta_l,
-p_theta the reverse process, v^_t = D(z^_t^0) the repaired crop.
+latent, z_t^l the latent after l of L forward-noising steps, p_theta the reverse process,
+v^_t = D(z^_t^0) the repaired crop.
 
 Shapes: crops (B, 3, R, R) in [-1, 1]; latents (B, C, R/8, R/8); a clip of latents for the
 denoiser (B, T, C, h, w) with T frames: Clip_A's last `context` frames, the gap, Clip_B's first
 `context` frames (the denoiser's receptive field in time covers the whole window).
 
 The denoiser predicts z^0 (the clean latents) from the noisy ones; the same network trained
-with the gap always empty (no noise input, l fixed) is the deterministic regressor reference
-(`--method regress`).
+with the gap always empty (no noise input, l fixed at L) is the deterministic regressor
+reference (`--method regress`).
 """
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from dettools.registry import VIDEO_METHODS
 
 
 @dataclass(frozen=True)
@@ -36,13 +38,13 @@ class ModelConfig:
     max_gap: int = 48  # longest gap (frames) trained on
     steps: int = 100  # L, forward-noising steps
     latent_scale: float = 1.0  # latents are divided by this (their std on the training crops)
-    mode: str = "diffusion"  # or "regress"
+    mode: str = "diffusion"  # or "regress" (registry.VIDEO_METHODS)
 
     def __post_init__(self):
         from dettools.errors import check
 
         check(self.resolution % 8 == 0 and self.resolution >= 32, "resolution", "a multiple of 8, >= 32", self.resolution)
-        check(self.mode in ("diffusion", "regress"), "mode", "'diffusion' or 'regress'", self.mode)
+        check(self.mode in VIDEO_METHODS, "mode", "'diffusion' or 'regress'", self.mode)
         check(self.context >= 1 and self.max_gap >= 1 and self.steps >= 2, "context/max_gap/steps", ">= 1, >= 1, >= 2", (self.context, self.max_gap, self.steps))
 
 
@@ -185,110 +187,21 @@ def blend_prior(z: torch.Tensor, gap: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def ancestral(denoise, known: torch.Tensor, gap: torch.Tensor, schedule: Schedule, steps: int, generator=None,
-               start: torch.Tensor | None = None, strength: float = 1.0) -> torch.Tensor:
-    """Sample the gap of `known` (gap values ignored): DDPM-style ancestral sampling on a
-    subsequence of `steps` of the L steps (DDIM with eta = 1, so each call is a fresh draw).
-    denoise(x, l) -> predicted z^0, with x = known outside the gap, z^l inside; gap broadcasts
-    against known. With `start` and strength < 1 (SDEdit, Meng et al. 2022) the chain begins at
-    l_0 = strength * L from `start` noised to that level, instead of at L from pure noise."""
-    L = schedule.L
-    l0 = max(1, int(round(strength * L)))
-    ls = torch.linspace(l0, 1, max(1, min(round(steps * l0 / L), l0))).round().long().unique_consecutive()
-    x = torch.randn(known.shape, generator=generator)
-    if start is not None and l0 < L:
-        x = schedule.noise(start, torch.full((known.shape[0],), l0), x)
-    for i, l in enumerate(ls):
-        z0 = denoise(torch.where(gap, x, known), l.repeat(known.shape[0]))
-        if i == len(ls) - 1:
-            x = z0
-            break
-        a_t, a_s = schedule.abar[l - 1], schedule.abar[ls[i + 1] - 1]
-        eps = (x - a_t.sqrt() * z0) / (1 - a_t).sqrt()
-        sigma = ((1 - a_s) / (1 - a_t) * (1 - a_t / a_s)).clamp(min=0).sqrt()  # eta = 1
-        x = a_s.sqrt() * z0 + (1 - a_s - sigma**2).clamp(min=0).sqrt() * eps + sigma * torch.randn(known.shape, generator=generator)
-    return torch.where(gap, x, known)
-
-
-class Schedule:
-    """The forward process q(z^l | z^{l-1}) = N(sqrt(1 - beta_l) z^{l-1}, beta_l I), l = 1..L, with
-    a cosine schedule of abar_l = prod(1 - beta) (Nichol and Dhariwal; the paper gives none)."""
-
-    def __init__(self, L: int):
-        s = 0.008
-        t = torch.linspace(0, L, L + 1, dtype=torch.float64)
-        f = torch.cos(((t / L) + s) / (1 + s) * math.pi / 2) ** 2
-        abar = f / f[0]
-        beta = (1 - abar[1:] / abar[:-1]).clamp(max=0.999)
-        self.L = L
-        self.beta = beta.float()  # beta_1..beta_L at index 0..L-1
-        self.abar = torch.cumprod(1 - self.beta, 0)  # abar_l at index l-1
-
-    def noise(self, z0: torch.Tensor, l: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
-        """z^l = sqrt(abar_l) z^0 + sqrt(1 - abar_l) eps; l (B,) in 1..L."""
-        a = self.abar[l - 1].view(-1, *([1] * (z0.dim() - 1)))
-        return a.sqrt() * z0 + (1 - a).sqrt() * eps
-
-
 class RepairModel(nn.Module):
+    """E, D and p_theta of one model; latents are divided by cfg.latent_scale (their std on the
+    training crops) so the noise schedule sees unit variance."""
+
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.cfg = cfg
         self.E = Encoder(cfg)
         self.D = Decoder(cfg)
         self.denoiser = Denoiser(cfg)
-        self.schedule = Schedule(cfg.steps)
 
     def encode(self, crops: torch.Tensor) -> torch.Tensor:
+        """z = E(v) / latent_scale: (B, 3, R, R) -> (B, C, R/8, R/8)."""
         return self.E(crops) / self.cfg.latent_scale
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """v = D(z * latent_scale): (B, C, R/8, R/8) -> (B, 3, R, R) in [-1, 1]."""
         return self.D(z * self.cfg.latent_scale)
-
-    @torch.no_grad()
-    def sample(self, z: torch.Tensor, gap: torch.Tensor, generator: torch.Generator | None = None, steps: int = 20,
-               prior: torch.Tensor | None = None, strength: float = 1.0) -> torch.Tensor:
-        """Fill the gap latents of z (B, T, C, h, w) (gap frames' values are ignored).
-
-        diffusion: DDPM-style ancestral sampling on a subsequence of `steps` of the L steps
-        (DDIM with eta = 1: every sample is a draw from p_theta, so several samples show the
-        spread). regress: one deterministic prediction. `prior` (B, T, C, h, w) replaces the
-        straight blend of the gap's ends the network is conditioned on (the warp prior,
-        video.py); with strength < 1 the chain also starts from it (ancestral)."""
-        prior = blend_prior(z, gap) if prior is None else torch.where(gap[:, :, None, None, None], prior, z)
-        g = gap[:, :, None, None, None]
-        B = z.shape[0]
-        if self.cfg.mode == "regress":
-            x = torch.where(g, torch.zeros_like(z), z)
-            return torch.where(g, self.denoiser(x, prior, gap, torch.full((B,), self.cfg.steps)), z)
-        return ancestral(lambda x, l: self.denoiser(x, prior, gap, l), z, g, self.schedule, steps, generator, start=prior, strength=strength)
-
-
-def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | None = None) -> None:
-    """Weights as safetensors, the config (and `extra`, e.g. the training command) in its metadata."""
-    from safetensors.torch import save_file
-
-    meta = {"dettools.model": json.dumps(asdict(model.cfg)), "dettools.extra": json.dumps(extra or {})}
-    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    state.update(tensors or {})
-    save_file(state, str(path), metadata=meta)
-
-
-def load(path) -> tuple[RepairModel, dict, dict]:
-    """(model, extra metadata, other tensors) from a safetensors file written by save()."""
-    from dettools.errors import InputError
-
-    from dettools.models import load_weights, read_safetensors
-
-    meta, tensors = read_safetensors(path)
-    if "dettools.model" not in meta:
-        raise InputError(path, "not a dettools repair model (no dettools.model metadata)")
-    try:
-        cfg = ModelConfig(**json.loads(meta["dettools.model"]))
-    except (TypeError, ValueError) as e:
-        raise InputError(path, f"bad model config ({str(e)[:80]})") from None
-    model = RepairModel(cfg)
-    load_weights(path, model, tensors)
-    model.eval()
-    own = model.state_dict()
-    return model, json.loads(meta.get("dettools.extra", "{}")), {k: v for k, v in tensors.items() if k not in own}

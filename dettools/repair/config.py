@@ -1,0 +1,143 @@
+"""The repair stage's options, one frozen dataclass per command, each checking itself on
+construction (dettools.errors.check). Light on purpose: no torch, no numpy, so the CLI reads its
+defaults from here and a batch worker pickles a config without loading a model.
+
+- RepairConfig: `det repair` (every method in one command; dettools.repair.run).
+- TrainConfig: `det train --mode diffusion|regress` (dettools.repair.diffusion.train).
+- CsdiTrainConfig: `det train --mode csdi` (dettools.repair.csdi.train).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dettools import registry
+from dettools.errors import check
+
+# Draws per gap when RepairConfig.samples is None. The frame repair's draws barely differ once
+# the warp prior fixes the turn, and the 1-D csdi imputer's do (docs/repair.md, "Speed and the
+# defaults", has the measurements).
+DEFAULT_SAMPLES = {"diffusion": 1, "regress": 1, "csdi": 8}
+DEFAULT_STEPS = 10  # diffusion sampling steps (of the L = 100 of a full chain)
+DECODES = registry.DECODES  # residual = warp + D(z) - D(E(warp)); direct = D(z) alone
+
+
+@dataclass(frozen=True)
+class RepairConfig:
+    """What `det repair` does to one log.
+
+    methods: every method to run, each once (registry.METHODS); each writes /angle/<method>.
+    model: the frame model (diffusion or regress) to use instead of the shipped one; only with
+      exactly one frame method. csdi_model: the same for csdi.
+    samples: draws per gap, N (None: DEFAULT_SAMPLES of each method; regress always draws one).
+    seed: seeds the sampling noise (same seed, same log).
+    steps: diffusion sampling steps, a subsequence of the model's L.
+    prior: the frame models' condition: 'blend' (the gap's end latents blended, the paper's form)
+      or an angle baseline whose fill turns the valid crops into a warp prior; None: what the
+      model was trained with.
+    strength: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).
+    decode: how filled latents become pixels (DECODES; the first is the default).
+    """
+
+    methods: tuple[str, ...] = ("spline",)
+    model: str | Path | None = None
+    csdi_model: str | Path | None = None
+    samples: int | None = None
+    seed: int = 0
+    steps: int = DEFAULT_STEPS
+    prior: str | None = None
+    strength: float = 1.0
+    decode: str = DECODES[0]
+
+    def __post_init__(self):
+        object.__setattr__(self, "methods", tuple(self.methods))
+        check(len(self.methods) > 0, "method", "at least one method", self.methods)
+        for m in self.methods:
+            check(m in registry.METHODS, "method", f"one of {', '.join(registry.METHODS)}", m)
+        check(len(set(self.methods)) == len(self.methods), "method", "each method once", list(self.methods))
+        check(self.model is None or len(self.frame_methods) == 1, "model", "with exactly one learned method (diffusion or regress)", self.model)
+        check(self.samples is None or self.samples >= 1, "samples", ">= 1", self.samples)
+        check(1 <= self.steps <= 1000, "steps", "in [1, 1000]", self.steps)
+        check(self.prior is None or self.prior in registry.PRIORS, "prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", self.prior)
+        check(0.0 < self.strength <= 1.0, "strength", "in (0, 1]", self.strength)
+        check(self.decode in DECODES, "decode", " or ".join(DECODES), self.decode)
+
+    @property
+    def frame_methods(self) -> tuple[str, ...]:
+        """The methods that repair the frames (one pass over the video each)."""
+        return tuple(m for m in self.methods if m in registry.VIDEO_METHODS)
+
+    @property
+    def angle_methods(self) -> tuple[str, ...]:
+        """The methods that fill the angle series (one pass for all of them)."""
+        return tuple(m for m in self.methods if m not in registry.VIDEO_METHODS)
+
+    def draws(self, method: str) -> int:
+        """N, the draws per gap of `method`: `samples`, or the method's default."""
+        return self.samples or DEFAULT_SAMPLES[method]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """What `det train --mode diffusion|regress` does (self-supervised on clean logs).
+
+    Phase 1 trains E, D on single crops for ae_steps (batches of ae_batch); phase 2 the denoiser
+    p_theta on clips for steps (batches of batch clips), E frozen; phase 3 (decoder_steps > 0) D
+    alone on E's frozen latents. A checkpoint is written every checkpoint_every steps.
+    jitter: crop centre jitter, in crop sides (the interpolated centre's error at repair time).
+    prior: the denoiser's condition: 'blend', or an angle baseline whose fill of the log's other
+      valid yaws gives the warp prior; with a baseline, prior_share of the batches carry a warp
+      prior (from a pool of prior_pool windows per gap length, fitted once), the rest the blend.
+    minutes: a wall-clock budget for the whole run (None: none); the autoencoder stops at
+      ae_share of it, the denoiser at all of it, whichever comes first, the step counts or the clock.
+    init: a model whose E and D are reused (phase 1 skipped); keep_denoiser: its denoiser too,
+      as the starting point (its design then wins over the model config given to train()).
+    """
+
+    mode: str = "diffusion"
+    ae_steps: int = 1500
+    steps: int = 1500
+    ae_batch: int = 24
+    batch: int = 4
+    lr: float = 1e-3
+    seed: int = 0
+    threads: int = 2
+    checkpoint_every: int = 250
+    jitter: float = 0.1
+    prior: str = "gp"
+    prior_pool: int = 96
+    prior_share: float = 0.75
+    minutes: float | None = None
+    ae_share: float = 0.45
+    decoder_steps: int = 0
+    init: str | Path | None = None
+    keep_denoiser: bool = False
+
+    def __post_init__(self):
+        check(self.mode in registry.VIDEO_METHODS, "mode", "'diffusion' or 'regress'", self.mode)
+        check(self.ae_steps >= 0 and self.steps >= 0 and self.decoder_steps >= 0, "ae_steps/steps/decoder_steps", ">= 0", (self.ae_steps, self.steps, self.decoder_steps))
+        check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
+        check(self.lr > 0, "lr", "> 0", self.lr)
+        check(0 <= self.jitter <= 0.5, "jitter", "in [0, 0.5] crop sides", self.jitter)
+        check(self.prior in registry.PRIORS, "prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", self.prior)
+        check(self.minutes is None or self.minutes > 0, "minutes", "> 0 or None", self.minutes)
+        check(0 < self.ae_share < 1, "ae_share", "in (0, 1)", self.ae_share)
+        check(self.prior_pool >= 1 and 0 <= self.prior_share <= 1, "prior_pool/prior_share", ">= 1 and in [0, 1]", (self.prior_pool, self.prior_share))
+        check(self.init is not None or not self.keep_denoiser, "keep_denoiser", "with init (a model to start from)", self.keep_denoiser)
+
+
+@dataclass(frozen=True)
+class CsdiTrainConfig:
+    """What `det train --mode csdi` does: steps batches of batch windows cut from clean logs'
+    ArUco angles, Adam at lr, seeded by seed."""
+
+    steps: int = 3000
+    batch: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+
+    def __post_init__(self):
+        check(self.steps >= 0, "steps", ">= 0", self.steps)
+        check(self.batch >= 1, "batch", ">= 1", self.batch)
+        check(self.lr > 0, "lr", "> 0", self.lr)

@@ -1,0 +1,44 @@
+"""A frame model's file: safetensors weights, with the model's config (ModelConfig) and `extra`
+(for a trained model: the training command, the sha256 of each training log, the TrainConfig)
+as JSON in the header's metadata, so loading needs no flags. Any other tensors (a training
+checkpoint's optimiser state) travel beside the weights.
+
+Header keys: "dettools.model" (the config), "dettools.extra" (the rest). Files written before
+the data hash was recorded load the same: nothing in `extra` is required.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+
+from dettools.errors import InputError
+from dettools.models import load_weights, read_safetensors
+from dettools.repair.diffusion.nets import ModelConfig, RepairModel
+
+
+def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | None = None) -> None:
+    """Write `model` to `path`: its weights and `tensors`, its config and `extra` in the header."""
+    from safetensors.torch import save_file
+
+    meta = {"dettools.model": json.dumps(asdict(model.cfg)), "dettools.extra": json.dumps(extra or {})}
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    state.update(tensors or {})
+    save_file(state, str(path), metadata=meta)
+
+
+def load(path) -> tuple[RepairModel, dict, dict]:
+    """(model in eval mode, extra metadata, the other tensors) from a file written by save();
+    a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
+    meta, tensors = read_safetensors(path)
+    if "dettools.model" not in meta:
+        raise InputError(path, "not a dettools repair model (no dettools.model metadata)")
+    try:
+        cfg = ModelConfig(**json.loads(meta["dettools.model"]))
+    except (TypeError, ValueError) as e:
+        raise InputError(path, f"bad model config ({str(e)[:80]})") from None
+    model = RepairModel(cfg)
+    load_weights(path, model, tensors)
+    model.eval()
+    own = model.state_dict()
+    return model, json.loads(meta.get("dettools.extra", "{}")), {k: v for k, v in tensors.items() if k not in own}

@@ -1,0 +1,293 @@
+"""Inference of the learned frame repair: the frames around an anomalous interval in, the
+interval's repaired frames and ArUco's yaws on them out. No log I/O (video.py is the pass that
+reads and writes the log) and no training code.
+
+For one interval (S, E) of a log (FramePipeline):
+1. the block's window (crops.Window, in Track): the marker's centre on valid frames,
+   interpolated across the interval; the crops v_t of Clip_A's last K frames and Clip_B's first
+   K frames, K = the model's context;
+2. the prior of the gap: the blend of the gap's end latents (the paper's form), or the warp
+   prior: the nearest valid crops turned to the yaw an angle baseline fills in (warp_prior);
+3. z_t = E(v_t) on the context frames, the denoiser fills the gap's latents on the scheduler's
+   timesteps (sample_latents: N draws for diffusion, one prediction for regress), D decodes them:
+   with --decode residual as the warp prior's pixels plus what the model changed in them,
+   warp + D(z) - D(E(warp)), so D's own round-trip error cancels where the model keeps the
+   prior (fill);
+4. each repaired crop is pasted back over a background made from frames S-1 and E with their
+   blocks inpainted away (crops.py), and ArUco reads each draw's yaw in a box round the crop.
+Then `angles` turns every frame's yaws into the angle in the IMU's convention, with a 5-95% band
+over the draws.
+
+An interval at the very start (no Clip_A) or end (no Clip_B) of the log takes the missing side's
+context from the other side's nearest frame repeated: the model has only seen two-sided gaps,
+so such a repair holds the last seen pose (docs/repair.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import torch
+
+from dettools import vision
+from dettools.repair import crops as crops_
+from dettools.repair.baselines import METHODS
+from dettools.repair.diffusion.data import to_bgr, to_tensor
+from dettools.repair.diffusion.nets import RepairModel, blend_prior
+from dettools.repair.diffusion.scheduler import Scheduler, ancestral
+
+DECODE_BATCH = 8  # crops D decodes at once (decode); docs/repair.md, "Speed and the defaults"
+MIN_VALID = 5  # valid yaws a warp prior's angle fill needs (as the angle baselines do)
+
+
+@dataclass(frozen=True)
+class Sampling:
+    """How the pipeline fills a gap: N = samples draws on `steps` timesteps, the chain started
+    at strength * L; prior 'blend' or an angle baseline (baselines.METHODS) for the warp prior;
+    residual: decode as warp + D(z) - D(E(warp)) rather than D(z) alone."""
+
+    samples: int = 1
+    steps: int = 10
+    strength: float = 1.0
+    prior: str = "blend"
+    residual: bool = True
+
+    @property
+    def fill(self) -> Callable | None:
+        """The angle baseline of the warp prior (None: the blend)."""
+        return None if self.prior == "blend" else METHODS[self.prior]
+
+
+@torch.no_grad()
+def sample_latents(model: RepairModel, z: torch.Tensor, gap: torch.Tensor, generator: torch.Generator | None = None, steps: int = 20,
+                   prior: torch.Tensor | None = None, strength: float = 1.0) -> torch.Tensor:
+    """Fill the gap latents of z (B, T, C, h, w) (gap frames' values are ignored); gap (B, T).
+
+    diffusion: ancestral sampling on `steps` of the L timesteps (scheduler.ancestral: every
+    draw is a sample of p_theta, so several show the spread). regress: one deterministic
+    prediction at l = L from an empty gap. `prior` (B, T, C, h, w) replaces the straight blend
+    of the gap's ends the denoiser is conditioned on (the warp prior); with strength < 1 the
+    chain also starts from it (SDEdit)."""
+    prior = blend_prior(z, gap) if prior is None else torch.where(gap[:, :, None, None, None], prior, z)
+    g = gap[:, :, None, None, None]
+    B = z.shape[0]
+    if model.cfg.mode == "regress":
+        x = torch.where(g, torch.zeros_like(z), z)
+        return torch.where(g, model.denoiser(x, prior, gap, torch.full((B,), model.cfg.steps)), z)
+    return ancestral(lambda x, l: model.denoiser(x, prior, gap, l), z, g, Scheduler(model.cfg.steps), steps, generator,
+                     start=prior, strength=strength)
+
+
+class WarpPrior(NamedTuple):
+    """The warp prior of a gap of g frames, twice: crops (g, R, R, 3) uint8 from the R x R crops
+    (what E encodes) and full (g, P, P, 3) uint8 from the same squares at the frame's own
+    resolution, P = the window's side in pixels (what residual decoding adds the change to)."""
+
+    crops: np.ndarray
+    full: np.ndarray | None = None
+
+
+def fill(model, clip_a: list[np.ndarray], clip_b: list[np.ndarray], g: int, sampling: Sampling, generator,
+         warp: WarpPrior | None = None) -> list:
+    """Repaired crops of a gap of g frames between clip_a and clip_b (each a list of (R, R, 3)
+    uint8 crops, one side possibly empty), one entry per draw: (g, R, R, 3) uint8, or with
+    residual decoding of a warp prior a Composite (crop j by index).
+
+    residual: each crop is warp + D(z) - D(E(warp)), the prior's own pixels plus what the model
+    changed in them: where z keeps the prior, D's round-trip error cancels and the marker is the
+    valid crop's, turned exactly; where z moves away, the change is D's. With warp.full the
+    crops are P x P: warp.full plus the change resized to P, so the prior's marker is not
+    resampled to R and back before ArUco reads it. docs/repair.md."""
+    K, N = model.cfg.context, sampling.samples
+    # a missing side (both cannot be: the window found a valid frame): the other side's nearest frame, repeated
+    clip_a = clip_a or [clip_b[0]] * K
+    clip_b = clip_b or [clip_a[-1]] * K
+    with torch.no_grad():  # the gap frames' own latents are ignored (sample_latents): zeros, not E of the anomaly
+        zc = model.encode(to_tensor(np.stack(clip_a + clip_b)))  # (2K, C, h, w)
+        z = torch.cat([zc[: len(clip_a)], zc.new_zeros(g, *zc.shape[1:]), zc[len(clip_a) :]])  # (T, C, h, w)
+    gap = torch.zeros(len(z), dtype=torch.bool)
+    gap[len(clip_a) : len(clip_a) + g] = True
+    zb = z[None].expand(N, *z.shape).clone()
+    gb = gap[None].expand(N, -1).clone()
+    prior = None
+    if warp is not None:
+        with torch.no_grad():
+            zw = model.encode(to_tensor(warp.crops))  # (g, C, h, w): E(warp)
+            prior = z.clone()
+            prior[gap] = zw
+        prior = prior[None].expand(N, *z.shape)
+    filled = sample_latents(model, zb, gb, generator, sampling.steps, prior, sampling.strength)  # (N, T, C, h, w)
+    x = decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N g, 3, R, R), draw-major
+    if warp is not None and sampling.residual:
+        change = (x - decode(model, zw).repeat(N, 1, 1, 1)) * 127.5  # D(z) - D(E(warp)), (N g, 3, R, R), grey levels
+        change = change.permute(0, 2, 3, 1).numpy()  # (N g, R, R, 3)
+        base = warp.crops if warp.full is None else warp.full
+        return [Composite(base, change[k * g : (k + 1) * g]) for k in range(N)]
+    return [to_bgr(x[k * g : (k + 1) * g]) for k in range(N)]
+
+
+class Composite:
+    """One draw's repaired crops at the frame's resolution, made one at a time (fill): crop j is
+    warp_full[j] (P, P, 3) uint8 plus change[j] (R, R, 3) float32, grey levels, resized to P
+    (P = R without a full-resolution prior). Lazily, so N draws of P x P crops over a gap are
+    never all held at once."""
+
+    def __init__(self, warp_full: np.ndarray, change: np.ndarray):
+        self.warp_full, self.change = warp_full, change
+
+    def __len__(self) -> int:
+        return len(self.change)
+
+    def __getitem__(self, j: int) -> np.ndarray:
+        P = self.warp_full.shape[1]
+        up = cv2.resize(self.change[j], (P, P), interpolation=cv2.INTER_LINEAR)
+        return cv2.add(self.warp_full[j], up, dtype=cv2.CV_8U)  # saturating, rounded
+
+
+def decode(model, z: torch.Tensor) -> torch.Tensor:
+    """D on (M, C, h, w) latents -> (M, 3, R, R), DECODE_BATCH at a time: D's full-resolution
+    activations of a whole gap's draws at once run out of cache."""
+    with torch.no_grad():
+        return torch.cat([model.decode(z[k : k + DECODE_BATCH]) for k in range(0, len(z), DECODE_BATCH)])
+
+
+def around(centre, side: float, shape) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the box ArUco reads a repaired frame in, the pasted crop's square with
+    a quarter of its side to spare each way, within the frame. ArUco's thresholds are in pixels,
+    so it reads the marker there as it would in the whole frame, at a fraction of the cost."""
+    h, w = shape[:2]
+    r = 0.75 * side
+    x0, y0 = max(0, int(np.floor(centre[0] - r))), max(0, int(np.floor(centre[1] - r)))
+    x1, y1 = min(w, int(np.ceil(centre[0] + r)) + 1), min(h, int(np.ceil(centre[1] + r)) + 1)
+    return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
+
+
+def read_yaw(det, frame: np.ndarray, marker_id: int | None) -> float:
+    """ArUco's yaw (deg) of the marker in a BGR image; NaN where it is not read."""
+    m = vision.detect(det, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), marker_id)
+    return np.nan if m is None else m.angle_deg
+
+
+@dataclass
+class Track:
+    """What the pipeline knows of a log's marker, frame by frame (n frames).
+
+    corners (n, 4, 2) px, NaN where ArUco found no marker; valid (n,) bool, outside every
+    anomalous interval; times (n,) ns. Derived: window (crops.Window), okv (found and valid),
+    yaw_valid (n,) deg, the valid frames' yaws as one continuous turn, tsec (n,) s."""
+
+    corners: np.ndarray
+    valid: np.ndarray
+    times: np.ndarray
+    detector: object
+    marker_id: int | None
+
+    def __post_init__(self):
+        self.ok = ~np.isnan(self.corners[:, 0, 0])
+        # ValueError where the marker is never found on a valid frame
+        self.window = crops_.Window.from_markers(self.corners.mean(axis=1), vision.side(self.corners), self.valid)
+        self.okv = self.ok & self.valid
+        self.yaw_valid = vision.unwrap(vision.yaw(self.corners), self.okv)
+        self.tsec = (np.asarray(self.times, np.float64) - self.times[0]) / 1e9
+
+    def __len__(self) -> int:
+        return len(self.corners)
+
+    def context(self, s: int, e: int, K: int) -> tuple[range, range]:
+        """The frames of Clip_A (up to K before s) and of Clip_B (up to K from e)."""
+        return range(max(0, s - K), s), range(e, min(len(self), e + K))
+
+
+class FramePipeline:
+    """The learned repair of one log's intervals, one interval per call, in order (the draws
+    of every interval come from one generator, so the same seed gives the same frames)."""
+
+    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator):
+        self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
+
+    def __call__(self, frames: dict[int, np.ndarray], s: int, e: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+        """(frame i, repaired BGR frame (draw 0), yaws (N,) deg with NaN where ArUco read nothing)
+        for each i in s..e-1. frames: the decoded frames of Clip_A's and Clip_B's context
+        (Track.context) that the log has, and S-1 and E among them."""
+        tr, win, R = self.track, self.track.window, self.model.cfg.resolution
+        crop = {i: win.crop(img, i, R) for i, img in frames.items()}
+        plates = {i: crops_.without_block(frames[i], tr.corners[i] if tr.ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
+        wp = None if self.sampling.fill is None else self.warp_prior(crop, frames, s, e)
+        before, after = tr.context(s, e, self.model.cfg.context)
+        out = fill(self.model, [crop[i] for i in before], [crop[i] for i in after], e - s, self.sampling, self.generator, wp)
+        bg_a = plates.get(s - 1, plates.get(e))
+        bg_b = plates.get(e, bg_a)
+        for j, i in enumerate(range(s, e)):
+            w = (j + 1) / (e - s + 1)
+            bg = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
+            x0, y0, x1, y1 = around(win.centre[i], win.side, bg.shape)
+            # draw 0 on the whole frame, to write; ArUco reads each draw in the box round the
+            # pasted crop (the rest of the frame is the same for every draw)
+            full = crops_.paste(bg, out[0][j], win.centre[i], win.side)
+            box, at = bg[y0:y1, x0:x1], win.centre[i] - (x0, y0)
+            yaws = np.array([read_yaw(tr.detector, full[y0:y1, x0:x1], tr.marker_id)]
+                            + [read_yaw(tr.detector, crops_.paste(box, out[k][j], at, win.side), tr.marker_id) for k in range(1, len(out))])
+            yield i, full, yaws
+
+    def warp_prior(self, crop: dict, frames: dict, s: int, e: int) -> WarpPrior | None:
+        """The warp prior of gap s..e-1: for each gap frame, the nearest valid crops before and
+        after the gap (within the context) turned about their marker to the yaw that the
+        sampling's angle baseline fills in from the valid frames within crops.PRIOR_SPAN of the
+        gap, blended by the frame's place in the gap. None where there is no basis (fewer than
+        MIN_VALID valid yaws there, or no valid crop near the gap)."""
+        tr, win, K, R = self.track, self.track.window, self.model.cfg.context, self.model.cfg.resolution
+        src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and tr.okv[i]][:1]
+        src += [i for i in range(e, e + K) if i in crop and tr.okv[i]][:1]
+        if not src or tr.okv.sum() < MIN_VALID:
+            return None
+        near = tr.okv.copy()  # the valid yaws within PRIOR_SPAN frames of the gap
+        near[: max(0, s - crops_.PRIOR_SPAN)] = False
+        near[e + crops_.PRIOR_SPAN :] = False
+        if near.sum() < MIN_VALID:
+            return None
+        target = self.sampling.fill(tr.tsec[near], tr.yaw_valid[near], tr.tsec[s:e])  # (e - s,) deg, the prior's yaw
+        P = crops_.side_px(win.side)
+
+        def turned(size: int, crop_of) -> np.ndarray:
+            return crops_.warp([(crop_of(i), crops_.in_crop(tr.corners[i].mean(axis=0), win.centre[i], win.side, size), tr.yaw_valid[i]) for i in src], target)
+
+        return WarpPrior(turned(R, crop.get), turned(P, lambda i: win.crop(frames[i], i, P)))
+
+
+def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
+    """Per frame None or (angle, low, high, count) in the IMU's convention (fit: track.align's
+    sign and offset_deg). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
+    each draw's yaw on the repaired frames. Each draw's yaw is unwrapped into the valid frames'
+    series before the median over the draws is taken; a repaired frame where ArUco read no draw
+    gets the interpolation of the angles on either side, with count 0 (docs/repair.md)."""
+    outside = np.ones(n, bool)
+    outside[list(yaw_s)] = False
+    base = vision.unwrap(yaw, outside)
+    ok = ~np.isnan(base)
+    out: list = [None] * n
+    for i in np.flatnonzero(ok):
+        out[i] = (fit["sign"] * base[i] + fit["offset_deg"], None, None, None)
+    if not yaw_s:
+        return out
+    ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
+    for i, ys in yaw_s.items():
+        got = ys[~np.isnan(ys)]
+        if got.size == 0:
+            continue
+        got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
+        a = fit["sign"] * got + fit["offset_deg"]
+        if got.size == 1 and len(ys) == 1:
+            out[i] = (float(a[0]), None, None, None)
+        else:
+            out[i] = (float(np.median(a)), float(np.quantile(a, 0.05)), float(np.quantile(a, 0.95)), int(got.size))
+    have = np.array([a is not None for a in out])
+    if have.any():
+        vals = np.array([a[0] if a is not None else np.nan for a in out])
+        for i in yaw_s:
+            if out[i] is None:
+                out[i] = (float(np.interp(i, np.flatnonzero(have), vals[have])), None, None, 0)
+    return out
