@@ -24,15 +24,15 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
-from dettools import topics
-from dettools.detect import PRESETS, detect
-from dettools.inject import InjectConfig, inject
+from dettools import detect, inject, registry, topics
+from dettools.detect import PRESETS
+from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.metrics import false_intervals, match_intervals
 from dettools.record.sim import SimConfig, record_sim
 
-KINDS = ["occlusion", "lighting", "noise", "out-of-frame"]
-SPEEDS = ["L1", "L2", "L3", "L4"]
+KINDS = list(registry.KINDS)
+SPEEDS = list(registry.SPEEDS)
 
 
 def plan(offset: int = 0) -> list[dict]:
@@ -72,7 +72,7 @@ def _make(job: dict, out: Path) -> Path:
         with LogReader(raw) as r:
             plate = cv2.imdecode(np.frombuffer(r.attachment(topics.ATTACHMENT_BACKGROUND), np.uint8), cv2.IMREAD_COLOR)
         inj["color"] = tuple(int(np.clip(c - low, 0, 255)) for c in plate.reshape(-1, 3).mean(axis=0))
-    inject(raw, InjectConfig(**inj), final, force=True)
+    inject.run(raw, final, InjectConfig(**inj), force=True)
     raw.unlink()
     return final
 
@@ -80,7 +80,7 @@ def _make(job: dict, out: Path) -> Path:
 def _score(args) -> dict:
     job, path, preset = args
     out = path.with_name(f"{path.stem}.{preset}.fdd.mcap")
-    found = detect(path, PRESETS[preset], out, force=True)
+    found = detect.run(path, out, PRESETS[preset], force=True)
     out.unlink()
     with LogReader(path) as r:
         truth = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.TRUTH_ANOMALY)]

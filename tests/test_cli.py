@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 
+import click
 import pytest
 from click.testing import CliRunner
 
@@ -112,7 +113,8 @@ def test_option_defaults_are_the_config_dataclasses():
     assert f"[default: {ReplayConfig().target}]" in run("replay", "--help").stdout
     detect_help = " ".join(run("detect", "--help").stdout.split())
     assert f"[default: {FddConfig().threshold}]" in detect_help and f"[default: {FddConfig().image_topic}]" in detect_help
-    defaults = {o.name: o.get_default(None) for o in main.commands["replay"].params if hasattr(o, "config_default")}
+    ctx = click.Context(main.commands["replay"])
+    defaults = {o.name: o.get_default(ctx) for o in main.commands["replay"].params if hasattr(o, "config_default")}
     assert ReplayConfig(**defaults) == ReplayConfig()
 
 

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from dettools import topics
-from dettools.detect import DEFAULT, PAPER, detect, intervals, roi_lost, with_options
+from dettools import inject, topics
+from dettools.detect import DEFAULT, PAPER, intervals, roi_lost, run, with_options
 from dettools.errors import ConfigError, InputError
-from dettools.inject import InjectConfig, inject
-from dettools.log import LogReader
+from dettools.inject import InjectConfig
+from dettools.log import LogReader, LogWriter, messages
 from dettools.metrics import interval_iou
 
 
@@ -38,9 +40,9 @@ def test_config_checks():
 @pytest.mark.parametrize("kind", ["occlusion", "lighting", "noise", "out-of-frame"])
 def test_defaults_find_the_injected_interval(sim_log, tmp_path, kind):
     src = tmp_path / "in.mcap"
-    inject(sim_log, InjectConfig(kind, 60, 90, seed=1), src)
+    inject.run(sim_log, src, InjectConfig(kind, 60, 90, seed=1))
     out = tmp_path / "fdd.mcap"
-    found = detect(src, DEFAULT, out)
+    found = run(src, out, DEFAULT)
     assert len(found) == 1 and interval_iou((found[0].start_frame, found[0].end_frame), (60, 90)) >= 0.9, found
     with LogReader(out) as r:
         assert r.count(topics.FDD_SCORE) == r.count(topics.CAMERA_IMAGE) == r.count(topics.FDD_ANNOTATIONS) == 100
@@ -53,28 +55,28 @@ def test_defaults_find_the_injected_interval(sim_log, tmp_path, kind):
 
 
 def test_clean_log_has_no_interval(sim_log, tmp_path):
-    assert detect(sim_log, DEFAULT, tmp_path / "a.mcap") == []
+    assert run(sim_log, tmp_path / "a.mcap", DEFAULT) == []
 
 
 def test_anomaly_at_the_start(sim_log, tmp_path):
     src = tmp_path / "in.mcap"
-    inject(sim_log, InjectConfig("occlusion", 0, 25, seed=2), src)
-    found = detect(src, DEFAULT, tmp_path / "fdd.mcap")
+    inject.run(sim_log, src, InjectConfig("occlusion", 0, 25, seed=2))
+    found = run(src, tmp_path / "fdd.mcap", DEFAULT)
     assert len(found) == 1 and found[0].start_frame == 0 and abs(found[0].end_frame - 25) <= 3, found
 
 
 def test_paper_preset_runs_algorithm_1(sim_log, tmp_path):
     src = tmp_path / "in.mcap"
-    inject(sim_log, InjectConfig("occlusion", 60, 90, seed=1), src)
-    found = detect(src, PAPER, tmp_path / "fdd.mcap")
-    # T = 100 and the k-th missing frame: found later than it began, if at all
-    assert all(iv.start_frame > 60 for iv in found)
+    inject.run(sim_log, src, InjectConfig("occlusion", 60, 90, seed=1))
+    found = run(src, tmp_path / "fdd.mcap", PAPER)
+    # T = 100 and the k-th missing frame: found, but later than it began
+    assert found and all(iv.start_frame > 60 for iv in found), found
 
 
 def test_refuses_a_log_that_already_has_fdd(sim_log, tmp_path):
-    detect(sim_log, DEFAULT, tmp_path / "a.mcap")
+    run(sim_log, tmp_path / "a.mcap", DEFAULT)
     with pytest.raises(InputError, match="already has /fdd/intervals"):
-        detect(tmp_path / "a.mcap", DEFAULT, tmp_path / "b.mcap")
+        run(tmp_path / "a.mcap", tmp_path / "b.mcap", DEFAULT)
 
 
 def test_band_strips_cover_the_edge_mask_exactly():
@@ -87,3 +89,25 @@ def test_band_strips_cover_the_edge_mask_exactly():
         region[iy, ix] = 1
         cover[oy, ox] += region
     assert (cover == edge_mask(h, w, B)).all()  # every mask pixel once, nothing else
+
+
+def test_no_marker_at_all_is_a_clear_error(tmp_path):
+    # one place decides the marker (vision.identify): detect raises where track does
+    log = tmp_path / "blank.mcap"
+    with LogWriter(log) as w:
+        for i in range(5):
+            w.write_image(topics.CAMERA_IMAGE, i * 33_000_000, messages.encode_image(i * 33_000_000, np.zeros((64, 64, 3), np.uint8), 90), i)
+    with pytest.raises(InputError, match="no ArUco marker found on /camera/image"):
+        run(log, tmp_path / "fdd.mcap", DEFAULT)
+    assert not (tmp_path / "fdd.mcap").exists()
+
+
+def test_missing_image_topic_and_progress(sim_log, tmp_path):
+    with pytest.raises(InputError, match="/camera/other"):
+        run(sim_log, tmp_path / "a.mcap", with_options("default", image_topic="/camera/other"))
+    seen = []
+    run(sim_log, tmp_path / "b.mcap", DEFAULT, progress=lambda done, total: seen.append((done, total)))
+    assert seen[0] == (1, 200) and seen[-1] == (200, 200) and len(seen) == 200  # two passes of 100 frames
+    with LogReader(tmp_path / "b.mcap") as r:
+        params = json.loads(r.channels()[topics.FDD_INTERVALS].metadata[topics.PROV_PARAMETERS])
+    assert params["image_topic"] == topics.CAMERA_IMAGE and params["dictionary_used"] == "DICT_4X4_50" and params["recent_frames"] == 5

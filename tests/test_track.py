@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dettools import inject, topics, track
-from dettools.detect import DEFAULT, detect
+from dettools import detect, inject, topics, track
+from dettools.detect import DEFAULT
 from dettools.errors import InputError
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
@@ -49,7 +49,7 @@ def test_tracking_matches_the_imu_on_clean_frames(tmp_path, speed, seed):
 def test_frames_without_the_marker_have_no_message(sim_log, tmp_path):
     src, fdd, out = tmp_path / "i.mcap", tmp_path / "f.mcap", tmp_path / "t.mcap"
     inject.run(sim_log, src, InjectConfig("lighting", 60, 90))
-    detect(src, DEFAULT, fdd)
+    detect.run(src, fdd, DEFAULT)
     fit = track.run(fdd, out, TrackConfig())
     with LogReader(out) as r:
         _, _, m = next(r.messages([topics.ANGLE_CAMERA]))

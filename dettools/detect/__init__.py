@@ -1,0 +1,100 @@
+"""Stage 3, detect: Frame-Difference Detection (FDD), the DET paper's Algorithm 1, and the
+choices it leaves open (docs/fdd.md).
+
+Paper symbols: B border width of the edge mask M, T grey-level threshold, P pixel-count
+threshold, D the count of mask pixels differing from the baseline by more than T, k the number
+of consecutive frames without the region of interest (the ArUco marker) that makes an anomaly,
+(S, E) an anomalous interval, Clip_A the frames before S and Clip_B the frames from E on.
+
+    config.py    FddConfig (B, T, P, k, ...), the presets
+    strips.py    M as four strips; a frame's blurred strips, local extremes, impulses, own block
+    baseline.py  D between two frames; the first-frame and running baselines (the onset rule)
+    flags.py     the two-way merge, the missing-marker rule, intervals [S, E) and their reasons
+    score.py     the passes over the frames (forwards, backwards)
+    here         run(): the log pass
+
+Writes /fdd/intervals (dettools.Interval, kind = the reason), /fdd/score (per frame D, impulse
+count, ROI found, anomalous: plottable) and /fdd/annotations (the edge mask and the marker
+outline, drawn by Foxglove on the camera image).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dettools import topics, vision
+from dettools.detect.config import DEFAULT, PAPER, PRESETS, FddConfig, with_options
+from dettools.detect.flags import REASONS, Flags, anomalous_runs, intervals, roi_lost, to_intervals, two_way
+from dettools.detect.score import Progress, Scorer, Scores
+from dettools.detect.strips import band_strips, edge_mask
+from dettools.log import messages
+from dettools.log.passes import Pass
+from dettools.log.reader import LogReader
+from dettools.log.writer import LogWriter
+
+__all__ = ["DEFAULT", "PAPER", "PRESETS", "REASONS", "FddConfig", "Scores", "band_strips", "edge_mask", "intervals",
+           "roi_lost", "run", "score", "two_way", "with_options"]
+
+RED, GREEN, YELLOW = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0), (1.0, 1.0, 0.3, 0.6)  # RGBA
+
+
+def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None) -> tuple[Scorer, Scores]:
+    """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id).
+    With the running baseline the frames are read twice, forwards and backwards in time."""
+    reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic)]
+    scorer = Scorer(cfg, reference[0].shape[:2])
+    if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
+        scorer.imp_ref = float(np.median([scorer.impulses(g) for g in reference]))
+    n = r.count(cfg.image_topic)
+    frames = vision.scan(r.frames(cfg.image_topic), vision.make_detector(dictionary), marker_id)
+    sc = scorer.forward(frames, n, progress)
+    if cfg.baseline == "running":
+        scorer.backward(r.frames(cfg.image_topic, reverse=True), sc, progress)
+    return scorer, sc
+
+
+def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np.ndarray) -> None:
+    """Copy the log forward with /fdd/score and /fdd/annotations beside each frame: M's inner
+    edge (red on anomalous frames, else yellow) and the marker outline (green)."""
+    (h, w_), B = scorer.shape, scorer.geo.border
+    inner = np.array([[B, B], [w_ - B, B], [w_ - B, h - B], [B, h - B]], float)
+
+    def on_frame(i, msg):
+        t = msg.log_time
+        w.write(topics.FDD_SCORE, topics.SCHEMA_FDD_SCORE, messages.fdd_score(t, i, sc.d[i], sc.impulses[i], sc.roi[i], anomalous[i]), t, sequence=i)
+        loops = [(inner, RED if anomalous[i] else YELLOW, 2.0)]
+        if sc.roi[i]:
+            loops.append((sc.corners[i], GREEN, 3.0))
+        w.write(topics.FDD_ANNOTATIONS, topics.SCHEMA_ANNOTATIONS, messages.annotations(t, loops), t, sequence=i)
+
+    w.copy_forward(r, on_frame, frame_topic=scorer.cfg.image_topic)
+
+
+def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = False, progress: Progress = None) -> list[messages.Interval]:
+    """Write `dest`: `src` plus /fdd/score, /fdd/annotations and /fdd/intervals. Returns the
+    intervals found. progress(done, total) after each frame of each pass."""
+    with Pass(src, dest, "det detect", reads={cfg.image_topic: topics.SCHEMA_IMAGE},
+              adds={topics.FDD_INTERVALS: "detect on the log it came from"}, force=force) as p:
+        r = p.reader
+        times = r.frame_times(cfg.image_topic)
+        dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id)
+        scorer, sc = score(r, cfg, dictionary, marker_id, progress)
+        # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12)
+        # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)
+        flags = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill))
+        runs = anomalous_runs(flags, cfg.merge_gap, cfg.min_frames)
+        anomalous = np.zeros(len(times), bool)
+        for s, e in runs:
+            anomalous[s:e] = True
+        found = to_intervals(runs, times, LogReader.frame_period_ns(times), flags, sc.d, sc.roi)
+        params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id}
+        with p.writer(params) as w:
+            w.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)
+            _write(w, r, scorer, sc, anomalous)
+            for iv in found:
+                w.write_interval(topics.FDD_INTERVALS, iv)
+    return found

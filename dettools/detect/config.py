@@ -1,0 +1,78 @@
+"""FDD's settings: one frozen dataclass, checked on construction, and the two presets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from dettools import topics, vision
+from dettools.errors import check
+
+
+@dataclass(frozen=True)
+class FddConfig:
+    """Settings of Frame-Difference Detection (docs/fdd.md says why each default).
+
+    Sizes are in pixels of a `reference_side` x `reference_side` frame (the paper's 720) and
+    scale with the frame: B, tolerance_px with its side, P and impulse_pixels with its area.
+    """
+
+    border: int = 50  # B: width of the edge mask M
+    threshold: int = 10  # T, grey levels a pixel must differ by (paper: 100)
+    pixels: int = 1000  # P: differing mask pixels that make a frame anomalous
+    k: int = 3  # consecutive frames without the marker (the ROI) that make an anomaly
+    blur_sigma: float = 1.5  # Gaussian blur before differencing (the paper gives no size)
+    color: bool = True  # difference each colour channel (any differs); the paper uses grey
+    baseline: str = "running"  # "first" (the paper's first frame) or "running"
+    tolerance_px: float = 8.0  # a change explained by a shift of at most this many pixels is none
+    backfill: bool = True  # a run of k missing-marker frames is anomalous from its first frame
+    impulse_level: int = 0  # grey levels a pixel must stand out of its 3x3 median; 0 = off
+    impulse_pixels: int = 1000  # impulse pixels (above the log's own) that make a noisy frame
+    merge_gap: int = 2  # runs at most this many valid frames apart are one interval
+    min_frames: int = 3  # shorter intervals are dropped
+    edge_run_max: int = 60  # frames: longest one-pass run at the log's start or end kept
+    onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
+    recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
+    own_block: float = 2.0  # mask pixels within this many marker sides of the marker don't count (0 = off)
+    own_block_jump: float = 0.25  # the marker moving more than this many sides voids that excuse
+    reference_side: float = 720.0  # the frame side the pixel sizes above are given at
+    dictionary: str | None = None  # ArUco dictionary; None: autodetect
+    marker_id: int | None = None  # None: the one seen most often
+    image_topic: str = topics.CAMERA_IMAGE  # the frames detect reads
+
+    def __post_init__(self):
+        check(self.reference_side > 0, "reference_side", "> 0 pixels", self.reference_side)
+        half = self.reference_side / 2
+        check(1 <= self.border <= half, "border", f"in [1, {half:g}] pixels (of a {self.reference_side:g}-pixel frame)", self.border)
+        check(0 <= self.threshold <= 255, "threshold", "in [0, 255] grey levels", self.threshold)
+        check(self.pixels >= 0, "pixels", ">= 0", self.pixels)
+        check(self.k >= 1, "k", ">= 1 frames", self.k)
+        check(self.blur_sigma >= 0, "blur_sigma", ">= 0", self.blur_sigma)
+        check(self.baseline in ("first", "running"), "baseline", "'first' or 'running'", self.baseline)
+        check(0 <= self.tolerance_px <= 50, "tolerance_px", "in [0, 50] pixels", self.tolerance_px)
+        check(0 <= self.impulse_level <= 255, "impulse_level", "in [0, 255] (0 = off)", self.impulse_level)
+        check(self.impulse_pixels >= 0, "impulse_pixels", ">= 0", self.impulse_pixels)
+        check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
+        check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
+        check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
+        check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
+        check(self.recent_frames >= 1, "recent_frames", ">= 1 frames", self.recent_frames)
+        check(0 <= self.own_block <= 10, "own_block", "in [0, 10] marker sides (0 = off)", self.own_block)
+        check(self.own_block_jump >= 0, "own_block_jump", ">= 0 marker sides", self.own_block_jump)
+        check(bool(self.image_topic), "image_topic", "a topic name such as /camera/image", self.image_topic)
+        if self.dictionary is not None:
+            try:
+                vision.dictionary(self.dictionary)
+            except ValueError:
+                check(False, "dictionary", "an OpenCV ArUco dictionary name such as DICT_4X4_50", self.dictionary)
+
+
+# The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged.
+PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
+                  min_frames=1, tolerance_px=0, color=False, own_block=0)
+DEFAULT = FddConfig(impulse_level=60)
+PRESETS = {"default": DEFAULT, "paper": PAPER}
+
+
+def with_options(preset: str, **overrides) -> FddConfig:
+    """A preset with the options a user gave (None = keep the preset's)."""
+    return replace(PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None})

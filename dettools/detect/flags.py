@@ -1,0 +1,99 @@
+"""From per-frame flags to intervals: the two-way merge, the missing-marker rule (k), the runs
+[S, E), and each interval's reason. Pure functions over boolean arrays of length n (frames)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from dettools.log import messages
+
+REASONS = ("impulse-noise", "edge-intrusion", "roi-lost")  # reported in this order of precedence
+
+
+class Flags(NamedTuple):
+    """Per-frame flags (n,) bool, one array per reason, in REASONS' order."""
+
+    noise: np.ndarray  # impulse noise
+    edge: np.ndarray  # edge intrusion: D > P against the baseline
+    lost: np.ndarray  # the marker lost for k frames (roi_lost)
+
+    def any(self) -> np.ndarray:
+        return self.noise | self.edge | self.lost
+
+
+def intervals(flags: np.ndarray, merge_gap: int) -> list[tuple[int, int]]:
+    """Half-open runs [S, E) of True in `flags`, merging runs separated by <= merge_gap frames."""
+    runs = []
+    i, n = 0, len(flags)
+    while i < n:
+        if flags[i]:
+            j = i
+            while j < n and flags[j]:
+                j += 1
+            if runs and i - runs[-1][1] <= merge_gap:
+                runs[-1] = (runs[-1][0], j)
+            else:
+                runs.append((i, j))
+            i = j
+        else:
+            i += 1
+    return runs
+
+
+def two_way(forward: np.ndarray, backward: np.ndarray, roi: np.ndarray, edge_run_max: int) -> np.ndarray:
+    """Edge flags of the two passes merged: frames both flag ([S, E) when each pass opened its run
+    at its own side of the anomaly), plus a run only one pass flags that reaches the log's edge
+    on the side that pass has no frame before (the backward pass's at the start, the forward's at
+    the end), is at most edge_run_max frames long and has a frame without the marker (roi False)."""
+    n = len(forward)
+    both = forward & backward
+    for a, b in intervals(backward & ~forward, 0):
+        if a == 0 and b <= edge_run_max and not roi[a:b].all():
+            both[a:b] = True
+    for a, b in intervals(forward & ~backward, 0):
+        if b == n and n - a <= edge_run_max and not roi[a:b].all():
+            both[a:b] = True
+    return both
+
+
+def roi_lost(roi: np.ndarray, k: int, backfill: bool) -> np.ndarray:
+    """Frames flagged for a missing marker: runs of at least k frames without it, from the
+    run's first frame (backfill) or, as Algorithm 1 reads, from its k-th."""
+    out = np.zeros(len(roi), bool)
+    run = 0
+    for i, ok in enumerate(roi):
+        run = 0 if ok else run + 1
+        if run >= k:
+            out[i - (run - 1 if backfill else 0) : i + 1] = True
+    return out
+
+
+def anomalous_runs(flags: Flags, merge_gap: int, min_frames: int) -> list[tuple[int, int]]:
+    """The anomalous intervals [S, E): runs of any flag, merged over merge_gap, of at least
+    min_frames frames."""
+    return [(a, b) for a, b in intervals(flags.any(), merge_gap) if b - a >= min_frames]
+
+
+def reason(flags: Flags, s: int, e: int) -> str:
+    """What flagged [s, e) first, ties in REASONS' order; roi-lost if nothing did."""
+    for i in range(s, e):
+        for name, flag in zip(REASONS, flags):
+            if flag[i]:
+                return name
+    return REASONS[2]
+
+
+def to_intervals(runs: list[tuple[int, int]], times: np.ndarray, period: int, flags: Flags, d: np.ndarray,
+                 roi: np.ndarray) -> list[messages.Interval]:
+    """The Interval messages of `runs` over frame times (ns): E's time, or the last frame's
+    plus a `period` for a run to the log's end; detail: D's maximum, frames without the
+    marker, and whether a clip before (Clip_A) and after (Clip_B) exists."""
+    n = len(times)
+    return [
+        messages.Interval(s, e, int(times[s]), int(times[e]) if e < n else int(times[-1]) + period, reason(flags, s, e),
+                          {"d_max": int(d[s:e].max()), "roi_lost_frames": int(np.count_nonzero(~roi[s:e])),
+                           "clip_a": s > 0, "clip_b": e < n})
+        for s, e in runs
+    ]

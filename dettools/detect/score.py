@@ -1,0 +1,92 @@
+"""The passes over a log's frames: per frame D, the impulse count, the marker, and the edge
+flags, forwards and (running baseline) backwards in time. I/O is only the frames given."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dettools.detect import strips as st
+from dettools.detect.baseline import FirstBaseline, RunningBaseline, StripDiff
+from dettools.detect.config import FddConfig
+from dettools.detect.flags import two_way
+
+Progress = Callable[[int, int], None] | None
+
+
+@dataclass
+class Scores:
+    """Per-frame FDD results, arrays of length n (frames)."""
+
+    d: np.ndarray  # int, D of the forward pass
+    d_back: np.ndarray  # int, D of the backward pass (running baseline only; else zeros)
+    impulses: np.ndarray  # int, impulse pixels above the log's own level
+    roi: np.ndarray  # bool, marker found
+    corners: np.ndarray  # (n, 4, 2) float32, NaN where not found
+    edge: np.ndarray  # bool, edge intrusion (both passes merged by two_way)
+    noise: np.ndarray  # bool, impulse noise
+
+
+class Scorer:
+    """FDD over one log's frames at one frame size (Algorithm 1's loop, lines 5-14).
+
+    imp_ref: the log's own impulse count (sharp edges, JPEG), which noise is counted above."""
+
+    def __init__(self, cfg: FddConfig, shape: tuple[int, int], imp_ref: float = 0.0):
+        self.cfg, self.shape, self.imp_ref = cfg, shape, imp_ref
+        self.geo = st.geometry(*shape, cfg)
+        self.diff = StripDiff([s.inner for s in self.geo.strips], cfg.threshold, self.geo.tol, cfg.own_block_jump)
+
+    def baseline(self) -> FirstBaseline | RunningBaseline:
+        """A fresh baseline for one pass over the frames."""
+        if self.cfg.baseline == "first":
+            return FirstBaseline(self.geo.pixels, self.diff)
+        return RunningBaseline(self.geo.pixels, self.cfg.onset_ratio, self.cfg.recent_frames, self.diff, self.diff.beyond_shift)
+
+    def view(self, img: np.ndarray, gray: np.ndarray | None, corners: np.ndarray) -> st.View:
+        """The frame as D compares it: its blurred strips (colour or grey), the marker, and the
+        mask of M's pixels near it. gray: None to convert here (only if needed)."""
+        cfg = self.cfg
+        if not cfg.color:
+            img = gray if gray is not None else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        # the marker's place only with own_block on: off, every onset counts as a marker jump
+        block = st.block_of(corners) if cfg.own_block else None
+        keep = st.own_block_masks(self.geo.strips, block, cfg.own_block)
+        return st.view(st.blur(img, self.geo.strips, cfg.blur_sigma), keep, block, self.diff.kernel)
+
+    def impulses(self, gray: np.ndarray) -> int:
+        """Impulse pixels in M above the log's own level (0 with impulse_level off)."""
+        if not self.cfg.impulse_level:
+            return 0
+        return max(0, st.impulse_count(gray, self.geo.strips, self.cfg.impulse_level) - int(self.imp_ref))
+
+    def forward(self, scanned: Iterable, n: int, progress: Progress = None) -> Scores:
+        """The forward pass over vision.scan's (i, message, BGR, grey, marker) for n frames."""
+        sc = Scores(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool),
+                    np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool))
+        base = self.baseline()
+        total = 2 * n if self.cfg.baseline == "running" else n
+        for i, _, img, gray, marker in scanned:
+            sc.impulses[i] = self.impulses(gray)
+            if marker is not None:
+                sc.roi[i], sc.corners[i] = True, marker.corners
+            sc.noise[i] = bool(self.cfg.impulse_level) and sc.impulses[i] > self.geo.impulse_pixels
+            sc.d[i], sc.edge[i] = base(self.view(img, gray, sc.corners[i]), bool(sc.noise[i]))
+            if progress:
+                progress(i + 1, total)
+        return sc
+
+    def backward(self, frames: Iterable, sc: Scores, progress: Progress = None) -> None:
+        """The backward pass over LogReader.frames(reverse=True), on the forward pass's markers
+        and noise flags; sc.edge becomes the two passes' merge (two_way)."""
+        n = len(sc.d)
+        back = np.zeros(n, bool)
+        base = self.baseline()
+        for j, (i, _, img) in enumerate(frames):
+            sc.d_back[i], back[i] = base(self.view(img, None, sc.corners[i]), bool(sc.noise[i]))
+            if progress:
+                progress(n + j + 1, 2 * n)
+        sc.edge = two_way(sc.edge, back, sc.roi, self.cfg.edge_run_max)
