@@ -152,7 +152,7 @@ def grid(a) -> None:
     out = Path(f"logs/bench/repair-grid-{a.seed_offset}")
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
-    for si, speed in enumerate(["L1", "L2", "L3", "L4"]):
+    for si, speed in enumerate(registry.SPEEDS):
         for di, (dur, (s, e)) in enumerate(DURATIONS.items()):
             for j in range(a.per_cell):
                 seed = a.seed_offset + 100 * si + 10 * di + j

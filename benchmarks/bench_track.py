@@ -15,7 +15,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from dettools import topics, track
+from dettools import registry, topics, track
 from dettools.log import LogReader
 from dettools.record.sim import SimConfig, record_sim
 from dettools.track import TrackConfig
@@ -38,7 +38,7 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp, ProcessPoolExecutor(a.jobs) as ex:
-        jobs = [(["L1", "L2", "L3", "L4"][i % 4], 700 + i, tmp) for i in range(a.logs)]
+        jobs = [(registry.SPEEDS[i % 4], 700 + i, tmp) for i in range(a.logs)]
         res = list(ex.map(one, jobs))
     t = Table(title="track on clean 720p sim sessions (5 s each)")
     for c in ("speed", "seed", "RMSE vs IMU (deg)", "marker found"):

@@ -30,8 +30,12 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
+from dettools import registry
+
 ROOT = Path(__file__).resolve().parents[1]
+# every method, in the order `make demo` gives them (the order is in the provenance)
 ALL = ["spline", "fft", "fft-iterative", "linear", "smoothing-spline", "kalman", "gp", "diffusion", "regress", "csdi"]
+assert sorted(ALL) == sorted(registry.METHODS), "same_output.py: ALL must name every method of dettools.registry"
 
 # (name, det arguments with {d} for the folder): the demo's pipeline on every anomaly kind, with
 # the paper's preset of detect beside the default and a classical controller beside the policy
@@ -59,7 +63,7 @@ DEMO = [
     ("demo-robot", ["replay", "{d}/demo-repaired.mcap", "--target", "/angle/diffusion", "-o", "{d}/demo-robot.mcap"]),
     ("demo-robot-gt", ["replay", "{d}/demo-robot.mcap", "--target", "/imu/angle", "-o", "{d}/demo-robot-gt.mcap"]),
 ]
-PLAN = DEMO + [s for i, kind in enumerate(["occlusion", "lighting", "noise", "out-of-frame"]) for s in steps(kind, i)]
+PLAN = DEMO + [s for i, kind in enumerate(registry.KINDS) for s in steps(kind, i)]
 
 
 def make(folder: Path, package_root: Path) -> None:

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from dettools import inject, topics
+from dettools import inject, registry, topics
 from dettools.detect import DEFAULT, PAPER, intervals, roi_lost, run, with_options
 from dettools.errors import ConfigError, InputError
 from dettools.inject import InjectConfig
@@ -37,7 +37,7 @@ def test_config_checks():
     assert with_options("paper").threshold == 100 and with_options("paper", k=5).k == 5
 
 
-@pytest.mark.parametrize("kind", ["occlusion", "lighting", "noise", "out-of-frame"])
+@pytest.mark.parametrize("kind", registry.KINDS)
 def test_defaults_find_the_injected_interval(sim_log, tmp_path, kind):
     src = tmp_path / "in.mcap"
     inject.run(sim_log, src, InjectConfig(kind, 60, 90, seed=1))

@@ -11,9 +11,8 @@ from dettools.errors import ConfigError, InputError
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.record.scene import DICTIONARIES
+from dettools.registry import KINDS
 from tests.conftest import sha256
-
-KINDS = ["occlusion", "lighting", "noise", "out-of-frame"]
 
 
 def _frames(path, topic=topics.CAMERA_IMAGE):

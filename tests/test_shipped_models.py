@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from dettools import topics
+from dettools import registry, topics
 from dettools.cli import main
 from dettools.log.reader import LogReader
 
 S, E = 40, 70  # the anomaly: frames 40..69 of a 120-frame session (1 s at 30 FPS)
-LEARNED = ("diffusion", "regress", "csdi")
+LEARNED = registry.LEARNED_METHODS
 REPAIR_BOUND_DEG = 8.0  # the learned methods; holding the last valid angle scores about 14 here
 REPLAY_BOUND_DEG = 3.0  # the shipped policy; a still hand scores about 12 here
 
