@@ -30,3 +30,18 @@ def sim_log_l4(tmp_path_factory) -> Path:
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@pytest.fixture
+def blank_log(tmp_path) -> Path:
+    """Five black 64 x 64 frames: a camera topic with no marker on it."""
+    import numpy as np
+
+    from dettools import topics
+    from dettools.log import LogWriter, messages
+
+    log = tmp_path / "blank.mcap"
+    with LogWriter(log) as w:
+        for i in range(5):
+            w.write_image(topics.CAMERA_IMAGE, i * 33_000_000, messages.encode_image(i * 33_000_000, np.zeros((64, 64, 3), np.uint8), 90), i)
+    return log

@@ -11,7 +11,7 @@ from dettools import inject, registry, topics
 from dettools.detect import DEFAULT, PAPER, intervals, roi_lost, run, with_options
 from dettools.errors import ConfigError, InputError
 from dettools.inject import InjectConfig
-from dettools.log import LogReader, LogWriter, messages
+from dettools.log import LogReader
 from dettools.metrics import interval_iou
 
 
@@ -91,14 +91,10 @@ def test_band_strips_cover_the_edge_mask_exactly():
     assert (cover == edge_mask(h, w, B)).all()  # every mask pixel once, nothing else
 
 
-def test_no_marker_at_all_is_a_clear_error(tmp_path):
+def test_no_marker_at_all_is_a_clear_error(blank_log, tmp_path):
     # one place decides the marker (vision.identify): detect raises where track does
-    log = tmp_path / "blank.mcap"
-    with LogWriter(log) as w:
-        for i in range(5):
-            w.write_image(topics.CAMERA_IMAGE, i * 33_000_000, messages.encode_image(i * 33_000_000, np.zeros((64, 64, 3), np.uint8), 90), i)
     with pytest.raises(InputError, match="no ArUco marker found on /camera/image"):
-        run(log, tmp_path / "fdd.mcap", DEFAULT)
+        run(blank_log, tmp_path / "fdd.mcap", DEFAULT)
     assert not (tmp_path / "fdd.mcap").exists()
 
 

@@ -10,7 +10,6 @@ from dettools.detect import DEFAULT
 from dettools.errors import InputError
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
-from dettools.log.writer import LogWriter
 from dettools.track import TrackConfig, fit_sign_offset, output_topic
 
 
@@ -59,12 +58,6 @@ def test_frames_without_the_marker_have_no_message(sim_log, tmp_path):
     assert fit["fit_frames"] <= 70  # the fit used valid frames only
 
 
-def test_no_marker_at_all_is_a_clear_error(tmp_path):
-    from dettools.log import messages
-
-    log = tmp_path / "blank.mcap"
-    with LogWriter(log) as w:
-        for i in range(5):
-            w.write_image(topics.CAMERA_IMAGE, i * 33_000_000, messages.encode_image(i * 33_000_000, np.zeros((64, 64, 3), np.uint8), 90), i)
+def test_no_marker_at_all_is_a_clear_error(blank_log, tmp_path):
     with pytest.raises(InputError, match="no ArUco marker found on /camera/image"):
-        track.run(log, tmp_path / "t.mcap", TrackConfig())
+        track.run(blank_log, tmp_path / "t.mcap", TrackConfig())
