@@ -279,6 +279,8 @@ def track(logs, out, force, jobs, ray, **o):
               help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
 @click.option("--decode", type=click.Choice(registry.DECODES), cls=Default, config=REPAIR,
               help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
+@click.option("--evidence", type=click.Choice(registry.EVIDENCE), cls=Default, config=REPAIR,
+              help="auto: the angle methods also use the marker read on the anomalous frames and their restorations (docs/repair.md); none: the paper's protocol.")
 @batch_options
 def repair(logs, methods, out, force, jobs, ray, **o):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
@@ -298,7 +300,8 @@ def repair(logs, methods, out, force, jobs, ray, **o):
     results = each(stage.run, logs, out, cfg, models=[cfg.model, cfg.csdi_model], force=force, jobs=jobs, ray=ray)
     for r in results or ():
         if "filled" in r:
-            click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones -> {r['topic']}")
+            extra = f" and {r['evidence']} readings inside the intervals" if "evidence" in r else ""
+            click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones{extra} -> {r['topic']}")
         else:
             click.echo(f"{r['method']}: repaired {r['frames_repaired']} frames in {r['intervals']} intervals, marker read on {r['marker_read']} ({r['samples']} samples)")
     if results is not None:

@@ -16,6 +16,9 @@ PRIORS = ("blend", *ANGLE_METHODS)
 # how a frame model turns its filled latents into pixels, the default first (repair/diffusion)
 DECODES = ("residual", "direct")
 TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
+# what the anomalous frames themselves contribute (det repair --evidence): nothing (the paper's
+# protocol: the interval is lost), or the readings on them and their restorations (repair/evidence.py)
+EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------
 KINDS = ("occlusion", "lighting", "noise", "out-of-frame")

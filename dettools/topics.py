@@ -13,6 +13,7 @@ FDD_INTERVALS = "/fdd/intervals"  # dettools.Interval
 FDD_SCORE = "/fdd/score"  # dettools.FddScore, per frame
 FDD_ANNOTATIONS = "/fdd/annotations"  # foxglove.ImageAnnotations: edge mask and marker outline
 ANGLE_CAMERA = "/angle/camera"  # dettools.Angle tracked on the raw frames
+REPAIR_EVIDENCE = "/repair/evidence"  # dettools.Evidence: what each anomalous frame contributed (det repair --evidence auto)
 
 
 def repaired_image(method: str) -> str:
@@ -59,6 +60,7 @@ SCHEMA_INTERVAL = "dettools.Interval"  # jsonschema, schemas/dettools.Interval.j
 SCHEMA_FDD_SCORE = "dettools.FddScore"  # jsonschema, schemas/dettools.FddScore.json
 SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_ROBOT_STATE = "dettools.RobotState"  # jsonschema, schemas/dettools.RobotState.json
+SCHEMA_EVIDENCE = "dettools.Evidence"  # jsonschema, schemas/dettools.Evidence.json
 SCHEMA_TRANSFORMS = "foxglove.FrameTransforms"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_SCENE_UPDATE = "foxglove.SceneUpdate"  # protobuf, from foxglove-schemas-protobuf
 

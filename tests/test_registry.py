@@ -6,7 +6,7 @@ from dettools import registry
 
 
 def test_every_name_is_listed_once():
-    for name in ("METHODS", "KINDS", "PRESETS", "SPEEDS", "CONTROLLERS", "PRIORS", "DECODES", "EXPERIMENTS", "TRAIN_MODES"):
+    for name in ("METHODS", "KINDS", "PRESETS", "SPEEDS", "CONTROLLERS", "PRIORS", "DECODES", "EXPERIMENTS", "TRAIN_MODES", "EVIDENCE"):
         names = getattr(registry, name)
         assert len(set(names)) == len(names), f"{name} repeats a name: {names}"
     assert registry.METHODS == registry.ANGLE_METHODS + registry.VIDEO_METHODS + registry.LEARNED_ANGLE_METHODS

@@ -157,6 +157,15 @@ def fdd_score(t_ns: int, frame: int, d: int, impulses: int, roi: bool, anomalous
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
+def evidence(t_ns: int, frame: int, angle_deg: float | None, variance_deg2: float | None, source: str, rejected: bool) -> bytes:
+    """dettools.Evidence: what one anomalous frame contributed to the repair (source "" and no
+    angle: nothing was read on it, and the methods fill it)."""
+    msg = {"timestamp": stamp(t_ns), "frame": int(frame), "source": source, "rejected": bool(rejected), "used": bool(source) and not rejected}
+    if angle_deg is not None:
+        msg["angle_deg"], msg["variance_deg2"] = float(angle_deg), float(variance_deg2)
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
 def annotations(t_ns: int, loops: list[tuple[np.ndarray, tuple[float, float, float, float], float]]) -> bytes:
     """foxglove.ImageAnnotations of closed polylines: (points (N, 2) pixels, RGBA 0-1, thickness).
     The timestamp must be exactly the image's for Foxglove to draw it on that image."""

@@ -17,7 +17,7 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.models import shipped
-from dettools.repair.baselines import METHODS
+from dettools.repair.baselines import METHODS, NOISE_MODELS
 from dettools.repair.config import RepairConfig
 from dettools.track import valid_mask
 
@@ -43,51 +43,98 @@ def tracked(r, log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return times, angle, valid
 
 
-def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """The angle series with its invalid frames filled by the angle baseline m."""
+def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray, var: np.ndarray | None = None) -> np.ndarray:
+    """The angle series with its unobserved frames (~valid) filled by the angle baseline m. var:
+    (n,) the variance of each observation beyond a valid frame's (0 there; None: all valid
+    frames). A baseline with a noise model weighs the noisier observations by it and gives its
+    estimate on them too (every frame of var > 0 is re-estimated); the others take every
+    observation as a knot."""
     ts = (times - times[0]) / 1e9
     out = angle.copy()
-    if (~valid).any():
+    noisy = var is not None and m in NOISE_MODELS
+    query = ~valid | (var > 0) if noisy else ~valid
+    if query.any():
         try:
-            out[~valid] = METHODS[m](ts[valid], angle[valid], ts[~valid])
+            if noisy:
+                out[query] = NOISE_MODELS[m](ts[valid], angle[valid], ts[query], var=var[valid])
+            else:
+                out[query] = METHODS[m](ts[valid], angle[valid], ts[query])
         except (ValueError, np.linalg.LinAlgError) as e:
             raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
     return out
 
 
+def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray):
+    """(the series the methods fit, the frames they fit it on, each frame's variance beyond a
+    valid frame's or None, the Evidence or None): with evidence 'auto', the accepted readings on
+    the anomalous frames join the valid frames as observations (repair/evidence.py), with their
+    variance; with 'none', the valid frames alone."""
+    if cfg.evidence == "none":
+        return angle, valid, None, None
+    from dettools.repair.evidence import gather
+
+    ev = gather(r, angle, valid)
+    series = angle.copy()
+    series[ev.accepted] = ev.angle[ev.accepted]
+    var = np.where(ev.accepted, np.nan_to_num(ev.variance), 0.0)
+    return series, valid | ev.accepted, var, ev
+
+
+def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
+    """(the series with its unobserved frames filled by method m, its band or None)."""
+    if m in LEARNED_ANGLE:
+        import torch
+
+        from dettools.repair.csdi.checkpoint import load_csdi
+        from dettools.repair.csdi.pipeline import fill
+
+        net, _ = load_csdi(Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI)
+        out, lo, hi = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
+        return out, (lo, hi)
+    return _baseline(src, m, times, series, observed, var), None
+
+
+def _write_evidence(w, ev, i: int, t: int) -> None:
+    """One /repair/evidence message for each anomalous frame: what it contributed."""
+    if ev.inside[i]:
+        a = None if np.isnan(ev.angle[i]) else float(ev.angle[i])
+        w.write(topics.REPAIR_EVIDENCE, topics.SCHEMA_EVIDENCE,
+                messages.evidence(t, i, a, None if a is None else float(ev.variance[i]), ev.source[i], bool(ev.rejected[i])), t, sequence=i)
+
+
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None) -> list[dict]:
-    """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass. csdi
-    takes cfg.csdi_model (default: the shipped one) and draws cfg.draws("csdi") fills.
-    origin: the log the provenance names, when `src` is an intermediate of repair.run."""
+    """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass (and
+    /repair/evidence with evidence 'auto'). csdi takes cfg.csdi_model (default: the shipped one)
+    and draws cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
+    intermediate of repair.run."""
     methods = list(cfg.angle_methods)
     samples = cfg.draws("csdi")
     # /fdd/intervals is asked for first: a log without it has no tracked angle either, and detection comes first
     needs = {topics.FDD_INTERVALS: "run `det detect` first", topics.ANGLE_CAMERA: "run `det track` first"}
-    with Pass(src, dest, "det repair", needs=needs, adds=[topics.angle(m) for m in methods], force=force, origin=origin) as p:
+    adds = [topics.angle(m) for m in methods] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])
+    with Pass(src, dest, "det repair", needs=needs, adds=adds, force=force, origin=origin) as p:
         times, angle, valid = tracked(p.reader, src)
+        series, observed, var, ev = _observations(p.reader, cfg, angle, valid)
         filled, band = {}, {}
-        csdi_path = Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
         for m in methods:
-            if m in LEARNED_ANGLE:
-                import torch
-
-                from dettools.repair.csdi.checkpoint import load_csdi
-                from dettools.repair.csdi.pipeline import fill
-
-                net, _ = load_csdi(csdi_path)
-                filled[m], lo, hi = fill(net, angle, valid, samples, torch.Generator().manual_seed(cfg.seed))
-                band[m] = (lo, hi)
-            else:
-                filled[m] = _baseline(src, m, times, angle, valid)
+            filled[m], b = _fill(src, m, cfg, times, series, observed, var)
+            if b is not None:
+                band[m] = b
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
         if band:
+            csdi_path = Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
             params.update({"csdi_model": str(csdi_path), "samples": samples, "seed": cfg.seed})
+        if ev is not None:
+            params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
         with p.writer(params) as w:
             def on_frame(i, msg):
                 for m in methods:
-                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not valid[i] else (None, None)
+                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not observed[i] else (None, None)
                     w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i,
                                                                   low_deg=lo, high_deg=hi, samples=samples if lo is not None else None))
+                if ev is not None:
+                    _write_evidence(w, ev, i, msg.log_time)
 
             w.copy_forward(p.reader, on_frame)
-    return [{"method": m, "topic": topics.angle(m), "filled": int((~valid).sum()), "valid": int(valid.sum())} for m in methods]
+    return [{"method": m, "topic": topics.angle(m), "filled": int((~observed).sum()), "valid": int(valid.sum()),
+             **({"evidence": int(ev.accepted.sum())} if ev is not None else {})} for m in methods]

@@ -12,6 +12,10 @@ import warnings
 import numpy as np
 from scipy.interpolate import CubicSpline, make_smoothing_spline
 
+# The variance (deg^2) of a tracked angle on a valid frame: ArUco's reading of a clean frame, as
+# evidence.VARIANCE["raw"] (docs/repair.md). The noise models weigh a noisier observation (repair/evidence.py) against it.
+TRACK_VARIANCE = 0.027
+
 
 def linear(t, y, tq):
     return np.interp(tq, t, y)
@@ -22,9 +26,12 @@ def spline(t, y, tq):
     return CubicSpline(t, y)(tq)
 
 
-def smoothing_spline(t, y, tq):
-    """A cubic smoothing spline, its smoothing chosen by generalised cross-validation (scipy)."""
-    return make_smoothing_spline(t, y)(tq)
+def smoothing_spline(t, y, tq, var=None):
+    """A cubic smoothing spline, its smoothing chosen by generalised cross-validation (scipy).
+    var: per-sample variance (deg^2, 0 for a valid frame) of observations that are noisier than
+    the valid ones; each sample is weighted by TRACK_VARIANCE / (TRACK_VARIANCE + var)."""
+    w = None if var is None else TRACK_VARIANCE / (TRACK_VARIANCE + np.asarray(var, float))
+    return make_smoothing_spline(t, y, w=w)(tq)
 
 
 def _band_limited(x0: np.ndarray, known: np.ndarray, bins: int, iterations: int) -> np.ndarray:
@@ -87,16 +94,12 @@ def _choose_bins(vals, known, iterations, candidates=(2, 3, 4, 6, 8, 12, 16, 24)
     return best
 
 
-def kalman(t, y, tq):
-    """Rauch-Tung-Striebel smoother with a constant-acceleration model (filterpy); the process
-    noise q and the measurement noise r maximise the likelihood of the valid samples."""
+def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> np.ndarray:
+    """The smoothed angle over a time grid of step dt: z the measurements (NaN: none), extra the
+    variance each adds to r (0 for a valid frame). A constant-acceleration model whose process
+    noise q and measurement noise r maximise the likelihood of the measurements."""
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter
-
-    grid = np.concatenate([t, tq])
-    order = np.argsort(grid)
-    z = np.concatenate([y, np.full(len(tq), np.nan)])[order]
-    dt = float(np.median(np.diff(grid[order]))) if len(grid) > 1 else 1 / 30
 
     def run(q, r):
         kf = KalmanFilter(dim_x=3, dim_z=1)  # state (theta, omega, alpha)
@@ -104,13 +107,13 @@ def kalman(t, y, tq):
         kf.H = np.array([[1.0, 0.0, 0.0]])
         kf.Q = Q_discrete_white_noise(3, dt, q)
         kf.R *= r
-        kf.x = np.array([y[0], 0.0, 0.0])
+        kf.x = np.array([y0, 0.0, 0.0])
         kf.P = np.diag([max(r, 1.0), 1e3, 1e5])
         mus, covs, ll = [], [], 0.0
-        for v in z:
+        for v, e in zip(z, extra):
             kf.predict()
             if not np.isnan(v):  # a gap: predict only
-                kf.update(v)
+                kf.update(v, R=None if e == 0 else np.array([[r + e]]))
                 ll += kf.log_likelihood
             mus.append(kf.x.copy())
             covs.append(kf.P.copy())
@@ -119,9 +122,24 @@ def kalman(t, y, tq):
     grid_qr = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
     q, r = max(grid_qr, key=lambda qr: run(*qr)[0])
     _, kf, mus, covs = run(q, r)
-    xs, _, _, _ = kf.rts_smoother(mus, covs)
+    return kf.rts_smoother(mus, covs)[0][:, 0]
+
+
+def kalman(t, y, tq, var=None):
+    """Rauch-Tung-Striebel smoother (filterpy) over the frame grid (_rts). var: per-sample
+    variance (deg^2) added to r for observations noisier than the valid ones; then tq may
+    include observed times, where the smoothed angle is returned (not the observation)."""
+    new = tq if var is None else np.setdiff1d(tq, t)
+    grid = np.concatenate([t, new])
+    order = np.argsort(grid)
+    z = np.concatenate([y, np.full(len(new), np.nan)])[order]
+    extra = np.concatenate([np.zeros(len(t)) if var is None else np.asarray(var, float), np.zeros(len(new))])[order]
+    dt = float(np.median(np.diff(grid[order]))) if len(grid) > 1 else 1 / 30
+    theta = _rts(z, extra, dt, float(y[0]))  # in grid order
+    if var is not None:
+        return np.interp(tq, grid[order], theta)
     out = np.empty(len(grid))
-    out[order] = xs[:, 0]
+    out[order] = theta
     return out[len(t):]
 
 
@@ -148,12 +166,31 @@ def period(t, y) -> float:
     return float(np.clip(1.0 / f[int(np.argmax(power))], 4 * dt, 4 * span))
 
 
-def gp(t, y, tq, restarts: int = 0, seed: int = 0):
+def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None):
     """Gaussian process (scikit-learn) with hyperparameters fitted on the valid samples: a
     Matern 5/2 kernel, and a quasi-periodic kernel (periodic x RBF) whose period starts at the
     Lomb-Scargle peak of the valid samples (`period`); the one with the higher log marginal
     likelihood fills. restarts: random restarts of each hyperparameter search beyond that
-    start (none by default: docs/repair.md, "Speed and the defaults", says why)."""
+    start (none by default: docs/repair.md, "Speed and the defaults", says why). var: per-sample
+    variance (deg^2) beyond a valid sample's (0 for a valid one): the kernel is chosen and
+    fitted on the valid samples alone, as without them, and the noisier observations then
+    condition it with their variance on the diagonal (in the regressor's normalised units)."""
+    if var is None:
+        return _gp_fit(t, y, restarts, seed).predict(np.asarray(tq)[:, None])
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    var = np.asarray(var, float)
+    valid = var == 0
+    g = _gp_fit(t[valid], y[valid], restarts, seed)
+    # the fitted kernel is in the units of the valid samples normalised (normalize_y): so are all
+    mu, sd = float(np.mean(y[valid])), float(np.std(y[valid])) or 1.0
+    cond = GaussianProcessRegressor(g.kernel_, alpha=1e-10 + var / sd**2, optimizer=None)
+    cond.fit(t[:, None], (y - mu) / sd)
+    return cond.predict(np.asarray(tq)[:, None]) * sd + mu
+
+
+def _gp_fit(t, y, restarts: int, seed: int):
+    """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y)."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
@@ -174,8 +211,11 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0):
         lml = g.log_marginal_likelihood_value_
         if best is None or lml > best[0]:
             best = (lml, g)
-    return best[1].predict(np.asarray(tq)[:, None])
+    return best[1]
 
+
+# the baselines with a noise model: they take a per-sample variance (var=) for noisy observations
+NOISE_MODELS = {"smoothing-spline": smoothing_spline, "kalman": kalman, "gp": gp}
 
 # every angle baseline by its --method name, in registry.ANGLE_METHODS's order (tests/test_repair.py checks)
 METHODS = {

@@ -38,6 +38,10 @@ class RepairConfig:
       model was trained with.
     strength: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).
     decode: how filled latents become pixels (DECODES; the first is the default).
+    evidence: 'none' (every method fills the interval from the valid frames around it, the
+      paper's protocol) or 'auto' (the angle methods also take the readings on the anomalous
+      frames and their restorations as observations: repair/evidence.py; the frame methods do
+      not use them yet).
     """
 
     methods: tuple[str, ...] = ("spline",)
@@ -49,6 +53,7 @@ class RepairConfig:
     prior: str | None = None
     strength: float = 1.0
     decode: str = DECODES[0]
+    evidence: str = registry.EVIDENCE[0]
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
@@ -62,6 +67,7 @@ class RepairConfig:
         check(self.prior is None or self.prior in registry.PRIORS, "prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", self.prior)
         check(0.0 < self.strength <= 1.0, "strength", "in (0, 1]", self.strength)
         check(self.decode in DECODES, "decode", " or ".join(DECODES), self.decode)
+        check(self.evidence in registry.EVIDENCE, "evidence", " or ".join(registry.EVIDENCE), self.evidence)
 
     @property
     def frame_methods(self) -> tuple[str, ...]:
