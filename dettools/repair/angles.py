@@ -80,6 +80,10 @@ def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray):
     return series, valid | ev.accepted, var, ev
 
 
+def _csdi_path(cfg: RepairConfig) -> Path:
+    return Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
+
+
 def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
     """(the series with its unobserved frames filled by method m, its band or None)."""
     if m in LEARNED_ANGLE:
@@ -88,7 +92,7 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
         from dettools.repair.csdi.checkpoint import load_csdi
         from dettools.repair.csdi.pipeline import fill
 
-        net, _ = load_csdi(Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI)
+        net, _ = load_csdi(_csdi_path(cfg))
         out, lo, hi = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
         return out, (lo, hi)
     return _baseline(src, m, times, series, observed, var), None
@@ -122,8 +126,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
                 band[m] = b
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
         if band:
-            csdi_path = Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
-            params.update({"csdi_model": str(csdi_path), "samples": samples, "seed": cfg.seed})
+            params.update({"csdi_model": str(_csdi_path(cfg)), "samples": samples, "seed": cfg.seed})
         if ev is not None:
             params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
         with p.writer(params) as w:

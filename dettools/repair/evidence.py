@@ -12,8 +12,8 @@ interval, in order of their variance (lowest first):
 
 A restored reading is put in the IMU's convention with the sign and offset `det track` fitted
 (its pass record), and on the turn nearest the straight line between the valid frames around
-it. Each reading carries the variance of its kind, measured offline on degraded frames at
-known angles (benchmarks/evidence_variance.py; docs/repair.md). A reading the trajectory
+it. Each reading carries the variance of its kind, measured offline against the IMU on
+calibration logs with injected anomalies (benchmarks/evidence_variance.py; docs/repair.md). A reading the trajectory
 contradicts is rejected: further than REJECT_DEG from that straight line (a marker misread as
 turned by 90 or 180 deg), or further than a few of its own standard deviations from the line
 through the readings beside it. A rejected reading is kept in the record, never used.
@@ -40,7 +40,7 @@ NOISY_RAW_VARIANCE = 1.32
 NOISY_REASON = "impulse-noise"  # the FDD reason (detect.REASONS) of such an interval
 REJECT_DEG = 45.0  # further than this from the straight line between the valid frames: a misread
 NEIGHBOURS = 3  # accepted readings on each side that a reading is checked against
-K_SIGMA = 5.0  # ... further than K_SIGMA of its standard deviation (and 2 deg) from their median: rejected
+K_SIGMA = 5.0  # ... further than K_SIGMA of its standard deviation (and 2 deg) from their line: rejected
 
 
 @dataclass
@@ -80,7 +80,7 @@ def nearest_turn(yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray) -> np.ndarray:
     """(n,) bool: readings the trajectory contradicts. line: the straight line between the valid
     frames around each reading (n,) deg. First the gross misreads (further than REJECT_DEG
-    from it), then each reading against the straight line fitted (least squares, by frame)
+    from it), then each reading against the straight line fitted (Theil-Sen, by frame)
     through up to NEIGHBOURS remaining readings on each side: the block turns smoothly, so a
     reading off its neighbours' line by more than K_SIGMA of its own deviation (and 2 deg) is
     a misread."""
@@ -104,10 +104,6 @@ def _track_fit(r: LogReader) -> dict:
     return {"sign": 1, "offset_deg": 0.0, "dictionary_used": None, "marker_id_used": None}
 
 
-def _intervals(r: LogReader, n: int) -> list[tuple[int, int]]:
-    return [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
-
-
 def _read(detector, marker_id, img: np.ndarray, ref: np.ndarray | None) -> tuple[float, str] | None:
     """The first restoration on which ArUco reads the marker: (yaw on screen, its kind)."""
     candidates = [("median", lambda: restore_median(img))]
@@ -124,18 +120,17 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
     """The evidence of every anomalous frame of the log `r`. angle: the tracked angle (n,) deg
     (NaN where none), valid: the frames outside every interval with a tracked angle."""
     n = len(angle)
-    spans = _intervals(r, n)
-    inside = np.zeros(n, bool)
-    for s, e in spans:
+    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
+    spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
+    inside, noisy = np.zeros(n, bool), np.zeros(n, bool)
+    for iv, (s, e) in zip(ivs, spans):
         inside[s:e] = True
+        noisy[s:e] |= iv.kind == NOISY_REASON
     ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool))
     if not spans or valid.sum() < 2:
         return ev
     line = np.interp(np.arange(n), np.flatnonzero(valid), angle[valid])
     raw = inside & ~np.isnan(angle)
-    noisy = np.zeros(n, bool)
-    for iv in r.intervals(topics.FDD_INTERVALS):
-        noisy[iv.start_frame : iv.end_frame] |= iv.kind == NOISY_REASON
     ev.angle[raw], ev.variance[raw] = angle[raw], np.where(noisy[raw], NOISY_RAW_VARIANCE, VARIANCE["raw"])
     for i in np.flatnonzero(raw):
         ev.source[i] = "raw"
@@ -149,28 +144,24 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
 def _restored(r: LogReader, ev: Evidence, todo: np.ndarray, fit: dict, line: np.ndarray, spans: list[tuple[int, int]]) -> None:
     """Fill `ev` on the frames `todo` with readings on their restorations (module docstring).
     The gain restoration's reference is the last valid frame before the interval (the first
-    after it, for an interval at the log's start)."""
+    after it, for an interval at the log's start). One pass keeps the JPEG bytes of the frames
+    needed (compressed: memory grows by a JPEG a frame), then each is decoded once."""
     n = len(todo)
     ref_of = {i: (s - 1 if s > 0 else e) for s, e in spans for i in range(s, e)}
-    refs = {j for j in ref_of.values() if 0 <= j < n}
+    frames = np.flatnonzero(todo)
+    want = set(frames.tolist()) | {ref_of[i] for i in frames if ref_of[i] < n}
+    jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
     detector = vision.make_detector(fit["dictionary_used"])
-    kept: dict[int, np.ndarray] = {}  # the reference frames, decoded
-    pending: list[tuple[int, np.ndarray]] = []  # todo frames waiting for a reference after them
-    for i, (_, _, msg) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)):
-        if not (todo[i] or i in refs):
-            continue
-        img = messages.decode_image(msg.data)
+    refs: dict[int, np.ndarray | None] = {}  # reference frame -> decoded (None: none, or undecodable)
+    for i in frames:
+        img = messages.decode_image(jpeg[i]) if i in jpeg else None
         if img is None:
             continue
-        if i in refs:
-            kept[i] = img
-        if todo[i]:
-            pending.append((i, img))
-        ready = [(j, f) for j, f in pending if ref_of[j] in kept or ref_of[j] >= n]
-        pending = [(j, f) for j, f in pending if not (ref_of[j] in kept or ref_of[j] >= n)]
-        for j, f in ready:
-            got = _read(detector, fit.get("marker_id_used"), f, kept.get(ref_of[j]))
-            if got is not None:
-                yaw, name = got
-                a = fit.get("sign", 1) * yaw + fit.get("offset_deg", 0.0)
-                ev.angle[j], ev.variance[j], ev.source[j] = float(nearest_turn(np.array(a), line[j])), VARIANCE[name], name
+        j = ref_of[i]
+        if j not in refs:
+            refs[j] = messages.decode_image(jpeg[j]) if j in jpeg else None
+        got = _read(detector, fit.get("marker_id_used"), img, refs[j])
+        if got is not None:
+            yaw, name = got
+            a = fit.get("sign", 1) * yaw + fit.get("offset_deg", 0.0)
+            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(np.array(a), line[i])), VARIANCE[name], name
