@@ -13,7 +13,9 @@ reference measured in the same run, because these machines are noisy.
 - repair: the angle baselines on that log, and the diffusion repair of its 1 s gap, seconds
   against the gap's own duration (real time): the whole pass with the default settings (1 draw,
   10 steps), the gap's own work in it (the whole pass minus the same pass over the clean log,
-  which has no gap: reading, finding the marker and writing 5 s of video), and the whole pass
+  which has no gap: reading, finding the marker and writing 5 s of video), that work with the
+  evidence inside the interval (the default) against the same without it (--evidence none),
+  and the whole pass
   with 8 draws of 20 steps (the experiments' setting, for the band);
 - replay: the policy on the 5 s log, against real time;
 - batch: 8 such logs through detect with --jobs 2, against --jobs 1 (the speed-up; about 2 on
@@ -151,6 +153,11 @@ def main():
         t_none = best_of(2, lambda: repair.run(clean_trk, tmp / "diff-clean.mcap", RepairConfig(methods=("diffusion",)), force=True))
         t_gap = t_diff - t_none
         rows.append(("  of which the gap's own work (pass minus the pass over the clean log)", f"{t_gap:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_gap:.2f}x"))
+        # the evidence inside the interval (the default) against the paper's protocol: the gap's own work both ways
+        t_paper = best_of(2, lambda: repair.run(trk, tmp / "diff-paper.mcap", RepairConfig(methods=("diffusion",), evidence="none"), force=True))
+        t_gap0 = t_paper - t_none
+        rows.append(("  the gap's own work with the evidence (default) / without (--evidence none)", f"{t_gap:.2f} / {t_gap0:.2f} s",
+                     "the same without the evidence", f"{t_gap / t_gap0:.2f}x"))
     else:
         rows.append(("  of which the gap's own work", "-", "FDD flagged the clean log: no reference", "-"))
     t_d8 = best_of(1, lambda: repair.run(trk, tmp / "diff8.mcap", RepairConfig(methods=("diffusion",), samples=8, steps=20), force=True))

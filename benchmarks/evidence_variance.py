@@ -1,5 +1,5 @@
 """The evidence inside anomalous intervals (dettools/repair/evidence.py), measured on sim logs:
-per kind of reading (raw, median, gain), how many anomalous frames it reads and its RMS error
+per kind of reading (evidence.SOURCES), how many anomalous frames it reads and its RMS error
 against the IMU (its variance is the square: evidence.VARIANCE), and the RMSE over the whole
 interval of the angle methods with and without it (`det repair --evidence auto|none`).
 
@@ -27,7 +27,7 @@ from dettools.log import LogReader
 from dettools.record.sim import SimConfig, record_sim
 from dettools.repair.angles import tracked
 from dettools.repair.config import RepairConfig
-from dettools.repair.evidence import gather
+from dettools.repair.evidence import SOURCES, gather
 
 METHODS = ("spline", "gp")
 
@@ -46,7 +46,7 @@ def one(kind: str, speed: str, seed: int, tmp: Path) -> dict:
     inside = np.zeros(len(times), bool)
     inside[52:97] = True
     out = {"kind": kind, "speed": speed, "seed": seed, "frames": int(inside.sum()), "readings": {}}
-    for s in ("raw", "median", "gain"):
+    for s in SOURCES:
         pick = np.array([x == s for x in ev.source]) & ~ev.rejected
         out["readings"][s] = (ev.angle[pick] - truth[pick]).tolist()
     out["rejected"] = int(ev.rejected.sum())
@@ -73,12 +73,12 @@ def main() -> None:
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
     t = Table(title="readings inside 1.5 s anomalies (52:97), by kind: frames read, RMS error vs IMU (deg)")
-    for c in ("anomaly", "frames", "raw", "median", "gain", "rejected", *(f"{m} {e}" for m in METHODS for e in registry.EVIDENCE)):
+    for c in ("anomaly", "frames", *SOURCES, "rejected", *(f"{m} {e}" for m in METHODS for e in registry.EVIDENCE)):
         t.add_column(c)
     for kind in registry.KINDS:
         rs = [r for r in rows if r["kind"] == kind]
         cells_ = [kind, str(sum(r["frames"] for r in rs))]
-        for s in ("raw", "median", "gain"):
+        for s in SOURCES:
             err = np.concatenate([np.array(r["readings"][s]) for r in rs])
             cells_.append(f"{err.size}, {np.sqrt(np.mean(err ** 2)):.2f}" if err.size else "0")
         cells_.append(str(sum(r["rejected"] for r in rs)))
@@ -88,7 +88,7 @@ def main() -> None:
         t.add_row(*cells_)
     Console(width=160).print(t)
     print("(method columns: geometric mean over the logs of the RMSE over the whole interval, deg)")
-    allerr = {s: np.concatenate([np.array(r["readings"][s]) for r in rows]) for s in ("raw", "median", "gain")}
+    allerr = {s: np.concatenate([np.array(r["readings"][s]) for r in rows]) for s in SOURCES}
     print("variance (deg^2) by kind of reading, all anomalies:", {s: round(float(np.mean(e ** 2)), 3) for s, e in allerr.items() if e.size})
 
 

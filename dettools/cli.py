@@ -280,7 +280,7 @@ def track(logs, out, force, jobs, ray, **o):
 @click.option("--decode", type=click.Choice(registry.DECODES), cls=Default, config=REPAIR,
               help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
 @click.option("--evidence", type=click.Choice(registry.EVIDENCE), cls=Default, config=REPAIR,
-              help="auto: the angle methods also use the marker read on the anomalous frames and their restorations (docs/repair.md); none: the paper's protocol.")
+              help="auto: every method also uses what the anomalous frames still show (the marker read on them, their restorations, partial views; docs/repair.md); none: the paper's protocol, the interval lost.")
 @batch_options
 def repair(logs, methods, out, force, jobs, ray, **o):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
@@ -291,6 +291,7 @@ def repair(logs, methods, out, force, jobs, ray, **o):
       det repair tracked.mcap --method spline --method fft --method gp -o repaired.mcap
       det repair tracked.mcap --method diffusion --method csdi --samples 8 --steps 20 -o learned.mcap
       det repair tracked.mcap --method diffusion --prior blend --strength 1 -o paper-form.mcap
+      det repair tracked.mcap --method gp --method diffusion --evidence none -o paper-protocol.mcap
       det repair 'logs/week12-tracked/*.mcap' --method gp --method diffusion -o logs/week12-repaired/ --jobs 2
     """
     from dettools import repair as stage

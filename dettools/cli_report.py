@@ -58,6 +58,8 @@ def report(logs, out, jobs, force, ray):
 @click.option("--samples", type=click.IntRange(1, 64), default=8, help="Diffusion and csdi draws per gap.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="A diffusion model from `det train` (default: the shipped one).")
 @click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A replay policy from `det train-policy` (default: the shipped one).")
+@click.option("--evidence/--no-evidence", default=True,
+              help="Also repair every log with the evidence inside the intervals (det repair --evidence auto), reported as <method>+evidence beside the paper's protocol.")
 @click.option("--jobs", "-j", type=click.IntRange(1, 64), default=1, help="Logs processed in parallel (processes).")
 @click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]').")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")

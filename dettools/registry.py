@@ -17,7 +17,8 @@ PRIORS = ("blend", *ANGLE_METHODS)
 DECODES = ("residual", "direct")
 TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
 # what the anomalous frames themselves contribute (det repair --evidence): nothing (the paper's
-# protocol: the interval is lost), or the readings on them and their restorations (repair/evidence.py)
+# protocol: the interval is lost), or the readings on them, their restorations and partial views
+# (repair/evidence.py; the default, RepairConfig)
 EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------

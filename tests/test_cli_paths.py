@@ -104,7 +104,7 @@ def test_train_csdi_writes_a_model_that_repair_loads(logs, tmp_path):
     stdout = ok("train", "--logs", logs["clean"], "--mode", "csdi", "--steps", "2", "-o", model)
     assert f"wrote {model}" in stdout and model.stat().st_size > 0
     out = tmp_path / "rep.mcap"
-    stdout = ok("repair", logs["trk"], "--method", "csdi", "--csdi-model", model, "--samples", "2", "-o", out)
+    stdout = ok("repair", logs["trk"], "--method", "csdi", "--csdi-model", model, "--samples", "2", "--evidence", "none", "-o", out)
     assert "csdi: filled 20 frames" in stdout
     with LogReader(out) as r:
         t, a = r.angles(topics.angle("csdi"))

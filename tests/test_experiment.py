@@ -82,6 +82,9 @@ def test_small_run_writes_tables_figures_and_traceable_logs(small_run):
     groups = data["tables"]["methods_by_duration"]
     assert [g["duration"] for g in groups] == [0.5, 1.0, 1.5]  # 15, 30, 45 frames, centred on the 100-frame log
     assert all(g["diffusion"]["rmse"]["n"] == 1 and g["diffusion"]["rmse"]["mean"] is not None for g in groups)
+    # beside the paper's protocol, every log repaired with the evidence, each method both ways
+    assert sorted(p.name for p in (out / "logs" / "durations" / "evidence").glob("*.mcap")) == [p.name for p in logs]
+    assert all(g["diffusion+evidence"]["rmse"]["n"] == 1 and g["logs"] == 1 for g in groups)
     md = (out / "report.md").read_text()
     assert f"({PAPER['durations'][1.0]['diffusion'][0]:.2f})" in md  # the paper's cell beside ours
     assert "Table I/II form: Human / Robot / GT-Robot by duration" in md
@@ -93,7 +96,8 @@ def test_small_run_writes_tables_figures_and_traceable_logs(small_run):
 
 def test_det_report_on_the_logs_reproduces_the_tables(small_run, tmp_path):
     out, _ = small_run
-    res = CliRunner().invoke(main, ["report", str(out / "logs" / "durations" / "*.mcap"), "-o", str(tmp_path / "again")])
+    logs = [str(out / "logs" / "durations" / "*.mcap"), str(out / "logs" / "durations" / "evidence" / "*.mcap")]  # both protocols
+    res = CliRunner().invoke(main, ["report", *logs, "-o", str(tmp_path / "again")])
     assert res.exit_code == 0, res.output
     a, b = (json.loads((p / "metrics.json").read_text()) for p in (out, tmp_path / "again"))
     assert a["tables"] == b["tables"] and a["aggregate"] == b["aggregate"] and a["rows"] == b["rows"]

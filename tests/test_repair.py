@@ -23,7 +23,7 @@ def rmse(est, truth) -> float:
 
 
 def repair_angles(src, methods, out, force=False):
-    return angles.run(src, out, RepairConfig(methods=tuple(methods)), force=force)
+    return angles.run(src, out, RepairConfig(methods=tuple(methods), evidence="none"), force=force)  # the interval lost: known fills
 
 
 def test_the_baselines_are_the_registrys_angle_methods():

@@ -13,8 +13,10 @@ import pytest
 from dettools import detect, inject, repair, topics, track, vision
 from dettools.log import LogReader
 from dettools.record.scene import DICTIONARIES
+from dettools.repair import partial
 from dettools.repair.config import RepairConfig
-from dettools.repair.evidence import VARIANCE, nearest_turn, reject, restore_gain, restore_median
+from dettools.repair.crops import keep_observed
+from dettools.repair.evidence import VARIANCE, nearest_turn, read_restored, reject, restore_gain, restore_median
 
 
 def _marker_frame(angle_deg: float, size: int = 240) -> np.ndarray:
@@ -26,6 +28,27 @@ def _marker_frame(angle_deg: float, size: int = 240) -> np.ndarray:
     turned = cv2.warpAffine(cv2.cvtColor(tag, cv2.COLOR_GRAY2BGR), M, (112, 112), borderValue=(170, 170, 170))
     o = (size - 112) // 2
     img[o : o + 112, o : o + 112] = turned
+    return img
+
+
+def _block_frame(angle_deg: float, size: int = 320) -> np.ndarray:
+    """A green block (150 px) carrying the marker of _marker_frame, turned by angle_deg about
+    the frame's centre on a textured red floor, BGR: what a partial view reads."""
+    rng = np.random.default_rng(7)
+    floor = np.clip(cv2.GaussianBlur(rng.normal(0, 40, (size, size)), (0, 0), 6) + np.array(100.0), 0, 255)
+    img = np.dstack([floor * 0.5, floor * 0.4, floor]).astype(np.uint8)
+    block = np.full((150, 150, 3), (90, 170, 80), np.uint8)
+    tag = _marker_frame(0.0, 112)
+    block[19:131, 19:131] = tag
+    o = (size - 150) // 2
+    mask = np.zeros((size, size), np.uint8)
+    mask[o : o + 150, o : o + 150] = 255
+    layer = img.copy()
+    layer[o : o + 150, o : o + 150] = block
+    M = cv2.getRotationMatrix2D((size / 2 - 0.5, size / 2 - 0.5), angle_deg, 1.0)
+    turned = cv2.warpAffine(layer, M, (size, size))
+    m = cv2.warpAffine(mask, M, (size, size)) > 127
+    img[m] = turned[m]
     return img
 
 
@@ -87,7 +110,7 @@ def _rmse_inside(path, method, s=40, e=70):
 
 def test_evidence_makes_the_angle_methods_read_the_dark_frames(dark, tmp_path):
     none, auto = tmp_path / "none.mcap", tmp_path / "auto.mcap"
-    repair.run(dark, none, RepairConfig(methods=("spline", "gp")))
+    repair.run(dark, none, RepairConfig(methods=("spline", "gp"), evidence="none"))
     res = repair.run(dark, auto, RepairConfig(methods=("spline", "gp"), evidence="auto"))
     assert res[0]["evidence"] >= 20  # most of the 30 dark frames read once restored
     for m in ("spline", "gp"):
@@ -102,7 +125,7 @@ def test_evidence_makes_the_angle_methods_read_the_dark_frames(dark, tmp_path):
 
 def test_evidence_leaves_valid_frames_and_clean_logs_unchanged(sim_log, dark, tmp_path):
     none, auto = tmp_path / "none.mcap", tmp_path / "auto.mcap"
-    repair.run(dark, none, RepairConfig(methods=("linear",)))
+    repair.run(dark, none, RepairConfig(methods=("linear",), evidence="none"))
     repair.run(dark, auto, RepairConfig(methods=("linear",), evidence="auto"))
     with LogReader(none) as a, LogReader(auto) as b:
         x, y = a.angles(topics.angle("linear"))[1], b.angles(topics.angle("linear"))[1]
@@ -112,8 +135,92 @@ def test_evidence_leaves_valid_frames_and_clean_logs_unchanged(sim_log, dark, tm
     clean_fdd, clean_trk = tmp_path / "c.fdd.mcap", tmp_path / "c.trk.mcap"
     detect.run(sim_log, clean_fdd, detect.DEFAULT)
     track.run(clean_fdd, clean_trk, track.TrackConfig())
-    repair.run(clean_trk, tmp_path / "c-none.mcap", RepairConfig(methods=("gp",)))
+    repair.run(clean_trk, tmp_path / "c-none.mcap", RepairConfig(methods=("gp",), evidence="none"))
     repair.run(clean_trk, tmp_path / "c-auto.mcap", RepairConfig(methods=("gp",), evidence="auto"))
     with LogReader(tmp_path / "c-none.mcap") as a, LogReader(tmp_path / "c-auto.mcap") as b:
         assert np.array_equal(a.angles(topics.angle("gp"))[1], b.angles(topics.angle("gp"))[1])
         assert b.count(topics.REPAIR_EVIDENCE) == 0  # no interval, no evidence
+
+
+def test_a_partial_view_reads_the_yaw_of_a_block_whose_marker_is_hidden():
+    ref = _block_frame(10.0)
+    m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
+    tpl = partial.Template.from_frame(ref, m.corners, m.angle_deg)
+    hidden = _block_frame(22.0)
+    cv2.rectangle(hidden, (0, 100), (200, 215), (200, 60, 40), -1)  # an occluder over the marker and half the block
+    assert _read(hidden) is None
+    yaw, _ = partial.read(hidden, tpl, m.corners.mean(axis=0) + 1.5, m.angle_deg + 4.0)  # a guess 8 deg off, the centre 2 px off
+    assert yaw == pytest.approx(22.0, abs=0.6)
+    gone = _block_frame(22.0)
+    cv2.rectangle(gone, (40, 40), (280, 280), (200, 60, 40), -1)  # the whole block hidden: nothing to read
+    assert partial.read(gone, tpl, m.corners.mean(axis=0), m.angle_deg) is None
+
+
+def test_a_partial_view_is_not_read_where_the_block_leaves_the_frame():
+    ref = _block_frame(0.0)
+    m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
+    tpl = partial.Template.from_frame(ref, m.corners, m.angle_deg)
+    assert partial.read(ref, tpl, (20.0, 160.0), 0.0) is None  # the disc round that centre is half out of the frame
+
+
+def test_partial_centre_between_the_frames_where_the_marker_was_seen():
+    seen = {10: np.array([100.0, 50.0]), 20: np.array([120.0, 70.0])}
+    assert partial.centre(15, seen).tolist() == [110.0, 60.0]
+    assert partial.centre(25, seen).tolist() == [120.0, 70.0]
+    assert partial.centre(5, {}) is None
+
+
+def test_a_reading_at_the_end_of_its_run_is_checked_against_its_near_neighbours():
+    # the readings at 10-12 follow a steep turn (3 deg a frame) into valid frames 13-16; a line
+    # drawn to the readings at the interval's other end (0-2) would reject them
+    truth = np.concatenate([np.zeros(8), 3.0 * np.arange(1, 10)])
+    angle = np.full(17, np.nan)
+    angle[[0, 1, 2, 10, 11, 12]] = truth[[0, 1, 2, 10, 11, 12]]
+    valid = np.full(17, np.nan)
+    valid[13:] = truth[13:]
+    line = np.interp(np.arange(17), [0, 16], [truth[0], truth[16]])
+    assert not reject(angle, np.full(17, VARIANCE["raw"]), line, valid).any()
+
+
+def test_keep_observed_keeps_what_the_frame_shows_and_generates_the_rest():
+    rng = np.random.default_rng(0)
+    scene = rng.integers(60, 200, (80, 80, 3)).astype(np.uint8)
+    observed = scene.copy()
+    observed[10:40, 10:40] = (255, 0, 255)  # an occluder
+    observed[60, 60] = 0  # a leftover impulse: the observation's, kept
+    generated = np.full_like(scene, 128)
+    out = keep_observed(generated, observed, expected=scene)
+    assert (out[14:36, 14:36] == 128).all()  # the occluder's blob is generated
+    assert np.array_equal(out[50:, 50:], observed[50:, 50:])  # the rest is the observation
+
+
+def test_evidence_at_the_logs_ends_and_with_nothing_to_read(sim_log, tmp_path):
+    """Intervals at the very start and end of a log, three kinds in one log, one of which hides
+    the marker and the block on some frames (an occluder): every frame of every interval has
+    its evidence message, the unread ones with no reading (the methods fill them as without)."""
+    a, b, c = tmp_path / "a.mcap", tmp_path / "b.mcap", tmp_path / "c.mcap"
+    inject.run(sim_log, a, inject.InjectConfig("noise", 0, 10))
+    inject.run(a, b, inject.InjectConfig("occlusion", 30, 50, seed=1))
+    inject.run(b, c, inject.InjectConfig("lighting", 88, 100, seed=2))
+    fdd, trk, out = tmp_path / "fdd.mcap", tmp_path / "trk.mcap", tmp_path / "out.mcap"
+    detect.run(c, fdd, detect.DEFAULT)
+    track.run(fdd, trk, track.TrackConfig())
+    res = repair.run(trk, out, RepairConfig(methods=("linear", "gp"), evidence="auto"))
+    with LogReader(out) as r:
+        ivs = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.FDD_INTERVALS)]
+        msgs = [json.loads(m.data) for _, _, m in r.messages([topics.REPAIR_EVIDENCE])]
+        n = r.count(topics.CAMERA_IMAGE)
+        assert r.count(topics.angle("gp")) == n  # every frame has an angle, the ends too
+    assert ivs[0][0] == 0 and ivs[-1][1] == n and len(ivs) >= 3
+    assert [m["frame"] for m in msgs] == [i for s, e in ivs for i in range(s, e)]
+    assert res[0]["evidence"] == sum(m["used"] for m in msgs) > 0
+    unread = [m for m in msgs if m["source"] == ""]
+    assert unread and all("angle_deg" not in m and not m["used"] for m in unread)
+    assert {m["source"] for m in msgs if m["frame"] >= 88} == {"gain"}  # the end's dark frames, restored
+
+
+def test_a_marker_of_another_id_is_not_evidence():
+    dark = np.clip(_marker_frame(-35.0).astype(np.float32) * 0.04, 0, 255).astype(np.uint8)
+    det = vision.make_detector("DICT_4X4_50")
+    assert read_restored(det, 3, dark, _marker_frame(0.0), False) is not None
+    assert read_restored(det, 7, dark, _marker_frame(0.0), False) is None  # the log's marker is id 7: id 3 says nothing

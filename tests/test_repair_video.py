@@ -260,3 +260,28 @@ def test_a_gap_at_the_logs_start_takes_clip_b_for_both_sides(lossy):
     _, b = _clips(rng, 16, K=2)
     (out,) = fill(Spy(), [], b, 3, Sampling(samples=1, residual=False), torch.Generator().manual_seed(0))
     assert seen == [4] and out.shape == (3, 16, 16, 3)  # 2 + 2 context crops encoded
+
+
+def test_the_frame_repair_draws_the_evidence_and_keeps_what_the_frames_show(sim_log_l4, tmp_path):
+    """A 1 s lighting anomaly on the fast random trajectory: without the evidence the shipped
+    model draws the GP's guess across the gap; with it, the angle read on the gain-restored
+    frames, and their pixels where they show the scene. Valid frames are the log's either way."""
+    inj, fdd, tr = tmp_path / "i.mcap", tmp_path / "f.mcap", tmp_path / "t.mcap"
+    inject.run(sim_log_l4, inj, InjectConfig("lighting", 40, 70, seed=3))
+    detect.run(inj, fdd, DEFAULT)
+    track.run(fdd, tr, TrackConfig())
+    out = {}
+    for mode in ("none", "auto"):
+        out[mode] = tmp_path / f"{mode}.mcap"
+        (res,) = repair(tr, ["diffusion"], out[mode], evidence=mode)
+        assert res["marker_read"] >= 0.9 * res["frames_repaired"]
+    with LogReader(tr) as r:
+        ti, ai = r.angles(topics.IMU_ANGLE)
+    err = {}
+    for mode, p in out.items():
+        with LogReader(p) as r:
+            t, a = r.angles(topics.angle("diffusion"))
+        err[mode] = float(np.sqrt(np.mean((a[40:70] - np.interp(t[40:70], ti, ai)) ** 2)))
+    assert err["auto"] < 1.5 and err["auto"] < 0.2 * err["none"], err  # 240 px frames: a small marker
+    a, b = _images(out["none"], topics.repaired_image("diffusion")), _images(out["auto"], topics.repaired_image("diffusion"))
+    assert a[:40] == b[:40] and a[70:] == b[70:]  # byte for byte outside the interval

@@ -17,7 +17,7 @@ def test_pipeline_and_report(sim_log, tmp_path):
     res = run("detect", i, "-o", f)
     assert res.exit_code == 0 and "edge-intrusion" in res.stdout
     assert run("track", f, "-o", t).exit_code == 0
-    res = run("repair", t, "--method", "linear", "--method", "spline", "--method", "fft", "-o", r)
+    res = run("repair", t, "--method", "linear", "--method", "spline", "--method", "fft", "--evidence", "none", "-o", r)
     assert res.exit_code == 0, res.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.mcap", "i.mcap", "r.mcap", "t.mcap"]  # no temporaries left
     res = run("report", r, "-o", tmp_path / "rep")
@@ -35,6 +35,15 @@ def test_pipeline_and_report(sim_log, tmp_path):
     assert "| anomaly type | logs | fft | spline | linear | camera |" in md
     assert f"| occlusion | 1 | {agg['fft']['rmse_mean']:.2f} ± 0.00 | {agg['spline']['rmse_mean']:.2f} ± 0.00 |" in md
     assert "i.mcap" not in md and "r.mcap" in md  # the logs it came from are listed
+    # the same log repaired with the evidence (the default), under the same name elsewhere:
+    # each method both ways side by side, the session counted once
+    (tmp_path / "ev").mkdir()
+    assert run("repair", t, "--method", "linear", "--method", "spline", "--method", "fft", "-o", tmp_path / "ev" / "r.mcap").exit_code == 0
+    assert run("report", r, tmp_path / "ev" / "r.mcap", "-o", tmp_path / "both").exit_code == 0
+    both = json.loads((tmp_path / "both" / "metrics.json").read_text())
+    assert {row["method"] for row in both["rows"]} == methods | {"linear+evidence", "spline+evidence", "fft+evidence"}
+    assert "| anomaly type | logs | fft | fft+evidence | spline | spline+evidence | linear | linear+evidence | camera |" in (tmp_path / "both" / "report.md").read_text()
+    assert both["tables"]["methods_by_kind"][0]["logs"] == 1
 
 
 def test_report_says_when_there_is_nothing_to_score(sim_log, tmp_path):

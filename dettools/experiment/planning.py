@@ -38,7 +38,10 @@ class ExperimentConfig:
     the training logs' 10000-10023 and the benchmarks' seeds. samples: diffusion and csdi draws
     per gap (their median is the angle, 5-95% the band). steps: diffusion sampling steps.
     methods: the repair methods, diffusion among them (the Human and Robot columns follow it).
-    model, policy: a diffusion model and a replay policy instead of the shipped ones. jobs: logs
+    model, policy: a diffusion model and a replay policy instead of the shipped ones. evidence:
+    also repair every log with the evidence inside the intervals (`det repair --evidence
+    auto`) into logs/<experiment>/evidence/, reported as <method>+evidence beside the paper's
+    protocol (the main logs, the robot replays and the paper's tables). jobs: logs
     made in parallel (processes); ray: as Ray tasks instead (auto or a cluster address).
     logs: clean recordings to use instead of sim sessions.
     """
@@ -51,6 +54,7 @@ class ExperimentConfig:
     methods: tuple[str, ...] = registry.METHODS
     model: str | None = None
     policy: str | None = None
+    evidence: bool = True
     jobs: int = 1
     logs: tuple[str, ...] = field(default=())
     ray: str | None = None

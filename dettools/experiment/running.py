@@ -31,15 +31,21 @@ def _record(job: dict, work: Path) -> Path:
     return session
 
 
-def _repair(src: Path, dest: Path, cfg: ExperimentConfig, seed: int, work: Path) -> None:
-    """Every method of `cfg`; a given diffusion model gets a pass of its own (a model goes with
-    exactly one learned method)."""
+def evidence_log(dest: Path) -> Path:
+    """Where a job's repair with the evidence goes: beside its log, in evidence/ (the same file
+    name, so a report counts the session once)."""
+    return dest.parent / "evidence" / dest.name
+
+
+def _repair(src: Path, dest: Path, cfg: ExperimentConfig, seed: int, work: Path, evidence: str = "none") -> None:
+    """Every method of `cfg` with `evidence` (det repair --evidence); a given diffusion model
+    gets a pass of its own (a model goes with exactly one learned method)."""
     from dettools import repair
     from dettools.repair.config import RepairConfig
 
-    opts = {"samples": cfg.samples, "steps": cfg.steps, "seed": seed}
+    opts = {"samples": cfg.samples, "steps": cfg.steps, "seed": seed, "evidence": evidence}
     if cfg.model:
-        others = work / "others.mcap"
+        others = work / f"others-{evidence}.mcap"
         repair.run(src, others, RepairConfig(methods=tuple(m for m in cfg.methods if m != "diffusion"), **opts), force=True)
         repair.run(others, dest, RepairConfig(methods=("diffusion",), model=cfg.model, **opts), force=True)
     else:
@@ -48,8 +54,9 @@ def _repair(src: Path, dest: Path, cfg: ExperimentConfig, seed: int, work: Path)
 
 def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:
     """One log through every pass: record (or the given log), inject, detect, track, repair,
-    replay twice (Robot follows the diffusion angle, GT-Robot the IMU). The intermediates live
-    in a scratch folder beside `dest`; only `dest` remains."""
+    replay twice (Robot follows the diffusion angle, GT-Robot the IMU). With cfg.evidence, the
+    tracked log also repaired with the evidence into evidence_log(dest). The intermediates live
+    in a scratch folder beside `dest`; only `dest` (and its evidence log) remains."""
     from dettools import detect, inject, replay, track
     from dettools.inject import InjectConfig
     from dettools.replay import ReplayConfig
@@ -66,7 +73,10 @@ def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:
         inject.run(session, step("inject"), InjectConfig(kind=job["kind"], start_frame=s, end_frame=e, seed=job["seed"]), force=True)
         detect.run(step("inject"), step("detect"), detect.DEFAULT, force=True)
         track.run(step("detect"), step("track"), TrackConfig(), force=True)
-        _repair(step("track"), step("repair"), cfg, job["seed"], work)
+        _repair(step("track"), step("repair"), cfg, job["seed"], work)  # the paper's protocol: the interval is lost
+        if cfg.evidence:  # before the job's own log, whose existence marks the job done (--resume)
+            evidence_log(dest).parent.mkdir(parents=True, exist_ok=True)
+            _repair(step("track"), evidence_log(dest), cfg, job["seed"], work, evidence="auto")
         replay.run(step("repair"), step("robot"), ReplayConfig(target=topics.angle("diffusion"), policy=cfg.policy), force=True)
         replay.run(step("robot"), dest, ReplayConfig(target=topics.IMU_ANGLE, policy=cfg.policy), force=True)
     finally:
@@ -160,7 +170,8 @@ def _figures(name: str, result: dict, logs: list[Path], folder: Path, cfg: Exper
 def write_report(name: str, logs: list[Path], folder: Path, cfg: ExperimentConfig, command: str | None) -> Path:
     """The experiment's report: the same numbers as `det report` on `logs`, its figures, and
     the paper's table beside ours."""
-    result = report.score(logs, jobs=cfg.jobs, ray=cfg.ray)
+    # in path order, as `det report` takes them (the same rows from the same globs)
+    result = report.score(sorted(logs + [p for p in map(evidence_log, logs) if cfg.evidence and p.exists()]), jobs=cfg.jobs, ray=cfg.ray)
     result["command"] = command
     result["parameters"] = {"experiment": name, **params(cfg)}
     e = EXPERIMENTS[name]

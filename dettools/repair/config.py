@@ -38,10 +38,11 @@ class RepairConfig:
       model was trained with.
     strength: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).
     decode: how filled latents become pixels (DECODES; the first is the default).
-    evidence: 'none' (every method fills the interval from the valid frames around it, the
-      paper's protocol) or 'auto' (the angle methods also take the readings on the anomalous
-      frames and their restorations as observations: repair/evidence.py; the frame methods do
-      not use them yet).
+    evidence: 'auto' (every method also takes what the anomalous frames still show: the
+      readings on them, their restorations and partial views, repair/evidence.py; the angle
+      methods as observations, the frame methods as the angle they draw and the pixels they
+      keep) or 'none' (every method fills the interval from the valid frames around it alone:
+      the paper's protocol, kept for its tables).
     """
 
     methods: tuple[str, ...] = ("spline",)
@@ -53,7 +54,7 @@ class RepairConfig:
     prior: str | None = None
     strength: float = 1.0
     decode: str = DECODES[0]
-    evidence: str = registry.EVIDENCE[0]
+    evidence: str = "auto"
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))

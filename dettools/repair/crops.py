@@ -30,6 +30,12 @@ CROP_SIDES = 3.0  # crop side in marker sides (ArUco's detected side)
 # (cubic in the samples) on a long one
 PRIOR_SPAN = 150
 FEATHER = 0.12  # fraction of the crop side over which the pasted crop fades into the background
+# keep_observed: a restored pixel further than TRUST_GREY grey levels (any channel) from the
+# generated one, in a blob at least TRUST_BLOB px across, is not the scene (an occluder, the
+# block shifted away); thinner disagreement (edges a pixel apart, leftover impulses, read noise
+# a gain amplified) is the observation's and kept
+TRUST_GREY = 48
+TRUST_BLOB = 9
 
 
 @dataclass
@@ -98,6 +104,18 @@ def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.n
     region = out[y0 + ay0 : y0 + ay1, x0 + ax0 : x0 + ax1].astype(np.float32)
     out[y0 + ay0 : y0 + ay1, x0 + ax0 : x0 + ax1] = np.clip(a * big[ay0:ay1, ax0:ax1] + (1 - a) * region, 0, 255).astype(np.uint8)
     return out
+
+
+def keep_observed(generated: np.ndarray, observed: np.ndarray, expected: np.ndarray | None = None) -> np.ndarray:
+    """`generated` (h, w, 3) uint8 with the pixels of `observed` (the restored anomalous frame,
+    the same box) wherever they show the scene: everywhere but the blobs where `observed`
+    disagrees with `expected` (what the scene should look like there: the warp prior pasted
+    in; None: `generated` itself) by TRUST_GREY in a blob TRUST_BLOB wide. The data consistency
+    of DDNM and DDRM: the model fills only what the observation does not show."""
+    d = cv2.absdiff(generated if expected is None else expected, observed).max(axis=2)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TRUST_BLOB, TRUST_BLOB))
+    bad = cv2.dilate(cv2.morphologyEx((d > TRUST_GREY).astype(np.uint8), cv2.MORPH_OPEN, k), k)
+    return np.where(bad[..., None] > 0, generated, observed)
 
 
 def without_block(frame: np.ndarray, corners: np.ndarray | None, side: float) -> np.ndarray:

@@ -2,21 +2,27 @@
 
 FDD flags a frame as anomalous, but most such frames still carry the answer: an occluder or a
 shift leaves the marker in view for part of the interval, salt-and-pepper noise and a dim frame
-hide it only until the frame is restored. For every frame S..E-1 of every /fdd/intervals
-interval, in order of their variance (lowest first):
+hide it only until the frame is restored, and an occluder that hides the marker often leaves
+the block's edges in view. For every frame S..E-1 of every /fdd/intervals interval, the first
+of these that reads it:
 
 1. raw: the angle `det track` already read on the frame (/angle/camera), if any;
-2. median: the frame's impulses removed by a 5x5 then a 3x3 median, then ArUco;
-3. gain: the frame scaled to the brightness of the last valid frame before the interval
-   (an under-exposure is a gain; the read noise is not undone), then ArUco.
+2. median: in an interval FDD flagged for impulse noise, the frame's impulses removed by a
+   5x5 then a 3x3 median, then ArUco;
+3. gain: on a frame MIN_GAIN darker or brighter than the last valid frame before the
+   interval, the frame scaled to that frame's brightness (an under-exposure is a gain; the
+   read noise is not undone), then ArUco;
+4. partial: the block's yaw by render and compare against frame S-1 or E (partial.py), where
+   ArUco cannot decode the marker but the block is in view.
 
-A restored reading is put in the IMU's convention with the sign and offset `det track` fitted
-(its pass record), and on the turn nearest the straight line between the valid frames around
-it. Each reading carries the variance of its kind, measured offline against the IMU on
-calibration logs with injected anomalies (benchmarks/evidence_variance.py; docs/repair.md). A reading the trajectory
-contradicts is rejected: further than REJECT_DEG from that straight line (a marker misread as
-turned by 90 or 180 deg), or further than a few of its own standard deviations from the line
-through the readings beside it. A rejected reading is kept in the record, never used.
+A reading is put in the IMU's convention with the sign and offset `det track` fitted (its
+pass record), and on the turn nearest the straight line between the valid frames around it.
+Each carries the variance of its kind, measured offline against the IMU on calibration logs
+with injected anomalies (benchmarks/evidence_variance.py; docs/repair.md). A reading the
+trajectory contradicts is rejected: further than REJECT_DEG from that straight line (a marker
+misread as turned by 90 or 180 deg), or further than a few of its own standard deviations from
+the line through the observations beside it. A rejected reading is kept in the record, never
+used. A frame none of them reads has no evidence: every method fills it as without.
 """
 
 from __future__ import annotations
@@ -30,16 +36,18 @@ from scipy.stats import theilslopes
 from dettools import topics, vision
 from dettools.log import messages
 from dettools.log.reader import LogReader
+from dettools.repair import partial
 
-SOURCES = ("raw", "median", "gain")
+SOURCES = ("raw", "median", "gain", "partial")
 # Variance (deg^2) of a reading of each kind: the squared RMS error against the IMU of the
 # readings of that kind on the calibration logs (benchmarks/evidence_variance.py; docs/repair.md).
 # A raw reading in an interval FDD flagged for impulse noise is read through the noise: its own.
-VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.063}
-NOISY_RAW_VARIANCE = 1.32
+VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.061, "partial": 0.17}
+NOISY_RAW_VARIANCE = 1.37
 NOISY_REASON = "impulse-noise"  # the FDD reason (detect.REASONS) of such an interval
+MIN_GAIN = 1.25  # a frame this much darker or brighter than its reference is gain-restored
 REJECT_DEG = 45.0  # further than this from the straight line between the valid frames: a misread
-NEIGHBOURS = 3  # accepted readings on each side that a reading is checked against
+NEIGHBOURS = 4  # frames on each side whose observations a reading is checked against
 K_SIGMA = 5.0  # ... further than K_SIGMA of its standard deviation (and 2 deg) from their line: rejected
 
 
@@ -47,13 +55,17 @@ K_SIGMA = 5.0  # ... further than K_SIGMA of its standard deviation (and 2 deg) 
 class Evidence:
     """Per frame of the log (n,): inside an anomalous interval or not, the reading there (deg,
     IMU convention; NaN where none), its variance (deg^2), its kind (SOURCES, or "" where none
-    was read), and whether it was rejected. Frames outside the intervals have no evidence."""
+    was read), and whether it was rejected; noisy: inside an interval FDD flagged for impulse
+    noise; reference: the valid frame a gain restoration is scaled to (-1 outside the
+    intervals). Frames outside the intervals have no evidence."""
 
     inside: np.ndarray
     angle: np.ndarray
     variance: np.ndarray
     source: list[str]
     rejected: np.ndarray
+    noisy: np.ndarray
+    reference: np.ndarray
 
     @property
     def accepted(self) -> np.ndarray:
@@ -72,25 +84,40 @@ def restore_gain(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return cv2.convertScaleAbs(img, alpha=gain)
 
 
+def restore(img: np.ndarray, source: str, ref: np.ndarray | None, noisy: bool) -> np.ndarray:
+    """The frame as a reading of kind `source` saw it: gain-restored against `ref`, median-
+    filtered (also a raw reading in an impulse-noise interval: its pixels are still noisy), or
+    as it is. What the frame models keep of an anomalous frame (repair/video.py)."""
+    if source == "gain" and ref is not None:
+        return restore_gain(img, ref)
+    if source == "median" or noisy:
+        return restore_median(img)
+    return img
+
+
 def nearest_turn(yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """`yaw` (deg) moved by whole turns to the value nearest `ref`."""
     return ref + (yaw - ref + 180.0) % 360.0 - 180.0
 
 
-def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray) -> np.ndarray:
+def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: readings the trajectory contradicts. line: the straight line between the valid
-    frames around each reading (n,) deg. First the gross misreads (further than REJECT_DEG
-    from it), then each reading against the straight line fitted (Theil-Sen, by frame)
-    through up to NEIGHBOURS remaining readings on each side: the block turns smoothly, so a
-    reading off its neighbours' line by more than K_SIGMA of its own deviation (and 2 deg) is
-    a misread."""
+    frames around each reading (n,) deg; valid: the valid frames' tracked angles (n,) deg, NaN
+    elsewhere (None: none). First the gross misreads (further than REJECT_DEG from the line),
+    then each reading against the straight line fitted (Theil-Sen, by frame) through the other
+    observations within NEIGHBOURS frames of it, valid frames and remaining readings alike:
+    the block turns smoothly, so a reading off its neighbours' line by more than K_SIGMA of its
+    own deviation (and 2 deg) is a misread. Only near neighbours: a line drawn across the
+    hidden middle of an interval says nothing about a reading at its end."""
     have = ~np.isnan(angle)
     out = have & (np.abs(angle - line) > REJECT_DEG)
-    idx = np.flatnonzero(have & ~out)
-    for k, i in enumerate(idx):
-        near = np.concatenate([idx[max(0, k - NEIGHBOURS) : k], idx[k + 1 : k + 1 + NEIGHBOURS]])
+    obs = np.full(len(angle), np.nan) if valid is None else valid.astype(float).copy()
+    obs[have & ~out] = angle[have & ~out]
+    for i in np.flatnonzero(have & ~out):
+        near = np.arange(max(0, i - NEIGHBOURS), min(len(obs), i + NEIGHBOURS + 1))
+        near = near[(near != i) & ~np.isnan(obs[near])]
         if near.size >= 2:
-            slope, icept = theilslopes(angle[near], near.astype(float))[:2]  # robust to a misread among them
+            slope, icept = theilslopes(obs[near], near.astype(float))[:2]  # robust to a misread among them
             out[i] = abs(angle[i] - (slope * i + icept)) > max(K_SIGMA * np.sqrt(variance[i]), 2.0)
     return out
 
@@ -104,10 +131,13 @@ def _track_fit(r: LogReader) -> dict:
     return {"sign": 1, "offset_deg": 0.0, "dictionary_used": None, "marker_id_used": None}
 
 
-def _read(detector, marker_id, img: np.ndarray, ref: np.ndarray | None) -> tuple[float, str] | None:
-    """The first restoration on which ArUco reads the marker: (yaw on screen, its kind)."""
-    candidates = [("median", lambda: restore_median(img))]
-    if ref is not None:
+def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool) -> tuple[float, str] | None:
+    """The first restoration that applies on which ArUco reads the marker: (yaw on screen, its
+    kind). The median only in an interval FDD flagged for impulse noise, the gain only on a
+    frame whose brightness is off the reference's by more than MIN_GAIN either way: elsewhere
+    neither has anything to undo."""
+    candidates = [("median", lambda: restore_median(img))] if noisy else []
+    if ref is not None and abs(np.log(max(float(ref.mean()), 1e-3) / max(float(img.mean()), 1e-3))) > np.log(MIN_GAIN):
         candidates.append(("gain", lambda: restore_gain(img, ref)))
     for name, make in candidates:
         m = vision.detect(detector, cv2.cvtColor(make(), cv2.COLOR_BGR2GRAY), marker_id)
@@ -122,11 +152,12 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
     n = len(angle)
     ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
-    inside, noisy = np.zeros(n, bool), np.zeros(n, bool)
+    inside, noisy, reference = np.zeros(n, bool), np.zeros(n, bool), np.full(n, -1)
     for iv, (s, e) in zip(ivs, spans):
         inside[s:e] = True
         noisy[s:e] |= iv.kind == NOISY_REASON
-    ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool))
+        reference[s:e] = s - 1 if s > 0 else e
+    ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool), noisy, reference)
     if not spans or valid.sum() < 2:
         return ev
     line = np.interp(np.arange(n), np.flatnonzero(valid), angle[valid])
@@ -137,31 +168,57 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
     fit = _track_fit(r)
     if fit.get("dictionary_used") is not None:
         _restored(r, ev, inside & ~raw, fit, line, spans)
-    ev.rejected = reject(ev.angle, ev.variance, line)
+    ev.rejected = reject(ev.angle, ev.variance, line, np.where(valid, angle, np.nan))
     return ev
 
 
 def _restored(r: LogReader, ev: Evidence, todo: np.ndarray, fit: dict, line: np.ndarray, spans: list[tuple[int, int]]) -> None:
-    """Fill `ev` on the frames `todo` with readings on their restorations (module docstring).
-    The gain restoration's reference is the last valid frame before the interval (the first
-    after it, for an interval at the log's start). One pass keeps the JPEG bytes of the frames
-    needed (compressed: memory grows by a JPEG a frame), then each is decoded once."""
+    """Fill `ev` on the frames `todo` with readings on their restorations and, where none reads,
+    on their partial views (module docstring). The gain restoration's reference is the last
+    valid frame before the interval (the first after it, for an interval at the log's start).
+    One pass keeps the JPEG bytes of the intervals and the frames beside them (compressed:
+    memory grows by a JPEG a frame); each interval is then decoded on its own."""
     n = len(todo)
-    ref_of = {i: (s - 1 if s > 0 else e) for s, e in spans for i in range(s, e)}
-    frames = np.flatnonzero(todo)
-    want = set(frames.tolist()) | {ref_of[i] for i in frames if ref_of[i] < n}
+    want = {i for s, e in spans if todo[s:e].any() for i in range(max(0, s - 1), min(n, e + 1))}
     jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
     detector = vision.make_detector(fit["dictionary_used"])
-    refs: dict[int, np.ndarray | None] = {}  # reference frame -> decoded (None: none, or undecodable)
-    for i in frames:
-        img = messages.decode_image(jpeg[i]) if i in jpeg else None
-        if img is None:
+    for s, e in spans:
+        if todo[s:e].any():
+            _interval(ev, todo, {i: b for i, b in jpeg.items() if s - 1 <= i <= e}, detector, fit, line, (s, e))
+
+
+def _interval(ev: Evidence, todo: np.ndarray, jpeg: dict, detector, fit: dict, line: np.ndarray, span: tuple[int, int]) -> None:
+    """The readings of one interval's frames `todo` (_restored). The partial views' templates
+    are frames S-1 and E, where the marker is read; the block's centre on a hidden frame comes
+    from the frames the marker is read on (partial.centres)."""
+    s, e = span
+    mid = fit.get("marker_id_used")
+    frames = {i: messages.decode_image(b) for i, b in jpeg.items()}  # one interval at a time
+    seen: dict[int, vision.Marker] = {}
+    for i, img in frames.items():
+        if img is not None and (not (s <= i < e) or ev.source[i] == "raw"):
+            m = vision.detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), mid)
+            if m is not None:
+                seen[i] = m
+    templates = {j: partial.Template.from_frame(frames[j], seen[j].corners, seen[j].angle_deg) for j in (s - 1, e) if j in seen}
+    sign, offset = fit.get("sign", 1), fit.get("offset_deg", 0.0)
+    for i in range(s, e):
+        img = frames.get(i)
+        if not todo[i] or img is None:
             continue
-        j = ref_of[i]
-        if j not in refs:
-            refs[j] = messages.decode_image(jpeg[j]) if j in jpeg else None
-        got = _read(detector, fit.get("marker_id_used"), img, refs[j])
+        got = read_restored(detector, mid, img, frames.get(int(ev.reference[i])), bool(ev.noisy[i]))
+        if got is None:
+            got = _partial(img, i, seen, templates, (line[i] - offset) / sign)
         if got is not None:
             yaw, name = got
-            a = fit.get("sign", 1) * yaw + fit.get("offset_deg", 0.0)
-            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(np.array(a), line[i])), VARIANCE[name], name
+            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(np.array(sign * yaw + offset), line[i])), VARIANCE[name], name
+
+
+def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float) -> tuple[float, str] | None:
+    """The partial view's reading of hidden frame i (partial.py): against the nearer template
+    (frame S-1 or E), round where the block should be (partial.centre)."""
+    c = partial.centre(i, {j: m.corners.mean(axis=0) for j, m in seen.items()})
+    if not templates or c is None:
+        return None
+    got = partial.read(img, templates[min(templates, key=lambda j: abs(j - i))], c, expected)
+    return None if got is None else (got[0], "partial")

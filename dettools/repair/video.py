@@ -31,6 +31,11 @@ from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
+# A restored frame's pixels are kept (crops.keep_observed) only where its reading's variance
+# (deg^2, evidence.VARIANCE) is at most this: the raw and gain readings. A median restoration's
+# marker is eroded (0.6 deg^2): its pixels would put that error back into the repaired frame,
+# which the fused angle the model draws from has averaged away.
+TRUST_VARIANCE = 0.1
 
 
 def _model(method: str, cfg: RepairConfig):
@@ -56,21 +61,25 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     sampling = Sampling(samples=samples, steps=cfg.steps, strength=cfg.strength, prior=prior, residual=cfg.decode == "residual")
     gen = torch.Generator().manual_seed(cfg.seed)
     img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
-    with Pass(src, dest, "det repair", reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, needs={topics.FDD_INTERVALS: "run `det detect` first"},
+    needs = {topics.FDD_INTERVALS: "run `det detect` first"}
+    if cfg.evidence != "none":  # the evidence is read in det track's convention (repair/evidence.py)
+        needs[topics.ANGLE_CAMERA] = "run `det track` first"
+    with Pass(src, dest, "det repair", reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, needs=needs,
               adds=[img_topic, ang_topic], force=force, origin=origin) as p:
         r = p.reader
         n = r.count(topics.CAMERA_IMAGE)
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
-        track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress)
+        track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)
-        pipe = FramePipeline(model, track, sampling, gen)
+        target, ev = _evidence(p, cfg, prior, fit)
+        pipe = FramePipeline(model, track, sampling, gen, target)
         quality = r.jpeg_quality()
         written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
         yaw_s: dict[int, np.ndarray] = {}  # frame -> (N,) yaw deg, NaN where ArUco read nothing
         for s, e in intervals:
             before, after = track.context(s, e, model.cfg.context)
             frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
-            for i, full, yaws in pipe(frames, s, e):
+            for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
                 written[i] = messages.encode_image(int(track.times[i]), full, quality)
                 yaw_s[i] = yaws
         kept.clear()
@@ -78,6 +87,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": cfg.seed,
                   "steps": cfg.steps, "prior": prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
                   "dictionary_used": ids[0], "marker_id_used": ids[1], **fit}
+        if ev is not None:
+            params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
         with p.writer(params, models=[model_path], size_factor=2) as w:
             _write(w, r, (img_topic, ang_topic), written, ang, progress)
     inside = [i for s, e in intervals for i in range(s, e)]
@@ -85,17 +96,48 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _scan(p: Pass, intervals: list, K: int, progress) -> tuple[Track, np.ndarray, dict, tuple]:
+def _evidence(p: Pass, cfg: RepairConfig, prior: str, fit: dict) -> tuple[np.ndarray | None, object]:
+    """With evidence: (the yaw on screen (n,) deg that the warp prior turns to: the prior's
+    angle baseline fused with the evidence, or None under the blend prior; the Evidence).
+    Without: (None, None)."""
+    if cfg.evidence == "none":
+        return None, None
+    from dettools.repair.angles import fused
+
+    angle, ev = fused(p.reader, p.log, cfg, "gp" if prior == "blend" else prior)
+    return (None if prior == "blend" else (angle - fit["offset_deg"]) / fit["sign"]), ev
+
+
+def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:
+    """The restored anomalous frames of s..e-1 whose evidence was accepted with a variance of at
+    most TRUST_VARIANCE (evidence.restore)."""
+    if ev is None:
+        return None
+    from dettools.repair.evidence import restore
+
+    out, refs = {}, {}
+    for i in range(s, e):
+        if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in kept:
+            j = int(ev.reference[i])
+            if j not in refs:
+                refs[j] = messages.decode_image(kept[j]) if j in kept else None
+            out[i] = restore(messages.decode_image(kept[i]), ev.source[i], refs[j], bool(ev.noisy[i]))
+    return out
+
+
+def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> tuple[Track, np.ndarray, dict, tuple]:
     """One decoding pass: the marker on every frame (the window, and the angle outside the
     intervals), and the JPEG bytes of the frames each interval needs (its context, its two
-    plates; not its own frames, which the model ignores): compressed, so memory grows by a
-    JPEG a kept frame, not a decoded image. Returns (Track, yaw (n,) deg, {frame: JPEG bytes},
-    (dictionary, marker id))."""
+    plates; its own frames only with `inside`, for the evidence; without it the model ignores
+    them): compressed, so memory grows by a JPEG a kept frame, not a decoded image. Returns
+    (Track, yaw (n,) deg, {frame: JPEG bytes}, (dictionary, marker id))."""
     r = p.reader
     n = r.count(topics.CAMERA_IMAGE)
     need = set()
     for s, e in intervals:
         need.update(range(max(0, s - K), s), range(e, min(n, e + K)), {s - 1, e})
+        if inside:
+            need.update(range(s, e))
     kept: dict[int, bytes] = {}
 
     def keep(i, msg, img):

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from dettools.registry import KINDS, METHODS
-from dettools.report.scoring import ROBOT
+from dettools.report.scoring import EVIDENCE, ROBOT
 
 # The paper's three entities (Table I): its Human is the reconstructed operator, i.e. the angle
 # read on the diffusion repair; Robot follows that angle; GT-Robot follows the IMU.
@@ -47,8 +47,9 @@ def group_key(dim: str):
 
 
 def method_order(methods) -> list[str]:
-    """`methods` in METHOD_ORDER, unknown ones after them (sorted), robot replays last."""
-    known = [m for m in METHOD_ORDER if m in methods]
+    """`methods` in METHOD_ORDER, each followed by its +evidence repair, unknown ones after
+    them (sorted), robot replays last."""
+    known = [x for m in METHOD_ORDER for x in (m, m + EVIDENCE) if x in methods]
     rest = sorted(m for m in set(methods) - set(known) if not m.startswith(ROBOT))
     return known + rest + sorted(m for m in set(methods) if m.startswith(ROBOT))
 

@@ -4,13 +4,15 @@ method), and FDD's detection of the injected intervals, one row per interval.
 Windows are the injected intervals (/truth/anomaly); the truth is the IMU resampled at the frame
 times. Scored: every /angle/<method> topic (method <method>), /angle/camera (raw tracking where
 the marker was found: the "no repair" reference), and every robot replay /robot/<name>/angle
-(method robot/<name>). Detection is scored when /fdd/intervals is present: IoU, start and end
+(method robot/<name>); a method repaired with the evidence inside the intervals is named
+<method>+evidence. Detection is scored when /fdd/intervals is present: IoU, start and end
 error against each injected interval, and intervals that match none; on a clean log (no
 /truth/anomaly) every detected interval is a false one.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from dettools import metrics, topics
 from dettools.log.reader import LogReader
 
 ROBOT = "robot/"  # method-name prefix of a robot replay's angle
+EVIDENCE = "+evidence"  # method-name suffix of a repair that took the evidence inside the intervals
 
 
 def scored_topics(channels) -> dict[str, str]:
@@ -29,6 +32,18 @@ def scored_topics(channels) -> dict[str, str]:
         if len(parts) == 4 and parts[1] == "robot" and parts[3] == "angle":
             out[ROBOT + parts[2]] = t
     return dict(sorted(out.items()))
+
+
+def method_name(r: LogReader, name: str, topic: str) -> str:
+    """The name a report gives the method on `topic`: `name`, or name+evidence where the pass
+    that wrote it ran with `det repair --evidence auto` (its channel's provenance says so), so
+    logs repaired both ways are reported side by side."""
+    ch = r.channels()[topic]
+    try:
+        par = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
+    except ValueError:
+        par = {}
+    return name + EVIDENCE if isinstance(par, dict) and par.get("evidence", "none") != "none" else name
 
 
 def duration(frames: int, fps: float) -> float:
@@ -97,7 +112,7 @@ def _metric_rows(r: LogReader, log: str, truth, speed: str, times: np.ndarray) -
     fps = LogReader.frame_rate(times)
     ti, ai = r.angles(topics.IMU_ANGLE)
     x = np.interp(times, ti, ai)
-    series = {name: series_on_frames(r, t, times) for name, t in scored_topics(r.channels()).items()}
+    series = {method_name(r, name, t): series_on_frames(r, t, times) for name, t in scored_topics(r.channels()).items()}
     rows = []
     for iv in truth:
         s, e = iv.start_frame, min(iv.end_frame, len(times))

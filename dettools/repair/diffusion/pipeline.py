@@ -204,15 +204,23 @@ class Track:
 
 class FramePipeline:
     """The learned repair of one log's intervals, one interval per call, in order (the draws
-    of every interval come from one generator, so the same seed gives the same frames)."""
+    of every interval come from one generator, so the same seed gives the same frames).
 
-    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator):
+    target: None, or (n,) the yaw on screen (deg) each gap frame's warp prior is turned to,
+    instead of the sampling's angle baseline on the valid yaws: the angle fused with the
+    evidence inside the intervals (repair/evidence.py)."""
+
+    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator, target: np.ndarray | None = None):
         self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
+        self.target = target
 
-    def __call__(self, frames: dict[int, np.ndarray], s: int, e: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    def __call__(self, frames: dict[int, np.ndarray], s: int, e: int,
+                 observed: dict[int, np.ndarray] | None = None) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
         """(frame i, repaired BGR frame (draw 0), yaws (N,) deg with NaN where ArUco read nothing)
         for each i in s..e-1. frames: the decoded frames of Clip_A's and Clip_B's context
-        (Track.context) that the log has, and S-1 and E among them."""
+        (Track.context) that the log has, and S-1 and E among them. observed: the restored
+        anomalous frames whose evidence was accepted; in the box round the block each repaired
+        frame keeps their pixels wherever they show the scene (crops.keep_observed)."""
         tr, win, R = self.track, self.track.window, self.model.cfg.resolution
         crop = {i: win.crop(img, i, R) for i, img in frames.items()}
         plates = {i: crops_.without_block(frames[i], tr.corners[i] if tr.ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
@@ -229,8 +237,17 @@ class FramePipeline:
             # pasted crop (the rest of the frame is the same for every draw)
             full = crops_.paste(bg, out[0][j], win.centre[i], win.side)
             box, at = bg[y0:y1, x0:x1], win.centre[i] - (x0, y0)
+            seen = observed.get(i) if observed else None
+            seen = None if seen is None else seen[y0:y1, x0:x1]
+            # what the block should show there: the warp prior at the fused angle, pasted in
+            expected = None if seen is None or wp is None or wp.full is None else crops_.paste(box, wp.full[j], at, win.side)
+
+            def kept(b: np.ndarray, seen=seen, expected=expected) -> np.ndarray:
+                return b if seen is None else crops_.keep_observed(b, seen, expected)
+
+            full[y0:y1, x0:x1] = kept(full[y0:y1, x0:x1])
             yaws = np.array([read_yaw(tr.detector, full[y0:y1, x0:x1], tr.marker_id)]
-                            + [read_yaw(tr.detector, crops_.paste(box, out[k][j], at, win.side), tr.marker_id) for k in range(1, len(out))])
+                            + [read_yaw(tr.detector, kept(crops_.paste(box, out[k][j], at, win.side)), tr.marker_id) for k in range(1, len(out))])
             yield i, full, yaws
 
     def warp_prior(self, crop: dict, frames: dict, s: int, e: int) -> WarpPrior | None:
@@ -250,6 +267,8 @@ class FramePipeline:
         if near.sum() < MIN_VALID:
             return None
         target = self.sampling.fill(tr.tsec[near], tr.yaw_valid[near], tr.tsec[s:e])  # (e - s,) deg, the prior's yaw
+        if self.target is not None:  # the fused angle, on the turn nearest the fill
+            target = target + (self.target[s:e] - target + 180.0) % 360.0 - 180.0
         P = crops_.side_px(win.side)
 
         def turned(size: int, crop_of) -> np.ndarray:

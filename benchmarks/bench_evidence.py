@@ -1,0 +1,151 @@
+"""The evidence grid (issue 17): every repair method with and without the evidence inside the
+intervals (`det repair --evidence none|auto`), on fresh sim logs.
+
+    .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 31000] [--jobs 2] [--variant] [-o DIR]
+
+Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
+1.5 s 52:97), --per-cell logs each, seeds from --seed (no tuning used them: the training logs
+are 10000-10023, the evidence variances 20000, the other benchmarks 7000, 8000, 9000, 12000
+and 40000). --variant: sessions with the block wandering (90 px) and the room light drifting
+(+30% over the session) instead of the still scene. Each log goes through detect, track and
+repair with every method both ways; the score is the RMSE over the whole injected interval
+against the IMU. Prints per (kind, speed) and per (kind, duration) the geometric means, then
+the issue's checks one by one; every log's row goes to DIR/results.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import track as progress
+from rich.table import Table
+
+from dettools import detect, inject, registry, repair, topics
+from dettools import track as track_stage
+from dettools.log import LogReader
+from dettools.record.sim import SimConfig, record_sim
+from dettools.repair.config import RepairConfig
+
+METHODS = registry.METHODS
+MODES = registry.EVIDENCE
+FRAME = "diffusion"  # the frame repair the checks are about
+VARIANT = {"wander_px": 90.0, "light_drift": 0.3}
+
+
+def one(job: dict) -> dict:
+    """One log through record, inject, detect, track and repair both ways: its row."""
+    kind, speed, dur, seed, tmp = job["kind"], job["speed"], job["duration"], job["seed"], Path(job["tmp"])
+    s, e = inject.PAPER_INTERVALS[dur]
+    stem = tmp / f"{kind}-{speed}-{dur}-{seed}"
+    raw, inj, fdd, trk = (Path(f"{stem}-{x}.mcap") for x in ("raw", "inj", "fdd", "trk"))
+    record_sim(SimConfig(speed=speed, seed=seed, **(VARIANT if job["variant"] else {})), raw)
+    inject.run(raw, inj, inject.InjectConfig(kind=kind, start_frame=s, end_frame=e, seed=seed))
+    detect.run(inj, fdd, detect.DEFAULT)
+    track_stage.run(fdd, trk, track_stage.TrackConfig())
+    with LogReader(trk) as r:
+        times = r.frame_times()
+        ti, ai = r.angles(topics.IMU_ANGLE)
+    truth = np.interp(times[s:e], ti, ai)
+    row = {k: job[k] for k in ("kind", "speed", "duration", "seed")}
+    for mode in MODES:
+        rep = Path(f"{stem}-{mode}.mcap")
+        results = repair.run(trk, rep, RepairConfig(methods=METHODS, evidence=mode))
+        with LogReader(rep) as r:
+            for m in METHODS:
+                t, a = r.angles(topics.angle(m))
+                row[f"{m}-{mode}"] = float(np.sqrt(np.mean((np.interp(times[s:e], t, a) - truth) ** 2)))
+        fr = next(x for x in results if x["method"] == FRAME)
+        row[f"{FRAME}-{mode}-read"] = [fr["marker_read"], fr["frames_repaired"]]
+        rep.unlink()
+    for p in (raw, inj, fdd, trk):
+        p.unlink()
+    return row
+
+
+def gm(xs) -> float:
+    return float(np.exp(np.mean(np.log(np.maximum(xs, 1e-6)))))
+
+
+def table(rows: list[dict], by: str, title: str) -> Table:
+    """Geometric mean RMSE per (kind, `by`) cell of each method both ways."""
+    t = Table(title=title)
+    for c in ("anomaly", by, *(f"{m} {e}" for m in ("gp", "kalman", "smoothing-spline", "spline", "csdi", FRAME) for e in MODES)):
+        t.add_column(c, justify="right")
+    for kind in registry.KINDS:
+        for v in sorted({r[by] for r in rows}):
+            rs = [r for r in rows if r["kind"] == kind and r[by] == v]
+            if rs:
+                t.add_row(kind, str(v), *(f"{gm([r[f'{m}-{e}'] for r in rs]):.2f}" for m in ("gp", "kalman", "smoothing-spline", "spline", "csdi", FRAME) for e in MODES))
+    return t
+
+
+def checks(rows: list[dict]) -> list[tuple[str, bool, str]]:
+    """The issue's done-when checks: (what, held, the figures)."""
+    out = []
+    cells = {(r["kind"], r["speed"], r["duration"]) for r in rows}
+    cell = {c: [r for r in rows if (r["kind"], r["speed"], r["duration"]) == c] for c in cells}
+    for m in (FRAME, "gp"):
+        lit = [(c, gm([r[f"{m}-auto"] for r in rs])) for c, rs in cell.items() if c[0] in ("lighting", "noise")]
+        over = [f"{c[0]} {c[1]} {c[2]}s {v:.2f}" for c, v in sorted(lit) if v > 0.5]
+        out.append((f"lighting and noise: every cell <= 0.5 deg, {m} with evidence", not over, f"{len(lit) - len(over)}/{len(lit)} cells; over: {', '.join(over) or 'none'}"))
+        for kind in ("occlusion", "out-of-frame"):
+            rs = [r for r in rows if r["kind"] == kind]
+            ratio = gm([r[f"{m}-auto"] / r[f"{m}-none"] for r in rs])
+            out.append((f"{kind}: {m} with / without evidence <= 0.7 (geomean)", ratio <= 0.7, f"{ratio:.2f}"))
+    worse = []
+    for c, rs in sorted(cell.items()):
+        for m in METHODS:
+            ratio = gm([r[f"{m}-auto"] for r in rs]) / gm([r[f"{m}-none"] for r in rs])
+            if ratio > 1.05:
+                worse.append(f"{m} {c[0]} {c[1]} {c[2]}s {ratio:.2f}")
+    out.append(("no (method, cell) worse than 1.05x without evidence", not worse, f"{len(worse)} of {len(cell) * len(METHODS)}: {'; '.join(worse[:12])}{' ...' if len(worse) > 12 else ''}"))
+    r1 = gm([r[f"{FRAME}-auto"] / r["gp-none"] for r in rows])
+    r2 = gm([r[f"{FRAME}-auto"] / r["gp-auto"] for r in rows])
+    out.append((f"{FRAME} with evidence <= 0.4x gp without (geomean, grid)", r1 <= 0.4, f"{r1:.2f}"))
+    out.append((f"{FRAME} with evidence <= 1.0x gp with evidence (geomean, grid)", r2 <= 1.0, f"{r2:.2f}"))
+    part = [r for r in rows if r["kind"] in ("occlusion", "out-of-frame")]
+    r3 = gm([r[f"{FRAME}-auto"] / r["gp-auto"] for r in part])
+    out.append((f"occlusion and out-of-frame: {FRAME} with evidence <= 0.85x gp with evidence", r3 <= 0.85, f"{r3:.2f}"))
+    read = np.sum([r[f"{FRAME}-auto-read"] for r in rows], axis=0)
+    out.append((f"ArUco reads >= 99% of {FRAME}'s frames (with evidence)", read[0] >= 0.99 * read[1], f"{read[0]}/{read[1]} = {read[0] / read[1]:.1%}"))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--per-cell", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=31000)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--variant", action="store_true", help="the block wandering and the room light drifting")
+    ap.add_argument("-o", "--out", type=Path, default=Path("logs/bench/evidence"))
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        jobs, k = [], 0
+        for kind in registry.KINDS:
+            for speed in registry.SPEEDS:
+                for dur in sorted(inject.PAPER_INTERVALS):
+                    for _ in range(a.per_cell):
+                        jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant})
+                        k += 1
+        with ProcessPoolExecutor(a.jobs) as pool:
+            rows = list(progress(pool.map(one, jobs), total=len(jobs), description="logs"))
+    name = "results-variant.json" if a.variant else "results.json"
+    (a.out / name).write_text(json.dumps(rows, indent=1))
+    con = Console(width=200)
+    what = "wandering block, drifting light" if a.variant else "still scene"
+    con.print(table(rows, "speed", f"RMSE over the interval (deg, geometric mean over durations and logs), {what}"))
+    con.print(table(rows, "duration", f"RMSE over the interval (deg, geometric mean over speeds and logs), {what}"))
+    for what_, held, fig in checks(rows):
+        con.print(f"[{'green' if held else 'red'}]{'PASS' if held else 'FAIL'}[/] {what_}: {fig}")
+    print(f"rows: {a.out / name}")
+
+
+if __name__ == "__main__":
+    main()
