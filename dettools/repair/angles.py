@@ -80,15 +80,6 @@ def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray):
     return series, valid | ev.accepted, var, ev
 
 
-def fused(r, log, cfg: RepairConfig, method: str):
-    """(the angle (n,) deg in the IMU's convention that the angle baseline `method` fits to the
-    valid frames and, with cfg.evidence 'auto', the evidence; the Evidence or None). What the
-    frame models turn their warp prior to (repair/video.py)."""
-    times, angle, valid = tracked(r, log)
-    series, observed, var, ev = _observations(r, cfg, angle, valid)
-    return _baseline(log, method, times, series, observed, var), ev
-
-
 def _csdi_path(cfg: RepairConfig) -> Path:
     return Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
 

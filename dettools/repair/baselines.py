@@ -227,3 +227,12 @@ METHODS = {
     "kalman": kalman,
     "gp": gp,
 }
+
+
+def fill(method: str, t, y, tq, var=None) -> np.ndarray:
+    """The baseline `method`'s fill at tq of the samples (t, y). var: each sample's variance
+    beyond a valid frame's (0 there; None: every sample valid); a baseline with a noise model
+    weighs the samples by it, the others take every sample as a knot."""
+    if var is not None and method in NOISE_MODELS and np.any(np.asarray(var) > 0):
+        return NOISE_MODELS[method](t, y, tq, var=var)
+    return METHODS[method](t, y, tq)

@@ -32,7 +32,8 @@ from dettools.repair import crops
 MARKER_PX = 40.0  # the comparison runs at the scale where the marker is this many pixels a side (at most full size)
 SEARCH_DEG = 24.0  # candidate yaws: the expected yaw +- this
 COARSE_DEG, FINE_DEG = 2.0, 0.5  # yaw steps, coarse then fine (+- COARSE_DEG round the best)
-SHIFT_PX = 8  # candidate shifts of the block's centre each way, full-resolution pixels (coarse: the ends and the middle; fine: every pixel round the best, at the template's scale)
+COARSE_EVERY = 4  # the coarse search compares one disc pixel in this many
+SHIFT_PX = 8  # candidate shifts of the block's centre each way, full-resolution pixels (coarse: the ends and the middle; fine: the pixels round the best, at the template's scale)
 TRUNCATE = 40.0  # grey levels: a pixel further than this from the render is not the block (it costs TRUNCATE)
 MIN_INLIERS = 0.2  # share of the disc the render must explain at the best yaw
 DISC_SIDES = 1.5  # the disc's radius, marker sides: the block and its edges
@@ -71,15 +72,16 @@ def _small(frame: np.ndarray, scale: float) -> np.ndarray:
     return cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def _costs(region: np.ndarray, tpl: Template, yaws: np.ndarray, shifts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _costs(region: np.ndarray, tpl: Template, yaws: np.ndarray, shifts: np.ndarray, every: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """(cost (m, k) mean truncated difference over the disc, inliers (m, k) share within
     TRUNCATE) of each yaw (m,) at each shift (k, 2) (px at the template's scale, from the region's centre); a
     pixel's difference is its largest over the colour channels (a green block on a red floor
     can have the floor's grey). region: the frame round the expected centre, (P + 2 S, P + 2 S, 3)
-    with S the largest shift."""
+    with S the largest shift. every: one disc pixel in `every` (the coarse search)."""
     P = tpl.image.shape[0]
     S = (region.shape[0] - P) // 2
-    d = tpl.disc
+    d = np.zeros_like(tpl.disc)
+    d.ravel()[np.flatnonzero(tpl.disc)[::every]] = True
     cost, inl = np.empty((len(yaws), len(shifts))), np.empty((len(yaws), len(shifts)))
     # (3, k, |disc|): channel-major, so the largest over the channels is two elementwise maxima
     views = np.ascontiguousarray(np.stack([region[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts]).transpose(2, 0, 1))
@@ -107,15 +109,15 @@ def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[flo
     grid = np.unique(np.round(np.linspace(-S, S, 3)).astype(int))
     coarse = np.array([(x, y) for x in grid for y in grid])
     yaws = expected + np.arange(-SEARCH_DEG, SEARCH_DEG + 1e-9, COARSE_DEG)
-    cost, _ = _costs(region, tpl, yaws, coarse)
+    cost, _ = _costs(region, tpl, yaws, coarse, every=COARSE_EVERY)
     profile = cost.min(axis=1)
     best = int(np.argmin(profile))
     far = np.abs(yaws - yaws[best]) >= CONTRAST_DEG
     if not far.any() or profile[far].min() - profile[best] < MIN_CONTRAST:
         return None
     bx, by = coarse[int(np.argmin(cost[best]))]
-    step = max(1, (S + 1) // 2)  # the coarse grid's half step
-    fine_shifts = np.array([(x, y) for x in range(bx - step, bx + step + 1) for y in range(by - step, by + step + 1) if abs(x) <= S and abs(y) <= S])
+    h = max(1, (S + 1) // 2)  # half the coarse grid's step
+    fine_shifts = np.array([(x, y) for x in range(bx - h, bx + h + 1) for y in range(by - h, by + h + 1) if abs(x) <= S and abs(y) <= S])
     fine = yaws[best] + np.arange(-COARSE_DEG, COARSE_DEG + 1e-9, FINE_DEG)
     cost, inl = _costs(region, tpl, fine, fine_shifts)
     k = int(np.argmin(cost.min(axis=1)))

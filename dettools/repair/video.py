@@ -71,8 +71,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
         track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)
-        target, ev = _evidence(p, cfg, prior, fit)
-        pipe = FramePipeline(model, track, sampling, gen, target)
+        readings, ev = _evidence(p, fit) if cfg.evidence != "none" else (None, None)
+        pipe = FramePipeline(model, track, sampling, gen, readings)
         quality = r.jpeg_quality()
         written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
         yaw_s: dict[int, np.ndarray] = {}  # frame -> (N,) yaw deg, NaN where ArUco read nothing
@@ -96,16 +96,16 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _evidence(p: Pass, cfg: RepairConfig, prior: str, fit: dict) -> tuple[np.ndarray | None, object]:
-    """With evidence: (the yaw on screen (n,) deg that the warp prior turns to: the prior's
-    angle baseline fused with the evidence, or None under the blend prior; the Evidence).
-    Without: (None, None)."""
-    if cfg.evidence == "none":
-        return None, None
-    from dettools.repair.angles import fused
+def _evidence(p: Pass, fit: dict) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
+    """With evidence: (the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2),
+    NaN elsewhere, for the warp prior; the Evidence). Without: (None, None)."""
+    from dettools.repair.angles import tracked
+    from dettools.repair.evidence import gather
 
-    angle, ev = fused(p.reader, p.log, cfg, "gp" if prior == "blend" else prior)
-    return (None if prior == "blend" else (angle - fit["offset_deg"]) / fit["sign"]), ev
+    _, angle, valid = tracked(p.reader, p.log)
+    ev = gather(p.reader, angle, valid)
+    yaw = np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan)
+    return (yaw, np.where(ev.accepted, ev.variance, np.nan)), ev
 
 
 def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:

@@ -36,6 +36,7 @@ import torch
 from dettools import vision
 from dettools.repair import crops as crops_
 from dettools.repair.baselines import METHODS
+from dettools.repair.baselines import fill as fill_with
 from dettools.repair.diffusion.data import to_bgr, to_tensor
 from dettools.repair.diffusion.nets import RepairModel, blend_prior
 from dettools.repair.diffusion.scheduler import Scheduler, ancestral
@@ -206,13 +207,15 @@ class FramePipeline:
     """The learned repair of one log's intervals, one interval per call, in order (the draws
     of every interval come from one generator, so the same seed gives the same frames).
 
-    target: None, or (n,) the yaw on screen (deg) each gap frame's warp prior is turned to,
-    instead of the sampling's angle baseline on the valid yaws: the angle fused with the
-    evidence inside the intervals (repair/evidence.py)."""
+    evidence: None, or the readings inside the intervals (repair/evidence.py) as (yaw on screen
+    (n,) deg, variance (n,) deg^2), NaN where there is none: the warp prior's angle baseline
+    then fills the gap from the valid yaws and these together (baselines.fill), so the prior
+    shows what the frames still showed."""
 
-    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator, target: np.ndarray | None = None):
+    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator,
+                 evidence: tuple[np.ndarray, np.ndarray] | None = None):
         self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
-        self.target = target
+        self.evidence = evidence
 
     def __call__(self, frames: dict[int, np.ndarray], s: int, e: int,
                  observed: dict[int, np.ndarray] | None = None) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
@@ -266,15 +269,29 @@ class FramePipeline:
         near[e + crops_.PRIOR_SPAN :] = False
         if near.sum() < MIN_VALID:
             return None
-        target = self.sampling.fill(tr.tsec[near], tr.yaw_valid[near], tr.tsec[s:e])  # (e - s,) deg, the prior's yaw
-        if self.target is not None:  # the fused angle, on the turn nearest the fill
-            target = target + (self.target[s:e] - target + 180.0) % 360.0 - 180.0
+        target = self._target(near, s, e)  # (e - s,) deg, the prior's yaw
         P = crops_.side_px(win.side)
 
         def turned(size: int, crop_of) -> np.ndarray:
             return crops_.warp([(crop_of(i), crops_.in_crop(tr.corners[i].mean(axis=0), win.centre[i], win.side, size), tr.yaw_valid[i]) for i in src], target)
 
         return WarpPrior(turned(R, crop.get), turned(P, lambda i: win.crop(frames[i], i, P)))
+
+
+    def _target(self, near: np.ndarray, s: int, e: int) -> np.ndarray:
+        """(e - s,) deg: the yaw the sampling's angle baseline fills in for gap s..e-1 from the
+        valid yaws `near` (n,) bool and the readings of self.evidence inside the gap (each on
+        the turn nearest the straight line between the valid yaws)."""
+        tr = self.track
+        t, y, v = tr.tsec[near], tr.yaw_valid[near], np.zeros(int(near.sum()))
+        if self.evidence is not None:
+            got = s + np.flatnonzero(~np.isnan(self.evidence[0][s:e]))
+            line = np.interp(tr.tsec[got], t, y)
+            t, y = np.concatenate([t, tr.tsec[got]]), np.concatenate([y, line + (self.evidence[0][got] - line + 180.0) % 360.0 - 180.0])
+            v = np.concatenate([v, self.evidence[1][got]])
+            order = np.argsort(t, kind="stable")
+            t, y, v = t[order], y[order], v[order]
+        return fill_with(self.sampling.prior, t, y, tr.tsec[s:e], v)
 
 
 def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
