@@ -146,9 +146,12 @@ def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, 
     return None
 
 
-def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
+def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, bytes] | None = None, corners: np.ndarray | None = None) -> Evidence:
     """The evidence of every anomalous frame of the log `r`. angle: the tracked angle (n,) deg
-    (NaN where none), valid: the frames outside every interval with a tracked angle."""
+    (NaN where none), valid: the frames outside every interval with a tracked angle. A pass
+    that has already read the log may hand over what it holds, so it is not read again: jpeg,
+    the JPEG bytes of every interval's frames and of the frames beside them; corners (n, 4, 2)
+    px, the marker found on each frame (NaN where none)."""
     n = len(angle)
     ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
@@ -166,47 +169,54 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray) -> Evidence:
     for i in np.flatnonzero(raw):
         ev.source[i] = "raw"
     fit = _track_fit(r)
-    if fit.get("dictionary_used") is not None:
-        _restored(r, ev, inside & ~raw, fit, line, spans)
+    todo = inside & ~raw
+    if fit.get("dictionary_used") is not None and todo.any():
+        want = {i for s, e in spans if todo[s:e].any() for i in range(max(0, s - 1), min(n, e + 1))}
+        if jpeg is None:  # compressed: memory grows by a JPEG a frame
+            jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
+        detector = vision.make_detector(fit["dictionary_used"])
+        for s, e in spans:
+            if todo[s:e].any():
+                _interval(ev, todo, _Frames(jpeg, detector, fit.get("marker_id_used"), corners), fit, line, (s, e))
     ev.rejected = reject(ev.angle, ev.variance, line, np.where(valid, angle, np.nan))
     return ev
 
 
-def _restored(r: LogReader, ev: Evidence, todo: np.ndarray, fit: dict, line: np.ndarray, spans: list[tuple[int, int]]) -> None:
-    """Fill `ev` on the frames `todo` with readings on their restorations and, where none reads,
-    on their partial views (module docstring). The gain restoration's reference is the last
-    valid frame before the interval (the first after it, for an interval at the log's start).
-    One pass keeps the JPEG bytes of the intervals and the frames beside them (compressed:
-    memory grows by a JPEG a frame); each interval is then decoded on its own."""
-    n = len(todo)
-    want = {i for s, e in spans if todo[s:e].any() for i in range(max(0, s - 1), min(n, e + 1))}
-    jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
-    detector = vision.make_detector(fit["dictionary_used"])
-    for s, e in spans:
-        if todo[s:e].any():
-            _interval(ev, todo, {i: b for i, b in jpeg.items() if s - 1 <= i <= e}, detector, fit, line, (s, e))
+class _Frames:
+    """One interval's frames, decoded when first asked for (None: not in the log or not
+    decodable), and the marker on each: found by the caller's scan (corners) or by ArUco here."""
+
+    def __init__(self, jpeg: dict, detector, marker_id, corners: np.ndarray | None):
+        self.jpeg, self.detector, self.marker_id, self.corners = jpeg, detector, marker_id, corners
+        self.cache: dict[int, np.ndarray | None] = {}
+
+    def image(self, i: int) -> np.ndarray | None:
+        if i not in self.cache:
+            self.cache[i] = messages.decode_image(self.jpeg[i]) if i in self.jpeg else None
+        return self.cache[i]
+
+    def marker(self, i: int) -> vision.Marker | None:
+        if self.corners is not None:
+            c = self.corners[i] if 0 <= i < len(self.corners) else None
+            return None if c is None or np.isnan(c).any() else vision.Marker(-1 if self.marker_id is None else self.marker_id, c)
+        img = self.image(i)
+        return None if img is None else vision.detect(self.detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), self.marker_id)
 
 
-def _interval(ev: Evidence, todo: np.ndarray, jpeg: dict, detector, fit: dict, line: np.ndarray, span: tuple[int, int]) -> None:
-    """The readings of one interval's frames `todo` (_restored). The partial views' templates
-    are frames S-1 and E, where the marker is read; the block's centre on a hidden frame comes
-    from the frames the marker is read on (partial.centres)."""
+def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: np.ndarray, span: tuple[int, int]) -> None:
+    """The readings of one interval's frames `todo` (module docstring): the restorations, then
+    the partial views, whose templates are frames S-1 and E where the marker is read and whose
+    block centre on a hidden frame comes from the frames the marker is read on (partial.centre)."""
     s, e = span
-    mid = fit.get("marker_id_used")
-    frames = {i: messages.decode_image(b) for i, b in jpeg.items()}  # one interval at a time
-    seen: dict[int, vision.Marker] = {}
-    for i, img in frames.items():
-        if img is not None and (not (s <= i < e) or ev.source[i] == "raw"):
-            m = vision.detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), mid)
-            if m is not None:
-                seen[i] = m
-    templates = {j: partial.Template.from_frame(frames[j], seen[j].corners, seen[j].angle_deg) for j in (s - 1, e) if j in seen}
+    seen = {i: m for i in range(s - 1, e + 1) if (not (s <= i < e) or ev.source[i] == "raw") and (m := frames.marker(i)) is not None}
+    templates = {j: partial.Template.from_frame(frames.image(j), seen[j].corners, seen[j].angle_deg)
+                 for j in (s - 1, e) if j in seen and frames.image(j) is not None}
     sign, offset = fit.get("sign", 1), fit.get("offset_deg", 0.0)
     for i in range(s, e):
-        img = frames.get(i)
-        if not todo[i] or img is None:
+        img = frames.image(i) if todo[i] else None
+        if img is None:
             continue
-        got = read_restored(detector, mid, img, frames.get(int(ev.reference[i])), bool(ev.noisy[i]))
+        got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), bool(ev.noisy[i]))
         if got is None:
             got = _partial(img, i, seen, templates, (line[i] - offset) / sign)
         if got is not None:

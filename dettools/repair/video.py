@@ -71,7 +71,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
         track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)
-        readings, ev = _evidence(p, fit) if cfg.evidence != "none" else (None, None)
+        readings, ev = _evidence(p, fit, kept, track.corners) if cfg.evidence != "none" else (None, None)
         pipe = FramePipeline(model, track, sampling, gen, readings)
         quality = r.jpeg_quality()
         written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
@@ -96,14 +96,14 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _evidence(p: Pass, fit: dict) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
-    """With evidence: (the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2),
-    NaN elsewhere, for the warp prior; the Evidence). Without: (None, None)."""
+def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
+    """(the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2), NaN elsewhere,
+    for the warp prior; the Evidence), from the frames and markers the scan already holds."""
     from dettools.repair.angles import tracked
     from dettools.repair.evidence import gather
 
     _, angle, valid = tracked(p.reader, p.log)
-    ev = gather(p.reader, angle, valid)
+    ev = gather(p.reader, angle, valid, jpeg=kept, corners=corners)
     yaw = np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan)
     return (yaw, np.where(ev.accepted, ev.variance, np.nan)), ev
 
