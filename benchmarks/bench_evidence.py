@@ -2,6 +2,7 @@
 intervals (`det repair --evidence none|auto`), on fresh sim logs.
 
     .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 31000] [--jobs 2] [--variant] [-o DIR]
+    .venv/bin/python benchmarks/bench_evidence.py --methods linear,spline --merge   # rerun some methods, into the saved rows
 
 Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
 1.5 s 52:97), --per-cell logs each, seeds from --seed (no tuning used them: the training logs
@@ -39,7 +40,7 @@ VARIANT = {"wander_px": 90.0, "light_drift": 0.3}
 
 
 def one(job: dict) -> dict:
-    """One log through record, inject, detect, track and repair both ways: its row."""
+    """One log through record, inject, detect, track and repair both ways (job["methods"]): its row."""
     kind, speed, dur, seed, tmp = job["kind"], job["speed"], job["duration"], job["seed"], Path(job["tmp"])
     s, e = inject.PAPER_INTERVALS[dur]
     stem = tmp / f"{kind}-{speed}-{dur}-{seed}"
@@ -55,13 +56,14 @@ def one(job: dict) -> dict:
     row = {k: job[k] for k in ("kind", "speed", "duration", "seed")}
     for mode in MODES:
         rep = Path(f"{stem}-{mode}.mcap")
-        results = repair.run(trk, rep, RepairConfig(methods=METHODS, evidence=mode))
+        results = repair.run(trk, rep, RepairConfig(methods=job["methods"], evidence=mode))
         with LogReader(rep) as r:
-            for m in METHODS:
+            for m in job["methods"]:
                 t, a = r.angles(topics.angle(m))
                 row[f"{m}-{mode}"] = float(np.sqrt(np.mean((np.interp(times[s:e], t, a) - truth) ** 2)))
-        fr = next(x for x in results if x["method"] == FRAME)
-        row[f"{FRAME}-{mode}-read"] = [fr["marker_read"], fr["frames_repaired"]]
+        fr = next((x for x in results if x["method"] == FRAME), None)
+        if fr:
+            row[f"{FRAME}-{mode}-read"] = [fr["marker_read"], fr["frames_repaired"]]
         rep.unlink()
     for p in (raw, inj, fdd, trk):
         p.unlink()
@@ -124,7 +126,10 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--variant", action="store_true", help="the block wandering and the room light drifting")
     ap.add_argument("-o", "--out", type=Path, default=Path("logs/bench/evidence"))
+    ap.add_argument("--methods", default=",".join(METHODS), help="the methods to run (comma-separated; default: every one)")
+    ap.add_argument("--merge", action="store_true", help="update the saved rows of the same logs with these methods' scores")
     a = ap.parse_args()
+    methods = tuple(a.methods.split(","))
     a.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         jobs, k = [], 0
@@ -132,11 +137,15 @@ def main() -> None:
             for speed in registry.SPEEDS:
                 for dur in sorted(inject.PAPER_INTERVALS):
                     for _ in range(a.per_cell):
-                        jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant})
+                        jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant,
+                                     "methods": methods})
                         k += 1
         with ProcessPoolExecutor(a.jobs) as pool:
             rows = list(progress(pool.map(one, jobs), total=len(jobs), description="logs"))
     name = "results-variant.json" if a.variant else "results.json"
+    if a.merge:  # the saved rows of the same logs, these methods' scores replaced
+        new = {(r["kind"], r["speed"], r["duration"], r["seed"]): r for r in rows}
+        rows = [{**r, **new[(r["kind"], r["speed"], r["duration"], r["seed"])]} for r in json.loads((a.out / name).read_text())]
     (a.out / name).write_text(json.dumps(rows, indent=1))
     con = Console(width=200)
     what = "wandering block, drifting light" if a.variant else "still scene"

@@ -17,7 +17,7 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.models import shipped
-from dettools.repair.baselines import METHODS, NOISE_MODELS
+from dettools.repair.baselines import KNOT_VARIANCE, METHODS, NOISE_MODELS
 from dettools.repair.config import RepairConfig
 from dettools.track import valid_mask
 
@@ -85,7 +85,11 @@ def _csdi_path(cfg: RepairConfig) -> Path:
 
 
 def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
-    """(the series with its unobserved frames filled by method m, its band or None)."""
+    """(the series with its unobserved frames filled by method m, its band or None, the frames
+    it took as observed). A method with no noise model takes an observation as exact, so it
+    keeps only the readings of variance at most baselines.KNOT_VARIANCE as knots."""
+    if var is not None and m not in NOISE_MODELS:
+        observed = observed & (var <= KNOT_VARIANCE)
     if m in LEARNED_ANGLE:
         import torch
 
@@ -94,8 +98,8 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
 
         net, _ = load_csdi(_csdi_path(cfg))
         out, lo, hi = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
-        return out, (lo, hi)
-    return _baseline(src, m, times, series, observed, var), None
+        return out, (lo, hi), observed
+    return _baseline(src, m, times, series, observed, var), None, observed
 
 
 def _write_evidence(w, ev, i: int, t: int) -> None:
@@ -119,9 +123,9 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     with Pass(src, dest, "det repair", needs=needs, adds=adds, force=force, origin=origin) as p:
         times, angle, valid = tracked(p.reader, src)
         series, observed, var, ev = _observations(p.reader, cfg, angle, valid)
-        filled, band = {}, {}
+        filled, band, took = {}, {}, {}
         for m in methods:
-            filled[m], b = _fill(src, m, cfg, times, series, observed, var)
+            filled[m], b, took[m] = _fill(src, m, cfg, times, series, observed, var)
             if b is not None:
                 band[m] = b
         params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
@@ -132,12 +136,12 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         with p.writer(params) as w:
             def on_frame(i, msg):
                 for m in methods:
-                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not observed[i] else (None, None)
+                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not took[m][i] else (None, None)
                     w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i,
                                                                   low_deg=lo, high_deg=hi, samples=samples if lo is not None else None))
                 if ev is not None:
                     _write_evidence(w, ev, i, msg.log_time)
 
             w.copy_forward(p.reader, on_frame)
-    return [{"method": m, "topic": topics.angle(m), "filled": int((~observed).sum()), "valid": int(valid.sum()),
+    return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()), "valid": int(valid.sum()),
              **({"evidence": int(ev.accepted.sum())} if ev is not None else {})} for m in methods]

@@ -215,6 +215,10 @@ def _gp_fit(t, y, restarts: int, seed: int):
 
 
 # the baselines with a noise model: they take a per-sample variance (var=) for noisy observations
+# (the others take a sample as exact: of a noisy observation, only one of variance at most
+# KNOT_VARIANCE deg^2, the raw, gain and partial readings of repair/evidence.py, not the
+# median's or a reading through impulse noise)
+KNOT_VARIANCE = 0.2
 NOISE_MODELS = {"smoothing-spline": smoothing_spline, "kalman": kalman, "gp": gp}
 
 # every angle baseline by its --method name, in registry.ANGLE_METHODS's order (tests/test_repair.py checks)
@@ -232,7 +236,11 @@ METHODS = {
 def fill(method: str, t, y, tq, var=None) -> np.ndarray:
     """The baseline `method`'s fill at tq of the samples (t, y). var: each sample's variance
     beyond a valid frame's (0 there; None: every sample valid); a baseline with a noise model
-    weighs the samples by it, the others take every sample as a knot."""
-    if var is not None and method in NOISE_MODELS and np.any(np.asarray(var) > 0):
+    weighs the samples by it, the others take the samples of variance at most KNOT_VARIANCE as
+    knots."""
+    if var is None or not np.any(np.asarray(var) > 0):
+        return METHODS[method](t, y, tq)
+    if method in NOISE_MODELS:
         return NOISE_MODELS[method](t, y, tq, var=var)
-    return METHODS[method](t, y, tq)
+    knot = np.asarray(var) <= KNOT_VARIANCE
+    return METHODS[method](np.asarray(t)[knot], np.asarray(y)[knot], tq)
