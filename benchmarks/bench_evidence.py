@@ -128,32 +128,48 @@ def main() -> None:
     ap.add_argument("-o", "--out", type=Path, default=Path("logs/bench/evidence"))
     ap.add_argument("--methods", default=",".join(METHODS), help="the methods to run (comma-separated; default: every one)")
     ap.add_argument("--merge", action="store_true", help="update the saved rows of the same logs with these methods' scores")
+    ap.add_argument("--saved", action="store_true", help="print the tables and checks of the saved rows, run nothing")
+    ap.add_argument("--durations", default="0.5,1.0,1.5", help="the paper's intervals to run, s (comma-separated)")
     a = ap.parse_args()
     methods = tuple(a.methods.split(","))
     a.out.mkdir(parents=True, exist_ok=True)
+    name = "results-variant.json" if a.variant else "results.json"
+    if a.saved:
+        return show(json.loads((a.out / name).read_text()), a.variant, a.out / name)
     with tempfile.TemporaryDirectory() as tmp:
         jobs, k = [], 0
         for kind in registry.KINDS:
             for speed in registry.SPEEDS:
-                for dur in sorted(inject.PAPER_INTERVALS):
+                for dur in sorted(float(d) for d in a.durations.split(",")):
                     for _ in range(a.per_cell):
                         jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant,
                                      "methods": methods})
                         k += 1
         with ProcessPoolExecutor(a.jobs) as pool:
             rows = list(progress(pool.map(one, jobs), total=len(jobs), description="logs"))
-    name = "results-variant.json" if a.variant else "results.json"
     if a.merge:  # the saved rows of the same logs, these methods' scores replaced
         new = {(r["kind"], r["speed"], r["duration"], r["seed"]): r for r in rows}
         rows = [{**r, **new[(r["kind"], r["speed"], r["duration"], r["seed"])]} for r in json.loads((a.out / name).read_text())]
     (a.out / name).write_text(json.dumps(rows, indent=1))
+    show(rows, a.variant, a.out / name)
+
+
+def show(rows: list[dict], variant: bool, path: Path) -> None:
+    """The tables and the issue's checks of `rows`."""
     con = Console(width=200)
-    what = "wandering block, drifting light" if a.variant else "still scene"
+    what = "wandering block, drifting light" if variant else "still scene"
     con.print(table(rows, "speed", f"RMSE over the interval (deg, geometric mean over durations and logs), {what}"))
     con.print(table(rows, "duration", f"RMSE over the interval (deg, geometric mean over speeds and logs), {what}"))
+    kinds = Table(title=f"per anomaly kind: geometric mean of (with evidence / without), {what}")
+    for c in ("anomaly", *METHODS):
+        kinds.add_column(c, justify="right")
+    for kind in registry.KINDS:
+        rs = [r for r in rows if r["kind"] == kind]
+        kinds.add_row(kind, *(f"{gm([r[f'{m}-auto'] / r[f'{m}-none'] for r in rs]):.2f}" for m in METHODS))
+    con.print(kinds)
     for what_, held, fig in checks(rows):
         con.print(f"[{'green' if held else 'red'}]{'PASS' if held else 'FAIL'}[/] {what_}: {fig}")
-    print(f"rows: {a.out / name}")
+    print(f"rows: {path}")
 
 
 if __name__ == "__main__":

@@ -262,10 +262,10 @@ def test_a_gap_at_the_logs_start_takes_clip_b_for_both_sides(lossy):
     assert seen == [4] and out.shape == (3, 16, 16, 3)  # 2 + 2 context crops encoded
 
 
-def test_the_frame_repair_draws_the_evidence_and_keeps_what_the_frames_show(sim_log_l4, tmp_path):
+def test_the_frame_repair_draws_the_evidence(sim_log_l4, tmp_path):
     """A 1 s lighting anomaly on the fast random trajectory: without the evidence the shipped
-    model draws the GP's guess across the gap; with it, the angle read on the gain-restored
-    frames, and their pixels where they show the scene. Valid frames are the log's either way."""
+    model draws the GP's guess across the gap; with it, the GP fused with the angle read on the
+    gain-restored frames. Valid frames are the log's either way."""
     inj, fdd, tr = tmp_path / "i.mcap", tmp_path / "f.mcap", tmp_path / "t.mcap"
     inject.run(sim_log_l4, inj, InjectConfig("lighting", 40, 70, seed=3))
     detect.run(inj, fdd, DEFAULT)

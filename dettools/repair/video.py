@@ -31,11 +31,13 @@ from dettools.track import TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
-# A restored frame's pixels are kept (crops.keep_observed) only where its reading's variance
-# (deg^2, evidence.VARIANCE) is at most this: the raw and gain readings. A median restoration's
-# marker is eroded (0.6 deg^2): its pixels would put that error back into the repaired frame,
-# which the fused angle the model draws from has averaged away.
-TRUST_VARIANCE = 0.1
+# A restored frame's pixels are kept (crops.keep_observed) only where its reading is as precise
+# as a valid frame's (variance, deg^2, evidence.VARIANCE, at most this): the raw readings, the
+# marker in view as it is. A restoration's pixels carry its noise (a gain amplifies the read
+# noise; a median erodes the marker's cells), and ArUco reading them again would put that error
+# back into the repaired frame, which the fused angle the model draws from has averaged away
+# with the neighbouring readings (docs/repair.md has the measurement).
+TRUST_VARIANCE = 0.03
 
 
 def _model(method: str, cfg: RepairConfig):
