@@ -252,3 +252,18 @@ def test_no_module_uses_a_private_name_of_report_experiment_or_info():
     from pathlib import Path
 
     assert _private_uses(Path(__file__).resolve().parents[1]) == []
+
+
+def test_human_is_the_diffusion_repair_the_robot_followed():
+    """Table I's Human is the diffusion repair: in the paper's protocol where the logs have it,
+    else the one with the evidence (the default), never an empty column."""
+    from dettools.report.aggregate import tables
+
+    def rows(*methods):
+        return [{"log": "a.mcap", "kind": "occlusion", "speed": "L2", "duration": 1.0, "method": m, "rmse": 1.0 + k, "ssi": 0.1, "esi": 2.0}
+                for k, m in enumerate(methods)]
+
+    t = tables(rows("diffusion+evidence", "robot/diffusion", "robot/imu"))
+    assert t["entities"]["Human"] == "diffusion+evidence"
+    assert t["entities_by_kind"][0]["diffusion+evidence"]["rmse"]["mean"] == 1.0
+    assert tables(rows("diffusion", "diffusion+evidence", "robot/diffusion", "robot/imu"))["entities"]["Human"] == "diffusion"

@@ -53,7 +53,8 @@ def paper_comparison(name: str, result: dict) -> list[str]:
     paper = PAPER[name]
     header = [DIMENSIONS[dim]] + [f"{e} {METRIC_LABEL[k]}" for e in ENTITIES for k in METRICS]
     body = []
+    who = result["tables"].get("entities", ENTITIES)
     for g in result["tables"][f"entities_by_{dim}"]:
         ref = paper.get(g[dim], {})
-        body.append([group_label(dim, g[dim])] + [_cell(g[ENTITIES[e]][k], ref.get(e), i) for e in ENTITIES for i, k in enumerate(METRICS)])
+        body.append([group_label(dim, g[dim])] + [_cell(g[who[e]][k], ref.get(e), i) for e in ENTITIES for i, k in enumerate(METRICS)])
     return markdown_table(header, body)

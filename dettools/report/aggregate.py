@@ -83,14 +83,27 @@ def aggregate(rows: list[dict]) -> list[dict]:
     return out
 
 
+def entities(present) -> dict[str, str]:
+    """The paper's three entities among the methods `present`: Human is the diffusion repair
+    in the paper's protocol or, where only the repair with the evidence is there (the default),
+    that one; the robot followed whichever of them the log's /angle/diffusion is."""
+    human = ENTITIES["Human"]
+    if human not in present and human + EVIDENCE in present:
+        human += EVIDENCE
+    return {**ENTITIES, "Human": human}
+
+
 def tables(rows: list[dict]) -> dict:
     """The paper's tables as pivots, for every grouping: entities_by_<dim> (Table I/II form,
-    only where a log has a robot replay) and methods_by_<dim> (Table III form)."""
+    only where a log has a robot replay; "entities" says which method each entity is) and
+    methods_by_<dim> (Table III form)."""
     present = {r["method"] for r in rows}
     out = {}
+    ent = entities(present)
     for dim in DIMENSIONS:
         if any(m.startswith(ROBOT) for m in present):
-            out[f"entities_by_{dim}"] = pivot(rows, dim, list(ENTITIES.values()))
+            out["entities"] = ent
+            out[f"entities_by_{dim}"] = pivot(rows, dim, list(ent.values()))
         out[f"methods_by_{dim}"] = pivot(rows, dim, [m for m in method_order(present) if not m.startswith(ROBOT)])
     return out
 

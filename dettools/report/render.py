@@ -37,8 +37,9 @@ def table_blocks(result: dict) -> list[Block]:
     for dim in result["dimensions"]:
         ent = t.get(f"entities_by_{dim}")
         if ent:
-            header = [DIMENSIONS[dim], "logs"] + [f"{e} {METRIC_LABEL[k]}" for e in ENTITIES for k in METRICS]
-            body = [[group_label(dim, g[dim]), str(g["logs"])] + [fmt(g[m][k]) for m in ENTITIES.values() for k in METRICS] for g in ent]
+            who = t.get("entities", ENTITIES)
+            header = [DIMENSIONS[dim], "logs"] + [f"{e} {METRIC_LABEL[k]}" for e in who for k in METRICS]
+            body = [[group_label(dim, g[dim]), str(g["logs"])] + [fmt(g[m][k]) for m in who.values() for k in METRICS] for g in ent]
             form = {"kind": "Table I", "speed": "Table II"}.get(dim, "Table I/II")
             blocks.append((f"{form} form: Human / Robot / GT-Robot by {DIMENSIONS[dim]}", header, body))
         meth = t[f"methods_by_{dim}"]
@@ -190,8 +191,8 @@ def _stats_by_method(result: dict, dim: str) -> tuple[dict[str, dict], list[tupl
     return {m: stats_of[m] for m in names}, groups
 
 
-def _entities_caption(names) -> str | None:
-    shown = [f"{e} = {m}" for e, m in ENTITIES.items() if m in names]
+def _entities_caption(names, who: dict) -> str | None:
+    shown = [f"{e} = {m}" for e, m in who.items() if m in names]
     return "; ".join(shown) if shown else None
 
 
@@ -210,7 +211,7 @@ def dimension_tables(result: dict, dim: str) -> list:
         for k in METRICS:
             body = [[m, *[fmt(stats_of[m][g][k]) for g, _ in groups]] for m in stats_of]
             tabs.append(_table(f"{METRIC_LABEL[k]} by {DIMENSIONS[dim]}{where}", ["method", *[f"{group_label(dim, g)} ({c})" for g, c in groups]], body))
-    caption = _entities_caption(stats_of)
+    caption = _entities_caption(stats_of, result["tables"].get("entities", ENTITIES))
     for t in tabs:
         t.caption = caption
     return tabs
