@@ -84,17 +84,6 @@ def restore_gain(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return cv2.convertScaleAbs(img, alpha=gain)
 
 
-def restore(img: np.ndarray, source: str, ref: np.ndarray | None, noisy: bool) -> np.ndarray:
-    """The frame as a reading of kind `source` saw it: gain-restored against `ref`, median-
-    filtered (also a raw reading in an impulse-noise interval: its pixels are still noisy), or
-    as it is. What the frame models keep of an anomalous frame (repair/video.py)."""
-    if source == "gain" and ref is not None:
-        return restore_gain(img, ref)
-    if source == "median" or noisy:
-        return restore_median(img)
-    return img
-
-
 def nearest_turn(yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """`yaw` (deg) moved by whole turns to the value nearest `ref`."""
     return ref + (yaw - ref + 180.0) % 360.0 - 180.0

@@ -111,20 +111,11 @@ def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray) -> tuple[tupl
 
 
 def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:
-    """The restored anomalous frames of s..e-1 whose evidence was accepted with a variance of at
-    most TRUST_VARIANCE (evidence.restore)."""
+    """The anomalous frames of s..e-1 whose reading was accepted with a variance of at most
+    TRUST_VARIANCE (the raw readings: the frame as it is), decoded."""
     if ev is None:
         return None
-    from dettools.repair.evidence import restore
-
-    out, refs = {}, {}
-    for i in range(s, e):
-        if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in kept:
-            j = int(ev.reference[i])
-            if j not in refs:
-                refs[j] = messages.decode_image(kept[j]) if j in kept else None
-            out[i] = restore(messages.decode_image(kept[i]), ev.source[i], refs[j], bool(ev.noisy[i]))
-    return out
+    return {i: messages.decode_image(kept[i]) for i in range(s, e) if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in kept}
 
 
 def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> tuple[Track, np.ndarray, dict, tuple]:
