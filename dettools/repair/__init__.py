@@ -39,6 +39,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     if dest.exists() and dest.resolve() == src.resolve():
         raise OutputError(dest, "is the input file; a pass never modifies its input")
     frame, angle = cfg.frame_methods, cfg.angle_methods
+    ev = _shared_evidence(src, cfg) if frame and angle else None
     results, temps, step_src = [], [], src
     try:
         for k, m in enumerate(frame):
@@ -47,12 +48,34 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             if not last:
                 temps.append(step_dest)
             one = replace(cfg, methods=(m,))
-            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src)})
+            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev)})
             step_src = step_dest
         if angle:
-            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src)
+            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src, evidence=ev)
     finally:
         for t in temps:
             if t.exists():
                 os.unlink(t)
     return results
+
+
+def _shared_evidence(src: Path, cfg: RepairConfig):
+    """The Evidence of `src`, gathered once for every pass of one command (each pass would
+    otherwise decode the intervals and read the partial views again), or None: evidence off, or
+    a log a pass will refuse with its own message (no intervals, no tracked angle)."""
+    from dettools import topics
+    from dettools.errors import DetError
+    from dettools.log.reader import LogReader
+    from dettools.repair.angles import tracked
+    from dettools.repair.evidence import gather
+
+    if cfg.evidence == "none":
+        return None
+    try:
+        with LogReader(src) as r:
+            if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
+                return None
+            _, angle, valid = tracked(r, src)
+            return gather(r, angle, valid)
+    except DetError:
+        return None

@@ -64,16 +64,17 @@ def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarr
     return out
 
 
-def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray):
+def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray, ev=None):
     """(the series the methods fit, the frames they fit it on, each frame's variance beyond a
     valid frame's or None, the Evidence or None): with evidence 'auto', the accepted readings on
     the anomalous frames join the valid frames as observations (repair/evidence.py), with their
-    variance; with 'none', the valid frames alone."""
+    variance; with 'none', the valid frames alone. ev: the Evidence already gathered on this
+    log's frames (repair.run, for every pass of one command), or None to gather it here."""
     if cfg.evidence == "none":
         return angle, valid, None, None
     from dettools.repair.evidence import gather
 
-    ev = gather(r, angle, valid)
+    ev = gather(r, angle, valid) if ev is None else ev
     series = angle.copy()
     series[ev.accepted] = ev.angle[ev.accepted]
     var = np.where(ev.accepted, np.nan_to_num(ev.variance), 0.0)
@@ -110,11 +111,13 @@ def _write_evidence(w, ev, i: int, t: int) -> None:
                 messages.evidence(t, i, a, None if a is None else float(ev.variance[i]), ev.source[i], bool(ev.rejected[i])), t, sequence=i)
 
 
-def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None) -> list[dict]:
+def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
+        evidence=None) -> list[dict]:
     """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass (and
     /repair/evidence with evidence 'auto'). csdi takes cfg.csdi_model (default: the shipped one)
     and draws cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
-    intermediate of repair.run."""
+    intermediate of repair.run; evidence: the Evidence repair.run gathered once for every pass.
+    """
     methods = list(cfg.angle_methods)
     samples = cfg.draws("csdi")
     # /fdd/intervals is asked for first: a log without it has no tracked angle either, and detection comes first
@@ -122,7 +125,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     adds = [topics.angle(m) for m in methods] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])
     with Pass(src, dest, "det repair", needs=needs, adds=adds, force=force, origin=origin) as p:
         times, angle, valid = tracked(p.reader, src)
-        series, observed, var, ev = _observations(p.reader, cfg, angle, valid)
+        series, observed, var, ev = _observations(p.reader, cfg, angle, valid, evidence)
         filled, band, took = {}, {}, {}
         for m in methods:
             filled[m], b, took[m] = _fill(src, m, cfg, times, series, observed, var)

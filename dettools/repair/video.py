@@ -53,9 +53,11 @@ def _model(method: str, cfg: RepairConfig):
     return model, meta, path, prior
 
 
-def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None) -> dict:
+def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
+        evidence=None) -> dict:
     """Write `dest`: `src` plus /camera/repaired/<method> and /angle/<method> for cfg's one frame
-    method. origin: the log the provenance names, when `src` is an intermediate of repair.run.
+    method. origin: the log the provenance names, when `src` is an intermediate of repair.run;
+    evidence: the Evidence repair.run gathered once for every pass (None: gathered here).
     progress(done, total) over the two passes through the frames (read, write)."""
     (method,) = cfg.frame_methods
     model, meta, model_path, prior = _model(method, cfg)
@@ -73,7 +75,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
         track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)
-        readings, ev = _evidence(p, fit, kept, track.corners) if cfg.evidence != "none" else (None, None)
+        readings, ev = _evidence(p, fit, kept, track.corners, evidence) if cfg.evidence != "none" else (None, None)
         pipe = FramePipeline(model, track, sampling, gen, readings)
         quality = r.jpeg_quality()
         written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
@@ -98,14 +100,16 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
 
 
-def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
+def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
     """(the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2), NaN elsewhere,
-    for the warp prior; the Evidence), from the frames and markers the scan already holds."""
-    from dettools.repair.angles import tracked
-    from dettools.repair.evidence import gather
+    for the warp prior; the Evidence): `ev` as repair.run gathered it for every pass, or
+    gathered here from the frames and markers the scan already holds."""
+    if ev is None:
+        from dettools.repair.angles import tracked
+        from dettools.repair.evidence import gather
 
-    _, angle, valid = tracked(p.reader, p.log)
-    ev = gather(p.reader, angle, valid, jpeg=kept, corners=corners)
+        _, angle, valid = tracked(p.reader, p.log)
+        ev = gather(p.reader, angle, valid, jpeg=kept, corners=corners)
     yaw = np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan)
     return (yaw, np.where(ev.accepted, ev.variance, np.nan)), ev
 
