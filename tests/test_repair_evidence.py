@@ -31,9 +31,10 @@ def _marker_frame(angle_deg: float, size: int = 240) -> np.ndarray:
     return img
 
 
-def _block_frame(angle_deg: float, size: int = 320) -> np.ndarray:
+def _block_frame(angle_deg: float, size: int = 320, dx: int = 0, with_block: bool = True) -> np.ndarray:
     """A green block (150 px) carrying the marker of _marker_frame, turned by angle_deg about
-    the frame's centre on a textured red floor, BGR: what a partial view reads."""
+    the frame's centre and moved dx px right, on a textured red floor, BGR: what a partial view
+    reads; with_block=False: the floor alone (the empty-scene plate)."""
     rng = np.random.default_rng(7)
     floor = np.clip(cv2.GaussianBlur(rng.normal(0, 40, (size, size)), (0, 0), 6) + np.array(100.0), 0, 255)
     img = np.dstack([floor * 0.5, floor * 0.4, floor]).astype(np.uint8)
@@ -46,9 +47,11 @@ def _block_frame(angle_deg: float, size: int = 320) -> np.ndarray:
     layer = img.copy()
     layer[o : o + 150, o : o + 150] = block
     M = cv2.getRotationMatrix2D((size / 2 - 0.5, size / 2 - 0.5), angle_deg, 1.0)
+    M[0, 2] += dx
     turned = cv2.warpAffine(layer, M, (size, size))
     m = cv2.warpAffine(mask, M, (size, size)) > 127
-    img[m] = turned[m]
+    if with_block:
+        img[m] = turned[m]
     return img
 
 
@@ -66,6 +69,18 @@ def test_the_median_restores_a_marker_that_impulses_hide():
     noisy[(u >= 0.15) & (u < 0.3)] = 255
     assert _read(noisy) is None  # 30% salt and pepper: ArUco reads nothing
     assert _read(restore_median(noisy)) == pytest.approx(20.0, abs=1.5)
+
+
+def test_the_partial_view_of_the_median_reads_a_block_through_dense_impulses():
+    ref = _block_frame(10.0)
+    m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
+    tpl = partial.Template.from_frame(ref, m.corners, m.angle_deg, _block_frame(0.0, with_block=False))
+    noisy = _block_frame(17.0)
+    u = np.random.default_rng(2).random(noisy.shape[:2])
+    noisy[u < 0.25] = 0
+    noisy[(u >= 0.25) & (u < 0.5)] = 255  # 50% salt and pepper, the injector's densest
+    yaw = partial.read(restore_median(noisy), tpl, m.corners.mean(axis=0), m.angle_deg)[0]
+    assert yaw == pytest.approx(17.0, abs=0.5)
 
 
 def test_the_gain_restores_a_marker_that_darkness_hides():
@@ -149,18 +164,37 @@ def test_a_partial_view_reads_the_yaw_of_a_block_whose_marker_is_hidden():
     hidden = _block_frame(22.0)
     cv2.rectangle(hidden, (0, 100), (200, 215), (200, 60, 40), -1)  # an occluder over the marker and half the block
     assert _read(hidden) is None
-    yaw, _ = partial.read(hidden, tpl, m.corners.mean(axis=0) + 1.5, m.angle_deg + 4.0)  # a guess 8 deg off, the centre 2 px off
-    assert yaw == pytest.approx(22.0, abs=0.6)
+    yaw, _, inside = partial.read(hidden, tpl, m.corners.mean(axis=0) + 1.5, m.angle_deg + 4.0)  # a guess 8 deg off, the centre 2 px off
+    assert yaw == pytest.approx(22.0, abs=0.6) and inside == 1.0
     gone = _block_frame(22.0)
     cv2.rectangle(gone, (40, 40), (280, 280), (200, 60, 40), -1)  # the whole block hidden: nothing to read
     assert partial.read(gone, tpl, m.corners.mean(axis=0), m.angle_deg) is None
 
 
-def test_a_partial_view_is_not_read_where_the_block_leaves_the_frame():
+def test_without_the_plate_a_partial_view_is_not_read_where_the_block_leaves_the_frame():
     ref = _block_frame(0.0)
     m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
     tpl = partial.Template.from_frame(ref, m.corners, m.angle_deg)
+    assert not tpl.masked
     assert partial.read(ref, tpl, (20.0, 160.0), 0.0) is None  # the disc round that centre is half out of the frame
+
+
+def test_with_the_plate_a_block_half_out_of_the_frame_is_read_from_the_part_in_view():
+    ref, plate = _block_frame(10.0), _block_frame(0.0, with_block=False)
+    m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
+    tpl = partial.Template.from_frame(ref, m.corners, m.angle_deg, plate)
+    assert tpl.masked and tpl.block[..., 3].sum() < 0.8 * tpl.disc.sum()  # the floor round the block is left out
+    hidden = _block_frame(22.0, dx=-135)  # the block's centre 25 px from the left edge: a third of it out of the frame
+    assert _read(hidden) is None
+    yaw, _, inside = partial.read(hidden, tpl, m.corners.mean(axis=0) + (-135.0 + 1.5, 1.5), m.angle_deg + 4.0)
+    assert yaw == pytest.approx(22.0, abs=0.6) and 0.5 < inside < 0.9
+    gone = _block_frame(22.0, dx=-320)  # wholly out: nothing to read
+    assert partial.read(gone, tpl, m.corners.mean(axis=0) + (-320.0, 0.0), m.angle_deg) is None
+
+
+def test_partial_centre_goes_on_where_the_block_was_moving_fast():
+    seen = {10: np.array([100.0, 50.0]), 11: np.array([90.0, 50.0]), 30: np.array([100.0, 50.0])}
+    assert partial.centre(13, seen).tolist() == [70.0, 50.0]  # 10 px a frame to the left, two frames on
 
 
 def test_partial_centre_between_the_frames_where_the_marker_was_seen():

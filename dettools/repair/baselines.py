@@ -216,8 +216,8 @@ def _gp_fit(t, y, restarts: int, seed: int):
 
 # the baselines with a noise model: they take a per-sample variance (var=) for noisy observations
 # (the others take a sample as exact: of a noisy observation, only one of variance at most
-# KNOT_VARIANCE deg^2, the raw, gain and partial readings of repair/evidence.py, not the
-# median's or a reading through impulse noise)
+# KNOT_VARIANCE deg^2: the raw, gain, partial and median-partial readings of repair/evidence.py,
+# not the edge or median ones nor a reading through impulse noise)
 KNOT_VARIANCE = 0.2
 NOISE_MODELS = {"smoothing-spline": smoothing_spline, "kalman": kalman, "gp": gp}
 

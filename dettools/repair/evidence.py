@@ -7,13 +7,20 @@ the block's edges in view. For every frame S..E-1 of every /fdd/intervals interv
 of these that reads it:
 
 1. raw: the angle `det track` already read on the frame (/angle/camera), if any;
-2. median: in an interval FDD flagged for impulse noise, the frame's impulses removed by a
-   5x5 then a 3x3 median, then ArUco;
-3. gain: on a frame MIN_GAIN darker or brighter than the last valid frame before the
+2. gain: on a frame MIN_GAIN darker or brighter than the last valid frame before the
    interval, the frame scaled to that frame's brightness (an under-exposure is a gain; the
    read noise is not undone), then ArUco;
-4. partial: the block's yaw by render and compare against frame S-1 or E (partial.py), where
-   ArUco cannot decode the marker but the block is in view.
+3. partial: the block's yaw by render and compare against frame S-1 or E (partial.py), where
+   ArUco cannot decode the marker but the block is in view; edge: the same where part of the
+   block is outside the frame (read from the part in view: a larger variance).
+
+In an interval FDD flagged for impulse noise, every frame (one ArUco read through the noise
+too) is first restored by a 5x5 then a 3x3 median, then read by the first of:
+
+1. median-partial: the partial view of the restored frame (the whole block compared, not
+   only the marker's cells, which the median erodes);
+2. median: ArUco on the restored frame;
+3. raw: ArUco through the noise, as `det track` read it.
 
 A reading is put in the IMU's convention with the sign and offset `det track` fitted (its
 pass record), and on the turn nearest the straight line between the valid frames around it.
@@ -38,11 +45,11 @@ from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.repair import partial
 
-SOURCES = ("raw", "median", "gain", "partial")
+SOURCES = ("raw", "median", "gain", "partial", "edge", "median-partial")
 # Variance (deg^2) of a reading of each kind: the squared RMS error against the IMU of the
 # readings of that kind on the calibration logs (benchmarks/evidence_variance.py; docs/repair.md).
 # A raw reading in an interval FDD flagged for impulse noise is read through the noise: its own.
-VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.061, "partial": 0.17}
+VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.061, "partial": 0.155, "edge": 0.47, "median-partial": 0.036}
 NOISY_RAW_VARIANCE = 1.37
 NOISY_REASON = "impulse-noise"  # the FDD reason (detect.REASONS) of such an interval
 MIN_GAIN = 1.25  # a frame this much darker or brighter than its reference is gain-restored
@@ -120,12 +127,12 @@ def _track_fit(r: LogReader) -> dict:
     return {"sign": 1, "offset_deg": 0.0, "dictionary_used": None, "marker_id_used": None}
 
 
-def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool) -> tuple[float, str] | None:
+def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool, median: np.ndarray | None = None) -> tuple[float, str] | None:
     """The first restoration that applies on which ArUco reads the marker: (yaw on screen, its
     kind). The median only in an interval FDD flagged for impulse noise, the gain only on a
     frame whose brightness is off the reference's by more than MIN_GAIN either way: elsewhere
-    neither has anything to undo."""
-    candidates = [("median", lambda: restore_median(img))] if noisy else []
+    neither has anything to undo. median: the frame's median restoration, if already made."""
+    candidates = [("median", lambda: restore_median(img) if median is None else median)] if noisy else []
     if ref is not None and abs(np.log(max(float(ref.mean()), 1e-3) / max(float(img.mean()), 1e-3))) > np.log(MIN_GAIN):
         candidates.append(("gain", lambda: restore_gain(img, ref)))
     for name, make in candidates:
@@ -158,26 +165,34 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     for i in np.flatnonzero(raw):
         ev.source[i] = "raw"
     fit = _track_fit(r)
-    todo = inside & ~raw
+    todo = inside & (~raw | noisy)  # a raw reading through impulse noise is read again, restored
     if fit.get("dictionary_used") is not None and todo.any():
         want = {i for s, e in spans if todo[s:e].any() for i in range(max(0, s - 1), min(n, e + 1))}
         if jpeg is None:  # compressed: memory grows by a JPEG a frame
             jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
         detector = vision.make_detector(fit["dictionary_used"])
+        frames = _Frames(jpeg, detector, fit.get("marker_id_used"), corners, r.attachment(topics.ATTACHMENT_BACKGROUND))
         for s, e in spans:
             if todo[s:e].any():
-                _interval(ev, todo, _Frames(jpeg, detector, fit.get("marker_id_used"), corners), fit, line, (s, e))
+                _interval(ev, todo, frames, fit, line, (s, e))
     ev.rejected = reject(ev.angle, ev.variance, line, np.where(valid, angle, np.nan))
     return ev
 
 
 class _Frames:
-    """One interval's frames, decoded when first asked for (None: not in the log or not
-    decodable), and the marker on each: found by the caller's scan (corners) or by ArUco here."""
+    """The intervals' frames, decoded when first asked for (None: not in the log or not
+    decodable), the marker on each: found by the caller's scan (corners) or by ArUco here, and
+    the log's empty-scene plate (None where it has none), decoded when first asked for."""
 
-    def __init__(self, jpeg: dict, detector, marker_id, corners: np.ndarray | None):
+    def __init__(self, jpeg: dict, detector, marker_id, corners: np.ndarray | None, plate_png: bytes | None):
         self.jpeg, self.detector, self.marker_id, self.corners = jpeg, detector, marker_id, corners
         self.cache: dict[int, np.ndarray | None] = {}
+        self.plate_png, self._plate = plate_png, None
+
+    def plate(self) -> np.ndarray | None:
+        if self.plate_png is not None:  # a PNG attachment, decoded once (None: it does not decode)
+            self._plate, self.plate_png = cv2.imdecode(np.frombuffer(self.plate_png, np.uint8), cv2.IMREAD_COLOR), None
+        return self._plate
 
     def image(self, i: int) -> np.ndarray | None:
         if i not in self.cache:
@@ -198,26 +213,31 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
     block centre on a hidden frame comes from the frames the marker is read on (partial.centre)."""
     s, e = span
     seen = {i: m for i in range(s - 1, e + 1) if (not (s <= i < e) or ev.source[i] == "raw") and (m := frames.marker(i)) is not None}
-    templates = {j: partial.Template.from_frame(frames.image(j), seen[j].corners, seen[j].angle_deg)
+    templates = {j: partial.Template.from_frame(frames.image(j), seen[j].corners, seen[j].angle_deg, frames.plate())
                  for j in (s - 1, e) if j in seen and frames.image(j) is not None}
     sign, offset = fit.get("sign", 1), fit.get("offset_deg", 0.0)
     for i in range(s, e):
         img = frames.image(i) if todo[i] else None
         if img is None:
             continue
-        got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), bool(ev.noisy[i]))
-        if got is None:
-            got = _partial(img, i, seen, templates, (line[i] - offset) / sign)
+        expected = (line[i] - offset) / sign
+        if ev.noisy[i]:  # the impulses removed, the whole block compared first: the best reading through noise
+            med = restore_median(img)
+            got = _partial(med, i, seen, templates, expected, "median-partial") or read_restored(frames.detector, frames.marker_id, img, None, True, med)
+        else:
+            got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False) or _partial(img, i, seen, templates, expected)
         if got is not None:
             yaw, name = got
             ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(np.array(sign * yaw + offset), line[i])), VARIANCE[name], name
 
 
-def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float) -> tuple[float, str] | None:
-    """The partial view's reading of hidden frame i (partial.py): against the nearer template
-    (frame S-1 or E), round where the block should be (partial.centre)."""
+def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float, name: str = "partial") -> tuple[float, str] | None:
+    """The partial view's reading of hidden frame i (partial.py), as the source `name`: against
+    the nearer template (frame S-1 or E), round where the block should be (partial.centre)."""
     c = partial.centre(i, {j: m.corners.mean(axis=0) for j, m in seen.items()})
     if not templates or c is None:
         return None
     got = partial.read(img, templates[min(templates, key=lambda j: abs(j - i))], c, expected)
-    return None if got is None else (got[0], "partial")
+    if got is None:
+        return None
+    return got[0], (name if got[2] > 0.99 else "edge")  # a block partly out of the frame: its own, larger variance
