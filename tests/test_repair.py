@@ -47,6 +47,17 @@ def test_slow_sinusoid_with_noise(method, tol):
     assert rmse(truth[GAP].mean(), truth[GAP]) > 2 * tol
 
 
+def test_the_smoothing_spline_follows_a_fast_sine_that_scipys_own_smoothing_flattens():
+    """1.5 Hz, 20 deg, 0.16 deg noise: scipy's GCV search (lam=None) stops near lambda 100 and
+    flattens it (13.7 deg RMS off the samples themselves); the grid search finds the minimum."""
+    from scipy.interpolate import make_smoothing_spline
+
+    truth = 20 * np.sin(2 * np.pi * 1.5 * T)
+    y = truth + np.random.default_rng(0).normal(0, 0.16, 150)
+    assert rmse(make_smoothing_spline(T[~GAP], y[~GAP])(T[~GAP]), truth[~GAP]) > 10  # the failure this guards against
+    assert rmse(METHODS["smoothing-spline"](T[~GAP], y[~GAP], T[~GAP]), truth[~GAP]) < 0.15
+
+
 @pytest.mark.parametrize("method,noise,tol", [("linear", 0.5, 1.0), ("fft", 0.5, 1.0), ("fft-iterative", 0.5, 0.5), ("smoothing-spline", 0.5, 0.5),
                                               ("kalman", 0.5, 0.5), ("gp", 0.5, 0.5), ("spline", 0.0, 0.05)])
 def test_one_cycle_sinusoid_is_filled_far_better_than_any_constant(method, noise, tol):

@@ -26,12 +26,50 @@ def spline(t, y, tq):
     return CubicSpline(t, y)(tq)
 
 
+# The smoothing's candidates (lambda of scipy's make_smoothing_spline, t in seconds), and at most
+# how many valid samples, round the gaps, choose it (the hat matrix is GCV_SAMPLES^2).
+GCV_LAMBDAS = np.logspace(-10, 4, 57)
+GCV_SAMPLES = 600
+
+
 def smoothing_spline(t, y, tq, var=None):
-    """A cubic smoothing spline, its smoothing chosen by generalised cross-validation (scipy).
-    var: per-sample variance (deg^2, 0 for a valid frame) of observations that are noisier than
-    the valid ones; each sample is weighted by TRACK_VARIANCE / (TRACK_VARIANCE + var)."""
+    """A cubic smoothing spline, its smoothing lambda chosen by generalised cross-validation on
+    the valid samples (gcv_lambda). var: per-sample variance (deg^2, 0 for a valid frame) of
+    observations that are noisier than the valid ones: lambda is chosen on the valid samples
+    alone, as without them, and each sample is then weighted by TRACK_VARIANCE /
+    (TRACK_VARIANCE + var)."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    valid = np.ones(len(t), bool) if var is None else np.asarray(var, float) == 0
+    lam = gcv_lambda(t[valid], y[valid], np.asarray(tq, float))
     w = None if var is None else TRACK_VARIANCE / (TRACK_VARIANCE + np.asarray(var, float))
-    return make_smoothing_spline(t, y, w=w)(tq)
+    return make_smoothing_spline(t, y, w=w, lam=lam)(tq)
+
+
+def gcv_lambda(t, y, near=None) -> float:
+    """The lambda of GCV_LAMBDAS with the least generalised cross-validation score
+    n |y - H y|^2 / (n - tr H)^2 on (t, y) (H, the smoother's hat matrix, from one fit of the
+    identity), refined between its neighbours. scipy's own choice (make_smoothing_spline with
+    lam=None) searches (0, n) on a linear scale and stops near lambda = 100 on fast sines, where
+    the minimum is near 1e-5, over-smoothing them by 10 deg (docs/repair.md). near: the times
+    of the gaps; of a longer series, the GCV_SAMPLES samples nearest their middle choose."""
+    from scipy.optimize import minimize_scalar
+
+    if len(t) > GCV_SAMPLES:
+        mid = np.median(near) if near is not None and len(near) else np.median(t)
+        keep = np.sort(np.argsort(np.abs(t - mid))[:GCV_SAMPLES])
+        t, y = t[keep], y[keep]
+    n, eye = len(t), np.eye(len(t))
+
+    def score(log_lam: float) -> float:
+        H = make_smoothing_spline(t, eye, lam=10.0**log_lam)(t)  # (n, n)
+        r = y - H @ y
+        return n * float(r @ r) / max(n - float(np.trace(H)), 1e-9) ** 2
+
+    logs = np.log10(GCV_LAMBDAS)
+    k = int(np.argmin([score(x) for x in logs]))
+    lo, hi = logs[max(k - 1, 0)], logs[min(k + 1, len(logs) - 1)]
+    best = minimize_scalar(score, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
+    return float(10.0 ** (best.x if best.success and best.fun <= score(logs[k]) else logs[k]))
 
 
 def _band_limited(x0: np.ndarray, known: np.ndarray, bins: int, iterations: int) -> np.ndarray:
