@@ -1,13 +1,13 @@
 """The evidence grid (issue 17): every repair method with and without the evidence inside the
 intervals (`det repair --evidence none|auto`), on fresh sim logs.
 
-    .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 31000] [--jobs 2] [--variant] [-o DIR]
+    .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 33000] [--jobs 2] [--variant] [-o DIR]
     .venv/bin/python benchmarks/bench_evidence.py --methods linear,spline --merge   # rerun some methods, into the saved rows
 
 Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
-1.5 s 52:97), --per-cell logs each, seeds from --seed (no tuning used them: the training logs
-are 10000-10023, the evidence variances 20000, the other benchmarks 7000, 8000, 9000, 12000
-and 40000). --variant: sessions with the block wandering (90 px) and the room light drifting
+1.5 s 52:97), --per-cell logs each, seeds from --seed (the training logs are 10000-10023,
+the evidence variances 20000, the other benchmarks 7000, 8000, 9000, 12000 and 40000; 31000
+is the evidence's tuning set now, so report on 33000 and, with --variant, 34000). --variant: sessions with the block wandering (90 px) and the room light drifting
 (+30% over the session) instead of the still scene. Each log goes through detect, track and
 repair with every method both ways; the score is the RMSE over the whole injected interval
 against the IMU. Prints per (kind, speed) and per (kind, duration) the geometric means, then
@@ -122,7 +122,7 @@ def checks(rows: list[dict]) -> list[tuple[str, bool, str]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--per-cell", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=31000)
+    ap.add_argument("--seed", type=int, default=33000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--variant", action="store_true", help="the block wandering and the room light drifting")
     ap.add_argument("-o", "--out", type=Path, default=Path("logs/bench/evidence"))
