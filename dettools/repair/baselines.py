@@ -49,8 +49,8 @@ def gcv_lambda(t, y, near=None) -> float:
     """The lambda of GCV_LAMBDAS with the least generalised cross-validation score
     n |y - H y|^2 / (n - tr H)^2 on (t, y) (H, the smoother's hat matrix, from one fit of the
     identity), refined between its neighbours. scipy's own choice (make_smoothing_spline with
-    lam=None) searches (0, n) on a linear scale and stops near lambda = 100 on fast sines, where
-    the minimum is near 1e-5, over-smoothing them by 10 deg (docs/repair.md). near: the times
+    lam=None) searches (0, n) on a linear scale and can stop at a local minimum orders of
+    magnitude too smooth on fast sines (docs/repair.md has the measurement). near: the times
     of the gaps; of a longer series, the GCV_SAMPLES samples nearest their middle choose."""
     from scipy.optimize import minimize_scalar
 
