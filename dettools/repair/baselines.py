@@ -66,10 +66,11 @@ def gcv_lambda(t, y, near=None) -> float:
         return n * float(r @ r) / max(n - float(np.trace(H)), 1e-9) ** 2
 
     logs = np.log10(GCV_LAMBDAS)
-    k = int(np.argmin([score(x) for x in logs]))
+    scores = [score(x) for x in logs]
+    k = int(np.argmin(scores))
     lo, hi = logs[max(k - 1, 0)], logs[min(k + 1, len(logs) - 1)]
     best = minimize_scalar(score, bounds=(lo, hi), method="bounded", options={"xatol": 0.02})
-    return float(10.0 ** (best.x if best.success and best.fun <= score(logs[k]) else logs[k]))
+    return float(10.0 ** (best.x if best.success and best.fun <= scores[k] else logs[k]))
 
 
 def _band_limited(x0: np.ndarray, known: np.ndarray, bins: int, iterations: int) -> np.ndarray:

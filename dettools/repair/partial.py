@@ -53,15 +53,14 @@ MIN_VISIBLE = 0.35  # share of the template's block that must be inside the fram
 
 @dataclass
 class Template:
-    """The block's appearance at a known yaw: colour (P, P, 3) float32 at `scale` of full size
-    (where the marker is MARKER_PX a side), the marker's centre in it (px), its yaw (deg, on
+    """The block's appearance at a known yaw, at `scale` of full size (where the marker is
+    MARKER_PX a side): the marker's centre in it (px), its yaw (deg, on
     screen, vision.yaw's sense), and the disc (P, P) bool the comparison covers: DISC_SIDES
     marker sides round the marker's centre, the block and little of the static background
-    (which would favour the template's own yaw); block (P, P, 4) float32: the colour and, as a
-    fourth channel, the weight of each pixel (1 on the block, 0 on the floor and outside the
-    disc), so that both turn together."""
+    (which would favour the template's own yaw); block (P, P, 4) float32: the colour (BGR) and,
+    as a fourth channel, the weight of each pixel (1 on the block, 0 on the floor and outside
+    the disc), so that both turn together."""
 
-    image: np.ndarray
     centre: tuple[float, float]
     yaw: float
     disc: np.ndarray
@@ -91,7 +90,7 @@ class Template:
             fg = cv2.dilate(cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, k), k).astype(bool) & disc
             if fg.sum() >= 0.2 * disc.sum():  # else the plate is not this scene's: the whole disc
                 weight, masked = fg.astype(np.float32), True
-        return cls(patch, ((P - 1) / 2, (P - 1) / 2), float(yaw), disc, scale, np.dstack([patch, weight]), masked)
+        return cls(((P - 1) / 2, (P - 1) / 2), float(yaw), disc, scale, np.dstack([patch, weight]), masked)
 
 
 def _small(frame: np.ndarray, scale: float) -> np.ndarray:
@@ -99,14 +98,14 @@ def _small(frame: np.ndarray, scale: float) -> np.ndarray:
 
 
 def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarray, shifts: np.ndarray, every: int = 1):
-    """(cost (m, k) mean truncated difference over the block, inliers (m, k) share of it within
-    TRUNCATE, visible (m, k) share of it inside the frame) of each yaw (m,) at each shift (k, 2)
-    (px at the template's scale, from the region's centre); a pixel's difference is its largest
-    over the colour channels (a green block on a red floor can have the floor's grey). region:
-    the frame round the expected centre, (P + 2 S, P + 2 S, 3) with S the largest shift; inside
-    (P + 2 S, P + 2 S): its pixels inside the frame. every: one disc pixel in `every` (the
-    coarse search)."""
-    P = tpl.image.shape[0]
+    """(cost (m, k) mean truncated difference over the block, inf where less than MIN_VISIBLE
+    of it is inside the frame; inliers (m, k) share of it within TRUNCATE; visible (m, k) share
+    of it inside the frame) of each yaw (m,) at each shift (k, 2) (px at the template's scale,
+    from the region's centre); a pixel's difference is its largest over the colour channels (a
+    green block on a red floor can have the floor's grey). region: the frame round the expected
+    centre, (P + 2 S, P + 2 S, 3) with S the largest shift; inside (P + 2 S, P + 2 S): its
+    pixels inside the frame. every: one disc pixel in `every` (the coarse search)."""
+    P = tpl.block.shape[0]
     S = (region.shape[0] - P) // 2
     d = np.zeros_like(tpl.disc)
     d.ravel()[np.flatnonzero(tpl.disc)[::every]] = True
@@ -119,12 +118,11 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
         r = crops.rotate(tpl.block, tpl.centre, float(y) - tpl.yaw)[d].T  # the render at yaw y and its weights, (4, |disc|)
         rc = np.round(r[:3]).astype(np.uint8)[:, None]
         diff = np.maximum(views, rc) - np.minimum(views, rc)  # |view - render| in uint8, (3, k, |disc|)
-        diff = np.minimum(np.maximum(np.maximum(diff[0], diff[1]), diff[2]), T)  # (k, |disc|)
+        diff = np.minimum(np.maximum(np.maximum(diff[0], diff[1]), diff[2]), T) * seen  # (k, |disc|); out of the frame: 0
         w = r[3]
-        n = np.maximum((seen * w).sum(axis=1), 1e-6) if not seen.all() else np.full(len(shifts), max(float(w.sum()), 1e-6))
-        wd = diff.astype(np.float32) @ w if seen.all() else (diff * seen).astype(np.float32) @ w  # out-of-frame pixels weigh nothing
-        wi = (diff < T) @ w if seen.all() else ((diff < T) & seen) @ w
-        cost[a], inl[a], vis[a] = wd / n, wi / n, n / max(float(w.sum()), 1e-6)
+        n = np.maximum(seen @ w, 1e-6)  # the block's weight inside the frame, (k,)
+        cost[a], inl[a], vis[a] = diff.astype(np.float32) @ w / n, ((diff < T) & seen) @ w / n, n / max(float(w.sum()), 1e-6)
+    cost[vis < MIN_VISIBLE] = np.inf
     return cost, inl, vis
 
 
@@ -134,7 +132,7 @@ def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[flo
     None where the frame does not show enough of it. centre: where the marker's centre should be (px, full resolution);
     expected: the yaw it should have (the line between the valid frames), the middle of the
     search."""
-    P = tpl.image.shape[0]
+    P = tpl.block.shape[0]
     S = int(np.ceil(SHIFT_PX * tpl.scale))
     c = np.asarray(centre, float) * tpl.scale
     small = _small(frame, tpl.scale)
@@ -148,8 +146,7 @@ def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[flo
     grid = np.unique(np.round(np.linspace(-S, S, 3)).astype(int))
     coarse = np.array([(x, y) for x in grid for y in grid])
     yaws = expected + np.arange(-SEARCH_DEG, SEARCH_DEG + 1e-9, COARSE_DEG)
-    cost, _, vis = _costs(region, inside, tpl, yaws, coarse, every=COARSE_EVERY)
-    cost[vis < MIN_VISIBLE] = np.inf  # too little of the block in the frame at that shift
+    cost, _, _ = _costs(region, inside, tpl, yaws, coarse, every=COARSE_EVERY)
     profile = cost.min(axis=1)
     best = int(np.argmin(profile))
     if not np.isfinite(profile[best]):
@@ -162,7 +159,6 @@ def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[flo
     fine_shifts = np.array([(x, y) for x in range(bx - h, bx + h + 1) for y in range(by - h, by + h + 1) if abs(x) <= S and abs(y) <= S])
     fine = yaws[best] + np.arange(-COARSE_DEG, COARSE_DEG + 1e-9, FINE_DEG)
     cost, inl, vis = _costs(region, inside, tpl, fine, fine_shifts)
-    cost[vis < MIN_VISIBLE] = np.inf
     f = cost.min(axis=1)
     k = int(np.argmin(f))
     at = int(np.argmin(cost[k]))
