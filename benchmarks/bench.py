@@ -11,12 +11,14 @@ reference measured in the same run, because these machines are noisy.
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
   occlusion, against decoding its JPEGs alone;
 - repair: the angle baselines on that log, and the diffusion repair of its 1 s gap, seconds
-  against the gap's own duration (real time): the whole pass with the default settings (1 draw,
+  against the gap's own duration (real time), each without the self-validation that calibrates
+  the bands (--stretches 0) and, beside it, with it (the default) as a ratio against the repair
+  itself: the whole pass with the default settings (1 draw,
   10 steps), the gap's own work in it (the whole pass minus the same pass over the clean log,
   which has no gap: reading, finding the marker and writing 5 s of video), that work with the
   evidence inside the interval (the default) against the same without it (--evidence none),
   and the whole pass
-  with 8 draws of 20 steps (the experiments' setting, for the band);
+  with 8 draws of 20 steps (the experiments' setting);
 - replay: the policy on the 5 s log, against real time;
 - batch: 8 such logs through detect with --jobs 2, against --jobs 1 (the speed-up; about 2 on
   2 cores).
@@ -138,10 +140,15 @@ def main():
     t_trk = best_of(2, lambda: track.run(fdd, trk, TrackConfig(), force=True))
     rows.append(("track 720p", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
     gap_s = 30 / 30.0
-    t_base = best_of(2, lambda: repair.run(trk, tmp / "base.mcap", RepairConfig(methods=METHODS), force=True))
+    # the repair itself: without the self-validation that calibrates its bands (stretches 0: reference bands)
+    t_base = best_of(2, lambda: repair.run(trk, tmp / "base.mcap", RepairConfig(methods=METHODS, stretches=0), force=True))
     rows.append((f"repair, {len(METHODS)} angle baselines, 1 s gap", f"{t_base:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_base:.2f}x"))
-    t_diff = best_of(2, lambda: repair.run(trk, tmp / "diff.mcap", RepairConfig(methods=("diffusion",)), force=True))
+    t_sv = best_of(1, lambda: repair.run(trk, tmp / "base-sv.mcap", RepairConfig(methods=METHODS), force=True))
+    rows.append(("  with self-validation (default, 6 stretches: the bands)", f"{t_sv:.2f} s", "the repair itself (stretches 0)", f"{t_sv / t_base:.2f}x"))
+    t_diff = best_of(2, lambda: repair.run(trk, tmp / "diff.mcap", RepairConfig(methods=("diffusion",), stretches=0), force=True))
     rows.append(("repair, diffusion (defaults: 1 draw, 10 steps), 1 s gap, whole pass", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
+    t_dsv = best_of(1, lambda: repair.run(trk, tmp / "diff-sv.mcap", RepairConfig(methods=("diffusion",)), force=True))
+    rows.append(("  with self-validation (default, 6 stretches: the bands)", f"{t_dsv:.2f} s", "the repair itself (stretches 0)", f"{t_dsv / t_diff:.2f}x"))
     # the same pass over the clean session (FDD finds no interval there): what any pass over 5 s
     # of video costs; the difference is the gap's own work
     clean_fdd, clean_trk = tmp / "clean.fdd.mcap", tmp / "clean.trk.mcap"
@@ -150,17 +157,17 @@ def main():
     with LogReader(clean_trk) as r:
         clean = not r.intervals(topics.FDD_INTERVALS)
     if clean:
-        t_none = best_of(2, lambda: repair.run(clean_trk, tmp / "diff-clean.mcap", RepairConfig(methods=("diffusion",)), force=True))
+        t_none = best_of(2, lambda: repair.run(clean_trk, tmp / "diff-clean.mcap", RepairConfig(methods=("diffusion",), stretches=0), force=True))
         t_gap = t_diff - t_none
         rows.append(("  of which the gap's own work (pass minus the pass over the clean log)", f"{t_gap:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_gap:.2f}x"))
         # the evidence inside the interval (the default) against the paper's protocol: the gap's own work both ways
-        t_paper = best_of(2, lambda: repair.run(trk, tmp / "diff-paper.mcap", RepairConfig(methods=("diffusion",), evidence="none"), force=True))
+        t_paper = best_of(2, lambda: repair.run(trk, tmp / "diff-paper.mcap", RepairConfig(methods=("diffusion",), evidence="none", stretches=0), force=True))
         t_gap0 = t_paper - t_none
         rows.append(("  the gap's own work with the evidence (default) / without (--evidence none)", f"{t_gap:.2f} / {t_gap0:.2f} s",
                      "the same without the evidence", f"{t_gap / t_gap0:.2f}x"))
     else:
         rows.append(("  of which the gap's own work", "-", "FDD flagged the clean log: no reference", "-"))
-    t_d8 = best_of(1, lambda: repair.run(trk, tmp / "diff8.mcap", RepairConfig(methods=("diffusion",), samples=8, steps=20), force=True))
+    t_d8 = best_of(1, lambda: repair.run(trk, tmp / "diff8.mcap", RepairConfig(methods=("diffusion",), samples=8, steps=20, stretches=0), force=True))
     rows.append(("repair, diffusion (8 draws, 20 steps), 1 s gap, whole pass", f"{t_d8:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_d8:.2f}x"))
     t_rep = best_of(1, lambda: replay.run(tmp / "diff.mcap", tmp / "robot.mcap", ReplayConfig(target="/angle/diffusion"), force=True))
     clip_s = n / 30.0

@@ -39,20 +39,29 @@ FRAME = "diffusion"  # the frame repair the checks are about
 VARIANT = {"wander_px": 90.0, "light_drift": 0.3}
 
 
-def one(job: dict) -> dict:
-    """One log through record, inject, detect, track and repair both ways (job["methods"]): its row."""
+def tracked_log(job: dict) -> tuple[Path, np.ndarray, np.ndarray, list[Path]]:
+    """A paper-length sim log of the job's kind, speed, duration and seed (the variant scene
+    with job["variant"]), injected at the paper's interval, detected and tracked: (the tracked
+    log, its frame times, the IMU on the interval's frames, the files to delete after)."""
     kind, speed, dur, seed, tmp = job["kind"], job["speed"], job["duration"], job["seed"], Path(job["tmp"])
     s, e = inject.PAPER_INTERVALS[dur]
     stem = tmp / f"{kind}-{speed}-{dur}-{seed}"
     raw, inj, fdd, trk = (Path(f"{stem}-{x}.mcap") for x in ("raw", "inj", "fdd", "trk"))
-    record_sim(SimConfig(speed=speed, seed=seed, **(VARIANT if job["variant"] else {})), raw)
+    record_sim(SimConfig(speed=speed, seed=seed, **(VARIANT if job.get("variant") else {})), raw)
     inject.run(raw, inj, inject.InjectConfig(kind=kind, start_frame=s, end_frame=e, seed=seed))
     detect.run(inj, fdd, detect.DEFAULT)
     track_stage.run(fdd, trk, track_stage.TrackConfig())
     with LogReader(trk) as r:
         times = r.frame_times()
         ti, ai = r.angles(topics.IMU_ANGLE)
-    truth = np.interp(times[s:e], ti, ai)
+    return trk, times, np.interp(times[s:e], ti, ai), [raw, inj, fdd, trk]
+
+
+def one(job: dict) -> dict:
+    """One log through record, inject, detect, track and repair both ways (job["methods"]): its row."""
+    s, e = inject.PAPER_INTERVALS[job["duration"]]
+    trk, times, truth, files = tracked_log(job)
+    stem = str(trk)[: -len("-trk.mcap")]
     row = {k: job[k] for k in ("kind", "speed", "duration", "seed")}
     for mode in MODES:
         rep = Path(f"{stem}-{mode}.mcap")
@@ -65,7 +74,7 @@ def one(job: dict) -> dict:
         if fr:
             row[f"{FRAME}-{mode}-read"] = [fr["marker_read"], fr["frames_repaired"]]
         rep.unlink()
-    for p in (raw, inj, fdd, trk):
+    for p in files:
         p.unlink()
     return row
 

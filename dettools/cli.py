@@ -265,12 +265,17 @@ def track(logs, out, force, jobs, ray, **o):
 
 # --- repair ----------------------------------------------------------------------------------
 @main.command()
-@click.option("--method", "methods", multiple=True, required=True, type=click.Choice(registry.METHODS),
-              help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>.")
+@click.option("--method", "methods", multiple=True, required=True, type=click.Choice((*registry.METHODS, registry.AUTO)),
+              help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>; auto writes /angle/auto, per interval the candidate that self-validation on the log scores best (and writes every candidate).")
+@click.option("--candidates", default=None, help="auto: the methods it chooses from, comma-separated (default: the angle baselines and diffusion).")
+@click.option("--coverage", type=click.FloatRange(0, 1, min_open=True, max_open=True), cls=Default, config=REPAIR,
+              help="Nominal coverage of the calibrated band (low_deg, high_deg) on every anomalous frame (docs/bands.md).")
+@click.option("--stretches", type=click.IntRange(0, 100), cls=Default, config=REPAIR,
+              help="Self-validation stretches per interval at most (hidden, degraded like it, filled by every method); 0: bands from the shipped reference.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
 @click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
 @click.option("--samples", type=click.IntRange(1, 64), default=None,
-              help="diffusion and csdi: draws per gap; with 2 or more the angle is their median with a 5-95% band. Default: 1 for diffusion, 8 for csdi (docs/repair.md).")
+              help="diffusion and csdi: draws per gap; with 2 or more the angle is their median. Default: 1 for diffusion, 8 for csdi (docs/repair.md).")
 @click.option("--seed", type=int, cls=Default, config=REPAIR, help="Diffusion: seeds the sampling noise (same seed, same output).")
 @click.option("--steps", type=click.IntRange(1, 1000), cls=Default, config=REPAIR, help="Diffusion: denoising steps (of the 100 of a full chain).")
 @click.option("--prior", type=click.Choice(registry.PRIORS), default=None,
@@ -282,7 +287,7 @@ def track(logs, out, force, jobs, ray, **o):
 @click.option("--evidence", type=click.Choice(registry.EVIDENCE), cls=Default, config=REPAIR,
               help="auto: every method also uses what the anomalous frames still show (the marker read on them, their restorations, partial views; docs/repair.md); none: the paper's protocol, the interval lost.")
 @batch_options
-def repair(logs, methods, out, force, jobs, ray, **o):
+def repair(logs, methods, candidates, out, force, jobs, ray, **o):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
 
     \b
@@ -293,10 +298,13 @@ def repair(logs, methods, out, force, jobs, ray, **o):
       det repair tracked.mcap --method diffusion --prior blend --strength 1 -o paper-form.mcap
       det repair tracked.mcap --method gp --method diffusion --evidence none -o paper-protocol.mcap
       det repair 'logs/week12-tracked/*.mcap' --method gp --method diffusion -o logs/week12-repaired/ --jobs 2
+      det repair tracked.mcap --method auto --candidates gp,kalman,diffusion --coverage 0.8 -o auto.mcap
     """
     from dettools import repair as stage
     from dettools.repair.config import RepairConfig
 
+    if candidates is not None:
+        o["candidates"] = tuple(c.strip() for c in candidates.split(",") if c.strip())
     cfg = RepairConfig(methods=tuple(methods), **o)
     results = each(stage.run, logs, out, cfg, models=[cfg.model, cfg.csdi_model], force=force, jobs=jobs, ray=ray)
     for r in results or ():
@@ -340,8 +348,8 @@ def replay(logs, out, force, jobs, ray, **o):
 
 
 # the commands that make models and reports, in modules of their own
-from dettools.cli_models import train, train_policy  # noqa: E402
+from dettools.cli_models import calibrate, train, train_policy  # noqa: E402
 from dettools.cli_report import experiment, report  # noqa: E402
 
-for _command in (train, train_policy, report, experiment):
+for _command in (train, train_policy, calibrate, report, experiment):
     main.add_command(_command)

@@ -116,3 +116,39 @@ def train_policy(timesteps, envs, in_hand, seed, out, force):
     click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
 
 
+
+
+@click.command()
+@click.option("--logs", "pattern", default=None, help="Tracked logs to calibrate on: a glob (quote it). Default: simulated sessions (--sim).")
+@click.option("--sim", type=click.IntRange(1), default=12, show_default=True, help="Without --logs: this many simulated sessions, an anomaly in the middle of each.")
+@click.option("--seed", type=int, default=35000, show_default=True, help="The first simulated session's seed (none of the benchmarks' seeds).")
+@click.option("--seconds", type=click.FloatRange(3, 600), default=8.0, show_default=True, help="Length of each simulated session.")
+@click.option("--jobs", type=click.IntRange(1), default=1, show_default=True, help="Logs calibrated at once.")
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The reference to write (.json).")
+@click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
+def calibrate(pattern, sim, seed, seconds, jobs, out, force):
+    """Make the reference calibration the bands fall back to where a log is too short to calibrate.
+
+    Self-validation (docs/bands.md) pooled over many logs: every method's errors on
+    stretches hidden and degraded like each log's anomaly, by distance to the nearest
+    observation. The shipped one is dettools/models/sim-calibration.json (its command is in it).
+
+    \b
+    Examples:
+      det calibrate --sim 12 --seconds 8 --seed 35000 --jobs 2 -o dettools/models/sim-calibration.json --force
+      det calibrate --logs 'logs/rig/*-tracked.mcap' -o rig-calibration.json
+    """
+    import glob
+
+    from dettools.repair.reference import build
+
+    refuse_existing(out, force)
+    paths = None
+    if pattern is not None:
+        paths = sorted(glob.glob(pattern))
+        if not paths:
+            raise click.UsageError(f"--logs {pattern!r} matches no file")
+    with Progress("calibrating") as bar:
+        doc = build(out, logs=sim, seed=seed, seconds=seconds, paths=paths, jobs=jobs, command=command_line(), progress=bar)
+    click.echo(f"wrote {out}: {doc['logs']} logs; RMSE over the stretches, evidence auto: "
+               + ", ".join(f"{m} {r:.2f}" for m, r in sorted(doc["rmse"].get("auto", {}).items(), key=lambda x: x[1])))

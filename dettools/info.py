@@ -78,6 +78,7 @@ def info(path: str | Path) -> dict:
             "session": r.session(),
             "passes": r.passes(),
             "intervals": intervals,
+            "validation": _validation(r.passes()),
             "attachments": [{"name": a.name, "media_type": a.media_type, "bytes": len(a.data)} for a in r.attachments()],
             "metadata": [name for name, _ in r.metadata()],
         }
@@ -190,6 +191,35 @@ def _passes_table(d: dict):
     return t
 
 
+def _validation(passes: list[dict]) -> list[dict]:
+    """The last repair pass's self-validation (docs/bands.md): per interval its kind, stretches,
+    each method's RMSE over them, where each band was calibrated and auto's choice."""
+    for p in reversed(passes):
+        par = p.get(topics.PROV_PARAMETERS)
+        if p.get(topics.PROV_TOOL) == "det repair" and isinstance(par, dict) and par.get("validation"):
+            return par["validation"]
+    return []
+
+
+def _validation_table(d: dict):
+    from rich.table import Table
+
+    t = Table(title="repair bands: self-validation per interval (docs/bands.md)", title_justify="left", show_edge=False)
+    for col in ("frames", "kind", "stretches", "band", "best (RMSE deg)", "auto"):
+        t.add_column(col)
+    for v in d["validation"]:
+        src = sorted({b for b in v["band"].values() if b})
+        band = " and ".join(src) if src else "none"
+        if src == ["reference"]:
+            band = "reference (too short to calibrate)"
+        scored = {m: r for m, r in v["rmse_deg"].items() if r is not None}
+        best = min(scored, key=scored.get) if scored else None
+        a, b = v["interval"]
+        t.add_row(f"{a}:{b}", v.get("kind", ""), str(len(v["stretches"])), band,
+                  f"{best} ({scored[best]:.2f})" if best else "-", f"{v['chosen']} (by {v['chosen_by']})" if v.get("chosen") else "-")
+    return t
+
+
 def _intervals_table(d: dict):
     from rich.table import Table
 
@@ -221,5 +251,7 @@ def render(d: dict, console) -> None:
         console.print(_intervals_table(d))
     else:
         console.print("anomaly intervals: none")
+    if d.get("validation"):
+        console.print(_validation_table(d))
     if d["attachments"]:
         console.print(escape("attachments: " + ", ".join(f"{a['name']} ({a['media_type']}, {a['bytes']} B)" for a in d["attachments"])))

@@ -249,13 +249,24 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
     return iv
 
 
-def _make_effect(cfg: InjectConfig, shape, rng, reader: LogReader, log):
+def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, plate: np.ndarray | None = None, first: np.ndarray | None = None):
+    """The anomaly of cfg as a callable (frame BGR, p in (0, 1) across the interval) -> frame.
+    out-of-frame needs the empty-scene plate and a frame showing the foreground (ValueError
+    without them). Also what the repair's self-validation degrades its stretches with."""
     if cfg.kind == "occlusion":
         return _Occlusion(cfg, shape, rng)
     if cfg.kind == "lighting":
         return _Lighting(cfg, shape, rng)
     if cfg.kind == "noise":
         return _Noise(cfg, shape, rng)
+    if plate is None or first is None:
+        raise ValueError("out-of-frame needs the empty-scene plate")
+    return _OutOfFrame(cfg, shape, rng, plate, first)
+
+
+def _make_effect(cfg: InjectConfig, shape, rng, reader: LogReader, log):
+    if cfg.kind != "out-of-frame":
+        return effect(cfg, shape, rng)
     png = reader.attachment(topics.ATTACHMENT_BACKGROUND)
     plate = None if png is None else cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     if plate is None:
@@ -264,6 +275,6 @@ def _make_effect(cfg: InjectConfig, shape, rng, reader: LogReader, log):
         raise InputError(log, f"background plate is {plate.shape[1]}x{plate.shape[0]}, frames are {shape[1]}x{shape[0]}")
     first = next(img for _, _, img in reader.frames())
     try:
-        return _OutOfFrame(cfg, shape, rng, plate, first)
+        return effect(cfg, shape, rng, plate, first)
     except ValueError as e:
         raise InputError(log, f"out-of-frame: {e}") from None

@@ -11,6 +11,10 @@ VIDEO_METHODS = ("diffusion", "regress")
 LEARNED_ANGLE_METHODS = ("csdi",)
 LEARNED_METHODS = VIDEO_METHODS + LEARNED_ANGLE_METHODS
 METHODS = ANGLE_METHODS + LEARNED_METHODS  # every method, in the order the README lists them
+# per interval, the candidate with the least self-validated error (repair/validate.py): /angle/auto
+AUTO = "auto"
+# auto's candidates by default: the angle baselines and the frame repair
+AUTO_CANDIDATES = ANGLE_METHODS + ("diffusion",)
 # the frame models' conditioning (det repair/train --prior): 'blend' or an angle baseline's fill
 PRIORS = ("blend", *ANGLE_METHODS)
 # how a frame model turns its filled latents into pixels, the default first (repair/diffusion)

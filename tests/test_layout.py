@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from dettools import topics
-from dettools.registry import METHODS, VIDEO_METHODS
+from dettools.registry import AUTO, METHODS, VIDEO_METHODS
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
@@ -35,7 +35,7 @@ JSON_TOPICS = {
     topics.FDD_SCORE: topics.SCHEMA_FDD_SCORE,
     topics.FDD_INTERVALS: topics.SCHEMA_INTERVAL,
     topics.TRUTH_ANOMALY: topics.SCHEMA_INTERVAL,
-    **{topics.angle(m): topics.SCHEMA_ANGLE for m in METHODS},
+    **{topics.angle(m): topics.SCHEMA_ANGLE for m in (*METHODS, AUTO)},
     **{topics.robot_angle(n): topics.SCHEMA_ANGLE for n in ROBOTS},
     **{topics.robot_state(n): topics.SCHEMA_ROBOT_STATE for n in ROBOTS},
 }

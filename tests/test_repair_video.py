@@ -1,6 +1,6 @@
 """The learned repair pass's mechanics, with a tiny untrained model (its accuracy is measured
 by benchmarks/bench_repair.py, not here): every frame written, the valid frames' JPEG bytes
-untouched, the band from several samples, the same seed giving the same log."""
+untouched, the calibrated band inside the intervals, the same seed giving the same log."""
 
 from __future__ import annotations
 
@@ -69,15 +69,16 @@ def test_every_frame_written_and_valid_frames_untouched(tracked, tiny, tmp_path)
         t, a = r.angles(topics.angle("diffusion"))
         msgs = [m for _, _, m in r.messages([topics.angle("diffusion")])]
     assert np.isfinite(a).all()
-    # inside the intervals every frame has an angle: sampled ones carry their band and count,
-    # frames where ArUco read no sample say so (samples 0, no band: interpolated)
+    # inside the intervals every frame has an angle and its calibrated band (docs/bands.md),
+    # saying where it was calibrated; frames where ArUco read no draw say so (samples 0)
     from dettools.log.messages import decode_angle
 
     got = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame in inside]
     assert {b.frame for b in got} == inside
-    read = [b for b in got if b.samples]
-    assert all(b.low_deg <= b.angle_deg <= b.high_deg for b in read)
-    assert all(b.low_deg is None and b.high_deg is None for b in got if b.samples == 0)
+    assert all(b.low_deg <= b.angle_deg <= b.high_deg and b.band in ("log", "reference") for b in got)
+    assert all(b.samples is not None for b in got)
+    outside = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame not in inside]
+    assert all(b.low_deg is None and b.band is None for b in outside)
 
 
 def test_same_seed_same_log_and_regress_is_one_sample(tracked, tiny, tmp_path):

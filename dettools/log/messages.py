@@ -60,9 +60,11 @@ class Angle:
     t_ns: int
     angle_deg: float
     frame: int | None = None
-    low_deg: float | None = None  # 5% of the samples of a sampled repair (absent otherwise)
-    high_deg: float | None = None  # 95%
-    samples: int | None = None  # samples in which the marker was read
+    low_deg: float | None = None  # a repair's calibrated band on an anomalous frame (absent otherwise)
+    high_deg: float | None = None
+    samples: int | None = None  # draws in which the marker was read (sampled repairs)
+    band: str | None = None  # where the band was calibrated: "log" or "reference"
+    method: str | None = None  # /angle/auto: the method chosen
 
     def encode(self) -> bytes:
         msg = {"timestamp": stamp(self.t_ns), "angle_deg": float(self.angle_deg)}
@@ -73,12 +75,16 @@ class Angle:
                 msg[k] = float(getattr(self, k))
         if self.samples is not None:
             msg["samples"] = int(self.samples)
+        for k in ("band", "method"):
+            if getattr(self, k) is not None:
+                msg[k] = str(getattr(self, k))
         return json.dumps(msg, separators=(",", ":")).encode()
 
 
 def decode_angle(data: bytes) -> Angle:
     msg = json.loads(data)
-    return Angle(unstamp(msg["timestamp"]), float(msg["angle_deg"]), msg.get("frame"), msg.get("low_deg"), msg.get("high_deg"), msg.get("samples"))
+    return Angle(unstamp(msg["timestamp"]), float(msg["angle_deg"]), msg.get("frame"), msg.get("low_deg"), msg.get("high_deg"), msg.get("samples"),
+                 msg.get("band"), msg.get("method"))
 
 
 # --- intervals ------------------------------------------------------------------------------

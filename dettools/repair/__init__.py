@@ -19,7 +19,7 @@ from dettools.repair.config import DECODES, DEFAULT_SAMPLES, DEFAULT_STEPS, Repa
 __all__ = ["DECODES", "DEFAULT_SAMPLES", "DEFAULT_STEPS", "RepairConfig", "run"]
 
 
-def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None) -> list[dict]:
+def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, keep: list | None = None) -> list[dict]:
     """Write `dest`: `src` plus /angle/<method> for every method of cfg (and
     /camera/repaired/<method> for the frame methods). Each frame method is one pass over the
     video (a temporary log beside `dest`), then the angle methods one pass onto `dest`; only
@@ -27,7 +27,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
 
     Returns one dict per method, in cfg's order of passes: {"method", "topic", "filled",
     "valid"} for an angle method, {"method", "intervals", "frames_repaired", "marker_read",
-    "samples", and the alignment fit} for a frame method."""
+    "samples", and the alignment fit} for a frame method. keep: a list the self-validation
+    (validate.Validation, every method's errors on its stretches) is appended to (det calibrate)."""
     from dataclasses import replace
 
     from dettools.errors import OutputError
@@ -39,7 +40,9 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     if dest.exists() and dest.resolve() == src.resolve():
         raise OutputError(dest, "is the input file; a pass never modifies its input")
     frame, angle = cfg.frame_methods, cfg.angle_methods
-    ev = _shared_evidence(src, cfg) if frame and angle else None
+    ev, val = _shared(src, cfg) if (frame and angle) or keep is not None else (None, None)
+    if keep is not None and val is not None:
+        keep.append(val)
     results, temps, step_src = [], [], src
     try:
         for k, m in enumerate(frame):
@@ -48,10 +51,10 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             if not last:
                 temps.append(step_dest)
             one = replace(cfg, methods=(m,))
-            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev)})
+            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev, val=val)})
             step_src = step_dest
         if angle:
-            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src, evidence=ev)
+            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src, evidence=ev, val=val)
     finally:
         for t in temps:
             if t.exists():
@@ -59,23 +62,22 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     return results
 
 
-def _shared_evidence(src: Path, cfg: RepairConfig):
-    """The Evidence of `src`, gathered once for every pass of one command (each pass would
-    otherwise decode the intervals and read the partial views again), or None: evidence off, or
-    a log a pass will refuse with its own message (no intervals, no tracked angle)."""
+def _shared(src: Path, cfg: RepairConfig):
+    """(the Evidence of `src` or None with evidence off, its self-validation stretches), gathered
+    once for every pass of one command (each pass would otherwise decode the intervals and read
+    the partial views again, and score its methods on other stretches than the others'); (None,
+    None) for a log a pass will refuse with its own message (no intervals, no tracked angle)."""
     from dettools import topics
     from dettools.errors import DetError
     from dettools.log.reader import LogReader
-    from dettools.repair.angles import tracked
+    from dettools.repair.angles import tracked, validation
     from dettools.repair.evidence import gather
 
-    if cfg.evidence == "none":
-        return None
     try:
         with LogReader(src) as r:
             if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
-                return None
+                return None, None
             _, angle, valid = tracked(r, src)
-            return gather(r, angle, valid)
+            return (None if cfg.evidence == "none" else gather(r, angle, valid)), validation(r, src, cfg, angle, valid)
     except DetError:
-        return None
+        return None, None

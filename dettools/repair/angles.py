@@ -17,7 +17,8 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.models import shipped
-from dettools.repair.baselines import KNOT_VARIANCE, METHODS, NOISE_MODELS
+from dettools.repair import calibrate, validate
+from dettools.repair.baselines import KNOT_VARIANCE, NOISE_MODELS, fill_spread
 from dettools.repair.config import RepairConfig
 from dettools.track import valid_mask
 
@@ -43,25 +44,25 @@ def tracked(r, log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return times, angle, valid
 
 
-def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray, var: np.ndarray | None = None) -> np.ndarray:
-    """The angle series with its unobserved frames (~valid) filled by the angle baseline m. var:
-    (n,) the variance of each observation beyond a valid frame's (0 there; None: all valid
-    frames). A baseline with a noise model weighs the noisier observations by it and gives its
-    estimate on them too (every frame of var > 0 is re-estimated); the others take every
-    observation as a knot."""
+def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray, var: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(the angle series with its unobserved frames (~valid) filled by the angle baseline m,
+    its spread (n,) deg: the method's own posterior standard deviation where it has one
+    (baselines.SPREAD), else 1). var: (n,) the variance of each observation beyond a valid
+    frame's (0 there; None: all valid frames). A baseline with a noise model weighs the noisier
+    observations by it and gives its estimate on them too (every frame of var > 0 is
+    re-estimated); the others take every observation as a knot."""
     ts = (times - times[0]) / 1e9
-    out = angle.copy()
+    out, scale = angle.copy(), np.ones(len(angle))
     noisy = var is not None and m in NOISE_MODELS
     query = ~valid | (var > 0) if noisy else ~valid
     if query.any():
         try:
-            if noisy:
-                out[query] = NOISE_MODELS[m](ts[valid], angle[valid], ts[query], var=var[valid])
-            else:
-                out[query] = METHODS[m](ts[valid], angle[valid], ts[query])
+            out[query], sd = fill_spread(m, ts[valid], angle[valid], ts[query], var[valid] if noisy else None)
         except (ValueError, np.linalg.LinAlgError) as e:
             raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
-    return out
+        if sd is not None:
+            scale[query] = np.maximum(sd, 1e-3)
+    return out, scale
 
 
 def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray, ev=None):
@@ -86,9 +87,10 @@ def _csdi_path(cfg: RepairConfig) -> Path:
 
 
 def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
-    """(the series with its unobserved frames filled by method m, its band or None, the frames
-    it took as observed). A method with no noise model takes an observation as exact, so it
-    keeps only the readings of variance at most baselines.KNOT_VARIANCE as knots."""
+    """(the series with its unobserved frames filled by method m, its spread (n,) deg (1 where
+    the method has none), the frames it took as observed). A method with no noise model takes
+    an observation as exact, so it keeps only the readings of variance at most
+    baselines.KNOT_VARIANCE as knots. csdi's fill is the median of its draws."""
     if var is not None and m not in NOISE_MODELS:
         observed = observed & (var <= KNOT_VARIANCE)
     if m in LEARNED_ANGLE:
@@ -98,9 +100,10 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
         from dettools.repair.csdi.pipeline import fill
 
         net, _ = load_csdi(_csdi_path(cfg))
-        out, lo, hi = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
-        return out, (lo, hi), observed
-    return _baseline(src, m, times, series, observed, var), None, observed
+        out, _, _ = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
+        return out, np.ones(len(out)), observed
+    out, scale = _baseline(src, m, times, series, observed, var)
+    return out, scale, observed
 
 
 def _write_evidence(w, ev, i: int, t: int) -> None:
@@ -111,40 +114,97 @@ def _write_evidence(w, ev, i: int, t: int) -> None:
                 messages.evidence(t, i, a, None if a is None else float(ev.variance[i]), ev.source[i], bool(ev.rejected[i])), t, sequence=i)
 
 
+def validation(r, log, cfg: RepairConfig, angle, valid) -> validate.Validation:
+    """The log's self-validation stretches (validate.prepare) as cfg asks for them."""
+    return validate.prepare(r, angle, valid, cfg.stretches, cfg.evidence != "none", cfg.seed)
+
+
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
-        evidence=None) -> list[dict]:
+        evidence=None, val: validate.Validation | None = None) -> list[dict]:
     """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass (and
-    /repair/evidence with evidence 'auto'). csdi takes cfg.csdi_model (default: the shipped one)
-    and draws cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
-    intermediate of repair.run; evidence: the Evidence repair.run gathered once for every pass.
+    /repair/evidence with evidence 'auto'), each message on an anomalous frame with its
+    calibrated band (calibrate.py, from the self-validation `val`: every angle method's errors
+    are scored here, a frame method's were by its own pass). `auto` takes, per interval, the
+    candidate with the least self-validated RMSE (a frame method's fill read from `src`, where
+    its pass wrote it). csdi takes cfg.csdi_model (default: the shipped one) and draws
+    cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
+    intermediate of repair.run; evidence, val: what repair.run gathered once for every pass.
     """
-    methods = list(cfg.angle_methods)
+    methods = [m for m in cfg.angle_methods if m != registry.AUTO]
+    auto = registry.AUTO in cfg.methods
     samples = cfg.draws("csdi")
     # /fdd/intervals is asked for first: a log without it has no tracked angle either, and detection comes first
     needs = {topics.FDD_INTERVALS: "run `det detect` first", topics.ANGLE_CAMERA: "run `det track` first"}
-    adds = [topics.angle(m) for m in methods] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])
+    outs = methods + ([registry.AUTO] if auto else [])
+    adds = [topics.angle(m) for m in outs] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])
     with Pass(src, dest, "det repair", needs=needs, adds=adds, force=force, origin=origin) as p:
         times, angle, valid = tracked(p.reader, src)
         series, observed, var, ev = _observations(p.reader, cfg, angle, valid, evidence)
-        filled, band, took = {}, {}, {}
+        val = validation(p.reader, src, cfg, angle, valid) if val is None else val
+        filled, scale, took = {}, {}, {}
         for m in methods:
-            filled[m], b, took[m] = _fill(src, m, cfg, times, series, observed, var)
-            if b is not None:
-                band[m] = b
-        params = {"methods": methods, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum())}
-        if band:
+            filled[m], scale[m], took[m] = _fill(src, m, cfg, times, series, observed, var)
+        for k, st in enumerate(val.stretches):  # each method on each stretch, as on the real intervals
+            s2, o2, v2 = validate.observations(st, series, observed, var, valid)
+            a, b = st.span
+            for m in methods:
+                f2, sc2, t2 = _fill(src, m, cfg, times, s2, o2, v2)
+                val.record(m, k, f2[a:b] - angle[a:b], sc2[a:b], calibrate.distance(t2)[a:b])
+        for m in (c for c in cfg.candidates if auto and c not in methods):  # a frame method, as its pass made it
+            if m in val.real:
+                filled[m], scale[m], took[m] = val.real[m][0], val.real[m][1], val.real[m][2] == 0
+            else:  # a pass of another command: its angle, read back (no self-validation: a reference band)
+                filled[m], scale[m], took[m] = frame_fill(p.reader, m, len(times)), np.ones(len(times)), observed
+        val.real.update({m: (filled[m], scale[m], calibrate.distance(took[m])) for m in filled})
+        bands = {m: calibrate.bands(val, m, *val.real[m], cfg) for m in filled}
+        report = calibrate.summary(val, bands, list(filled), cfg)
+        if auto:
+            filled[registry.AUTO], bands[registry.AUTO], chosen = _auto(val, filled, bands, report, cfg, len(times))
+        params = {"methods": outs, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum()), "coverage": cfg.coverage,
+                  "validation": report}
+        if any(m in LEARNED_ANGLE for m in methods):
             params.update({"csdi_model": str(_csdi_path(cfg)), "samples": samples, "seed": cfg.seed})
         if ev is not None:
             params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
         with p.writer(params) as w:
             def on_frame(i, msg):
-                for m in methods:
-                    lo, hi = (band[m][0][i], band[m][1][i]) if m in band and not took[m][i] else (None, None)
-                    w.write_angle(topics.angle(m), messages.Angle(msg.log_time, float(filled[m][i]), frame=i,
-                                                                  low_deg=lo, high_deg=hi, samples=samples if lo is not None else None))
+                for m in outs:
+                    if np.isnan(filled[m][i]):  # a frame method's frame with no angle (no marker outside the intervals)
+                        continue
+                    lo, hi = bands[m][0][i], bands[m][1][i]
+                    band = None if np.isnan(lo) else bands[m][2][i]
+                    w.write_angle(topics.angle(m), messages.Angle(
+                        msg.log_time, float(filled[m][i]), frame=i, low_deg=None if band is None else float(lo), high_deg=None if band is None else float(hi),
+                        samples=samples if m in LEARNED_ANGLE and not took[m][i] else None, band=band, method=chosen[i] if m == registry.AUTO else None))
                 if ev is not None:
                     _write_evidence(w, ev, i, msg.log_time)
 
             w.copy_forward(p.reader, on_frame)
-    return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()), "valid": int(valid.sum()),
-             **({"evidence": int(ev.accepted.sum())} if ev is not None else {})} for m in methods]
+    return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()) if m in took else int((~valid).sum()), "valid": int(valid.sum()),
+             **({"evidence": int(ev.accepted.sum())} if ev is not None else {})} for m in outs]
+
+
+def frame_fill(r, m: str, n: int) -> np.ndarray:
+    """(n,) deg: the frame method m's angle as its pass wrote it (/angle/<m>), on every frame."""
+    t, a = r.angles(topics.angle(m))
+    times = r.frame_times()
+    return np.interp(times, t, a) if len(t) else np.full(n, np.nan)
+
+
+def _auto(val, filled: dict, bands: dict, report: list, cfg: RepairConfig, n: int):
+    """(auto's fill (n,), its band (low, high, source), the method chosen per frame): inside
+    interval j the candidate report[j]["chosen"] names; outside, the choice of the nearest
+    interval (only frames the tracker lost differ between the methods there)."""
+    cands = [c for c in cfg.candidates if c in filled]
+    pick = np.full(n, -1)
+    centres = [(s + e) / 2 for s, e in val.intervals]
+    for i in range(n):
+        j = min(range(len(centres)), key=lambda j: abs(centres[j] - i)) if centres else None
+        m = report[j]["chosen"] if j is not None else None
+        pick[i] = cands.index(m) if m in cands else 0
+    idx = np.arange(n)
+    out = np.array([filled[cands[pick[i]]][i] for i in idx])
+    lo = np.array([bands[cands[pick[i]]][0][i] for i in idx])
+    hi = np.array([bands[cands[pick[i]]][1][i] for i in idx])
+    src = [bands[cands[pick[i]]][2][i] for i in idx]
+    return out, (lo, hi, src), [cands[pick[i]] for i in idx]

@@ -133,10 +133,11 @@ def _choose_bins(vals, known, iterations, candidates=(2, 3, 4, 6, 8, 12, 16, 24)
     return best
 
 
-def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> np.ndarray:
-    """The smoothed angle over a time grid of step dt: z the measurements (NaN: none), extra the
-    variance each adds to r (0 for a valid frame). A constant-acceleration model whose process
-    noise q and measurement noise r maximise the likelihood of the measurements."""
+def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> tuple[np.ndarray, np.ndarray]:
+    """(the smoothed angle, its posterior variance) over a time grid of step dt: z the
+    measurements (NaN: none), extra the variance each adds to r (0 for a valid frame). A
+    constant-acceleration model whose process noise q and measurement noise r maximise the
+    likelihood of the measurements."""
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter
 
@@ -153,7 +154,10 @@ def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> np.ndarray:
             kf.predict()
             if not np.isnan(v):  # a gap: predict only
                 kf.update(v, R=None if e == 0 else np.array([[r + e]]))
-                ll += kf.log_likelihood
+                # the measurement's Gaussian log-likelihood, scalar (filterpy's log_likelihood
+                # builds a scipy multivariate normal per step: the same value, 40x the time)
+                S, y = float(kf.S[0, 0]), float(kf.y[0])
+                ll += -0.5 * (np.log(2 * np.pi * S) + y * y / S)
             mus.append(kf.x.copy())
             covs.append(kf.P.copy())
         return ll, kf, np.array(mus), np.array(covs)
@@ -161,25 +165,29 @@ def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> np.ndarray:
     grid_qr = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
     q, r = max(grid_qr, key=lambda qr: run(*qr)[0])
     _, kf, mus, covs = run(q, r)
-    return kf.rts_smoother(mus, covs)[0][:, 0]
+    x, P = kf.rts_smoother(mus, covs)[:2]
+    return x[:, 0], P[:, 0, 0]
 
 
-def kalman(t, y, tq, var=None):
+def kalman(t, y, tq, var=None, return_std=False):
     """Rauch-Tung-Striebel smoother (filterpy) over the frame grid (_rts). var: per-sample
     variance (deg^2) added to r for observations noisier than the valid ones; then tq may
-    include observed times, where the smoothed angle is returned (not the observation)."""
+    include observed times, where the smoothed angle is returned (not the observation).
+    return_std: also the smoother's posterior standard deviation at tq."""
     new = tq if var is None else np.setdiff1d(tq, t)
     grid = np.concatenate([t, new])
     order = np.argsort(grid)
     z = np.concatenate([y, np.full(len(new), np.nan)])[order]
     extra = np.concatenate([np.zeros(len(t)) if var is None else np.asarray(var, float), np.zeros(len(new))])[order]
     dt = float(np.median(np.diff(grid[order]))) if len(grid) > 1 else 1 / 30
-    theta = _rts(z, extra, dt, float(y[0]))  # in grid order
+    theta, pv = _rts(z, extra, dt, float(y[0]))  # in grid order
     if var is not None:
-        return np.interp(tq, grid[order], theta)
-    out = np.empty(len(grid))
-    out[order] = theta
-    return out[len(t):]
+        mean, sd = np.interp(tq, grid[order], theta), np.sqrt(np.interp(tq, grid[order], pv))
+    else:
+        mean, sd = np.empty(len(grid)), np.empty(len(grid))
+        mean[order], sd[order] = theta, np.sqrt(pv)
+        mean, sd = mean[len(t):], sd[len(t):]
+    return (mean, sd) if return_std else mean
 
 
 def _step(t) -> float:
@@ -205,7 +213,7 @@ def period(t, y) -> float:
     return float(np.clip(1.0 / f[int(np.argmax(power))], 4 * dt, 4 * span))
 
 
-def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None):
+def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None, return_std=False):
     """Gaussian process (scikit-learn) with hyperparameters fitted on the valid samples: a
     Matern 5/2 kernel, and a quasi-periodic kernel (periodic x RBF) whose period starts at the
     Lomb-Scargle peak of the valid samples (`period`); the one with the higher log marginal
@@ -213,9 +221,11 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None):
     start (none by default: docs/repair.md, "Speed and the defaults", says why). var: per-sample
     variance (deg^2) beyond a valid sample's (0 for a valid one): the kernel is chosen and
     fitted on the valid samples alone, as without them, and the noisier observations then
-    condition it with their variance on the diagonal (in the regressor's normalised units)."""
+    condition it with their variance on the diagonal (in the regressor's normalised units).
+    return_std: also the posterior predictive standard deviation at tq (the fitted white noise
+    included)."""
     if var is None:
-        return _gp_fit(t, y, restarts, seed).predict(np.asarray(tq)[:, None])
+        return _gp_fit(t, y, restarts, seed).predict(np.asarray(tq)[:, None], return_std=return_std)
     from sklearn.gaussian_process import GaussianProcessRegressor
 
     var = np.asarray(var, float)
@@ -225,6 +235,9 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None):
     mu, sd = float(np.mean(y[valid])), float(np.std(y[valid])) or 1.0
     cond = GaussianProcessRegressor(g.kernel_, alpha=1e-10 + var / sd**2, optimizer=None)
     cond.fit(t[:, None], (y - mu) / sd)
+    if return_std:
+        m, s = cond.predict(np.asarray(tq)[:, None], return_std=True)
+        return m * sd + mu, s * sd
     return cond.predict(np.asarray(tq)[:, None]) * sd + mu
 
 
@@ -272,14 +285,27 @@ METHODS = {
 }
 
 
+# the baselines with a posterior spread of their own (return_std=): the calibrated band's scale
+SPREAD = {"kalman": kalman, "gp": gp}
+
+
 def fill(method: str, t, y, tq, var=None) -> np.ndarray:
     """The baseline `method`'s fill at tq of the samples (t, y). var: each sample's variance
     beyond a valid frame's (0 there; None: every sample valid); a baseline with a noise model
     weighs the samples by it, the others take the samples of variance at most KNOT_VARIANCE as
     knots."""
-    if var is None or not np.any(np.asarray(var) > 0):
-        return METHODS[method](t, y, tq)
+    return fill_spread(method, t, y, tq, var)[0]
+
+
+def fill_spread(method: str, t, y, tq, var=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """(fill, the method's own standard deviation at tq, deg, or None where it has none): as
+    `fill`, with SPREAD's posterior standard deviation."""
+    noisy = var is not None and np.any(np.asarray(var) > 0)
+    if method in SPREAD:
+        return SPREAD[method](t, y, tq, var=var if noisy else None, return_std=True)
+    if not noisy:
+        return METHODS[method](t, y, tq), None
     if method in NOISE_MODELS:
-        return NOISE_MODELS[method](t, y, tq, var=var)
+        return NOISE_MODELS[method](t, y, tq, var=var), None
     knot = np.asarray(var) <= KNOT_VARIANCE
-    return METHODS[method](np.asarray(t)[knot], np.asarray(y)[knot], tq)
+    return METHODS[method](np.asarray(t)[knot], np.asarray(y)[knot], tq), None

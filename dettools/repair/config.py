@@ -38,6 +38,12 @@ class RepairConfig:
       model was trained with.
     strength: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).
     decode: how filled latents become pixels (DECODES; the first is the default).
+    coverage: the calibrated band's nominal coverage (low_deg, high_deg on every anomalous frame;
+      repair/calibrate.py).
+    stretches: at most this many self-validation stretches per interval (repair/validate.py),
+      which calibrate the bands and choose auto's method; 0: none (every band from the shipped
+      reference, and said so).
+    candidates: the methods `auto` chooses from (each is run and written too).
     evidence: 'auto' (every method also takes what the anomalous frames still show: the
       readings on them, their restorations and partial views, repair/evidence.py; the angle
       methods as observations, the frame methods as the angle they draw and the pixels they
@@ -55,13 +61,26 @@ class RepairConfig:
     strength: float = 1.0
     decode: str = DECODES[0]
     evidence: str = "auto"
+    coverage: float = 0.9
+    stretches: int = 6
+    candidates: tuple[str, ...] = registry.AUTO_CANDIDATES
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
+        object.__setattr__(self, "candidates", tuple(self.candidates))
         check(len(self.methods) > 0, "method", "at least one method", self.methods)
+        names = (*registry.METHODS, registry.AUTO)
         for m in self.methods:
-            check(m in registry.METHODS, "method", f"one of {', '.join(registry.METHODS)}", m)
+            check(m in names, "method", f"one of {', '.join(names)}", m)
         check(len(set(self.methods)) == len(self.methods), "method", "each method once", list(self.methods))
+        check(len(self.candidates) > 0, "candidates", "at least one method", self.candidates)
+        for m in self.candidates:
+            check(m in registry.METHODS, "candidates", f"methods among {', '.join(registry.METHODS)}", m)
+        check(0.0 < self.coverage < 1.0, "coverage", "in (0, 1)", self.coverage)
+        check(0 <= self.stretches <= 100, "stretches", "in [0, 100]", self.stretches)
+        if registry.AUTO in self.methods:  # auto runs (and writes) its candidates, then itself
+            rest = [m for m in self.methods if m != registry.AUTO]
+            object.__setattr__(self, "methods", (*rest, *(c for c in self.candidates if c not in rest), registry.AUTO))
         check(self.model is None or len(self.frame_methods) == 1, "model", "with exactly one learned method (diffusion or regress)", self.model)
         check(self.samples is None or self.samples >= 1, "samples", ">= 1", self.samples)
         check(1 <= self.steps <= 1000, "steps", "in [1, 1000]", self.steps)

@@ -118,7 +118,7 @@ def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.
     return out
 
 
-def _track_fit(r: LogReader) -> dict:
+def track_fit(r: LogReader) -> dict:
     """The sign, offset, dictionary and marker id `det track` used on /camera/image."""
     for p in reversed(r.passes()):
         par = p.get(topics.PROV_PARAMETERS, {})
@@ -151,10 +151,28 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     n = len(angle)
     ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
+    noisy = [iv.kind == NOISY_REASON for iv in ivs]
+    fit = track_fit(r)
+    if jpeg is None and fit.get("dictionary_used") is not None and spans and valid.sum() >= 2:
+        want = {i for s, e in spans for i in range(max(0, s - 1), min(n, e + 1))}  # compressed: memory grows by a JPEG a frame
+        jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
+    return collect(spans, noisy, angle, valid, fit, jpeg or {}, r.attachment(topics.ATTACHMENT_BACKGROUND), corners)
+
+
+def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.ndarray, valid: np.ndarray, fit: dict, jpeg: dict[int, bytes],
+            plate_png: bytes | None = None, corners: np.ndarray | None = None) -> Evidence:
+    """The evidence of the frames of `spans` [(S, E)] (gather's work, on any frames: the log's
+    intervals, or a self-validation stretch degraded on purpose, repair/validate.py). noisy_spans:
+    per span, whether it is read as impulse noise; angle: the angle `det track` read on each
+    frame (n,) deg, NaN where none (its "raw" readings inside the spans); valid (n,) the frames
+    the spans' readings are checked against; fit: det track's sign, offset and marker
+    (track_fit); jpeg: the spans' frames and the frames beside them; plate_png: the empty-scene
+    plate or None; corners: as gather's."""
+    n = len(angle)
     inside, noisy, reference = np.zeros(n, bool), np.zeros(n, bool), np.full(n, -1)
-    for iv, (s, e) in zip(ivs, spans):
+    for (s, e), z in zip(spans, noisy_spans):
         inside[s:e] = True
-        noisy[s:e] |= iv.kind == NOISY_REASON
+        noisy[s:e] |= z
         reference[s:e] = s - 1 if s > 0 else e
     ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool), noisy, reference)
     if not spans or valid.sum() < 2:
@@ -164,14 +182,10 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     ev.angle[raw], ev.variance[raw] = angle[raw], np.where(noisy[raw], NOISY_RAW_VARIANCE, VARIANCE["raw"])
     for i in np.flatnonzero(raw):
         ev.source[i] = "raw"
-    fit = _track_fit(r)
     todo = inside & (~raw | noisy)  # a raw reading through impulse noise is read again, restored
     if fit.get("dictionary_used") is not None and todo.any():
-        want = {i for s, e in spans if todo[s:e].any() for i in range(max(0, s - 1), min(n, e + 1))}
-        if jpeg is None:  # compressed: memory grows by a JPEG a frame
-            jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
         detector = vision.make_detector(fit["dictionary_used"])
-        frames = _Frames(jpeg, detector, fit.get("marker_id_used"), corners, r.attachment(topics.ATTACHMENT_BACKGROUND))
+        frames = _Frames(jpeg, detector, fit.get("marker_id_used"), corners, plate_png)
         for s, e in spans:
             if todo[s:e].any():
                 _interval(ev, todo, frames, fit, line, (s, e))

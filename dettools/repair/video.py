@@ -14,6 +14,7 @@ either side, with samples = 0, so every frame has an angle and the score covers 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from dettools.errors import ConfigError, InputError
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.models import shipped
+from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
 from dettools.repair.diffusion.checkpoint import load
 from dettools.repair.diffusion.pipeline import FramePipeline, Sampling, Track, angles
@@ -54,11 +56,13 @@ def _model(method: str, cfg: RepairConfig):
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
-        evidence=None) -> dict:
+        evidence=None, val=None) -> dict:
     """Write `dest`: `src` plus /camera/repaired/<method> and /angle/<method> for cfg's one frame
-    method. origin: the log the provenance names, when `src` is an intermediate of repair.run;
-    evidence: the Evidence repair.run gathered once for every pass (None: gathered here).
-    progress(done, total) over the two passes through the frames (read, write)."""
+    method, its angle on each anomalous frame with the calibrated band (calibrate.py: the
+    method repairs each self-validation stretch of `val` too, and is scored there). origin: the
+    log the provenance names, when `src` is an intermediate of repair.run; evidence, val: the
+    Evidence and the validate.Validation repair.run gathered once for every pass (None:
+    gathered here). progress(done, total) over the two passes through the frames (read, write)."""
     (method,) = cfg.frame_methods
     model, meta, model_path, prior = _model(method, cfg)
     samples = 1 if method == "regress" else cfg.draws(method)  # regress is deterministic: one prediction
@@ -73,7 +77,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         r = p.reader
         n = r.count(topics.CAMERA_IMAGE)
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
-        track, yaw, kept, ids = _scan(p, intervals, model.cfg.context, progress, inside=cfg.evidence != "none")
+        val = _validation(r, p.log, cfg, intervals) if val is None else val
+        track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)
         readings, ev = _evidence(p, fit, kept, track.corners, evidence) if cfg.evidence != "none" else (None, None)
         pipe = FramePipeline(model, track, sampling, gen, readings)
@@ -86,11 +91,19 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
                 written[i] = messages.encode_image(int(track.times[i]), full, quality)
                 yaw_s[i] = yaws
-        kept.clear()
         ang = angles(yaw, yaw_s, fit, n)
+        seen = track.valid if ev is None else track.valid | ev.accepted
+        _validate(val, method, (model, track, sampling, torch.Generator().manual_seed(cfg.seed + 1)), kept, yaw, fit, ang)
+        kept.clear()
+        fill = np.array([np.nan if a is None else a[0] for a in ang])
+        val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
+        lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
+        ang = [None if a is None else (a[0], None if np.isnan(lo[i]) else float(lo[i]), None if np.isnan(hi[i]) else float(hi[i]), a[3], band[i])
+               for i, a in enumerate(ang)]
         params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": cfg.seed,
                   "steps": cfg.steps, "prior": prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
-                  "dictionary_used": ids[0], "marker_id_used": ids[1], **fit}
+                  "dictionary_used": ids[0], "marker_id_used": ids[1], "coverage": cfg.coverage,
+                  "validation": calibrate.summary(val, {method: (lo, hi, band)}, [method], replace(cfg, candidates=(method,))), **fit}
         if ev is not None:
             params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
         with p.writer(params, models=[model_path], size_factor=2) as w:
@@ -98,6 +111,43 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     inside = [i for s, e in intervals for i in range(s, e)]
     read = sum(1 for i in inside if ang[i] is not None and ang[i][3] != 0)
     return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
+
+
+def _validation(r, log, cfg: RepairConfig, intervals: list):
+    """The log's self-validation stretches (validate.prepare), where the log has the tracked
+    angle they are scored against; else none (every band from the reference)."""
+    from dettools.repair import validate
+
+    if topics.ANGLE_CAMERA not in r.channels():
+        return validate.Validation(intervals, ["" for _ in intervals], [])
+    from dettools.repair.angles import tracked, validation
+
+    _, angle, valid = tracked(r, log)
+    return validation(r, log, cfg, angle, valid)
+
+
+def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: dict, ang: list) -> None:
+    """Repair each self-validation stretch of `val` as a hidden interval (the stretch's
+    evidence as the readings, its degraded frames as the observed ones) and record the error
+    of its angle against the tracked angle there (ang: the pass's own angles, the tracked ones
+    on valid frames). parts: (model, Track, Sampling, generator)."""
+    model, track, sampling, gen = parts
+    n, K = len(track), model.cfg.context
+    for k, st in enumerate(val.stretches):
+        a, b = st.span
+        tr = Track(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
+        ev = st.evidence
+        readings = None if ev is None else (np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan), np.where(ev.accepted, ev.variance, np.nan))
+        before, after = tr.context(a, b, K)
+        frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
+        observed = None if ev is None else {i: messages.decode_image(st.jpeg[i]) for i in range(a, b)
+                                            if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in st.jpeg}
+        yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed)}
+        got = angles(yaw, yaw_s, fit, n)
+        truth = np.array([np.nan if ang[i] is None else ang[i][0] for i in range(a, b)])
+        fill = np.array([np.nan if got[i] is None else got[i][0] for i in range(a, b)])
+        seen = tr.valid if ev is None else tr.valid | ev.accepted
+        val.record(method, k, fill - truth, np.ones(b - a), calibrate.distance(seen)[a:b])
 
 
 def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
@@ -165,7 +215,7 @@ def _write(w, r, out_topics: tuple[str, str], written: dict, ang: list, progress
             w.write(img_topic, topics.SCHEMA_IMAGE, msg.data, t, sequence=i)
         if ang[i] is not None:
             a = ang[i]
-            w.write_angle(ang_topic, messages.Angle(t, a[0], frame=i, low_deg=a[1], high_deg=a[2], samples=a[3]))
+            w.write_angle(ang_topic, messages.Angle(t, a[0], frame=i, low_deg=a[1], high_deg=a[2], samples=a[3], band=a[4]))
         if progress:
             progress(n + i + 1, 2 * n)
 

@@ -127,8 +127,20 @@ def detection_summary(det: list[dict]) -> list[dict]:
     return out
 
 
+def bands_summary(rows: list[dict]) -> list[dict]:
+    """Per method with a band: the windows and frames banded, the share of them whose band held
+    the truth (pooled over frames) and the band's mean width (deg)."""
+    out = []
+    for m in method_order({r["method"] for r in rows if r.get("banded")}):
+        rs = [r for r in rows if r["method"] == m and r.get("banded")]
+        f = sum(r["banded"] for r in rs)
+        out.append({"method": m, "windows": len(rs), "frames": f, "coverage": sum(r["band_coverage"] * r["banded"] for r in rs) / f,
+                    "width": sum(r["band_width"] * r["banded"] for r in rs) / f})
+    return out
+
+
 def summarize(rows: list[dict], det: list[dict]) -> dict:
     """Every number across logs from the per-window rows and the detection rows: the rows
     themselves, the aggregate, the paper's tables, the groupings shown, the detection summary."""
     return {"rows": rows, "aggregate": aggregate(rows), "tables": tables(rows), "dimensions": shown_dimensions(rows) if rows else [],
-            "detection": det, "detection_summary": detection_summary(det)}
+            "detection": det, "detection_summary": detection_summary(det), "bands": bands_summary(rows)}

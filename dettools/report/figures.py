@@ -34,14 +34,15 @@ ENTITY_METHODS = ["diffusion", ROBOT + "diffusion", ROBOT + "imu"]
 
 def plot_log(ax, log: str | Path, methods: list[str], title: str | None = None, margin_s: float = 1.0) -> None:
     """One panel: `methods` (report method names) and the IMU on `log`, around its first
-    injected interval (shaded), `margin_s` seconds either side."""
+    injected interval (shaded), `margin_s` seconds either side; each method's calibrated band
+    (docs/bands.md), where it has one, as a light fill of its colour."""
     with LogReader(log) as r:
         times = r.frame_times()
         t0 = times[0]
         truth = r.intervals(topics.TRUTH_ANOMALY)
         ti, ai = r.angles(topics.IMU_ANGLE)
         avail = scored_topics(r.channels())
-        lines = [(m, r.angles(avail[m])) for m in methods if m in avail]
+        lines = [(m, r.angles(avail[m], bands=True)) for m in methods if m in avail]
     sec = lambda t: (np.asarray(t, float) - t0) / 1e9  # noqa: E731
     lo, hi = sec(times[0]), sec(times[-1])
     if truth:
@@ -52,9 +53,12 @@ def plot_log(ax, log: str | Path, methods: list[str], title: str | None = None, 
     keep = lambda t: (sec(t) >= lo) & (sec(t) <= hi)  # noqa: E731
     label, colour, width, dash = STYLE["imu"]
     ax.plot(sec(ti)[keep(ti)], ai[keep(ti)], color=colour, lw=width, ls=dash, label=label, zorder=3)
-    for m, (t, a) in lines:
+    for m, (t, a, b_lo, b_hi) in lines:
         label, colour, width, dash = STYLE.get(m, (m, None, 1.0, "-"))
-        ax.plot(sec(t)[keep(t)], a[keep(t)], color=colour, lw=width, ls=dash, label=label, zorder=2)
+        (line,) = ax.plot(sec(t)[keep(t)], a[keep(t)], color=colour, lw=width, ls=dash, label=label, zorder=2)
+        k = keep(t) & ~np.isnan(b_lo)
+        if k.any():
+            ax.fill_between(sec(t)[k], b_lo[k], b_hi[k], color=line.get_color(), alpha=0.15, lw=0, zorder=1)
     ax.set_xlim(lo, hi)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("angle (deg)")

@@ -13,7 +13,8 @@ from dettools.report.aggregate import DIMENSIONS, ENTITIES, METRICS
 from dettools.report.scoring import ROBOT
 
 METRIC_LABEL = {"rmse": "RMSE (deg)", "ssi": "SSI", "esi": "ESI"}
-CSV_KEYS = ["log", "kind", "speed", "duration", "window", "method", "frames", "covered", "rmse", "ssi", "ssi_cosine", "esi", "band_coverage", "band_width"]
+CSV_KEYS = ["log", "kind", "speed", "duration", "window", "method", "frames", "covered", "rmse", "ssi", "ssi_cosine", "esi", "band_coverage", "band_width",
+            "banded"]
 DETECTION_KEYS = ["log", "kind", "speed", "duration", "truth", "found", "iou", "start_error", "end_error", "false_intervals"]
 PER_LOG_TABLES_UP_TO = 5  # logs; for more, metrics.csv has every row
 Block = tuple[str, list[str], list[list[str]]]  # (title, header, rows) of one table
@@ -48,9 +49,18 @@ def table_blocks(result: dict) -> list[Block]:
             header = [DIMENSIONS[dim], "logs"] + methods
             body = [[group_label(dim, g[dim]), str(g["logs"])] + [fmt(g[m][k]) for m in methods] for g in meth]
             blocks.append((f"Table III form: {METRIC_LABEL[k]} of every method by {DIMENSIONS[dim]}", header, body))
+    if result.get("bands"):
+        blocks.append(bands_block(result))
     if result["detection_summary"]:
         blocks.append(detection_block(result))
     return blocks
+
+
+def bands_block(result: dict) -> Block:
+    """Each method's calibrated band against the truth, pooled over the anomalous frames."""
+    header = ["method", "windows", "frames", "coverage", "mean width (deg)"]
+    body = [[b["method"], str(b["windows"]), str(b["frames"]), f"{b['coverage']:.2f}", f"{b['width']:.2f}"] for b in result["bands"]]
+    return "Calibrated bands: the share of anomalous frames whose band holds the IMU (nominal: the repair's --coverage)", header, body
 
 
 def detection_block(result: dict) -> Block:
@@ -230,6 +240,9 @@ def print_tables(result: dict, console) -> None:
     tabs = per_log_tables(result) if len(result["logs"]) <= PER_LOG_TABLES_UP_TO and result["rows"] else []
     for dim in result["dimensions"]:
         tabs += dimension_tables(result, dim)
+    if result.get("bands"):
+        title, header, body = bands_block(result)
+        tabs.append(_table("Calibrated bands against the IMU, pooled over the anomalous frames", header, body))
     if result["detection_summary"]:
         tabs.append(detection_table(result))
     for t in tabs:

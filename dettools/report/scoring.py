@@ -67,8 +67,9 @@ def window_metrics(x: np.ndarray, series: np.ndarray, s: int, e: int) -> dict:
     (angle, band low, band high) on the same grid (3, n), NaN where the method has no value.
 
     RMSE needs two covered frames; SSI needs every frame of the window; ESI needs the frames
-    either side of the window too. A sampled repair's 5-95% band gives band_coverage (how often
-    it holds the truth, nominally 0.9) and band_width (deg)."""
+    either side of the window too. A repair's calibrated band (docs/bands.md) gives
+    band_coverage (how often it holds the truth, nominally the pass's --coverage), band_width
+    (deg) and banded (the frames that carry one)."""
     y, lo, hi = series
     win = y[s:e]
     ok = ~np.isnan(win)
@@ -84,6 +85,7 @@ def window_metrics(x: np.ndarray, series: np.ndarray, s: int, e: int) -> dict:
         xt = x[s:e][banded]
         row["band_coverage"] = float(np.mean((lo[s:e][banded] <= xt) & (xt <= hi[s:e][banded])))
         row["band_width"] = float(np.mean(hi[s:e][banded] - lo[s:e][banded]))
+        row["banded"] = int(banded.sum())
     return row
 
 

@@ -1,0 +1,177 @@
+"""Calibrated bands: split conformal prediction on the self-validation errors (validate.py).
+
+A method's error on a filled frame i is scored as r_i = |fill_i - y_i| / s_i, where y_i is the
+log's own reading (a hidden valid frame of a self-validation stretch) and s_i the method's own
+spread there (the GP's and the Kalman smoother's posterior standard deviation, the spread of
+the frame repair's or csdi's draws), or 1 for a method without one. Scores are binned by how
+far the frame is from the nearest frame the method observed (BINS, in frames: 0 is a frame
+with an accepted evidence reading, which the method re-estimates), because a fill's error grows
+with that distance whatever the method. Per bin the band's half-width in units of s is the
+conformal quantile q = the ceil((m + 1) c)-th smallest of the bin's m scores, at coverage c;
+the band of a real anomalous frame is fill +- q_b s. Exchangeability is assumed between the
+stretches and the real interval (docs/bands.md says where it fails).
+
+A log that yields fewer than MIN_STRETCHES stretches for an interval (too short round it) takes
+the reference calibration shipped with the package (REFERENCE, made by `det calibrate`), and
+says so: the band's source is "reference", never an uncalibrated band.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+BINS = (0, 1, 3, 6, 12, 24)  # lower edges, frames to the nearest observation; the last is open
+MIN_BIN = 20  # scores a bin needs for its own quantile; a sparser bin joins its nearer neighbour
+MIN_STRETCHES = 3  # self-validation stretches an interval needs to calibrate on its own log
+REFERENCE = Path(__file__).resolve().parents[1] / "models" / "sim-calibration.json"
+
+
+def distance(observed: np.ndarray) -> np.ndarray:
+    """(n,) frames from each frame to the nearest observed one (0 on one; n where none is)."""
+    n = len(observed)
+    idx = np.flatnonzero(observed)
+    if idx.size == 0:
+        return np.full(n, n)
+    pos = np.searchsorted(idx, np.arange(n))
+    left = np.abs(np.arange(n) - idx[np.clip(pos - 1, 0, idx.size - 1)])
+    right = np.abs(idx[np.clip(pos, 0, idx.size - 1)] - np.arange(n))
+    return np.minimum(left, right)
+
+
+def bin_of(d: np.ndarray) -> np.ndarray:
+    """The BINS index of each distance."""
+    return np.searchsorted(np.asarray(BINS), np.asarray(d), side="right") - 1
+
+
+@dataclass
+class Calibration:
+    """Per BINS bin, the scores (sorted, in units of the method's spread) that calibrate a
+    method's band, and where they come from: "log" (its own self-validation) or "reference"."""
+
+    scores: list[np.ndarray]
+    source: str
+
+    @classmethod
+    def from_errors(cls, err: np.ndarray, scale: np.ndarray, dist: np.ndarray, source: str = "log") -> Calibration:
+        """err, scale, dist: (m,) one per scored frame (the fill's error deg, the method's spread
+        deg or 1, the distance in frames); NaN errors are dropped."""
+        ok = ~np.isnan(err) & (scale > 0)
+        r, b = np.abs(err[ok]) / scale[ok], bin_of(dist[ok])
+        return cls([np.sort(r[b == k]) for k in range(len(BINS))], source)
+
+    def quantile(self, coverage: float) -> np.ndarray:
+        """(len(BINS),) the conformal half-width per bin in units of the spread: each bin's own
+        where it has MIN_BIN scores, else pooled with its neighbours until it has; inf where all
+        the scores together are too few for `coverage` (a band that cannot be claimed)."""
+        q = np.full(len(BINS), np.inf)
+        for k in range(len(BINS)):
+            lo, hi = k, k
+            pool = self.scores[k]
+            while pool.size < MIN_BIN and (lo > 0 or hi < len(BINS) - 1):
+                # widen towards the side with more scores, the nearer first
+                left = self.scores[lo - 1].size if lo > 0 else -1
+                right = self.scores[hi + 1].size if hi < len(BINS) - 1 else -1
+                if right >= left:
+                    hi += 1
+                else:
+                    lo -= 1
+                pool = np.sort(np.concatenate(self.scores[lo : hi + 1]))
+            m = pool.size
+            rank = math.ceil((m + 1) * coverage)
+            if 1 <= rank <= m:
+                q[k] = pool[rank - 1]
+        return q
+
+    def band(self, fill: np.ndarray, scale: np.ndarray, dist: np.ndarray, coverage: float) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) deg of each frame: fill -+ q_bin * scale."""
+        h = self.quantile(coverage)[bin_of(dist)] * scale
+        return fill - h, fill + h
+
+    def to_json(self, points: int = 200) -> dict:
+        """The scores of each bin, thinned to at most `points` evenly spaced order statistics."""
+        out = []
+        for s in self.scores:
+            keep = s if s.size <= points else s[np.linspace(0, s.size - 1, points).round().astype(int)]
+            out.append({"n": int(s.size), "scores": [round(float(x), 4) for x in keep]})
+        return {"bins": list(BINS), "per_bin": out}
+
+    @classmethod
+    def from_json(cls, d: dict) -> Calibration:
+        # the thinned order statistics interpolated back to n, so MIN_BIN and the rank keep their meaning
+        scores = []
+        for b in d["per_bin"]:
+            s, n = np.asarray(b["scores"], float), int(b["n"])
+            scores.append(np.interp(np.arange(n), np.linspace(0, n - 1, s.size), s) if s.size > 1 else np.repeat(s, n))
+        return cls(scores, "reference")
+
+
+def reference(method: str, evidence: str, path: str | Path = REFERENCE) -> Calibration | None:
+    """The shipped reference calibration of `method` with evidence `evidence`, or None where the
+    reference has none (then the method writes no band, and says so)."""
+    p = Path(path)
+    if not p.exists():
+        return None
+    d = json.loads(p.read_text())
+    c = d.get("calibrations", {}).get(evidence, {}).get(method)
+    return None if c is None else Calibration.from_json(c)
+
+
+def _reference_file(path: str | Path = REFERENCE) -> dict:
+    p = Path(path)
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
+def reference_rmse(method: str, evidence: str, path: str | Path = REFERENCE) -> float | None:
+    """The method's RMSE (deg) over the reference's stretches, or None where it has none."""
+    return _reference_file(path).get("rmse", {}).get(evidence, {}).get(method)
+
+
+def calibration(val, method: str, j: int, evidence: str) -> Calibration | None:
+    """The calibration of `method` on interval j of the self-validation `val`: its own
+    stretches' errors where it has MIN_STRETCHES of them, else the shipped reference (None
+    where that has no entry for the method)."""
+    got = val.pooled(method, j) if len(val.of(j)) >= MIN_STRETCHES else None
+    if got is not None and np.isfinite(Calibration.from_errors(*got).quantile(0.5)).all():
+        return Calibration.from_errors(*got)
+    return reference(method, evidence)
+
+
+def bands(val, method: str, fill: np.ndarray, scale: np.ndarray, dist: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray, list]:
+    """(low (n,), high (n,) deg, the band's source per frame: "log", "reference" or None) of
+    `method` on every frame of val's intervals, at cfg.coverage; NaN and None elsewhere, and on
+    an interval where no calibration claims the coverage."""
+    n = len(fill)
+    lo, hi, src = np.full(n, np.nan), np.full(n, np.nan), [None] * n
+    for j, (s, e) in enumerate(val.intervals):
+        for cal in (calibration(val, method, j, cfg.evidence), reference(method, cfg.evidence)):
+            if cal is None:
+                continue
+            lo_j, hi_j = cal.band(fill[s:e], scale[s:e], dist[s:e], cfg.coverage)
+            if np.isfinite(lo_j).all():
+                lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, [cal.source] * (e - s)
+                break
+    return lo, hi, src
+
+
+def summary(val, bands_: dict, methods: list[str], cfg) -> list[dict]:
+    """Per interval what the self-validation found: its kind, its stretches, each method's RMSE
+    over them (deg) and where its band came from, and auto's choice: the candidate of least RMSE
+    (where no stretch scored it, the least RMSE on the reference, "chosen_by": "reference")."""
+    out = []
+    for j, (s, e) in enumerate(val.intervals):
+        rmse = {m: val.rmse(m, j) for m in methods}
+        cands = [c for c in cfg.candidates if c in methods]
+        scored = {c: rmse[c] for c in cands if rmse[c] is not None}
+        by = "log" if scored else "reference"
+        if not scored:
+            scored = {c: r for c in cands if (r := reference_rmse(c, cfg.evidence)) is not None}
+        chosen = min(scored, key=scored.get) if scored else (cands[0] if cands else None)
+        out.append({"interval": [int(s), int(e)], "kind": val.kinds[j], "stretches": [list(map(int, val.stretches[k].span)) for k in val.of(j)],
+                    "rmse_deg": {m: None if r is None else round(r, 4) for m, r in rmse.items()},
+                    "band": {m: bands_[m][2][s] if s < len(bands_[m][2]) else None for m in methods}, "chosen": chosen, "chosen_by": by})
+    return out

@@ -1,0 +1,157 @@
+"""Calibrated bands and self-validation (dettools/repair/calibrate.py, validate.py): the conformal
+band's coverage on synthetic series of known noise, the stretches a log yields, the kind an
+interval shows, and `det repair --method auto` on a log of known answer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dettools import detect, inject, registry, repair, topics, track
+from dettools.log import LogReader
+from dettools.repair import baselines, calibrate, validate
+from dettools.repair.config import RepairConfig
+
+
+def _errors(rng, m: int, growth: float = 0.2):
+    """m synthetic fill errors whose spread grows with the distance to the nearest observation:
+    sd = 0.1 + growth * d deg, d uniform in 0..30 frames (the answer: |e| / sd is |N(0, 1)|)."""
+    d = rng.integers(0, 31, m)
+    sd = 0.1 + growth * d
+    return rng.normal(0, sd), sd, d
+
+
+@pytest.mark.parametrize("coverage", [0.5, 0.8, 0.9, 0.95])
+def test_the_conformal_band_covers_fresh_errors_at_its_nominal_rate(coverage):
+    rng = np.random.default_rng(0)
+    err, _, d = _errors(rng, 20000)
+    cal = calibrate.Calibration.from_errors(err, np.ones_like(err), d)  # unnormalised, binned by distance
+    e2, _, d2 = _errors(rng, 20000)
+    lo, hi = cal.band(np.zeros_like(e2), np.ones_like(e2), d2, coverage)
+    got = np.mean((e2 >= lo) & (e2 <= hi))
+    assert abs(got - coverage) < 0.03
+    # in every bin, not only pooled: the band follows the error's growth with distance
+    for k in range(len(calibrate.BINS)):
+        inb = calibrate.bin_of(d2) == k
+        assert abs(np.mean((e2[inb] >= lo[inb]) & (e2[inb] <= hi[inb])) - coverage) < 0.06
+
+
+def test_normalised_by_a_true_spread_the_quantile_is_the_gaussians():
+    rng = np.random.default_rng(1)
+    err, sd, d = _errors(rng, 5000)
+    q = calibrate.Calibration.from_errors(err, sd, d).quantile(0.9)
+    assert np.allclose(q, 1.645, atol=0.15)
+
+
+def test_a_band_that_too_few_scores_cannot_claim_is_infinite():
+    cal = calibrate.Calibration.from_errors(np.array([0.1, 0.2, 0.3]), np.ones(3), np.zeros(3))
+    assert np.isinf(cal.quantile(0.9)).all()  # 3 scores: the ceil(4 * 0.9) = 4th smallest does not exist
+    assert np.isfinite(cal.quantile(0.5)).all()
+
+
+def test_the_reference_survives_its_json_round_trip(tmp_path):
+    rng = np.random.default_rng(2)
+    err, sd, d = _errors(rng, 4000)
+    cal = calibrate.Calibration.from_errors(err, sd, d)
+    back = calibrate.Calibration.from_json(json.loads(json.dumps(cal.to_json(points=100))))
+    assert back.source == "reference"
+    assert np.allclose(back.quantile(0.9), cal.quantile(0.9), rtol=0.05)
+
+
+def test_distance_to_the_nearest_observation():
+    obs = np.array([1, 0, 0, 0, 1, 0, 0], bool)
+    assert calibrate.distance(obs).tolist() == [0, 1, 2, 1, 0, 1, 2]
+
+
+def test_stretches_avoid_the_intervals_and_keep_context():
+    n = 200
+    inside = np.zeros(n, bool)
+    inside[90:120] = True
+    ok = np.ones(n, bool)
+    got = validate.stretches(inside, ok, 30, 6)
+    assert 3 <= len(got) <= 6
+    for a, b in got:
+        assert b - a == 30
+        assert not inside[a - validate.MIN_CONTEXT : b + validate.MIN_CONTEXT].any()
+        assert a >= validate.MIN_CONTEXT and b + validate.MIN_CONTEXT <= n
+    # a log too short round a long interval yields none
+    inside2 = np.zeros(150, bool)
+    inside2[52:97] = True
+    assert validate.stretches(inside2, np.ones(150, bool), 45, 6) == []
+
+
+def test_the_kind_an_interval_shows():
+    rng = np.random.default_rng(3)
+    plate = rng.integers(60, 120, (64, 64, 3)).astype(np.uint8)
+    ref = plate.copy()
+    ref[26:38, 26:38] = 230  # the block
+    assert validate.kind_of("impulse-noise", ref, ref, plate) == "noise"
+    assert validate.kind_of("roi-lost", (ref * 0.1).astype(np.uint8), ref, plate) == "lighting"
+    assert validate.kind_of("roi-lost", plate.copy(), ref, plate) == "out-of-frame"
+    occluded = ref.copy()
+    occluded[:, :40] = 30
+    assert validate.kind_of("edge-intrusion", occluded, ref, plate) == "occlusion"
+
+
+def test_the_kalman_and_gp_spread_grows_into_the_gap():
+    t = np.arange(150) / 30
+    rng = np.random.default_rng(5)
+    y = 20 * np.sin(2 * np.pi * 0.3 * t + 0.4 * t**2) + rng.normal(0, 0.15, 150)  # no single period to lock on
+    known = np.r_[0:60, 90:150]
+    for m in ("kalman", "gp"):
+        _, sd = baselines.fill_spread(m, t[known], y[known], t[60:90])
+        assert sd[15] > 2 * sd[0]  # the middle of the gap is the least known
+
+
+@pytest.fixture(scope="module")
+def occluded(tmp_path_factory):
+    """A 200-frame session (240 px) with a 0.5 s occlusion at frames 120:135, detected and tracked."""
+    from dettools.record.sim import SimConfig, record_sim
+
+    d = tmp_path_factory.mktemp("calib")
+    raw, inj, fdd, trk = (d / f"{x}.mcap" for x in ("raw", "inj", "fdd", "trk"))
+    record_sim(SimConfig(speed="L2", seed=4, seconds=200 / 30, width=240, height=240), raw)
+    inject.run(raw, inj, inject.InjectConfig("occlusion", 120, 135, seed=4))
+    detect.run(inj, fdd, detect.DEFAULT)
+    track.run(fdd, trk, track.TrackConfig())
+    return trk
+
+
+def test_auto_writes_the_chosen_method_with_a_band_calibrated_on_the_log(occluded, tmp_path):
+    out = tmp_path / "auto.mcap"
+    repair.run(occluded, out, RepairConfig(methods=("auto",), candidates=("linear", "gp", "kalman"), stretches=4))
+    with LogReader(out) as r:
+        ivs = r.intervals(topics.FDD_INTERVALS)
+        par = next(p for p in reversed(r.passes()) if p.get(topics.PROV_TOOL) == "det repair")[topics.PROV_PARAMETERS]
+        msgs = [json.loads(m.data) for _, _, m in r.messages([topics.angle("auto")])]
+        assert {topics.angle(m) for m in ("linear", "gp", "kalman")} <= set(r.channels())
+    v = par["validation"]
+    assert len(v) == len(ivs) >= 1
+    for iv, rec in zip(ivs, v):
+        assert rec["chosen"] in ("linear", "gp", "kalman")
+        assert len(rec["stretches"]) >= calibrate.MIN_STRETCHES  # long enough round it to calibrate itself
+        # the choice is the least self-validated RMSE
+        assert rec["rmse_deg"][rec["chosen"]] == min(rec["rmse_deg"][m] for m in ("linear", "gp", "kalman"))
+        inside = [m for m in msgs if iv.start_frame <= m["frame"] < iv.end_frame]
+        assert all(m["method"] == rec["chosen"] and m["band"] == "log" and m["low_deg"] <= m["angle_deg"] <= m["high_deg"] for m in inside)
+    outside = [m for m in msgs if not any(iv.start_frame <= m["frame"] < iv.end_frame for iv in ivs)]
+    assert all("low_deg" not in m for m in outside)  # a band is a claim about the anomalous frames only
+
+
+def test_without_stretches_every_band_is_the_references_and_says_so(occluded, tmp_path):
+    out = tmp_path / "ref.mcap"
+    repair.run(occluded, out, RepairConfig(methods=("gp",), stretches=0))
+    with LogReader(out) as r:
+        msgs = [json.loads(m.data) for _, _, m in r.messages([topics.angle("gp")])]
+    banded = [m for m in msgs if "low_deg" in m]
+    assert banded and all(m["band"] == "reference" for m in banded)
+
+
+def test_auto_is_a_method_with_its_candidates():
+    cfg = RepairConfig(methods=("auto",), candidates=("gp", "diffusion"))
+    assert cfg.methods == ("gp", "diffusion", "auto") and cfg.frame_methods == ("diffusion",)
+    assert registry.AUTO not in registry.METHODS
+    with pytest.raises(Exception, match="candidates"):
+        RepairConfig(methods=("auto",), candidates=("nope",))
