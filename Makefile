@@ -90,6 +90,8 @@ models: train-logs
 	$(BIN)/det train --logs 'logs/train/*.mcap' --mode csdi --steps 2000 -o dettools/models/sim-csdi.safetensors --force
 	$(BIN)/det train-policy --timesteps 400000 --envs 2 -o dettools/models/sim-policy.safetensors --force
 	$(BIN)/det train-policy --timesteps 200000 --envs 2 --in-hand -o dettools/models/sim-policy-in-hand.safetensors --force
+	# the bands' reference calibration, last: it self-validates every shipped repair model
+	$(BIN)/det calibrate --sim 12 --seconds 8 --seed 35000 --jobs 2 -o dettools/models/sim-calibration.json --force
 
 clean:
 	rm -rf $(VENV) tests/ts/node_modules

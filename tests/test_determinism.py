@@ -30,7 +30,7 @@ def test_every_pass_twice_gives_the_same_bytes(sim_log, tmp_path):
         track.run(src, out, TrackConfig())
 
     def repaired(src, out):
-        repair.run(src, out, RepairConfig(methods=("spline", "fft", "smoothing-spline", "kalman", "gp", "csdi", "diffusion"), samples=2, seed=5))
+        repair.run(src, out, RepairConfig(methods=("spline", "fft", "smoothing-spline", "kalman", "gp", "csdi", "diffusion"), samples=2, seed=5, stretches=2))
 
     def replayed(src, out):
         replay.run(src, out, ReplayConfig(target="/angle/diffusion"))

@@ -29,13 +29,28 @@ def test_the_conformal_band_covers_fresh_errors_at_its_nominal_rate(coverage):
     err, _, d = _errors(rng, 20000)
     cal = calibrate.Calibration.from_errors(err, np.ones_like(err), d)  # unnormalised, binned by distance
     e2, _, d2 = _errors(rng, 20000)
-    lo, hi = cal.band(np.zeros_like(e2), np.ones_like(e2), d2, coverage)
+    lo, hi = cal.band(np.zeros_like(e2), np.ones_like(e2), d2, coverage, target_var=0.0)  # the conformal band alone
     got = np.mean((e2 >= lo) & (e2 <= hi))
     assert abs(got - coverage) < 0.03
     # in every bin, not only pooled: the band follows the error's growth with distance
     for k in range(len(calibrate.BINS)):
         inb = calibrate.bin_of(d2) == k
         assert abs(np.mean((e2[inb] >= lo[inb]) & (e2[inb] <= hi[inb])) - coverage) < 0.06
+
+
+def test_the_trackers_own_error_widens_the_band_to_cover_the_truth():
+    # scores against a tracked angle y = truth + e_track; the fill's error against the truth is
+    # the scored error plus an independent tracker error of TARGET_VARIANCE (known answer)
+    rng = np.random.default_rng(6)
+    err, _, d = _errors(rng, 20000, growth=0.02)
+    cal = calibrate.Calibration.from_errors(err, np.ones_like(err), d)
+    e2, _, d2 = _errors(rng, 20000, growth=0.02)
+    truth_err = e2 + rng.normal(0, np.sqrt(calibrate.TARGET_VARIANCE), e2.size)
+    lo, hi = cal.band(np.zeros_like(e2), np.ones_like(e2), d2, 0.9)
+    near = d2 <= 2  # where the fill's own error is smallest, the tracker's matters most
+    assert abs(np.mean((truth_err[near] >= lo[near]) & (truth_err[near] <= hi[near])) - 0.9) < 0.03
+    lo0, hi0 = cal.band(np.zeros_like(e2), np.ones_like(e2), d2, 0.9, target_var=0.0)
+    assert np.mean((truth_err[near] >= lo0[near]) & (truth_err[near] <= hi0[near])) < 0.8  # without it, short
 
 
 def test_normalised_by_a_true_spread_the_quantile_is_the_gaussians():
@@ -138,6 +153,9 @@ def test_auto_writes_the_chosen_method_with_a_band_calibrated_on_the_log(occlude
         assert all(m["method"] == rec["chosen"] and m["band"] == "log" and m["low_deg"] <= m["angle_deg"] <= m["high_deg"] for m in inside)
     outside = [m for m in msgs if not any(iv.start_frame <= m["frame"] < iv.end_frame for iv in ivs)]
     assert all("low_deg" not in m for m in outside)  # a band is a claim about the anomalous frames only
+    from dettools.info import info
+
+    assert info(out)["validation"] == v  # det info shows where each band came from
 
 
 def test_without_stretches_every_band_is_the_references_and_says_so(occluded, tmp_path):
@@ -155,3 +173,14 @@ def test_auto_is_a_method_with_its_candidates():
     assert registry.AUTO not in registry.METHODS
     with pytest.raises(Exception, match="candidates"):
         RepairConfig(methods=("auto",), candidates=("nope",))
+
+
+def test_the_shipped_reference_holds_every_method_both_ways():
+    doc = json.loads(calibrate.REFERENCE.read_text())
+    assert doc["command"].startswith("det calibrate")
+    for mode in registry.EVIDENCE:
+        for m in registry.METHODS:
+            cal = calibrate.reference(m, mode)
+            assert cal is not None and cal.source == "reference", (mode, m)
+            assert np.isfinite(cal.quantile(0.9)).all()  # enough scores in every bin, pooled where sparse
+            assert calibrate.reference_rmse(m, mode) > 0

@@ -23,7 +23,9 @@ from dettools.track import TrackConfig
 
 
 def repair(src, methods, out, **options):
-    return run(src, out, RepairConfig(methods=tuple(methods), **options))
+    """det repair, without the self-validation stretches unless asked (each repairs the gap again;
+    tests/test_repair_calibrate.py tests them)."""
+    return run(src, out, RepairConfig(methods=tuple(methods), **{"stretches": 0, **options}))
 
 
 @pytest.fixture(scope="module")
@@ -54,7 +56,7 @@ def _images(path, topic):
 
 def test_every_frame_written_and_valid_frames_untouched(tracked, tiny, tmp_path):
     out = tmp_path / "r.mcap"
-    (res,) = repair(tracked, ["diffusion"], out, model=tiny["diffusion"], samples=3, steps=3)
+    (res,) = repair(tracked, ["diffusion"], out, model=tiny["diffusion"], samples=3, steps=3, stretches=3)
     assert res["frames_repaired"] >= 30 and res["samples"] == 3
     with LogReader(tracked) as r:
         intervals = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.FDD_INTERVALS)]

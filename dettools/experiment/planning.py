@@ -36,7 +36,7 @@ class ExperimentConfig:
     names: the experiments (registry.EXPERIMENTS). per_cell: sim sessions per cell (the paper's
     five). seed: the first sim session's seed; sessions and anomalies are drawn from it, far from
     the training logs' 10000-10023 and the benchmarks' seeds. samples: diffusion and csdi draws
-    per gap (their median is the angle, 5-95% the band). steps: diffusion sampling steps.
+    per gap (their median is the angle). steps: diffusion sampling steps.
     methods: the repair methods, diffusion among them (the Human and Robot columns follow it).
     model, policy: a diffusion model and a replay policy instead of the shipped ones. evidence:
     also repair every log with the evidence inside the intervals (`det repair --evidence

@@ -4,7 +4,8 @@ the tracked angle (/angle/camera) and write /angle/<method>, every method in one
 Valid samples are frames with a tracked angle outside every /fdd/intervals interval. Every
 frame gets a message on /angle/<method>: the tracked angle where valid, the method's fill
 elsewhere (inside the intervals and where the marker was not found). csdi draws N fills and
-writes their median, with the 5-95% band and N on the filled frames."""
+writes their median and N on the filled frames. Every method's message on an anomalous frame carries
+its calibrated band (calibrate.py: split conformal on the log's self-validation, validate.py)."""
 
 from __future__ import annotations
 

@@ -8,7 +8,9 @@ far the frame is from the nearest frame the method observed (BINS, in frames: 0 
 with an accepted evidence reading, which the method re-estimates), because a fill's error grows
 with that distance whatever the method. Per bin the band's half-width in units of s is the
 conformal quantile q = the ceil((m + 1) c)-th smallest of the bin's m scores, at coverage c;
-the band of a real anomalous frame is fill +- q_b s. Exchangeability is assumed between the
+the band of a real anomalous frame is fill +- q_b s, widened in quadrature by the tracked
+angle's own error against the truth (TARGET_VARIANCE: the scores are against the tracked angle,
+the band is a claim about the block's). Exchangeability is assumed between the
 stretches and the real interval (docs/bands.md says where it fails).
 
 A log that yields fewer than MIN_STRETCHES stretches for an interval (too short round it) takes
@@ -25,6 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from dettools.repair.baselines import TRACK_VARIANCE
+
+# The tracked angle's own error against the truth (deg^2): ArUco on a clean frame against the
+# IMU (baselines.TRACK_VARIANCE). Self-validation scores a fill against the tracked angle, and a
+# reading on a degraded frame shares most of that error with the tracked angle of the same frame
+# (the same marker pixels), so the scores do not hold it.
+TARGET_VARIANCE = TRACK_VARIANCE
 BINS = (0, 1, 3, 6, 12, 24)  # lower edges, frames to the nearest observation; the last is open
 MIN_BIN = 20  # scores a bin needs for its own quantile; a sparser bin joins its nearer neighbour
 MIN_STRETCHES = 3  # self-validation stretches an interval needs to calibrate on its own log
@@ -87,9 +96,16 @@ class Calibration:
                 q[k] = pool[rank - 1]
         return q
 
-    def band(self, fill: np.ndarray, scale: np.ndarray, dist: np.ndarray, coverage: float) -> tuple[np.ndarray, np.ndarray]:
-        """(low, high) deg of each frame: fill -+ q_bin * scale."""
-        h = self.quantile(coverage)[bin_of(dist)] * scale
+    def band(self, fill: np.ndarray, scale: np.ndarray, dist: np.ndarray, coverage: float,
+             target_var: float = TARGET_VARIANCE) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) deg of each frame: fill -+ sqrt((q_bin * scale)^2 + (z * sigma)^2), the
+        conformal half-width about the tracked angle widened, in quadrature, by the tracked
+        angle's own error against the truth (target_var = sigma^2 deg^2; z the Gaussian quantile
+        of the coverage), which self-validation cannot see (TARGET_VARIANCE)."""
+        from scipy.stats import norm
+
+        z = float(norm.ppf(0.5 + coverage / 2))
+        h = np.sqrt((self.quantile(coverage)[bin_of(dist)] * scale) ** 2 + z * z * target_var)
         return fill - h, fill + h
 
     def to_json(self, points: int = 200) -> dict:

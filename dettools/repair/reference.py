@@ -5,8 +5,9 @@ It is the same self-validation (validate.py) pooled over many logs long enough t
 stretches: `logs` simulated sessions of `seconds` (seeds from `seed`, none of them a benchmark's),
 each with one anomaly of the registry's kinds x speeds x the paper's three durations, in turn,
 injected at the middle, detected and tracked with the defaults; every method's errors on the
-stretches of both evidence modes, binned and normalised as calibrate.py does, and each
-method's RMSE over them (auto's choice where a log has no stretch). A user with a real rig
+stretches of both evidence modes (every method of registry.METHODS, with its shipped model),
+binned and normalised as calibrate.py does, and each method's RMSE over them (auto's choice
+where a log has no stretch). A user with a real rig
 builds their own from their own logs (`--logs`), the same way.
 """
 
@@ -76,7 +77,7 @@ def build(out: str | Path, *, logs: int = 12, seed: int = 35000, seconds: float 
     from dettools.repair.calibrate import Calibration
     from dettools.repair.config import RepairConfig
 
-    cfg = RepairConfig(methods=(registry.AUTO,))
+    cfg = RepairConfig(methods=registry.METHODS)  # every method, so every method's band has a reference
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if paths is None:

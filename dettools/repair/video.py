@@ -7,9 +7,11 @@ outside the intervals, draw 0's reconstruction inside, at the session's JPEG qua
 /angle/<method>, ArUco's angle on the repaired frames in the IMU's convention (the sign and
 offset fitted on valid frames, as `det track` does). With N > 1 draws ArUco reads every draw;
 inside the intervals the angle is the median over the draws where the marker was read, with
-the 5% and 95% quantiles (low_deg, high_deg) and the count; never an average of pixels. A
-repaired frame on which ArUco reads no draw gets the interpolation of the method's own angles on
-either side, with samples = 0, so every frame has an angle and the score covers the interval.
+the count; never an average of pixels. A repaired frame on which ArUco reads no draw gets the
+interpolation of the method's own angles on either side, with samples = 0, so every frame has
+an angle and the score covers the interval. Every anomalous frame's angle carries the
+calibrated band (low_deg, high_deg; calibrate.py): the method also repairs each
+self-validation stretch (validate.py) and is scored there.
 """
 
 from __future__ import annotations
