@@ -19,7 +19,7 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from dettools import __version__, registry  # noqa: E402
-from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option  # noqa: E402
+from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option, repair_line  # noqa: E402
 from dettools.errors import DetError  # noqa: E402
 
 
@@ -268,10 +268,8 @@ def track(logs, out, force, jobs, ray, **o):
 @click.option("--method", "methods", multiple=True, required=True, type=click.Choice((*registry.METHODS, registry.AUTO)),
               help="Repeat for several. Each writes /angle/<method>; diffusion and regress also write /camera/repaired/<method>; auto writes /angle/auto, per interval the candidate that self-validation on the log scores best (and writes every candidate).")
 @click.option("--candidates", default=None, help="auto: the methods it chooses from, comma-separated (default: the angle baselines and diffusion).")
-@click.option("--coverage", type=click.FloatRange(0, 1, min_open=True, max_open=True), cls=Default, config=REPAIR,
-              help="Nominal coverage of the calibrated band (low_deg, high_deg) on every anomalous frame (docs/bands.md).")
-@click.option("--stretches", type=click.IntRange(0, 100), cls=Default, config=REPAIR,
-              help="Self-validation stretches per interval at most (hidden, degraded like it, filled by every method); 0: bands from the shipped reference.")
+@click.option("--coverage", type=click.FloatRange(0, 1, min_open=True, max_open=True), cls=Default, config=REPAIR, help="Nominal coverage of the calibrated band (low_deg, high_deg) on every anomalous frame (docs/bands.md).")
+@click.option("--stretches", type=click.IntRange(0, 100), cls=Default, config=REPAIR, help="Self-validation stretches per interval at most (hidden, degraded like it, filled by every method); 0: bands from the shipped reference.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
 @click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
 @click.option("--samples", type=click.IntRange(1, 64), default=None,
@@ -308,11 +306,7 @@ def repair(logs, methods, candidates, out, force, jobs, ray, **o):
     cfg = RepairConfig(methods=tuple(methods), **o)
     results = each(stage.run, logs, out, cfg, models=[cfg.model, cfg.csdi_model], force=force, jobs=jobs, ray=ray)
     for r in results or ():
-        if "filled" in r:
-            extra = f" and {r['evidence']} readings inside the intervals" if "evidence" in r else ""
-            click.echo(f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones{extra} -> {r['topic']}")
-        else:
-            click.echo(f"{r['method']}: repaired {r['frames_repaired']} frames in {r['intervals']} intervals, marker read on {r['marker_read']} ({r['samples']} samples)")
+        click.echo(repair_line(r))
     if results is not None:
         click.echo(f"wrote {out}")
 

@@ -160,3 +160,14 @@ def parse_time(value: str | None) -> int | None:
     if not 0 <= seconds < 9.2e9:  # Unix ns must fit in 64 bits
         raise click.BadParameter(f"{value!r} is outside 1970..2261", param_hint="--start-time")
     return int(round(seconds * 1e9))
+
+
+def repair_line(r: dict) -> str:
+    """What `det repair` says of one method's result (repair.run's dict)."""
+    if "filled" not in r:
+        return f"{r['method']}: repaired {r['frames_repaired']} frames in {r['intervals']} intervals, marker read on {r['marker_read']} ({r['samples']} samples)"
+    extra = f" and {r['evidence']} readings inside the intervals" if "evidence" in r else ""
+    line = f"{r['method']}: filled {r['filled']} frames from {r['valid']} valid ones{extra} -> {r['topic']}"
+    if "chosen" in r:
+        line += "\n  chose, per interval: " + ", ".join(f"{c} (band from the {'/'.join(b) or 'none'})" for c, b in zip(r["chosen"], r["bands"]))
+    return line

@@ -175,11 +175,11 @@ def test_auto_is_a_method_with_its_candidates():
         RepairConfig(methods=("auto",), candidates=("nope",))
 
 
-def test_the_shipped_reference_holds_every_method_both_ways():
+def test_the_shipped_reference_holds_every_candidate_both_ways():
     doc = json.loads(calibrate.REFERENCE.read_text())
     assert doc["command"].startswith("det calibrate")
     for mode in registry.EVIDENCE:
-        for m in registry.METHODS:
+        for m in registry.AUTO_CANDIDATES:  # the shipped one holds auto's candidates (dettools/models/README.md)
             cal = calibrate.reference(m, mode)
             assert cal is not None and cal.source == "reference", (mode, m)
             assert np.isfinite(cal.quantile(0.9)).all()  # enough scores in every bin, pooled where sparse

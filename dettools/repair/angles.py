@@ -145,12 +145,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         filled, scale, took = {}, {}, {}
         for m in methods:
             filled[m], scale[m], took[m] = _fill(src, m, cfg, times, series, observed, var)
-        for k, st in enumerate(val.stretches):  # each method on each stretch, as on the real intervals
-            s2, o2, v2 = validate.observations(st, series, observed, var, valid)
-            a, b = st.span
-            for m in methods:
-                f2, sc2, t2 = _fill(src, m, cfg, times, s2, o2, v2)
-                val.record(m, k, f2[a:b] - angle[a:b], sc2[a:b], calibrate.distance(t2)[a:b])
+        _score(val, src, cfg, methods, times, angle, valid, (series, observed, var))
         for m in (c for c in cfg.candidates if auto and c not in methods):  # a frame method, as its pass made it
             if m in val.real:
                 filled[m], scale[m], took[m] = val.real[m][0], val.real[m][1], val.real[m][2] == 0
@@ -182,7 +177,22 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
 
             w.copy_forward(p.reader, on_frame)
     return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()) if m in took else int((~valid).sum()), "valid": int(valid.sum()),
-             **({"evidence": int(ev.accepted.sum())} if ev is not None else {})} for m in outs]
+             **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
+             **({"chosen": [v["chosen"] for v in report], "bands": [sorted({b for b in v["band"].values() if b}) for v in report]} if m == registry.AUTO else {})}
+            for m in outs]
+
+
+def _score(val, src, cfg: RepairConfig, methods: list[str], times, angle, valid, obs: tuple) -> None:
+    """Each method on each self-validation stretch of `val`, as on the real intervals (obs: the
+    series, observed frames and variances they fit), its errors against the tracked angle
+    recorded in `val`."""
+    series, observed, var = obs
+    for k, st in enumerate(val.stretches):
+        s2, o2, v2 = validate.observations(st, series, observed, var, valid)
+        a, b = st.span
+        for m in methods:
+            f2, sc2, t2 = _fill(src, m, cfg, times, s2, o2, v2)
+            val.record(m, k, f2[a:b] - angle[a:b], sc2[a:b], calibrate.distance(t2)[a:b])
 
 
 def frame_fill(r, m: str, n: int) -> np.ndarray:
