@@ -123,11 +123,15 @@ def _cut(text: str, limit: int) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
+# parameters a table of their own shows (render), named in the pass's line only
+OWN_TABLE = {"validation": "(the bands table)"}
+
+
 def parameter_line(params) -> str:
     """A pass's parameters as `key=value key=value`, keys sorted."""
     if not isinstance(params, dict):
         return short_value(params)
-    return " ".join(f"{k}={short_value(params[k])}" for k in sorted(params))
+    return " ".join(f"{k}={OWN_TABLE[k] if k in OWN_TABLE else short_value(params[k])}" for k in sorted(params))
 
 
 def _pass_of_channel(d: dict) -> dict[str, int]:

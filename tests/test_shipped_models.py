@@ -38,7 +38,7 @@ def pipeline(tmp_path_factory):
     det("inject", raw, "--kind", "lighting", "--interval", f"{S}:{E}", "-o", inj)
     det("detect", inj, "-o", fdd)
     det("track", fdd, "-o", trk)
-    repaired = det("repair", trk, *(a for m in LEARNED for a in ("--method", m)), "-o", rep)
+    repaired = det("repair", trk, *(a for m in LEARNED for a in ("--method", m)), "--stretches", "0", "-o", rep)  # the models, not the bands
     replayed = det("replay", rep, "--target", topics.IMU_ANGLE, "-o", rob)
     return rep, rob, repaired, replayed
 
