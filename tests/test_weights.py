@@ -14,7 +14,7 @@ def test_no_pickle_anywhere():
     found = [f"{p.relative_to(src)}:{i + 1}" for p in src.rglob("*.py") for i, line in enumerate(p.read_text().splitlines()) if bad.search(line)]
     assert not found, f"pickle-based loading in: {found}"
     shipped = sorted(p.name for p in (src / "models").iterdir() if p.is_file() and p.name != "__init__.py")
-    assert {Path(n).suffix for n in shipped} <= {".safetensors", ".md"}, shipped
+    assert {Path(n).suffix for n in shipped} <= {".safetensors", ".md", ".json"}, shipped  # .json: the bands' reference, read by json.loads (data)
     # the models the stages load by default are all there (an empty folder would pass the line above)
     assert {"sim-diffusion.safetensors", "sim-regress.safetensors", "sim-csdi.safetensors", "sim-policy.safetensors",
-            "sim-policy-in-hand.safetensors"} <= set(shipped), shipped
+            "sim-policy-in-hand.safetensors", "sim-calibration.json"} <= set(shipped), shipped
