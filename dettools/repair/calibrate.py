@@ -20,6 +20,7 @@ says so: the band's source is "reference", never an uncalibrated band.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -129,22 +130,21 @@ class Calibration:
 def reference(method: str, evidence: str, path: str | Path = REFERENCE) -> Calibration | None:
     """The shipped reference calibration of `method` with evidence `evidence`, or None where the
     reference has none (then the method writes no band, and says so)."""
-    p = Path(path)
-    if not p.exists():
-        return None
-    d = json.loads(p.read_text())
-    c = d.get("calibrations", {}).get(evidence, {}).get(method)
+    c = _reference_file(str(path)).get("calibrations", {}).get(evidence, {}).get(method)
     return None if c is None else Calibration.from_json(c)
 
 
-def _reference_file(path: str | Path = REFERENCE) -> dict:
+@functools.lru_cache(maxsize=4)
+def _reference_file(path: str) -> dict:
+    """The reference JSON at `path` ({} where there is none), read once per process: every
+    method and interval of a pass asks for it."""
     p = Path(path)
     return json.loads(p.read_text()) if p.exists() else {}
 
 
 def reference_rmse(method: str, evidence: str, path: str | Path = REFERENCE) -> float | None:
     """The method's RMSE (deg) over the reference's stretches, or None where it has none."""
-    return _reference_file(path).get("rmse", {}).get(evidence, {}).get(method)
+    return _reference_file(str(path)).get("rmse", {}).get(evidence, {}).get(method)
 
 
 def calibration(val, method: str, j: int, evidence: str) -> Calibration | None:
@@ -152,8 +152,9 @@ def calibration(val, method: str, j: int, evidence: str) -> Calibration | None:
     stretches' errors where it has MIN_STRETCHES of them, else the shipped reference (None
     where that has no entry for the method)."""
     got = val.pooled(method, j) if len(val.of(j)) >= MIN_STRETCHES else None
-    if got is not None and np.isfinite(Calibration.from_errors(*got).quantile(0.5)).all():
-        return Calibration.from_errors(*got)
+    own = None if got is None else Calibration.from_errors(*got)
+    if own is not None and np.isfinite(own.quantile(0.5)).all():
+        return own
     return reference(method, evidence)
 
 
