@@ -60,6 +60,10 @@ SIM, FDD, REPAIR, REPLAY = ("dettools.record.sim:SimConfig", "dettools.detect:Fd
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), cls=Default, config=SIM)
 @click.option("--wander", "wander_px", type=float, cls=Default, config=SIM, help="Sim: the operator moves the block about the frame, this many pixels (std).")
 @click.option("--light-drift", type=float, cls=Default, config=SIM, help="Sim: the room light changes by this fraction over the session.")
+@click.option("--camera", type=click.Choice(["ideal", "realistic"]), cls=Default, config=SIM,
+              help="Sim: the camera model. ideal: the scene at each frame's instant; realistic: motion blur, rolling shutter, auto exposure and white balance, a tilted distorting lens, sensor noise, JPEG at 70 (docs/camera.md).")
+@click.option("--camera-effects", cls=Default, config=SIM,
+              help="Sim: only these camera effects, comma-separated (blur, rolling-shutter, exposure, lens, noise, compression), to measure one alone.")
 @click.option("--realtime", is_flag=True, help="Sim: pace the frames at the camera's rate, as a live camera would.")
 @click.option("--flush-seconds", type=click.FloatRange(0, 3600, min_open=True), default=1.0,
               help="A crash loses at most this much: the log (OUT.part until finished) is put on disk this often.")
@@ -73,6 +77,8 @@ def record(source, imu, realtime, flush_seconds, out, force, **o):
       det record --source camera:0 --imu serial:/dev/ttyUSB0 --seconds 60 -o logs/live.mcap
       det record --source camera:clip.mp4 --imu udp:9870 -o logs/from_file.mcap
       det record --source sim --realtime --seconds 60 -o logs/paced.mcap
+      det record --source sim --camera realistic --seed 3 -o logs/hard.mcap
+      det record --source sim --camera-effects blur,noise -o logs/blur-noise.mcap
 
     While recording, the log is OUT.part; after a crash, `det recover OUT.part -o OUT`.
     """
@@ -91,6 +97,8 @@ def record(source, imu, realtime, flush_seconds, out, force, **o):
 
     if realtime:
         raise click.BadParameter("a camera is real time already; --realtime paces the sim source", param_hint="--realtime")
+    if o.get("camera") or o.get("camera_effects"):
+        raise click.BadParameter("a real camera has its own look; --camera and --camera-effects model the sim's", param_hint="--camera")
     cfg = LiveConfig(source=source, imu=imu, seconds=o["seconds"], jpeg_quality=o["jpeg_quality"], width=o["width"], height=o["height"],
                      fps=o["fps"], flush_s=flush_seconds)
     with Progress("record (Ctrl-C stops)") as p:

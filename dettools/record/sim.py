@@ -18,6 +18,7 @@ from dettools import topics
 from dettools.errors import check
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
+from dettools.record.camera import MODELS, Camera, CameraConfig
 from dettools.record.operator import SPEEDS, Human, ImuModel, OperatorConfig, block_angle
 from dettools.record.scene import Scene
 
@@ -38,6 +39,8 @@ class SimConfig:
     jpeg_quality: int = 90
     wander_px: float = 0.0  # the operator moves the block about (1 sigma, pixels of a 720 frame)
     light_drift: float = 0.0  # the room light changes by this fraction over the session
+    camera: str = "ideal"  # camera.py: "ideal" (every earlier log's look) or "realistic"
+    camera_effects: str = ""  # comma-separated camera.EFFECTS instead of the camera's own ("" = the camera's)
     seed: int = 0
     epoch_ns: int = SESSION_EPOCH_NS
 
@@ -53,6 +56,13 @@ class SimConfig:
         check(0 <= self.wander_px <= 200, "wander_px", "in [0, 200] pixels", self.wander_px)
         check(-0.9 <= self.light_drift <= 2, "light_drift", "in [-0.9, 2]", self.light_drift)
         check(self.epoch_ns >= 0, "epoch_ns", ">= 0", self.epoch_ns)
+        check(self.camera in MODELS, "camera", f"one of {', '.join(MODELS)}", self.camera)
+        self.camera_config  # noqa: B018 (validates the effects)
+
+    @property
+    def camera_config(self) -> CameraConfig:
+        effects = tuple(e.strip() for e in self.camera_effects.split(",") if e.strip()) or None
+        return CameraConfig.of(self.camera, effects)
 
     @property
     def operator(self) -> OperatorConfig:
@@ -69,6 +79,12 @@ class SimConfig:
 def simulate(cfg: SimConfig):
     """Draw a session: (scene, human, frame times s, block yaw at frames, centre offsets,
     flicker, IMU times s, IMU angles), all from cfg.seed."""
+    return _simulate(cfg)[:8]
+
+
+def _simulate(cfg: SimConfig):
+    """simulate()'s eight, then the block's yaw at SIM_RATE (t_sim s, theta deg) for a camera
+    that renders between frames."""
     rng = np.random.default_rng(cfg.seed)
     scene = Scene.draw(rng, cfg.width, cfg.height)
     human = Human.draw(rng)
@@ -94,7 +110,7 @@ def simulate(cfg: SimConfig):
     flicker = flicker * (1 + cfg.light_drift * tf / max(cfg.seconds, 1e-9))
     imu = ImuModel(cfg.imu_rate_hz, cfg.imu_noise_deg)
     ti, ai = imu.sample(t_sim, theta, cfg.seconds, rng)
-    return scene, human, tf, theta_f, sway, flicker, ti, ai
+    return scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta
 
 
 def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None, realtime: bool = False, flush_s: float = 1.0) -> dict:
@@ -103,7 +119,10 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
     and demos; the bytes are the same). flush_s: the crash-loss window (LogWriter). The log is
     OUT.part until it is finished; the session record and the background plate go first, so a
     log recovered after a crash has them."""
-    scene, human, tf, theta_f, sway, flicker, ti, ai = simulate(cfg)
+    scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta = _simulate(cfg)
+    cam_cfg = cfg.camera_config
+    quality = cam_cfg.jpeg_quality if cam_cfg.has("compression") else cfg.jpeg_quality
+    shoot = _camera(cfg, cam_cfg, scene, tf, theta_f, sway, flicker, t_sim, theta)
     params = asdict(cfg)
     ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
     with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
@@ -123,7 +142,8 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
             "seconds": cfg.seconds,
             "imu_rate_hz": cfg.imu_rate_hz,
             "imu_noise_deg": cfg.imu_noise_deg,
-            "jpeg_quality": cfg.jpeg_quality,
+            "jpeg_quality": quality,
+            **cam_cfg.describe(cfg.width),
             "human.delay_s": round(human.delay_s, 4),
             "human.tau_s": round(human.tau_s, 4),
             "human.tremor_deg": round(human.tremor_deg, 4),
@@ -131,7 +151,8 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
         }
         w.add_metadata(topics.META_SESSION, session)
         w.add_pass(w.provenance)
-        ok, png = cv2.imencode(".png", scene.background())
+        first = shoot(0)  # a realistic camera's plate takes its gains from its first frame
+        ok, png = cv2.imencode(".png", shoot.plate())
         w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", png.tobytes(), cfg.epoch_ns)
         start = time.monotonic()
         k = 0
@@ -142,10 +163,38 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
             while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
                 w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
                 k += 1
-            frame = scene.render(float(theta_f[i]), sway[i], float(flicker[i]), noise=i)
-            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, cfg.jpeg_quality), frame=i)
+            frame = first if i == 0 else shoot(i)
+            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, quality), frame=i)
             if progress:
                 progress(i + 1, cfg.frames)
         for j in range(k, len(ti)):  # the samples after the last frame
             w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[j]), float(ai[j])))
     return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}
+
+
+class _camera:
+    """shoot(i) -> frame i (H, W, 3) uint8, in order; shoot.plate() -> the background plate.
+    The ideal camera renders the scene at tf[i] with its cycled noise fields (the bytes every
+    earlier log has); any other renders through camera.Camera, its exposure window centred
+    on tf[i] (the frame's timestamp is its middle row's mid-exposure, so the IMU and the frame
+    mean the same instant), the block's yaw and sway interpolated between frames."""
+
+    def __init__(self, cfg, cam_cfg, scene, tf, theta_f, sway, flicker, t_sim, theta):
+        self.scene, self.tf, self.theta_f, self.sway, self.flicker, self.t_sim, self.theta = scene, tf, theta_f, sway, flicker, t_sim, theta
+        self.cam = None if cam_cfg.ideal else Camera(cam_cfg, cfg.width, cfg.height, cfg.fps, cfg.seed)
+
+    def _radiance(self, t: float) -> np.ndarray:
+        """The unlit scene at time t (s): (H, W, 3) uint8, the block's yaw and sway between frames."""
+        off = np.array([np.interp(t, self.tf, self.sway[:, 0]), np.interp(t, self.tf, self.sway[:, 1])])
+        return self.scene.compose(float(np.interp(t, self.t_sim, self.theta)), off)
+
+    def __call__(self, i: int) -> np.ndarray:
+        if self.cam is None:
+            return self.scene.render(float(self.theta_f[i]), self.sway[i], float(self.flicker[i]), noise=i)
+        offs = self.cam.offsets()
+        # the room's light (its map and this frame's flicker) is the same over one exposure
+        return self.cam.capture(self._radiance, float(self.tf[i]) - (offs[-1] + offs[0]) / 2, self.scene._light * np.float32(self.flicker[i]))
+
+    def plate(self) -> np.ndarray:
+        bg = self.scene.background()
+        return bg if self.cam is None else self.cam.plate(self.scene._table.astype(np.float32) * self.scene._light)
