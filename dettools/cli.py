@@ -19,7 +19,7 @@ os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 from dettools import __version__, registry  # noqa: E402
-from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option, repair_line  # noqa: E402
+from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option, repair_line, sim_only  # noqa: E402
 from dettools.errors import DetError  # noqa: E402
 
 
@@ -60,10 +60,8 @@ SIM, FDD, REPAIR, REPLAY = ("dettools.record.sim:SimConfig", "dettools.detect:Fd
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), cls=Default, config=SIM)
 @click.option("--wander", "wander_px", type=float, cls=Default, config=SIM, help="Sim: the operator moves the block about the frame, this many pixels (std).")
 @click.option("--light-drift", type=float, cls=Default, config=SIM, help="Sim: the room light changes by this fraction over the session.")
-@click.option("--camera", type=click.Choice(["ideal", "realistic"]), cls=Default, config=SIM,
-              help="Sim: the camera model. ideal: the scene at each frame's instant; realistic: motion blur, rolling shutter, auto exposure and white balance, a tilted distorting lens, sensor noise, JPEG at 70 (docs/camera.md).")
-@click.option("--camera-effects", cls=Default, config=SIM,
-              help="Sim: only these camera effects, comma-separated (blur, rolling-shutter, exposure, lens, noise, compression), to measure one alone.")
+@click.option("--camera", type=click.Choice(["ideal", "realistic"]), cls=Default, config=SIM, help="Sim: realistic adds blur, rolling shutter, auto exposure, lens, noise, JPEG 70 (docs/camera.md).")
+@click.option("--camera-effects", cls=Default, config=SIM, help="Sim: only these camera effects, comma-separated (docs/camera.md), to measure one alone.")
 @click.option("--realtime", is_flag=True, help="Sim: pace the frames at the camera's rate, as a live camera would.")
 @click.option("--flush-seconds", type=click.FloatRange(0, 3600, min_open=True), default=1.0,
               help="A crash loses at most this much: the log (OUT.part until finished) is put on disk this often.")
@@ -95,10 +93,7 @@ def record(source, imu, realtime, flush_seconds, out, force, **o):
         raise click.BadParameter(f"{source!r}: expected 'sim' or camera:INDEX|camera:FILE", param_hint="--source")
     from dettools.record.live import LiveConfig, record_live
 
-    if realtime:
-        raise click.BadParameter("a camera is real time already; --realtime paces the sim source", param_hint="--realtime")
-    if o.get("camera") or o.get("camera_effects"):
-        raise click.BadParameter("a real camera has its own look; --camera and --camera-effects model the sim's", param_hint="--camera")
+    sim_only(realtime=realtime, camera=o.get("camera") or o.get("camera_effects"))
     cfg = LiveConfig(source=source, imu=imu, seconds=o["seconds"], jpeg_quality=o["jpeg_quality"], width=o["width"], height=o["height"],
                      fps=o["fps"], flush_s=flush_seconds)
     with Progress("record (Ctrl-C stops)") as p:
@@ -150,18 +145,9 @@ def info(log, as_json):
       det info logs/demo/occlusion.mcap
       det info logs/demo/occlusion.mcap --json | jq '.intervals'
     """
-    from dettools.info import info as describe
-    from dettools.info import render
+    from dettools import info as stage
 
-    d = describe(log)
-    if as_json:
-        import json
-
-        click.echo(json.dumps(d, indent=2))
-    else:
-        from rich.console import Console
-
-        render(d, Console())
+    stage.show(stage.info(log), as_json)
 
 
 @main.command()
@@ -176,19 +162,17 @@ def recover(broken, out, force):
       det recover logs/session.mcap.part -o logs/session.mcap
       det recover damaged.mcap -o salvaged.mcap
     """
-    from dettools.log.recover import describe
-    from dettools.log.recover import recover as run
+    from dettools.log import recover as stage
 
     with Progress("recover") as p:
-        r = run(broken, out, force=force, progress=p)
-    for line in describe(r, out):
-        click.echo(line)
+        r = stage.recover(broken, out, force=force, progress=p)
+    click.echo("\n".join(stage.describe(r, out)))
 
 
 # --- inject ----------------------------------------------------------------------------------
 @main.command()
 @click.argument("log", type=click.Path())
-@click.option("--kind", required=True, type=click.Choice(registry.KINDS))
+@click.option("--kind", required=True, type=click.Choice(registry.INJECT_KINDS), help="The paper's four, or frozen (a stalled camera: the last good frame repeated).")
 @click.option("--interval", type=IntervalType(), default=None, help="Frames S:E, S the first anomalous frame, E the first valid one after. Default 60:90 (the paper's 1 s).")
 @click.option("--duration", type=click.Choice(["0.5", "1", "1.5"]), default=None, help="The paper's intervals: 0.5 -> 68:83, 1 -> 60:90, 1.5 -> 52:97.")
 @click.option("--strength", type=float, default=None, help="Occlusion opacity (1); lighting brightness factor (0.05); noise final density (0.5); out-of-frame distance (1 = fully out).")
@@ -196,7 +180,7 @@ def recover(broken, out, force):
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), default=None, help="Quality of the re-encoded frames (default: the session's).")
 @output_option
 def inject(log, kind, interval, duration, out, force, **o):
-    """Inject one of the DET paper's four anomalies into a new log.
+    """Inject an anomaly into a new log: one of the DET paper's four, or a camera-stream fault.
 
     The interval goes to /truth/anomaly (ground truth for scoring detection); the clean frames
     are kept on /truth/camera/image.
@@ -206,6 +190,7 @@ def inject(log, kind, interval, duration, out, force, **o):
       det inject logs/demo/session.mcap --kind occlusion -o logs/demo/occlusion.mcap
       det inject in.mcap --kind noise --duration 1.5 -o noisy.mcap
       det inject in.mcap --kind lighting --interval 10:40 --strength 0.1 -o dark.mcap
+      det inject in.mcap --kind frozen --interval 60:90 -o stalled.mcap
     """
     from dettools import inject as stage
 
@@ -225,6 +210,7 @@ def inject(log, kind, interval, duration, out, force, **o):
 @click.option("--pixels", "-P", type=int, cls=Default, config=FDD, shown_only=True, help="P: differing mask pixels that make an anomaly, at 720x720.")
 @click.option("-k", "k", type=int, cls=Default, config=FDD, shown_only=True, help="k: consecutive frames without the marker.")
 @click.option("--tolerance", "tolerance_px", type=float, cls=Default, config=FDD, shown_only=True, help="Shift (pixels at 720) that explains a change away (paper: 0).")
+@click.option("--frozen-diff", type=float, cls=Default, config=FDD, shown_only=True, help="Mean grey change from the frame before under which a frame is frozen (a stalled camera); 0: off.")
 @click.option("--image-topic", cls=Default, config=FDD)
 @click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
 @click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")
@@ -286,8 +272,7 @@ def track(logs, out, force, jobs, ray, **o):
 @click.option("--steps", type=click.IntRange(1, 1000), cls=Default, config=REPAIR, help="Diffusion: denoising steps (of the 100 of a full chain).")
 @click.option("--prior", type=click.Choice(registry.PRIORS), default=None,
               help="diffusion and regress: what the gap's latents are conditioned on: the valid crops turned to this baseline's angle, or 'blend' (the paper's form). Default: what the model was trained with.")
-@click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), cls=Default, config=REPAIR,
-              help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
+@click.option("--strength", type=click.FloatRange(0.0, 1.0, min_open=True), cls=Default, config=REPAIR, help="Diffusion: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).")
 @click.option("--decode", type=click.Choice(registry.DECODES), cls=Default, config=REPAIR,
               help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
 @click.option("--evidence", type=click.Choice(registry.EVIDENCE), cls=Default, config=REPAIR,

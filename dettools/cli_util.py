@@ -37,6 +37,17 @@ class Default(click.Option):
             self.default = own
 
 
+SIM_ONLY = {"realtime": "a camera is real time already; --realtime paces the sim source",
+            "camera": "a real camera has its own look; --camera and --camera-effects model the sim's"}
+
+
+def sim_only(**options) -> None:
+    """A usage error naming the first sim-only option (SIM_ONLY) given with a real camera."""
+    for name, on in options.items():
+        if on:
+            raise click.BadParameter(SIM_ONLY[name], param_hint=f"--{name}")
+
+
 def given(options: dict) -> dict:
     """The options the user gave (None: not given, so the config's default stands)."""
     return {k: v for k, v in options.items() if v is not None}

@@ -235,6 +235,18 @@ def _intervals_table(d: dict):
     return t
 
 
+def show(d: dict, as_json: bool = False) -> None:
+    """Print `info()` on stdout: as JSON (for scripts), or as render() draws it."""
+    if as_json:
+        import json
+
+        print(json.dumps(d, indent=2))
+    else:
+        from rich.console import Console
+
+        render(d, Console())
+
+
 def render(d: dict, console) -> None:
     """Print `info()` on a rich Console: a header, the session, then channels, passes and
     anomaly intervals as tables (every channel names the pass that made it)."""

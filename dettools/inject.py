@@ -8,6 +8,10 @@ sentence, with the choices the paper leaves open, is in docs/paper-notes.md:
 - out-of-frame: the hand and the block "shifted out of the frame" (the paper used a green
   screen; we segment the foreground against the log's background plate).
 
+Beside them, the faults of real camera streams (registry.STREAM_KINDS; docs/camera.md):
+- frozen: a stalled USB or network camera: the last good frame (S - 1) delivered again, its
+  JPEG bytes unchanged, under each new timestamp, until the stream recovers at E.
+
 The output log keeps every record of the input. The frames of /camera/image inside the interval
 are replaced; the clean frames are kept unchanged on /truth/camera/image (once: a second
 injection keeps the first truth), and the interval goes to /truth/anomaly as ground truth.
@@ -26,7 +30,7 @@ from dettools.errors import InputError, LogError, check
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
-from dettools.registry import KINDS
+from dettools.registry import INJECT_KINDS
 
 # The paper's (S_A, E_A) for anomalies of 0.5, 1 and 1.5 s in a 150-frame clip at 30 FPS.
 PAPER_INTERVALS = {0.5: (68, 83), 1.0: (60, 90), 1.5: (52, 97)}
@@ -34,7 +38,7 @@ PAPER_INTERVALS = {0.5: (68, 83), 1.0: (60, 90), 1.5: (52, 97)}
 # noise final salt-and-pepper density; out-of-frame how far out (1 = fully out of frame).
 # The lighting default is dark enough that ArUco loses the marker, as the paper says this anomaly
 # does (docs/paper-notes.md has the measurement).
-DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0}
+DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0, "frozen": 1.0}  # frozen: no strength
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,8 @@ class InjectConfig:
     color: tuple[int, int, int] | None = None  # occlusion: BGR of the polygon (None: drawn from seed)
 
     def __post_init__(self):
-        check(self.kind in KINDS, "kind", f"one of {', '.join(KINDS)}", self.kind)
+        check(self.kind in INJECT_KINDS, "kind", f"one of {', '.join(INJECT_KINDS)}", self.kind)
+        check(self.kind != "frozen" or self.start_frame >= 1, "interval", "S >= 1 for frozen (frame S - 1 is the one repeated)", self.start_frame)
         check(0 <= self.start_frame < self.end_frame, "interval", "S:E with 0 <= S < E", f"{self.start_frame}:{self.end_frame}")
         s = self.strength
         check(s is None or 0 < s <= 1, "strength", "in (0, 1]", s)
@@ -196,6 +201,20 @@ class _OutOfFrame:
         return np.clip(fg * m + self.plate * (1 - m), 0, 255).astype(np.uint8)
 
 
+class _Frozen:
+    """The frame before the interval, again (inject.run copies its JPEG bytes instead; this is
+    the pixel form, for a caller that degrades decoded frames)."""
+
+    def __init__(self, cfg: InjectConfig, last: np.ndarray | None):
+        self.cfg, self.last = cfg, last
+
+    def detail(self) -> dict:
+        return {"repeated_frame": self.cfg.start_frame - 1}
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        return self.last
+
+
 def _interval_ns(frame_times: np.ndarray, s: int, e: int) -> tuple[int, int]:
     """Log times of frames s and e; e may be the frame count (one period after the last)."""
     end = int(frame_times[e]) if e < len(frame_times) else int(frame_times[-1]) + LogReader.frame_period_ns(frame_times)
@@ -224,10 +243,18 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
         with p.writer({**asdict(cfg), "strength": cfg.level, "jpeg_quality": quality}) as w:
             w.declare(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
 
+            last = {}  # frozen: the JPEG of frame S - 1, repeated
+
             def on_frame(i, msg):
                 nonlocal effect
                 data = msg.data
-                if s <= i < e:
+                if cfg.kind == "frozen":
+                    if i == s - 1:
+                        last["jpeg"] = messages.image_jpeg(data)
+                        effect = _Frozen(cfg, None)
+                    elif s <= i < e:
+                        data = messages.image_message(msg.log_time, last["jpeg"])
+                elif s <= i < e:
                     img = messages.decode_image(data)
                     if img is None:
                         raise LogError(src, f"{topics.CAMERA_IMAGE} frame {i} does not decode as an image")
@@ -251,14 +278,18 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
 
 def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, plate: np.ndarray | None = None, first: np.ndarray | None = None):
     """The anomaly of cfg as a callable (frame BGR, p in (0, 1) across the interval) -> frame.
-    out-of-frame needs the empty-scene plate and a frame showing the foreground (ValueError
-    without them). Also what the repair's self-validation degrades its stretches with."""
+    out-of-frame needs the empty-scene plate and a frame showing the foreground, frozen as
+    `first` the frame before the interval (ValueError without them). Also what the repair's self-validation degrades its stretches with."""
     if cfg.kind == "occlusion":
         return _Occlusion(cfg, shape, rng)
     if cfg.kind == "lighting":
         return _Lighting(cfg, shape, rng)
     if cfg.kind == "noise":
         return _Noise(cfg, shape, rng)
+    if cfg.kind == "frozen":
+        if first is None:
+            raise ValueError("frozen needs the frame before the interval")
+        return _Frozen(cfg, first)
     if plate is None or first is None:
         raise ValueError("out-of-frame needs the empty-scene plate")
     return _OutOfFrame(cfg, shape, rng, plate, first)

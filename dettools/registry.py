@@ -26,7 +26,9 @@ TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
 EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------
-KINDS = ("occlusion", "lighting", "noise", "out-of-frame")
+KINDS = ("occlusion", "lighting", "noise", "out-of-frame")  # the DET paper's four (its experiments, the grids)
+STREAM_KINDS = ("frozen",)  # the faults of real camera streams (issue 19): the last good frame repeated
+INJECT_KINDS = KINDS + STREAM_KINDS
 
 # --- detection presets (det detect --preset) -----------------------------------------------------
 PRESETS = ("default", "paper")

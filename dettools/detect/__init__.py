@@ -9,7 +9,7 @@ of consecutive frames without the region of interest (the ArUco marker) that mak
     config.py    FddConfig (B, T, P, k, ...), the presets
     strips.py    M as four strips; a frame's blurred strips, local extremes, impulses, own block
     baseline.py  D between two frames; the first-frame and running baselines (the onset rule)
-    flags.py     the two-way merge, the missing-marker rule, intervals [S, E) and their reasons
+    flags.py     the two-way merge, the missing-marker and frozen-frame rules, intervals [S, E), their reasons
     score.py     the passes over the frames (forwards, backwards)
     here         run(): the log pass
 
@@ -28,7 +28,7 @@ import numpy as np
 
 from dettools import topics, vision
 from dettools.detect.config import DEFAULT, PAPER, PRESETS, FddConfig, with_options
-from dettools.detect.flags import REASONS, Flags, anomalous_runs, intervals, roi_lost, to_intervals, two_way
+from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames, intervals, roi_lost, to_intervals, two_way
 from dettools.detect.score import Progress, Scorer, Scores
 from dettools.detect.strips import band_strips, edge_mask
 from dettools.log import messages
@@ -83,9 +83,10 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         times = r.frame_times(cfg.image_topic)
         dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id)
         scorer, sc = score(r, cfg, dictionary, marker_id, progress)
-        # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12)
+        # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12),
+        #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)
-        flags = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill))
+        flags = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill), frozen_frames(sc.change, cfg.frozen_diff))
         runs = anomalous_runs(flags, cfg.merge_gap, cfg.min_frames)
         anomalous = np.zeros(len(times), bool)
         for s, e in runs:

@@ -30,6 +30,7 @@ class FddConfig:
     merge_gap: int = 2  # runs at most this many valid frames apart are one interval
     min_frames: int = 3  # shorter intervals are dropped
     edge_run_max: int = 60  # frames: longest one-pass run at the log's start or end kept
+    frozen_diff: float = 0.15  # a frame whose mean |grey change| from the one before is under this is frozen (0 = off)
     onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
     recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
     own_block: float = 2.0  # mask pixels within this many marker sides of the marker don't count (0 = off)
@@ -53,6 +54,7 @@ class FddConfig:
         check(self.impulse_pixels >= 0, "impulse_pixels", ">= 0", self.impulse_pixels)
         check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
         check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
+        check(0 <= self.frozen_diff <= 10, "frozen_diff", "in [0, 10] grey levels (0 = off)", self.frozen_diff)
         check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
         check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
         check(self.recent_frames >= 1, "recent_frames", ">= 1 frames", self.recent_frames)
@@ -66,9 +68,10 @@ class FddConfig:
                 check(False, "dictionary", "an OpenCV ArUco dictionary name such as DICT_4X4_50", self.dictionary)
 
 
-# The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged.
+# The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged,
+# no frozen-frame rule (the paper has none).
 PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
-                  min_frames=1, tolerance_px=0, color=False, own_block=0)
+                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}
 

@@ -9,7 +9,8 @@ import numpy as np
 
 from dettools.log import messages
 
-REASONS = ("impulse-noise", "edge-intrusion", "roi-lost")  # reported in this order of precedence
+REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen")  # the first three in this order of precedence
+FROZEN = "frozen"  # reported before them: a stale frame shows nothing anomalous, it is the last one again
 
 
 class Flags(NamedTuple):
@@ -18,9 +19,18 @@ class Flags(NamedTuple):
     noise: np.ndarray  # impulse noise
     edge: np.ndarray  # edge intrusion: D > P against the baseline
     lost: np.ndarray  # the marker lost for k frames (roi_lost)
+    frozen: np.ndarray | None = None  # the frame before it again (frozen_frames); None: off
 
     def any(self) -> np.ndarray:
-        return self.noise | self.edge | self.lost
+        out = self.noise | self.edge | self.lost
+        return out if self.frozen is None else out | self.frozen
+
+
+def frozen_frames(change: np.ndarray, limit: float) -> np.ndarray:
+    """(n,) bool: frames whose mean absolute grey change from the frame before (change, NaN at
+    frame 0) is under `limit`. A live camera never delivers that, its sensor noise is new every
+    frame; a stalled one delivers the last frame again (off with limit 0)."""
+    return (change < limit) if limit > 0 else np.zeros(len(change), bool)
 
 
 def intervals(flags: np.ndarray, merge_gap: int) -> list[tuple[int, int]]:
@@ -72,14 +82,18 @@ def roi_lost(roi: np.ndarray, k: int, backfill: bool) -> np.ndarray:
 
 def anomalous_runs(flags: Flags, merge_gap: int, min_frames: int) -> list[tuple[int, int]]:
     """The anomalous intervals [S, E): runs of any flag, merged over merge_gap, of at least
-    min_frames frames."""
-    return [(a, b) for a, b in intervals(flags.any(), merge_gap) if b - a >= min_frames]
+    min_frames frames, or holding a frozen frame (one stale frame is a stale angle already)."""
+    frozen = flags.frozen if flags.frozen is not None else np.zeros(len(flags.noise), bool)
+    return [(a, b) for a, b in intervals(flags.any(), merge_gap) if b - a >= min_frames or frozen[a:b].any()]
 
 
 def reason(flags: Flags, s: int, e: int) -> str:
-    """What flagged [s, e) first, ties in REASONS' order; roi-lost if nothing did."""
+    """What flagged [s, e): frozen if any frame is; else the first flag, ties in REASONS'
+    order; roi-lost if nothing did."""
+    if flags.frozen is not None and flags.frozen[s:e].any():
+        return FROZEN
     for i in range(s, e):
-        for name, flag in zip(REASONS, flags):
+        for name, flag in zip(REASONS[:3], flags[:3]):
             if flag[i]:
                 return name
     return REASONS[2]

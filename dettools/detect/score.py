@@ -28,6 +28,7 @@ class Scores:
     corners: np.ndarray  # (n, 4, 2) float32, NaN where not found
     edge: np.ndarray  # bool, edge intrusion (both passes merged by two_way)
     noise: np.ndarray  # bool, impulse noise
+    change: np.ndarray  # float, mean |grey change| from the frame before (a quarter-size grid), NaN at 0
 
 
 class Scorer:
@@ -66,10 +67,15 @@ class Scorer:
     def forward(self, scanned: Iterable, n: int, progress: Progress = None) -> Scores:
         """The forward pass over vision.scan's (i, message, BGR, grey, marker) for n frames."""
         sc = Scores(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool),
-                    np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool))
+                    np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool), np.full(n, np.nan))
         base = self.baseline()
         total = 2 * n if self.cfg.baseline == "running" else n
+        prev = None  # the frame before, every 4th pixel of every 4th row: (H/4, W/4) int16
         for i, _, img, gray, marker in scanned:
+            small = gray[::4, ::4].astype(np.int16)
+            if prev is not None and prev.shape == small.shape:
+                sc.change[i] = float(np.abs(small - prev).mean())
+            prev = small
             sc.impulses[i] = self.impulses(gray)
             if marker is not None:
                 sc.roi[i], sc.corners[i] = True, marker.corners

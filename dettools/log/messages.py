@@ -144,6 +144,11 @@ def image_message(t_ns: int, jpeg: bytes) -> bytes:
     return msg.SerializeToString()
 
 
+def image_jpeg(data: bytes) -> bytes:
+    """The JPEG bytes inside a serialized foxglove.CompressedImage."""
+    return CompressedImage.FromString(data).data
+
+
 def decode_image(data: bytes) -> np.ndarray | None:
     """BGR uint8 image (H, W, 3) from a serialized foxglove.CompressedImage; None if the
     payload does not decode (the caller names the file and frame)."""

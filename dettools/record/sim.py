@@ -122,7 +122,7 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
     scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta = _simulate(cfg)
     cam_cfg = cfg.camera_config
     quality = cam_cfg.jpeg_quality if cam_cfg.has("compression") else cfg.jpeg_quality
-    shoot = _camera(cfg, cam_cfg, scene, tf, theta_f, sway, flicker, t_sim, theta)
+    shoot = _camera(cfg, cam_cfg, scene, (tf, theta_f, sway, flicker, t_sim, theta))
     params = asdict(cfg)
     ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
     with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
@@ -179,8 +179,10 @@ class _camera:
     on tf[i] (the frame's timestamp is its middle row's mid-exposure, so the IMU and the frame
     mean the same instant), the block's yaw and sway interpolated between frames."""
 
-    def __init__(self, cfg, cam_cfg, scene, tf, theta_f, sway, flicker, t_sim, theta):
-        self.scene, self.tf, self.theta_f, self.sway, self.flicker, self.t_sim, self.theta = scene, tf, theta_f, sway, flicker, t_sim, theta
+    def __init__(self, cfg, cam_cfg, scene, motion: tuple):
+        # motion: simulate()'s frame times, yaw at frames, sway and flicker, and the yaw at SIM_RATE (t_sim, theta)
+        self.scene = scene
+        self.tf, self.theta_f, self.sway, self.flicker, self.t_sim, self.theta = motion
         self.cam = None if cam_cfg.ideal else Camera(cam_cfg, cfg.width, cfg.height, cfg.fps, cfg.seed)
 
     def _radiance(self, t: float) -> np.ndarray:

@@ -52,6 +52,7 @@ SOURCES = ("raw", "median", "gain", "partial", "edge", "median-partial")
 VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.061, "partial": 0.155, "edge": 0.47, "median-partial": 0.036}
 NOISY_RAW_VARIANCE = 1.37
 NOISY_REASON = "impulse-noise"  # the FDD reason (detect.REASONS) of such an interval
+FROZEN_REASON = "frozen"  # an interval of stale frames (the last good one repeated): it holds no evidence
 MIN_GAIN = 1.25  # a frame this much darker or brighter than its reference is gain-restored
 REJECT_DEG = 45.0  # further than this from the straight line between the valid frames: a misread
 NEIGHBOURS = 4  # frames on each side whose observations a reading is checked against
@@ -149,7 +150,8 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     the JPEG bytes of every interval's frames and of the frames beside them; corners (n, 4, 2)
     px, the marker found on each frame (NaN where none)."""
     n = len(angle)
-    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
+    # a frozen interval's frames are an earlier frame again: what they show is not their time's
+    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n and iv.kind != FROZEN_REASON]
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
     noisy = [iv.kind == NOISY_REASON for iv in ivs]
     fit = track_fit(r)

@@ -56,12 +56,15 @@ def stretches(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> li
 
 
 def kind_of(reason: str, middle: np.ndarray | None, ref: np.ndarray | None, plate: np.ndarray | None) -> str:
-    """The injector's kind (registry.KINDS) an interval shows, from FDD's reason and its middle
+    """The injector's kind (registry.INJECT_KINDS) an interval shows, from FDD's reason (frozen and
+    impulse noise name theirs) and its middle
     frame against the valid frame beside it: impulse noise; a frame MIN_GAIN darker or brighter
     throughout (GAIN_MATCH of its pixels the reference's times one gain), lighting; a frame showing under OUT_SHARE of the foreground (what differs from the plate)
     the reference shows, out-of-frame; else an occlusion."""
     if reason == evidence_.NOISY_REASON:
         return "noise"
+    if reason == evidence_.FROZEN_REASON:
+        return "frozen"
     if middle is None or ref is None:
         return "occlusion"
     g = max(float(middle.mean()), 1e-3) / max(float(ref.mean()), 1e-3)
@@ -189,6 +192,9 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     readings on the degraded frames in det track's convention, and its evidence."""
     data, fit, detector, plate, png, times, quality = scene
     a, b = st.span
+    if st.kind == "frozen":  # stale frames hold no evidence, as the real interval's hold none
+        st.evidence = evidence_.collect([], [], angle, st.observed(valid), fit, {}, png)
+        return st
     frames = {i: messages.decode_image(data[i]) for i in range(a, b) if i in data}
     first = frames.get(a)
     if first is None:

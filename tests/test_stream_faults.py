@@ -1,0 +1,72 @@
+"""Camera-stream faults (issue 19): a frozen stream injected, found by FDD, and never trusted
+by a later stage."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dettools import detect, inject, topics
+from dettools import track as track_stage
+from dettools.detect.flags import Flags, anomalous_runs, frozen_frames, reason
+from dettools.errors import DetError
+from dettools.log import LogReader, messages
+from dettools.record.sim import SimConfig, record_sim
+from dettools.repair import evidence
+from dettools.repair.angles import tracked
+from tests.conftest import SMALL
+
+
+def test_frozen_repeats_the_last_good_frame_byte_for_byte(sim_log, tmp_path):
+    out = tmp_path / "frozen.mcap"
+    iv = inject.run(sim_log, out, inject.InjectConfig(kind="frozen", start_frame=40, end_frame=55))
+    assert (iv.start_frame, iv.end_frame, iv.kind, iv.detail["repeated_frame"]) == (40, 55, "frozen", 39)
+    with LogReader(out) as r:
+        msgs = [m for _, _, m in r.messages([topics.CAMERA_IMAGE])]
+        jpeg = [messages.image_jpeg(m.data) for m in msgs]
+        assert all(jpeg[i] == jpeg[39] for i in range(40, 55))
+        assert jpeg[38] != jpeg[39] and jpeg[55] != jpeg[39]
+        # each repeat under its own time, as a driver stamps what it delivers
+        assert [m.log_time for m in msgs] == sorted({m.log_time for m in msgs})
+        assert [(t.start_frame, t.end_frame) for t in r.intervals(topics.TRUTH_ANOMALY)] == [(40, 55)]
+    with pytest.raises(DetError, match="S >= 1"):
+        inject.InjectConfig(kind="frozen", start_frame=0, end_frame=5)
+
+
+def test_frozen_rule_on_flags():
+    change = np.array([np.nan, 2.0, 1.5, 0.0, 0.0, 3.0, 0.01, 2.0])
+    fz = frozen_frames(change, 0.15)
+    assert fz.tolist() == [False, False, False, True, True, False, True, False]
+    assert not frozen_frames(change, 0).any()
+    none = np.zeros(8, bool)
+    f = Flags(none, none, none, fz)
+    # one stale frame is an interval although min_frames is 3; the reason names it
+    assert anomalous_runs(f, 0, 3) == [(3, 5), (6, 7)]
+    assert reason(f, 6, 7) == "frozen"
+    assert anomalous_runs(Flags(none, none, none), 0, 3) == []
+
+
+@pytest.mark.parametrize("camera", ["ideal", "realistic"])
+def test_fdd_finds_a_frozen_stream_and_track_does_not_trust_it(tmp_path, camera):
+    raw, inj, fdd, trk = (tmp_path / f"{x}.mcap" for x in ("raw", "inj", "fdd", "trk"))
+    record_sim(SimConfig(speed="L3", seed=2, camera=camera, **SMALL), raw)
+    detect.run(raw, tmp_path / "clean.mcap", detect.DEFAULT)
+    with LogReader(tmp_path / "clean.mcap") as r:
+        assert r.intervals(topics.FDD_INTERVALS) == []  # a live camera's frames always change
+    inject.run(raw, inj, inject.InjectConfig(kind="frozen", start_frame=50, end_frame=80))
+    found = detect.run(inj, fdd, detect.DEFAULT)
+    assert [(iv.start_frame, iv.end_frame, iv.kind) for iv in found] == [(50, 80, "frozen")]
+    assert detect.run(inj, tmp_path / "paper.mcap", detect.PAPER) == []  # the paper's rules cannot see it
+    track_stage.run(fdd, trk, track_stage.TrackConfig())
+    with LogReader(trk) as r:
+        _, angle, valid = tracked(r, trk)
+        assert not valid[50:80].any() and valid[45:50].all()
+        ev = evidence.gather(r, angle, valid)
+        assert not ev.accepted[50:80].any() and np.isnan(ev.angle[50:80]).all()
+
+
+def test_one_repeated_frame_is_found(sim_log, tmp_path):
+    inj, fdd = tmp_path / "inj.mcap", tmp_path / "fdd.mcap"
+    inject.run(sim_log, inj, inject.InjectConfig(kind="frozen", start_frame=30, end_frame=31))
+    found = detect.run(inj, fdd, detect.DEFAULT)
+    assert [(iv.start_frame, iv.end_frame, iv.kind) for iv in found] == [(30, 31, "frozen")]
