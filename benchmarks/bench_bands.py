@@ -1,9 +1,10 @@
 """The calibrated bands and `--method auto` (issue 18) on fresh sim logs, both evidence modes.
 
-    .venv/bin/python benchmarks/bench_bands.py [--logs 24] [--seed 36000] [--jobs 2] [-o DIR]
+    .venv/bin/python benchmarks/bench_bands.py [--logs 48] [--seed 36000] [--variant] [--jobs 2] [-o DIR]
 
-Logs: the four anomaly kinds x the paper's three intervals (0.5 s 68:83, 1 s 60:90, 1.5 s
-52:97) in 5 s clips, the speeds L1-L4 in turn, seeds from --seed (36000: fresh; the reference
+Logs: the evidence issue's grid, the four anomaly kinds x the speeds L1-L4 x the paper's three
+intervals (0.5 s 68:83, 1 s 60:90, 1.5 s 52:97) in 5 s clips, each cell once in 48 logs
+(--variant: the wander/light-drift scene of bench_evidence.VARIANT), seeds from --seed (36000: fresh; the reference
 calibration is 35000, the evidence grids 31000-34000). Each log is detected, tracked and
 repaired with `--method auto` (every default candidate) both ways. Per method: the RMSE over the
 injected interval against the IMU, the share of the interval's frames whose band holds the IMU
@@ -40,7 +41,7 @@ def one(job: dict) -> dict:
     s, e = inject.PAPER_INTERVALS[job["duration"]]
     trk, times, truth, files = tracked_log(job)
     stem = str(trk)[: -len("-trk.mcap")]
-    row = {k: job[k] for k in ("kind", "speed", "duration", "seed")}
+    row = {k: job[k] for k in ("kind", "speed", "duration", "seed")} | {"variant": bool(job.get("variant")), "truth": truth.round(4).tolist()}
     for mode in registry.EVIDENCE:
         rep = Path(f"{stem}-{mode}.mcap")
         cfg = RepairConfig(methods=(registry.AUTO,), evidence=mode)
@@ -54,10 +55,13 @@ def one(job: dict) -> dict:
                 idx = np.clip(np.searchsorted(t, times[s:e]), 0, len(t) - 1)
                 f, lo_, hi_ = a[idx], lo[idx], hi[idx]
                 has = ~np.isnan(lo_)
+                row.setdefault(f"fills-{mode}", {})[m] = f.round(4).tolist()
                 row[f"{m}-{mode}"] = {"rmse": float(np.sqrt(np.mean((f - truth) ** 2))), "banded": int(has.sum()), "frames": e - s,
                                       "covered": int(np.sum(has & (truth >= lo_) & (truth <= hi_))), "width": float(np.nansum(hi_ - lo_))}
             chosen = {(d := json.loads(m.data))["frame"]: d.get("method") for _, _, m in r.messages([topics.angle(registry.AUTO)])}
         row[f"levels-{mode}"] = _levels(keep[0], cfg, truth, s, e, chosen) if keep else {}
+        # each method's errors on each stretch (against the tracked angle), for offline study of the choice rule
+        row[f"stretches-{mode}"] = {m: [np.round(e_[k][0], 4).tolist() for k in sorted(e_)] for m, e_ in keep[0].errors.items()} if keep else {}
         rep.unlink()
     for p in files:
         p.unlink()
@@ -169,9 +173,10 @@ def _figure(rows, path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--logs", type=int, default=24)
+    ap.add_argument("--logs", type=int, default=48, help="48: every kind x speed x duration once")
     ap.add_argument("--seed", type=int, default=36000)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--variant", action="store_true", help="the wander/light-drift scene (bench_evidence.VARIANT)")
     ap.add_argument("-o", "--out", default="logs/bench/bands")
     ap.add_argument("--report", action="store_true", help="only print the report of DIR/results.json")
     a = ap.parse_args()
@@ -183,8 +188,9 @@ def main() -> None:
     from rich.progress import track as progress
 
     with tempfile.TemporaryDirectory() as tmp:
-        jobs = [{"kind": registry.KINDS[i % 4], "duration": DURATIONS[i % 3], "speed": registry.SPEEDS[(i // 3) % 4], "seed": a.seed + i,
-                 "tmp": tmp} for i in range(a.logs)]
+        # log i: kind i % 4, duration i % 3 (every pair in 12 logs), speed (i // 12) % 4: 48 logs are the whole grid once
+        jobs = [{"kind": registry.KINDS[i % 4], "duration": DURATIONS[i % 3], "speed": registry.SPEEDS[(i // 12) % 4], "seed": a.seed + i,
+                 "tmp": tmp, "variant": a.variant} for i in range(a.logs)]
         with ProcessPoolExecutor(a.jobs) as ex:
             rows = list(progress(ex.map(one, jobs), total=len(jobs), description="logs"))
     (out / "results.json").write_text(json.dumps(rows, indent=1))
