@@ -49,7 +49,7 @@ SIM, FDD, REPAIR, REPLAY = ("dettools.record.sim:SimConfig", "dettools.detect:Fd
 @click.option("--source", default="sim", help="'sim' (the built-in simulated session) or camera:INDEX|camera:VIDEO_FILE.")
 @click.option("--imu", default=None, help="Live IMU: serial:/dev/ttyUSB0[@BAUD], udp:PORT or csv:FILE (docs/imu-protocol.md).")
 @click.option("--seconds", type=float, cls=Default, config=SIM, shown_only=True, help="Length (a camera: until Ctrl-C if not given).")
-@click.option("--speed", type=click.Choice(registry.SPEEDS), cls=Default, config=SIM, help="Sim: the paper's operator speeds (L4: random waypoints).")
+@click.option("--speed", type=click.Choice(registry.RECORD_SPEEDS), cls=Default, config=SIM, help="Sim: the paper's operator speeds (L4: random waypoints), or human (moves, dwells, lifts).")
 @click.option("--gamma", type=float, default=None, help="Sim: sine frequency in cycles per frame (overrides --speed).")
 @click.option("--amplitude", "amplitude_deg", type=float, cls=Default, config=SIM, help="Sim: the paper's A, in degrees.")
 @click.option("--fps", type=float, cls=Default, config=SIM, shown_only=True, help="Frame rate (a camera: request this rate).")

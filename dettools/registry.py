@@ -34,7 +34,9 @@ INJECT_KINDS = KINDS + STREAM_KINDS
 PRESETS = ("default", "paper")
 
 # --- the simulated operator's speeds (det record --speed): the paper's L1-L3, and L4 random -----
-SPEEDS = ("L1", "L2", "L3", "L4")
+SPEEDS = ("L1", "L2", "L3", "L4")  # the paper's (its experiments, the grids)
+HUMAN = "human"  # issue 19: minimum-jerk moves between waypoints, dwells, overshoot and correction, lifts
+RECORD_SPEEDS = SPEEDS + (HUMAN,)
 
 # --- replay controllers (det replay --controller) ------------------------------------------------
 CONTROLLERS = ("policy", "hold", "feed-forward", "pi")

@@ -147,11 +147,12 @@ class Scene:
         self._noise = [rng.normal(0, self.noise_sigma, (h, w, 3)).astype(np.float32) for _ in range(6)]
 
     # --- per frame ----------------------------------------------------------------------------
-    def _paste(self, img: np.ndarray, theta_deg: float, center: np.ndarray) -> None:
-        """Composite the block (and its shadow) turned by theta onto img, in place."""
+    def _paste(self, img: np.ndarray, theta_deg: float, center: np.ndarray, lift: float = 1.0) -> None:
+        """Composite the block (and its shadow) turned by theta onto img, in place; lift > 1:
+        the block raised off the table, seen larger, its shadow cast further off."""
         S = self._sprite.shape[0]
         x0, y0 = int(center[0] - S / 2), int(center[1] - S / 2)
-        M = cv2.getRotationMatrix2D((S / 2, S / 2), theta_deg, 1.0)
+        M = cv2.getRotationMatrix2D((S / 2, S / 2), theta_deg, lift)
         M[:, 2] += (center[0] - S / 2 - x0, center[1] - S / 2 - y0)
         # ROI clipped to the image
         ax0, ay0, ax1, ay1 = max(x0, 0), max(y0, 0), min(x0 + S, self.width), min(y0 + S, self.height)
@@ -161,7 +162,7 @@ class Scene:
         Mr = M.copy()
         Mr[:, 2] -= (ax0 - x0, ay0 - y0)
         size = (ax1 - ax0, ay1 - ay0)
-        sh = 8 * self.scale
+        sh = 8 * self.scale * (1 + 20 * (lift - 1))
         Ms = Mr.copy()
         Ms[:, 2] += (sh * 0.7, sh)
         shadow = cv2.warpAffine(self._shadow, Ms, size, flags=cv2.INTER_LINEAR)
@@ -171,14 +172,14 @@ class Scene:
         roi = roi * (1 - a) + spr[..., :3].astype(np.float32) * a
         img[ay0:ay1, ax0:ax1] = roi.astype(np.uint8)
 
-    def _hand(self, img: np.ndarray, theta_deg: float, center: np.ndarray) -> None:
+    def _hand(self, img: np.ndarray, theta_deg: float, center: np.ndarray, lift: float = 1.0) -> None:
         """Draw the forearm, palm, thumb and fingers gripping the block's sides, in place.
 
         Hand coordinates (u, v) in units of the block's half side h: u points from the block
         centre towards the arm, v across it. The hand turns with the block; the forearm runs
         from the turning wrist to a fixed point on the frame edge, so it bends as a real one does.
         """
-        h = self.block_px / 2
+        h = self.block_px / 2 * lift
         arm = self.arm_from_deg
         R = _rot(arm + theta_deg)
 
@@ -221,12 +222,13 @@ class Scene:
         finger([(1.65, -0.6), (1.3, -1.05), (1.0, -1.15)], 0.18)  # ring, curled
         finger([(1.9, -0.55), (1.7, -0.9)], 0.16)  # little, curled
 
-    def compose(self, theta_deg: float, center_offset=(0.0, 0.0)) -> np.ndarray:
-        """The scene before lighting: table, block turned by theta (deg), hand. (H, W, 3) uint8."""
+    def compose(self, theta_deg: float, center_offset=(0.0, 0.0), lift: float = 1.0) -> np.ndarray:
+        """The scene before lighting: table, block turned by theta (deg), hand; lift: the
+        block's apparent scale (1 on the table). (H, W, 3) uint8."""
         img = self._table.copy()
         center = np.array([self.width / 2 + center_offset[0], self.height / 2 + center_offset[1]])
-        self._paste(img, theta_deg, center)
-        self._hand(img, theta_deg, center)
+        self._paste(img, theta_deg, center, lift)
+        self._hand(img, theta_deg, center, lift)
         return img
 
     def light(self, img: np.ndarray, flicker: float = 1.0, noise: int | None = None) -> np.ndarray:
@@ -237,9 +239,9 @@ class Scene:
             out += self._noise[noise % len(self._noise)]
         return np.clip(out, 0, 255).astype(np.uint8)
 
-    def render(self, theta_deg: float, center_offset=(0.0, 0.0), flicker: float = 1.0, noise: int | None = None) -> np.ndarray:
+    def render(self, theta_deg: float, center_offset=(0.0, 0.0), flicker: float = 1.0, noise: int | None = None, lift: float = 1.0) -> np.ndarray:
         """One camera frame (H, W, 3) BGR uint8 with the block at yaw theta_deg."""
-        return self.light(self.compose(theta_deg, center_offset), flicker, noise)
+        return self.light(self.compose(theta_deg, center_offset, lift), flicker, noise)
 
     def background(self) -> np.ndarray:
         """The empty, lit table: the plate the out-of-frame anomaly composites onto."""

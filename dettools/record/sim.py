@@ -19,7 +19,7 @@ from dettools.errors import check
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
 from dettools.record.camera import MODELS, Camera, CameraConfig
-from dettools.record.operator import SPEEDS, Human, ImuModel, OperatorConfig, block_angle
+from dettools.record.operator import SPEEDS, Human, ImuModel, OperatorConfig, block_angle, lift
 from dettools.record.scene import Scene
 
 SESSION_EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: t = 0 of a sim session
@@ -27,7 +27,7 @@ SESSION_EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: t = 0 
 
 @dataclass(frozen=True)
 class SimConfig:
-    speed: str = "L2"  # the paper's L1-L4: gamma 0.002, 0.01, 0.03 (sine), L4 random waypoints
+    speed: str = "L2"  # the paper's L1-L4: gamma 0.002, 0.01, 0.03 (sine), L4 random waypoints; "human" (operator.py)
     gamma: float | None = None  # overrides the speed's gamma (cycles per frame); implies a sine
     amplitude_deg: float = 20.0  # the paper's A
     seconds: float = 5.0  # the paper's clips: 5 s, T = 150 frames at 30 FPS
@@ -69,7 +69,8 @@ class SimConfig:
         if self.gamma is not None:
             return OperatorConfig("sine", self.gamma, self.amplitude_deg, self.fps)
         g = SPEEDS[self.speed]
-        return OperatorConfig("random" if g is None else "sine", g or 0.01, self.amplitude_deg, self.fps)
+        kind = "human" if self.speed == "human" else ("random" if g is None else "sine")
+        return OperatorConfig(kind, g or 0.01, self.amplitude_deg, self.fps)
 
     @property
     def frames(self) -> int:
@@ -84,7 +85,7 @@ def simulate(cfg: SimConfig):
 
 def _simulate(cfg: SimConfig):
     """simulate()'s eight, then the block's yaw at SIM_RATE (t_sim s, theta deg) for a camera
-    that renders between frames."""
+    that renders between frames, and its lift at frames (apparent scale, 1 on the table)."""
     rng = np.random.default_rng(cfg.seed)
     scene = Scene.draw(rng, cfg.width, cfg.height)
     human = Human.draw(rng)
@@ -110,7 +111,9 @@ def _simulate(cfg: SimConfig):
     flicker = flicker * (1 + cfg.light_drift * tf / max(cfg.seconds, 1e-9))
     imu = ImuModel(cfg.imu_rate_hz, cfg.imu_noise_deg)
     ti, ai = imu.sample(t_sim, theta, cfg.seconds, rng)
-    return scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta
+    # the human operator lifts the block now and then (its own generator: the paper's speeds draw as before)
+    lifted = lift(cfg.seconds, cfg.fps, np.random.default_rng([cfg.seed, 0x11F7])) if cfg.operator.trajectory == "human" else np.ones(cfg.frames)
+    return scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta, lifted
 
 
 def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None, realtime: bool = False, flush_s: float = 1.0) -> dict:
@@ -119,10 +122,10 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
     and demos; the bytes are the same). flush_s: the crash-loss window (LogWriter). The log is
     OUT.part until it is finished; the session record and the background plate go first, so a
     log recovered after a crash has them."""
-    scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta = _simulate(cfg)
+    scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta, lifted = _simulate(cfg)
     cam_cfg = cfg.camera_config
     quality = cam_cfg.jpeg_quality if cam_cfg.has("compression") else cfg.jpeg_quality
-    shoot = _camera(cfg, cam_cfg, scene, (tf, theta_f, sway, flicker, t_sim, theta))
+    shoot = _camera(cfg, cam_cfg, scene, (tf, theta_f, sway, flicker, t_sim, theta, lifted))
     params = asdict(cfg)
     ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
     with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
@@ -180,19 +183,19 @@ class _camera:
     mean the same instant), the block's yaw and sway interpolated between frames."""
 
     def __init__(self, cfg, cam_cfg, scene, motion: tuple):
-        # motion: simulate()'s frame times, yaw at frames, sway and flicker, and the yaw at SIM_RATE (t_sim, theta)
+        # motion: simulate()'s frame times, yaw at frames, sway and flicker, the yaw at SIM_RATE (t_sim, theta), the lift at frames
         self.scene = scene
-        self.tf, self.theta_f, self.sway, self.flicker, self.t_sim, self.theta = motion
+        self.tf, self.theta_f, self.sway, self.flicker, self.t_sim, self.theta, self.lift = motion
         self.cam = None if cam_cfg.ideal else Camera(cam_cfg, cfg.width, cfg.height, cfg.fps, cfg.seed)
 
     def _radiance(self, t: float) -> np.ndarray:
         """The unlit scene at time t (s): (H, W, 3) uint8, the block's yaw and sway between frames."""
         off = np.array([np.interp(t, self.tf, self.sway[:, 0]), np.interp(t, self.tf, self.sway[:, 1])])
-        return self.scene.compose(float(np.interp(t, self.t_sim, self.theta)), off)
+        return self.scene.compose(float(np.interp(t, self.t_sim, self.theta)), off, float(np.interp(t, self.tf, self.lift)))
 
     def __call__(self, i: int) -> np.ndarray:
         if self.cam is None:
-            return self.scene.render(float(self.theta_f[i]), self.sway[i], float(self.flicker[i]), noise=i)
+            return self.scene.render(float(self.theta_f[i]), self.sway[i], float(self.flicker[i]), noise=i, lift=float(self.lift[i]))
         offs = self.cam.offsets()
         # the room's light (its map and this frame's flicker) is the same over one exposure
         return self.cam.capture(self._radiance, float(self.tf[i]) - (offs[-1] + offs[0]) / 2, self.scene._light * np.float32(self.flicker[i]))
