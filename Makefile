@@ -64,7 +64,7 @@ bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
 	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000
 
-# tracking RMSE against the IMU on clean 720p sim sessions
+# tracking RMSE against the IMU on clean 720p sim sessions, ideal and realistic camera (docs/camera.md)
 bench-track: $(STAMP)
 	$(BIN)/python benchmarks/bench_track.py
 
