@@ -58,11 +58,13 @@ bench-replay: $(STAMP)
 experiments: $(STAMP)
 	$(BIN)/det experiment all --per-cell 5 --jobs 2 -o reports/experiments --force
 
-# FDD accuracy on 60 sim logs: the set the defaults were chosen on, then a fresh one
-# (about 5 minutes each on 2 cores; logs cached in logs/bench/)
+# FDD accuracy on 70 sim logs: the set the defaults were chosen on, then a fresh one, then the
+# fresh one through the realistic camera (the hard case; about 5 minutes each on 2 cores, the
+# realistic one longer; logs cached in logs/bench/)
 bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
 	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000
+	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000 --camera realistic
 
 # tracking RMSE against the IMU on clean 720p sim sessions, ideal and realistic camera (docs/camera.md)
 bench-track: $(STAMP)

@@ -1,8 +1,10 @@
-"""FDD detection benchmark (issue 3): 40 sim logs with one injected 1 s anomaly (10 of each
-kind, intruders and lighting of varied contrast) and 20 clean logs (the hand wandering near the
-frame's edges, the light drifting), scored for the default settings and for --preset paper.
+"""FDD detection benchmark (issue 3): 50 sim logs with one injected 1 s anomaly (10 of each
+kind: the paper's four, intruders and lighting of varied contrast, and a frozen stream) and 20
+clean logs (the hand wandering near the frame's edges, the light drifting), scored for the
+default settings and for --preset paper; --camera realistic: the same sessions through the
+realistic camera (docs/camera.md), the hard case.
 
-    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--seed-offset 2000]
+    .venv/bin/python benchmarks/bench_fdd.py [--jobs 2] [--seed-offset 2000] [--camera realistic]
 
 The defaults were chosen looking at the seed-offset-0 set; --seed-offset 2000 is a fresh set.
 
@@ -31,12 +33,12 @@ from dettools.log import LogReader
 from dettools.metrics import false_intervals, match_intervals
 from dettools.record.sim import SimConfig, record_sim
 
-KINDS = list(registry.KINDS)
+KINDS = list(registry.INJECT_KINDS)
 SPEEDS = list(registry.SPEEDS)
 
 
-def plan(offset: int = 0) -> list[dict]:
-    """The 60 logs; `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
+def plan(offset: int = 0, camera: str = "ideal") -> list[dict]:
+    """The 70 logs; `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
     jobs = []
     for k, kind in enumerate(KINDS):
         for j in range(10):
@@ -49,11 +51,12 @@ def plan(offset: int = 0) -> list[dict]:
                 inj["strength"] = float(np.round(rng.uniform(0.03, 0.4), 3))
             if kind == "noise":
                 inj["strength"] = float(np.round(rng.uniform(0.2, 0.6), 3))
-            jobs.append({"name": f"{kind}-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed}, "inject": inj})
+            jobs.append({"name": f"{kind}-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed, "camera": camera}, "inject": inj})
     for j in range(20):
         seed = offset + 500 + j
         drift = float(np.round(np.random.default_rng(seed).uniform(-0.2, 0.2), 3))
-        jobs.append({"name": f"clean-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed, "wander_px": 110.0, "light_drift": drift}, "inject": None})
+        jobs.append({"name": f"clean-{j}", "sim": {"speed": SPEEDS[j % 4], "seed": seed, "wander_px": 110.0, "light_drift": drift, "camera": camera},
+                     "inject": None})
     return jobs
 
 
@@ -96,17 +99,18 @@ def main():
     ap.add_argument("--out", type=Path, default=None, help="default logs/bench/fdd (logs/bench/fdd-OFFSET with --seed-offset)")
     ap.add_argument("--seed-offset", type=int, default=0, help="shift every seed: 0 is the set the defaults were chosen on")
     ap.add_argument("--preset", action="append", choices=list(PRESETS), default=None, help="only these presets (default: all)")
+    ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal")
     a = ap.parse_args()
-    a.out = a.out or Path("logs/bench/fdd" + (f"-{a.seed_offset}" if a.seed_offset else ""))
+    a.out = a.out or Path("logs/bench/fdd" + (f"-{a.seed_offset}" if a.seed_offset else "") + ("" if a.camera == "ideal" else f"-{a.camera}"))
     a.out.mkdir(parents=True, exist_ok=True)
-    jobs = plan(a.seed_offset)
+    jobs = plan(a.seed_offset, a.camera)
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
         presets = a.preset or list(PRESETS)
         tasks = [(j, p, preset) for preset in presets for j, p in zip(jobs, paths)]
         results = list(track(ex.map(_score, tasks), total=len(tasks), description="detect"))
     (a.out / f"results-{'-'.join(presets)}.json").write_text(json.dumps(results, indent=1, default=str))
-    table = Table(title="FDD on 40 anomalous (1 s, frames 60:90) and 20 clean 720p sim logs")
+    table = Table(title=f"FDD on {len(jobs) - 20} anomalous (1 s, frames 60:90) and 20 clean 720p sim logs, {a.camera} camera")
     for c in ("preset", "kind", "logs", "one interval, IoU>=0.9", "mean IoU", "start err", "end err", "false intervals"):
         table.add_column(c, justify="left" if c in ("preset", "kind") else "right")
     for preset in presets:
