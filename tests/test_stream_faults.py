@@ -70,3 +70,28 @@ def test_one_repeated_frame_is_found(sim_log, tmp_path):
     inject.run(sim_log, inj, inject.InjectConfig(kind="frozen", start_frame=30, end_frame=31))
     found = detect.run(inj, fdd, detect.DEFAULT)
     assert [(iv.start_frame, iv.end_frame, iv.kind) for iv in found] == [(30, 31, "frozen")]
+
+
+def test_the_repair_fills_a_frozen_interval_instead_of_the_stale_angle(tmp_path):
+    from dettools import repair
+    from dettools.repair.config import RepairConfig
+
+    raw, inj, fdd, trk, rep = (tmp_path / f"{x}.mcap" for x in ("raw", "inj", "fdd", "trk", "rep"))
+    record_sim(SimConfig(speed="L2", seed=1, seconds=8, width=240, height=240), raw)
+    inject.run(raw, inj, inject.InjectConfig(kind="frozen", start_frame=100, end_frame=130))
+    detect.run(inj, fdd, detect.DEFAULT)
+    track_stage.run(fdd, trk, track_stage.TrackConfig())
+    repair.run(trk, rep, RepairConfig(methods=("gp",)))
+    with LogReader(rep) as r:
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        times = r.frame_times()[100:130]
+        truth = np.interp(times, ti, ai)
+
+        def rmse(topic):
+            t, a = r.angles(topic)
+            return float(np.sqrt(np.mean((a[np.searchsorted(t, times)] - truth) ** 2)))
+
+        stale, filled = rmse(topics.ANGLE_CAMERA), rmse(topics.angle("gp"))
+        assert stale > 5 and filled < 0.1 * stale
+        _, _, lo, hi = r.angles(topics.angle("gp"), bands=True)
+        assert not np.isnan(lo[100:130]).any()  # the frozen interval has a calibrated band
