@@ -60,8 +60,8 @@ SIM, FDD, REPAIR, REPLAY = ("dettools.record.sim:SimConfig", "dettools.detect:Fd
 @click.option("--jpeg-quality", type=click.IntRange(1, 100), cls=Default, config=SIM)
 @click.option("--wander", "wander_px", type=float, cls=Default, config=SIM, help="Sim: the operator moves the block about the frame, this many pixels (std).")
 @click.option("--light-drift", type=float, cls=Default, config=SIM, help="Sim: the room light changes by this fraction over the session.")
-@click.option("--camera", type=click.Choice(["ideal", "realistic"]), cls=Default, config=SIM, help="Sim: realistic adds blur, rolling shutter, auto exposure, lens, noise, JPEG 70 (docs/camera.md).")
-@click.option("--camera-effects", cls=Default, config=SIM, help="Sim: only these camera effects, comma-separated (docs/camera.md), to measure one alone.")
+@click.option("--camera", type=click.Choice(["ideal", "realistic"]), cls=Default, config=SIM, shown_only=True, help="Sim: realistic adds blur, rolling shutter, auto exposure, lens, noise, JPEG 70 (docs/camera.md).")
+@click.option("--camera-effects", cls=Default, config=SIM, shown_only=True, help="Sim: only these camera effects, comma-separated (docs/camera.md), to measure one alone.")
 @click.option("--realtime", is_flag=True, help="Sim: pace the frames at the camera's rate, as a live camera would.")
 @click.option("--flush-seconds", type=click.FloatRange(0, 3600, min_open=True), default=1.0,
               help="A crash loses at most this much: the log (OUT.part until finished) is put on disk this often.")

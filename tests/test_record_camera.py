@@ -120,3 +120,12 @@ def test_realistic_session_is_seeded_and_says_its_camera(tmp_path):
         assert len(fa) == len(fc) == 12 and not np.array_equal(fa[3], fc[3])
     only = SimConfig(seconds=0.2, width=160, height=160, seed=4, camera_effects="noise")
     assert only.camera_config.effects == ("noise",)
+
+
+def test_the_camera_model_is_the_sims_only(tmp_path):
+    from click.testing import CliRunner
+
+    from dettools.cli import main
+
+    res = CliRunner().invoke(main, ["record", "--source", "camera:/no/such.mp4", "--camera", "realistic", "-o", str(tmp_path / "x.mcap")])
+    assert res.exit_code == 2 and "--camera" in res.output and not (tmp_path / "x.mcap").exists()
