@@ -20,7 +20,7 @@ def test_the_stages_implement_exactly_the_registry_names():
 
     assert tuple(METHODS) == registry.ANGLE_METHODS  # an angle baseline per name, in order
     assert tuple(PRESETS) == registry.PRESETS
-    assert tuple(SPEEDS) == registry.SPEEDS
+    assert tuple(SPEEDS) == registry.RECORD_SPEEDS  # the paper's four, then the human operator
     assert ("policy", *CLASSICAL) == registry.CONTROLLERS
 
 

@@ -95,6 +95,8 @@ def test_stretches_avoid_the_intervals_and_keep_context():
     inside2 = np.zeros(150, bool)
     inside2[52:97] = True
     assert validate.stretches(inside2, np.ones(150, bool), 45, 6) == []
+    # a damaged interval record (its end not after its start) stands for nothing
+    assert validate.stretches(inside, ok, -6, 6) == [] and validate.stretches(inside, ok, 0, 6) == []
 
 
 def test_the_kind_an_interval_shows():

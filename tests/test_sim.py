@@ -54,7 +54,7 @@ def test_imu_rate_and_noise():
 
 
 def test_config_validation_messages():
-    with pytest.raises(ConfigError, match=r"`speed` must be one of L1, L2, L3, L4. Got 'L9'"):
+    with pytest.raises(ConfigError, match=r"`speed` must be one of L1, L2, L3, L4, human. Got 'L9'"):
         SimConfig(speed="L9")
     with pytest.raises(ConfigError, match="`jpeg_quality` must be in"):
         SimConfig(jpeg_quality=0)

@@ -42,6 +42,8 @@ def stretches(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> li
     on each side, and a tracked angle (ok (n,) bool) on at least 80% of their frames (the
     errors are scored there); evenly spread over the candidates."""
     n = len(inside)
+    if length <= 0:
+        return []
     free = np.concatenate([[0], np.cumsum(~inside)])  # free[b] - free[a]: frames outside in [a, b)
     have = np.concatenate([[0], np.cumsum(ok & ~inside)])
     cand = []
@@ -146,7 +148,9 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     kind when `evidence` (one pass over the log for the frames they need). angle, valid: as
     angles.tracked gives them. seed: the degradations' (stretch k of the log takes seed + k)."""
     n = len(angle)
-    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n]
+    # an interval with no frame in the log (past its end, or a damaged record whose end is not
+    # after its start) has nothing to stand in for
+    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
     inside = np.zeros(n, bool)
     for s, e in spans:
