@@ -88,7 +88,8 @@ class CameraConfig:
                 "lens": ("tilt_deg", "k1"), "noise": ("gain_dn", "read_dn"), "compression": ("jpeg_quality",)}
         for e in self.effects:
             for k in keys[e]:
-                d[f"camera.{k}"] = round(float(getattr(self, k)), 6)
+                v = getattr(self, k)
+                d[f"camera.{k}"] = v if isinstance(v, int) else round(float(v), 6)
         if self.has("blur") or self.has("rolling-shutter"):
             d["camera.subframes"] = self.subframes
         if self.has("lens"):
@@ -222,16 +223,20 @@ def _undistort(cfg: CameraConfig, w: int, h: int, pts: np.ndarray) -> np.ndarray
     return np.c_[xu * half + cx, yu * half + cy]
 
 
+def _to_ideal(cfg: CameraConfig, w: int, h: int, pts: np.ndarray) -> np.ndarray:
+    """(N, 2) pixels of the tilted, distorted camera -> the ideal top-down view (before the zoom)."""
+    u = _undistort(cfg, w, h, pts)
+    p = np.c_[u, np.ones(len(u))] @ np.linalg.inv(_geometry(cfg, w, h)[0]).T
+    return p[:, :2] / p[:, 2:]
+
+
 def _lens_maps(cfg: CameraConfig, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
     """(map_x, map_y) (H, W) float32 for cv2.remap: for each pixel of the tilted, distorted
     camera, where it falls in the ideal top-down view, zoomed in about the centre (zoom() < 1)
     just enough that every pixel falls inside the ideal frame (no border a real lens would not
     show)."""
-    Hf, _ = _geometry(cfg, w, h)
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    u = _undistort(cfg, w, h, np.c_[xx.ravel(), yy.ravel()])
-    p = np.c_[u, np.ones(len(u))] @ np.linalg.inv(Hf).T
-    p = p[:, :2] / p[:, 2:]
+    p = _to_ideal(cfg, w, h, np.c_[xx.ravel(), yy.ravel()])
     z = zoom(cfg, w, h)
     c = np.array([(w - 1) / 2, (h - 1) / 2])
     p = c + z * (p - c)
@@ -241,12 +246,9 @@ def _lens_maps(cfg: CameraConfig, w: int, h: int) -> tuple[np.ndarray, np.ndarra
 def zoom(cfg: CameraConfig, w: int, h: int) -> float:
     """The scale (<= 1) about the centre that brings the whole frame's footprint in the ideal
     view inside it: the frame's border pixels, undistorted and un-tilted."""
-    Hf, _ = _geometry(cfg, w, h)
     t = np.linspace(0, 1, 64)
     border = np.r_[np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1], np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]]
-    u = _undistort(cfg, w, h, border)
-    p = np.c_[u, np.ones(len(u))] @ np.linalg.inv(Hf).T
-    p = p[:, :2] / p[:, 2:]
+    p = _to_ideal(cfg, w, h, border)
     c = np.array([(w - 1) / 2, (h - 1) / 2])
     reach = np.max(np.abs(p - c) / c, axis=0).max()
     return float(min(1.0, 1.0 / reach))
