@@ -58,8 +58,7 @@ def one(job: dict) -> dict:
                 row.setdefault(f"fills-{mode}", {})[m] = f.round(4).tolist()
                 row[f"{m}-{mode}"] = {"rmse": float(np.sqrt(np.mean((f - truth) ** 2))), "banded": int(has.sum()), "frames": e - s,
                                       "covered": int(np.sum(has & (truth >= lo_) & (truth <= hi_))), "width": float(np.nansum(hi_ - lo_))}
-            chosen = {(d := json.loads(m.data))["frame"]: d.get("method") for _, _, m in r.messages([topics.angle(registry.AUTO)])}
-        row[f"levels-{mode}"] = _levels(keep[0], cfg, truth, s, e, chosen) if keep else {}
+        row[f"levels-{mode}"] = _levels(keep[0], cfg, truth, s, e, row[f"validation-{mode}"]) if keep else {}
         # each method's errors on each stretch (against the tracked angle), for offline study of the choice rule
         row[f"stretches-{mode}"] = {m: [np.round(e_[k][0], 4).tolist() for k in sorted(e_)] for m, e_ in keep[0].errors.items()} if keep else {}
         rep.unlink()
@@ -68,27 +67,24 @@ def one(job: dict) -> dict:
     return row
 
 
-def _levels(val, cfg, truth, s: int, e: int, chosen: dict) -> dict:
+def _levels(val, cfg, truth, s: int, e: int, report: list) -> dict:
     """{method: [[covered, banded] per LEVELS]}: each method's band re-made at each nominal
     coverage from what its pass made it of (calibrate.bands on val.real), scored on [s, e);
-    auto's is its chosen method's, frame by frame."""
+    auto's by calibrate.auto as the pass made it (report: the pass's validation record)."""
+    import copy
     from dataclasses import replace
 
     from dettools.repair import calibrate
 
     out = {}
-    per = {}
     for m, parts in val.real.items():
-        per[m] = [calibrate.bands(val, m, *parts, replace(cfg, coverage=c))[:2] for c in LEVELS]
-    for m in per:
-        out[m] = [[int(np.sum((truth >= lo[s:e]) & (truth <= hi[s:e]))), int(np.sum(~np.isnan(lo[s:e])))] for lo, hi in per[m]]
-    pick = [chosen.get(i) for i in range(s, e)]
-    if all(p in per for p in pick):
-        out["auto"] = []
-        for k in range(len(LEVELS)):
-            lo = np.array([per[p][k][0][s + i] for i, p in enumerate(pick)])
-            hi = np.array([per[p][k][1][s + i] for i, p in enumerate(pick)])
-            out["auto"].append([int(np.sum((truth >= lo) & (truth <= hi))), int(np.sum(~np.isnan(lo)))])
+        got = [calibrate.bands(val, m, *parts, replace(cfg, coverage=c))[:2] for c in LEVELS]
+        out[m] = [[int(np.sum((truth >= lo[s:e]) & (truth <= hi[s:e]))), int(np.sum(~np.isnan(lo[s:e])))] for lo, hi in got]
+    n = len(next(iter(val.real.values()))[0])
+    out["auto"] = []
+    for c in LEVELS:
+        _, (lo, hi, _), _ = calibrate.auto(val, copy.deepcopy(report), replace(cfg, coverage=c), n)
+        out["auto"].append([int(np.sum((truth >= lo[s:e]) & (truth <= hi[s:e]))), int(np.sum(~np.isnan(lo[s:e])))])
     return out
 
 

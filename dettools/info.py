@@ -220,8 +220,16 @@ def _validation_table(d: dict):
         best = min(scored, key=scored.get) if scored else None
         a, b = v["interval"]
         t.add_row(f"{a}:{b}", v.get("kind", ""), str(len(v["stretches"])), band,
-                  f"{best} ({scored[best]:.2f})" if best else "-", f"{v['chosen']} (by {v['chosen_by']})" if v.get("chosen") else "-")
+                  f"{best} ({scored[best]:.2f})" if best else "-", _auto_cell(v))
     return t
+
+
+def _auto_cell(v: dict) -> str:
+    """What auto took on an interval: the blend's three heaviest weights, or the one candidate."""
+    if v.get("weights"):
+        top = sorted(v["weights"].items(), key=lambda x: -x[1])[:3]
+        return f"{v['chosen']} of " + ", ".join(f"{m} {w:.2f}" for m, w in top)
+    return f"{v['chosen']} (by {v['chosen_by']})" if v.get("chosen") else "-"
 
 
 def _intervals_table(d: dict):

@@ -95,8 +95,41 @@ def test_stretches_avoid_the_intervals_and_keep_context():
     inside2 = np.zeros(150, bool)
     inside2[52:97] = True
     assert validate.stretches(inside2, np.ones(150, bool), 45, 6) == []
+    # ... of its own length; longest() takes the longest that fits, down to SHORTEST of it
+    short = validate.longest(inside2, np.ones(150, bool), 45, 6)
+    assert len(short) == calibrate.MIN_STRETCHES and all(b - a == 52 - 2 * validate.MIN_CONTEXT for a, b in short)
+    assert all(not inside2[a - validate.MIN_CONTEXT : b + validate.MIN_CONTEXT].any() for a, b in short)
+    inside3 = np.zeros(100, bool)
+    inside3[30:70] = True  # 30 frames each side: 20 with the context, under 0.75 x 40
+    assert validate.longest(inside3, np.ones(100, bool), 40, 6) == []
     # a damaged interval record (its end not after its start) stands for nothing
     assert validate.stretches(inside, ok, -6, 6) == [] and validate.stretches(inside, ok, 0, 6) == []
+
+
+def test_auto_weighs_the_candidates_by_their_errors_and_calibrates_the_combination():
+    """Two candidates of known error (sd 0.5 and 1.0 deg, independent) on six stretches: the
+    weights are 1/MSE^2 (16:1), the combination's band, calibrated leave-one-stretch-out, covers
+    fresh errors of the same candidates at about its nominal rate."""
+    rng = np.random.default_rng(11)
+    L = 40
+    spans = [(10 + 60 * k, 10 + 60 * k + L) for k in range(6)]
+    val = validate.Validation([(400, 400 + L)], ["occlusion"], [validate.Stretch(0, sp, "occlusion") for sp in spans])
+    sd = {"a": 0.5, "b": 1.0}
+    d = np.minimum(np.arange(L) + 1, L - np.arange(L))  # frames into the gap
+    for k in range(6):
+        for c in sd:
+            val.record(c, k, rng.normal(0, sd[c], L), np.ones(L), d)
+    w, cal = calibrate.blend(val, 0, ["a", "b"])
+    assert 0.85 < w["a"] < 0.99 and abs(w["a"] + w["b"] - 1) < 1e-9
+    fresh = sum(w[c] * rng.normal(0, sd[c], (4000, L)) for c in sd)  # the combination's error on fresh intervals
+    lo, hi = cal.band(np.zeros(L), np.ones(L), d, 0.9, target_var=0.0)
+    cover = float(((fresh >= lo) & (fresh <= hi)).mean())
+    assert 0.84 <= cover <= 0.96, cover
+    assert float(fresh.std()) < 0.5  # better than the better candidate alone
+    # too few stretches, or one candidate: no combination (auto takes the single best)
+    assert calibrate.blend(val, 0, ["a"]) is None
+    few = validate.Validation(val.intervals, val.kinds, val.stretches[:2], val.errors)
+    assert calibrate.blend(few, 0, ["a", "b"]) is None
 
 
 def test_the_kind_an_interval_shows():
@@ -144,15 +177,21 @@ def test_auto_writes_the_chosen_method_with_a_band_calibrated_on_the_log(occlude
         par = next(p for p in reversed(r.passes()) if p.get(topics.PROV_TOOL) == "det repair")[topics.PROV_PARAMETERS]
         msgs = [json.loads(m.data) for _, _, m in r.messages([topics.angle("auto")])]
         assert {topics.angle(m) for m in ("linear", "gp", "kalman")} <= set(r.channels())
+        cand = {c: {m["frame"]: m["angle_deg"] for _, _, msg in r.messages([topics.angle(c)]) for m in [json.loads(msg.data)]}
+                for c in ("linear", "gp", "kalman")}
     v = par["validation"]
     assert len(v) == len(ivs) >= 1
     for iv, rec in zip(ivs, v):
-        assert rec["chosen"] in ("linear", "gp", "kalman")
         assert len(rec["stretches"]) >= calibrate.MIN_STRETCHES  # long enough round it to calibrate itself
-        # the choice is the least self-validated RMSE
-        assert rec["rmse_deg"][rec["chosen"]] == min(rec["rmse_deg"][m] for m in ("linear", "gp", "kalman"))
+        # combined by the self-validated errors: weights 1/MSE^2, so the least RMSE weighs most
+        assert rec["chosen"] == calibrate.BLEND and abs(sum(rec["weights"].values()) - 1) < 1e-3
+        best = min(("linear", "gp", "kalman"), key=lambda m: rec["rmse_deg"][m])
+        assert max(rec["weights"], key=rec["weights"].get) == best
         inside = [m for m in msgs if iv.start_frame <= m["frame"] < iv.end_frame]
-        assert all(m["method"] == rec["chosen"] and m["band"] == "log" and m["low_deg"] <= m["angle_deg"] <= m["high_deg"] for m in inside)
+        assert inside and all(m["method"] == calibrate.BLEND and m["band"] == "log" and m["low_deg"] <= m["angle_deg"] <= m["high_deg"] for m in inside)
+        for m in inside:  # the angle written is the weighted mean of the candidates' (to the weights' rounding)
+            mix = sum(w * cand[c][m["frame"]] for c, w in rec["weights"].items())
+            assert abs(m["angle_deg"] - mix) < 0.01
     outside = [m for m in msgs if not any(iv.start_frame <= m["frame"] < iv.end_frame for iv in ivs)]
     assert all("low_deg" not in m for m in outside)  # a band is a claim about the anomalous frames only
     from dettools.info import info

@@ -125,9 +125,9 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass (and
     /repair/evidence with evidence 'auto'), each message on an anomalous frame with its
     calibrated band (calibrate.py, from the self-validation `val`: every angle method's errors
-    are scored here, a frame method's were by its own pass). `auto` takes, per interval, the
-    candidate with the least self-validated RMSE (a frame method's fill read from `src`, where
-    its pass wrote it). csdi takes cfg.csdi_model (default: the shipped one) and draws
+    are scored here, a frame method's were by its own pass). `auto` combines, per interval, the
+    candidates by their self-validated errors (calibrate.auto; a frame method's fill read from
+    `src`, where its pass wrote it). csdi takes cfg.csdi_model (default: the shipped one) and draws
     cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
     intermediate of repair.run; evidence, val: what repair.run gathered once for every pass.
     """
@@ -155,7 +155,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         bands = {m: calibrate.bands(val, m, *val.real[m], cfg) for m in filled}
         report = calibrate.summary(val, bands, list(filled), cfg)
         if auto:
-            filled[registry.AUTO], bands[registry.AUTO], chosen = _auto(val, filled, bands, report, cfg, len(times))
+            filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, report, cfg, len(times), bands)
         params = {"methods": outs, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum()), "coverage": cfg.coverage,
                   "validation": report}
         if any(m in LEARNED_ANGLE for m in methods):
@@ -178,7 +178,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             w.copy_forward(p.reader, on_frame)
     return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()) if m in took else int((~valid).sum()), "valid": int(valid.sum()),
              **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
-             **({"chosen": [v["chosen"] for v in report], "bands": [sorted({b for b in v["band"].values() if b}) for v in report]} if m == registry.AUTO else {})}
+             **({"chosen": [v["chosen"] for v in report], "bands": [[b] if (b := bands[m][2][s]) else [] for s, _ in val.intervals]} if m == registry.AUTO else {})}
             for m in outs]
 
 
@@ -200,22 +200,3 @@ def frame_fill(r, m: str, n: int) -> np.ndarray:
     t, a = r.angles(topics.angle(m))
     times = r.frame_times()
     return np.interp(times, t, a) if len(t) else np.full(n, np.nan)
-
-
-def _auto(val, filled: dict, bands: dict, report: list, cfg: RepairConfig, n: int):
-    """(auto's fill (n,), its band (low, high, source), the method chosen per frame): inside
-    interval j the candidate report[j]["chosen"] names; outside, the choice of the nearest
-    interval (only frames the tracker lost differ between the methods there)."""
-    cands = [c for c in cfg.candidates if c in filled]
-    pick = np.full(n, -1)
-    centres = [(s + e) / 2 for s, e in val.intervals]
-    for i in range(n):
-        j = min(range(len(centres)), key=lambda j: abs(centres[j] - i)) if centres else None
-        m = report[j]["chosen"] if j is not None else None
-        pick[i] = cands.index(m) if m in cands else 0
-    idx = np.arange(n)
-    out = np.array([filled[cands[pick[i]]][i] for i in idx])
-    lo = np.array([bands[cands[pick[i]]][0][i] for i in idx])
-    hi = np.array([bands[cands[pick[i]]][1][i] for i in idx])
-    src = [bands[cands[pick[i]]][2][i] for i in idx]
-    return out, (lo, hi, src), [cands[pick[i]] for i in idx]

@@ -16,6 +16,15 @@ stretches and the real interval (docs/bands.md says where it fails).
 A log that yields fewer than MIN_STRETCHES stretches for an interval (too short round it) takes
 the reference calibration shipped with the package (REFERENCE, made by `det calibrate`), and
 says so: the band's source is "reference", never an uncalibrated band.
+
+`auto` (auto()) combines the candidates per interval with weights 1/MSE_c^2, MSE_c the
+candidate's mean squared error over the interval's stretches (a forecast combination in the
+manner of Bates and Granger, the weights squared so that a candidate clearly better on the log
+dominates); its band is calibrated the same way, on the combination's errors on each stretch
+with the weights fitted on the stretches that share no frame with it (leave one stretch out,
+so the stretch that scores the band did not choose the weights). Where an interval has too few stretches for that,
+auto is the single candidate of least RMSE there (on the reference where it has no stretch), with
+that candidate's band. docs/bands.md has the study that chose the rule.
 """
 
 from __future__ import annotations
@@ -173,6 +182,87 @@ def bands(val, method: str, fill: np.ndarray, scale: np.ndarray, dist: np.ndarra
                 lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, [cal.source] * (e - s)
                 break
     return lo, hi, src
+
+
+BLEND = "blend"  # what /angle/auto's `method` says on an interval it combines
+
+
+def _mix(values: dict, w: dict) -> np.ndarray:
+    """sum_c w_c v_c over the candidates with a finite value, the weights renormalised per
+    element (NaN where none has one); values: {c: (m,)}, w: {c: weight}."""
+    num = sum(w[c] * np.nan_to_num(values[c]) for c in w)
+    den = sum(w[c] * np.isfinite(values[c]) for c in w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1), np.nan)
+
+
+def _weights(errs: dict, keep: list[int]) -> dict:
+    """{c: 1/MSE_c^2, normalised} over the stretches `keep` (errs: {c: [(err, scale, dist) per stretch]})."""
+    mse = {c: float(np.nanmean(np.concatenate([errs[c][i][0] for i in keep]) ** 2)) for c in errs}
+    w = {c: 1.0 / max(m, 1e-9) ** 2 for c, m in mse.items() if np.isfinite(m)}
+    tot = sum(w.values())
+    return {c: v / tot for c, v in w.items()}
+
+
+def blend(val, j: int, cands: list[str]) -> tuple[dict, Calibration] | None:
+    """(the weights of auto's combination on interval j, its calibration from its
+    leave-one-stretch-out errors), or None where interval j has under MIN_STRETCHES stretches
+    that two or more candidates were scored on, or the scores cannot claim a band."""
+    ks = val.of(j)
+    errs = {c: [val.errors[c][k] for k in ks] for c in cands if ks and all(k in val.errors.get(c, {}) for k in ks)}
+    if len(ks) < MIN_STRETCHES or len(errs) < 2:
+        return None
+    spans = [val.stretches[k].span for k in ks]
+    err, dist = [], []
+    for i, (a, b) in enumerate(spans):
+        # the weights from the stretches sharing no frame with stretch i (stretches may overlap)
+        keep = [x for x, (a2, b2) in enumerate(spans) if b2 <= a or a2 >= b]
+        if not keep:
+            return None
+        w = _weights(errs, keep)
+        err.append(_mix({c: errs[c][i][0] for c in w}, w))
+        dist.append(np.min([errs[c][i][2] for c in w], axis=0))  # the nearest any candidate observed
+    err, dist = np.concatenate(err), np.concatenate(dist)
+    cal = Calibration.from_errors(err, np.ones_like(err), dist)
+    if not np.isfinite(cal.quantile(0.5)).all():
+        return None
+    return _weights(errs, list(range(len(ks)))), cal
+
+
+def auto(val, report: list, cfg, n: int, bands_: dict | None = None):
+    """(auto's fill (n,), its band (low, high, source), the method per frame: BLEND or the
+    candidate's name): on the frames nearest interval j, the combination of blend() where it has
+    one (its weights added to report[j] as "weights", "chosen" BLEND), else the candidate
+    report[j]["chosen"] names with its band (bands_: {method: bands()}, made here where not
+    given). Every candidate's (fill, scale, dist) is in val.real."""
+    cands = [c for c in cfg.candidates if c in val.real]
+    fill, lo, hi = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    src, pick = [None] * n, [None] * n
+    if not val.intervals or not cands:
+        return fill, (lo, hi, src), pick
+    centres = np.array([(s + e) / 2 for s, e in val.intervals])
+    near = np.abs(np.arange(n)[:, None] - centres[None, :]).argmin(axis=1)  # only frames the tracker lost differ outside
+    for j, (s, e) in enumerate(val.intervals):
+        idx = np.flatnonzero(near == j)
+        got = blend(val, j, cands)
+        if got is not None:
+            w, cal = got
+            report[j].update(chosen=BLEND, chosen_by="log", weights={c: round(v, 4) for c, v in w.items()})
+            fill[idx] = _mix({c: val.real[c][0][idx] for c in w}, w)
+            d = np.min([val.real[c][2][s:e] for c in w], axis=0)
+            lo_j, hi_j = cal.band(fill[s:e], np.ones(e - s), d, cfg.coverage)
+            if np.isfinite(lo_j).all():
+                lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, ["log"] * (e - s)
+            for i in idx:
+                pick[i] = BLEND
+            continue
+        c = report[j]["chosen"] if report[j]["chosen"] in cands else cands[0]
+        b = bands_[c] if bands_ is not None and c in bands_ else bands(val, c, *val.real[c], cfg)
+        fill[idx] = val.real[c][0][idx]
+        lo[s:e], hi[s:e], src[s:e] = b[0][s:e], b[1][s:e], b[2][s:e]
+        for i in idx:
+            pick[i] = c
+    return fill, (lo, hi, src), pick
 
 
 def summary(val, bands_: dict, methods: list[str], cfg) -> list[dict]:

@@ -3,7 +3,8 @@ the log's own valid frames.
 
 For each anomalous interval [S, E) of length L = E - S, stretches(): up to `count` stretches
 [a, a + L) of frames outside every interval, each with at least MIN_CONTEXT valid frames on
-both sides before the next interval or the log's end, spread over the log. Each stretch is
+both sides before the next interval or the log's end, spread over the log (longest(): a little
+shorter where the log has no room for L). Each stretch is
 hidden and, with evidence on, degraded by the anomaly kind the interval shows (kind_of: the
 injector's kinds, inject.effect, seeded), so the methods see in it what they see in the real
 interval: the readings ArUco still makes on the degraded frames ("raw"), and the restorations
@@ -29,8 +30,10 @@ from dettools import inject, topics, vision
 from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.repair import evidence as evidence_
+from dettools.repair.calibrate import MIN_STRETCHES
 
 MIN_CONTEXT = 5  # valid frames a stretch needs on each side
+SHORTEST = 0.75  # where no stretch of an interval's length L fits, the longest down to this share of L
 OUT_SHARE = 0.3  # a middle frame showing under this share of the reference's foreground: out of frame
 GAIN_MATCH = 0.6  # share of pixels a global gain must explain for an interval to be lighting
 FG_DIFF = 30  # a pixel this far from the brightness-matched plate is foreground (as partial.PLATE_DIFF)
@@ -55,6 +58,22 @@ def stretches(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> li
         return []
     pick = sorted({cand[int(round(k))] for k in np.linspace(0, len(cand) - 1, min(count, len(cand)))})
     return [(a, a + length) for a in pick]
+
+
+def longest(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> list[tuple[int, int]]:
+    """stretches() of `length` frames, or where fewer than MIN_STRETCHES fit, of the longest
+    length down to SHORTEST x `length` that has that many (else the longest that has any): a
+    1.5 s interval in the middle of a 5 s log leaves 52 and 53 frames beside it, room for
+    stretches of 42 frames with their context. The band is binned by the distance into the gap
+    (calibrate.BINS), and a stretch a few frames shorter reaches the same bins."""
+    want = min(count, MIN_STRETCHES)
+    first = []
+    for L in range(length, max(1, int(np.ceil(SHORTEST * length))) - 1, -1):
+        got = stretches(inside, ok, L, count)
+        if len(got) >= want:
+            return got
+        first = first or got
+    return first
 
 
 def kind_of(reason: str, middle: np.ndarray | None, ref: np.ndarray | None, plate: np.ndarray | None) -> str:
@@ -156,7 +175,7 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     for s, e in spans:
         inside[s:e] = True
     ok = ~np.isnan(angle)
-    plan = [(j, st) for j, (s, e) in enumerate(spans) for st in stretches(inside, ok, e - s, count)]
+    plan = [(j, st) for j, (s, e) in enumerate(spans) for st in longest(inside, ok, e - s, count)]
     fit = evidence_.track_fit(r)
     if not evidence or fit.get("dictionary_used") is None:
         return Validation(spans, ["" for _ in spans], [Stretch(j, st, "") for j, st in plan])
