@@ -11,7 +11,7 @@ VIDEO_METHODS = ("diffusion", "regress")
 LEARNED_ANGLE_METHODS = ("csdi",)
 LEARNED_METHODS = VIDEO_METHODS + LEARNED_ANGLE_METHODS
 METHODS = ANGLE_METHODS + LEARNED_METHODS  # every method, in the order the README lists them
-# per interval, the candidate with the least self-validated error (repair/validate.py): /angle/auto
+# per interval, the candidates combined by their self-validated errors (repair/calibrate.py): /angle/auto
 AUTO = "auto"
 # auto's candidates by default: the angle baselines and the frame repair
 AUTO_CANDIDATES = ANGLE_METHODS + ("diffusion",)
@@ -27,8 +27,10 @@ EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------
 KINDS = ("occlusion", "lighting", "noise", "out-of-frame")  # the DET paper's four (its experiments, the grids)
-STREAM_KINDS = ("frozen",)  # the faults of real camera streams (issue 19): the last good frame repeated
-INJECT_KINDS = KINDS + STREAM_KINDS
+# the anomalies real cameras and scenes have (issue 19, inject/real.py): a stalled stream, a partial
+# shadow, glare, a hand with its shadow, a motion-blur burst, Gaussian noise, JPEG blocking, shake
+REAL_KINDS = ("frozen", "shadow", "glare", "hand", "blur", "gaussian", "blocking", "shake")
+INJECT_KINDS = KINDS + REAL_KINDS
 
 # --- detection presets (det detect --preset) -----------------------------------------------------
 PRESETS = ("default", "paper")

@@ -138,6 +138,7 @@ def test_the_kind_an_interval_shows():
     ref = plate.copy()
     ref[26:38, 26:38] = 230  # the block
     assert validate.kind_of("impulse-noise", ref, ref, plate) == "noise"
+    assert validate.kind_of("grain", ref, ref, plate) == "gaussian" and validate.kind_of("shake", ref, ref, plate) == "shake"
     assert validate.kind_of("roi-lost", (ref * 0.1).astype(np.uint8), ref, plate) == "lighting"
     assert validate.kind_of("roi-lost", plate.copy(), ref, plate) == "out-of-frame"
     occluded = ref.copy()

@@ -31,6 +31,12 @@ class FddConfig:
     min_frames: int = 3  # shorter intervals are dropped
     edge_run_max: int = 60  # frames: longest one-pass run at the log's start or end kept
     frozen_diff: float = 0.15  # a frame whose mean |grey change| from the one before is under this is frozen (0 = off)
+    # image-quality rules (detect/quality.py; not in the paper), each 0 = off
+    blur_drop: float = 0.15  # fine detail (hf) this share under its running reference: blur
+    grain_rise: float = 0.2  # hf this share over its reference: Gaussian noise, JPEG blocking
+    glare_share: float = 0.008  # this share of the frame newly saturated: glare
+    shake_px: float = 4.0  # the frame moving by more than this from the one before: shake
+    quality_frames: int = 10  # the running reference: the median of this many unflagged frames
     onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
     recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
     own_block: float = 2.0  # mask pixels within this many marker sides of the marker don't count (0 = off)
@@ -55,6 +61,11 @@ class FddConfig:
         check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
         check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
         check(0 <= self.frozen_diff <= 10, "frozen_diff", "in [0, 10] grey levels (0 = off)", self.frozen_diff)
+        check(0 <= self.blur_drop < 1, "blur_drop", "in [0, 1) (0 = off)", self.blur_drop)
+        check(self.grain_rise >= 0, "grain_rise", ">= 0 (0 = off)", self.grain_rise)
+        check(0 <= self.glare_share < 1, "glare_share", "in [0, 1) (0 = off)", self.glare_share)
+        check(self.shake_px >= 0, "shake_px", ">= 0 pixels (0 = off)", self.shake_px)
+        check(self.quality_frames >= 1, "quality_frames", ">= 1 frames", self.quality_frames)
         check(self.edge_run_max >= 0, "edge_run_max", ">= 0 frames", self.edge_run_max)
         check(self.onset_ratio >= 0, "onset_ratio", ">= 0", self.onset_ratio)
         check(self.recent_frames >= 1, "recent_frames", ">= 1 frames", self.recent_frames)
@@ -69,9 +80,10 @@ class FddConfig:
 
 
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged,
-# no frozen-frame rule (the paper has none).
+# no frozen-frame or image-quality rule (the paper has none).
 PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
-                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0)
+                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, blur_drop=0, grain_rise=0, glare_share=0,
+                  shake_px=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}
 

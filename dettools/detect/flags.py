@@ -7,9 +7,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from dettools.detect.quality import Quality
 from dettools.log import messages
 
-REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen")  # the first three in this order of precedence
+# the paper's three in this order of precedence, then the image-quality rules' (quality.py)
+REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen", "glare", "blur", "grain", "shake")
 FROZEN = "frozen"  # reported before them: a stale frame shows nothing anomalous, it is the last one again
 
 
@@ -20,9 +22,17 @@ class Flags(NamedTuple):
     edge: np.ndarray  # edge intrusion: D > P against the baseline
     lost: np.ndarray  # the marker lost for k frames (roi_lost)
     frozen: np.ndarray | None = None  # the frame before it again (frozen_frames); None: off
+    quality: Quality | None = None  # glare, blur, grain, shake (quality.flags); None: off
+
+    def named(self) -> list[tuple[str, np.ndarray]]:
+        """(reason, flags) of every rule but frozen, in REASONS' order of precedence."""
+        out = list(zip(REASONS[:3], (self.noise, self.edge, self.lost)))
+        return out + (list(zip(REASONS[4:], self.quality)) if self.quality is not None else [])
 
     def any(self) -> np.ndarray:
-        out = self.noise | self.edge | self.lost
+        out = np.zeros(len(self.noise), bool)
+        for _, f in self.named():
+            out = out | f
         return out if self.frozen is None else out | self.frozen
 
 
@@ -92,8 +102,9 @@ def reason(flags: Flags, s: int, e: int) -> str:
     order; roi-lost if nothing did."""
     if flags.frozen is not None and flags.frozen[s:e].any():
         return FROZEN
+    named = flags.named()
     for i in range(s, e):
-        for name, flag in zip(REASONS[:3], flags[:3]):
+        for name, flag in named:
             if flag[i]:
                 return name
     return REASONS[2]

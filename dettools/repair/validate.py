@@ -36,6 +36,9 @@ MIN_CONTEXT = 5  # valid frames a stretch needs on each side
 SHORTEST = 0.75  # where no stretch of an interval's length L fits, the longest down to this share of L
 OUT_SHARE = 0.3  # a middle frame showing under this share of the reference's foreground: out of frame
 GAIN_MATCH = 0.6  # share of pixels a global gain must explain for an interval to be lighting
+# FDD reasons that name the injector's kind (detect.REASONS -> registry.INJECT_KINDS): the
+# frozen rule's, and the image-quality rules' (grain: Gaussian noise, the nearest of what it sees)
+REASON_KIND = {"frozen": "frozen", "glare": "glare", "blur": "blur", "grain": "gaussian", "shake": "shake"}
 FG_DIFF = 30  # a pixel this far from the brightness-matched plate is foreground (as partial.PLATE_DIFF)
 
 
@@ -77,15 +80,15 @@ def longest(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> list
 
 
 def kind_of(reason: str, middle: np.ndarray | None, ref: np.ndarray | None, plate: np.ndarray | None) -> str:
-    """The injector's kind (registry.INJECT_KINDS) an interval shows, from FDD's reason (frozen and
-    impulse noise name theirs) and its middle
+    """The injector's kind (registry.INJECT_KINDS) an interval shows, from FDD's reason (impulse
+    noise and REASON_KIND's name theirs) and its middle
     frame against the valid frame beside it: impulse noise; a frame MIN_GAIN darker or brighter
     throughout (GAIN_MATCH of its pixels the reference's times one gain), lighting; a frame showing under OUT_SHARE of the foreground (what differs from the plate)
     the reference shows, out-of-frame; else an occlusion."""
     if reason == evidence_.NOISY_REASON:
         return "noise"
-    if reason == evidence_.FROZEN_REASON:
-        return "frozen"
+    if reason in REASON_KIND:
+        return REASON_KIND[reason]
     if middle is None or ref is None:
         return "occlusion"
     g = max(float(middle.mean()), 1e-3) / max(float(ref.mean()), 1e-3)

@@ -1,0 +1,148 @@
+"""The DET paper's four anomalies (section "Anomaly Type"), one class each: built from the
+paper's sentence for each, with the choices it leaves open in docs/paper-notes.md. Each is a
+callable (frame BGR, p in (0, 1) across the interval) -> frame, with detail() for the record."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+if TYPE_CHECKING:
+    from dettools.inject import InjectConfig
+
+
+def envelope(p: float) -> float:
+    """0 -> 1 -> 0 over the interval (p in (0, 1)): in over the first 30%, held, out over the last
+    30%; it starts at 0.25, so the first anomalous frame is already visibly anomalous."""
+    ramp = 0.3
+    if p < ramp:
+        return 0.25 + 0.75 * p / ramp
+    if p > 1 - ramp:
+        return 0.25 + 0.75 * (1 - p) / ramp
+    return 1.0
+
+
+class Occlusion:
+    """A polygon (a board, a sleeve) entering across one frame edge towards the frame centre."""
+
+    def __init__(self, cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator):
+        h, w = shape
+        self.edge = int(rng.integers(4))  # 0 left, 1 top, 2 right, 3 bottom
+        self.width = rng.uniform(0.3, 0.45) * min(h, w)
+        self.color = tuple(float(c) for c in rng.uniform(15, 200, 3))
+        if cfg.color is not None:
+            self.color = tuple(float(c) for c in cfg.color)
+        self.jag = rng.uniform(-0.15, 0.15, 6)  # irregular outline
+        self.offset = rng.uniform(-0.12, 0.12) * min(h, w)  # off-centre path
+        self.opacity = cfg.level
+        self.h, self.w = h, w
+
+    def detail(self) -> dict:
+        return {"edge": ["left", "top", "right", "bottom"][self.edge], "color_bgr": [round(c) for c in self.color], "opacity": self.opacity}
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        h, w = self.h, self.w
+        inward = {0: (1, 0), 1: (0, 1), 2: (-1, 0), 3: (0, -1)}[self.edge]
+        origin = {0: (0, h / 2), 1: (w / 2, 0), 2: (w, h / 2), 3: (w / 2, h)}[self.edge]
+        d = np.array(inward, float)
+        n = np.array([-d[1], d[0]])
+        span = (w if self.edge in (0, 2) else h) / 2  # edge to centre
+        depth = envelope(p) * (span + 0.15 * min(h, w))  # how far the tip reaches into the frame
+        base = np.array(origin) + n * self.offset - d * 0.2 * min(h, w)  # root outside the frame
+        tip = np.array(origin) + n * self.offset + d * depth
+        hw = self.width / 2
+        j = self.jag
+        poly = np.array([
+            base + n * hw,
+            tip + n * hw * (0.8 + j[0]) - d * hw * (0.3 + j[1]),
+            tip + n * hw * (0.2 + j[2]) + d * hw * (0.1 + j[3] / 2),
+            tip - n * hw * (0.5 + j[4]),
+            tip - n * hw * (0.9 + j[5]) - d * hw * 0.5,
+            base - n * hw,
+        ])
+        layer = img.copy()
+        cv2.fillPoly(layer, [np.round(poly).astype(np.int32)], self.color, cv2.LINE_AA)
+        return cv2.addWeighted(layer, self.opacity, img, 1 - self.opacity, 0) if self.opacity < 1 else layer
+
+
+class Lighting:
+    """Under-exposure: the frame scaled by `level`, plus the sensor's read noise (which does not
+    get darker with the scene) and re-quantised."""
+
+    def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator):
+        self.level = cfg.level
+        self.rng = rng
+
+    def detail(self) -> dict:
+        return {"brightness": self.level, "read_noise_sigma": 2.0}
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        out = img.astype(np.float32) * self.level + self.rng.normal(0, 2.0, img.shape).astype(np.float32)
+        return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+class Noise:
+    """Salt-and-pepper noise whose density rises linearly from 20% to 100% of `level`."""
+
+    def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator):
+        self.level = cfg.level
+        self.rng = rng
+
+    def detail(self) -> dict:
+        return {"density_start": round(0.2 * self.level, 4), "density_end": self.level}
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        density = self.level * (0.2 + 0.8 * p)
+        u = self.rng.random(img.shape[:2])
+        out = img.copy()
+        out[u < density / 2] = 0
+        out[(u >= density / 2) & (u < density)] = 255
+        return out
+
+
+class OutOfFrame:
+    """The foreground (hand and block: what differs from the empty-scene plate) slides out of
+    the frame towards the edge the arm comes from, stays out, and comes back."""
+
+    def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator, plate: np.ndarray, first: np.ndarray):
+        h, w = shape
+        self.plate = plate.astype(np.float32)
+        mask = self.mask(first)
+        ys, xs = np.nonzero(mask > 0.5)
+        if xs.size == 0:
+            raise ValueError("no foreground against the background plate")
+        # the arm's side: where the foreground touches the frame border
+        border = np.zeros((h, w), bool)
+        border[:3], border[-3:], border[:, :3], border[:, -3:] = True, True, True, True
+        by, bx = np.nonzero(border & (mask > 0.5))
+        if bx.size:
+            d = np.array([bx.mean() - w / 2, by.mean() - h / 2])
+        else:
+            a = rng.uniform(0, 2 * np.pi)
+            d = np.array([np.cos(a), np.sin(a)])
+        d = d / (np.linalg.norm(d) + 1e-9)
+        # distance along d that takes every foreground pixel past the frame
+        ex = np.where(d[0] > 1e-6, (w - xs.min()) / max(d[0], 1e-6), np.where(d[0] < -1e-6, (xs.max() + 1) / max(-d[0], 1e-6), np.inf))
+        ey = np.where(d[1] > 1e-6, (h - ys.min()) / max(d[1], 1e-6), np.where(d[1] < -1e-6, (ys.max() + 1) / max(-d[1], 1e-6), np.inf))
+        self.dir, self.dist = d, float(min(ex, ey)) * cfg.level
+
+    def detail(self) -> dict:
+        return {"direction": [round(float(v), 3) for v in self.dir], "distance_px": round(self.dist, 1)}
+
+    def mask(self, img: np.ndarray) -> np.ndarray:
+        diff = np.abs(img.astype(np.float32) - self.plate).max(axis=2)
+        m = (diff > 30).astype(np.uint8)
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+        m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k, iterations=2)
+        m = cv2.dilate(m, k, iterations=2)
+        return cv2.GaussianBlur(m.astype(np.float32), (0, 0), 2.0)
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        h, w = img.shape[:2]
+        off = self.dir * self.dist * envelope(p)
+        M = np.float32([[1, 0, off[0]], [0, 1, off[1]]])
+        m = cv2.warpAffine(self.mask(img), M, (w, h))[..., None]
+        fg = cv2.warpAffine(img, M, (w, h)).astype(np.float32)
+        return np.clip(fg * m + self.plate * (1 - m), 0, 255).astype(np.uint8)
