@@ -68,7 +68,7 @@ bench-fdd: $(STAMP)
 
 # tracking RMSE against the IMU on clean 720p sim sessions, ideal and realistic camera (docs/camera.md)
 bench-track: $(STAMP)
-	$(BIN)/python benchmarks/bench_track.py
+	$(BIN)/python benchmarks/bench_track.py --per-speed 4
 
 # The shipped repair models (dettools/models/): 24 clean 5 s sim sessions, seeds 10000-10023
 # (the benchmarks and tests use other seeds), then `det train`. About an hour on 2 cores.

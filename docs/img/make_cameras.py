@@ -1,6 +1,7 @@
-"""Regenerates docs/img/cameras.png: one sim session (seed 3, L3) under the ideal camera (top)
-and the realistic one (bottom), clean and with each anomaly kind at the middle of its interval,
-made by the injector's own effects (inject.effect; frozen: the frame before the interval).
+"""Regenerates docs/img/cameras.png: one sim session (seed 3, L3) under the ideal camera and the
+realistic one (each pair of rows: ideal above, realistic below), clean and with each anomaly
+kind at the middle of its interval, made by the injector's own effects (inject.effect; frozen:
+the frame before the interval).
 
     .venv/bin/python docs/img/make_cameras.py
 """
@@ -13,7 +14,7 @@ import numpy as np
 from dettools import inject, registry
 from dettools.record.sim import SimConfig, _camera, _simulate
 
-S, E, SIDE = 60, 90, 240  # the paper's 1 s interval; tile side in the figure
+S, E, W, H, COLS = 60, 90, 320, 180, 7  # the paper's 1 s interval; a tile's size, tiles per row
 
 
 def frames(camera: str) -> tuple[dict[int, np.ndarray], np.ndarray]:
@@ -25,7 +26,7 @@ def frames(camera: str) -> tuple[dict[int, np.ndarray], np.ndarray]:
     return got, shoot.plate()
 
 
-def row(camera: str) -> np.ndarray:
+def tiles(camera: str) -> list[np.ndarray]:
     got, plate = frames(camera)
     mid = (S + E) // 2
     tiles = [("clean", got[mid])]
@@ -36,12 +37,18 @@ def row(camera: str) -> np.ndarray:
         tiles.append((kind, fx(got[mid].copy(), (mid - S + 0.5) / (E - S))))
     out = []
     for name, img in tiles:
-        t = cv2.resize(img, (SIDE, SIDE), interpolation=cv2.INTER_AREA)
-        cv2.rectangle(t, (0, 0), (SIDE, 24), (0, 0, 0), -1)
+        t = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+        cv2.rectangle(t, (0, 0), (W, 24), (0, 0, 0), -1)
         cv2.putText(t, f"{camera}: {name}", (6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
         out.append(t)
-    return np.hstack(out)
+    return out
 
 
 if __name__ == "__main__":
-    cv2.imwrite("docs/img/cameras.png", np.vstack([row("ideal"), row("realistic")]))
+    ideal, real = tiles("ideal"), tiles("realistic")
+    pad = (-len(ideal)) % COLS
+    ideal, real = ideal + [np.zeros_like(ideal[0])] * pad, real + [np.zeros_like(real[0])] * pad
+    rows = []
+    for k in range(0, len(ideal), COLS):
+        rows += [np.hstack(ideal[k : k + COLS]), np.hstack(real[k : k + COLS])]
+    cv2.imwrite("docs/img/cameras.png", np.vstack(rows))
