@@ -1,6 +1,6 @@
-"""FDD detection benchmark (issue 3): 50 sim logs with one injected 1 s anomaly (10 of each
-kind: the paper's four, intruders and lighting of varied contrast, and a frozen stream) and 20
-clean logs (the hand wandering near the frame's edges, the light drifting), scored for the
+"""FDD detection benchmark (issue 3): sim logs with one injected 1 s anomaly (10 of each
+kind: the paper's four, intruders and lighting of varied contrast, and the real cameras' nine,
+registry.REAL_KINDS) and 20 clean logs (the hand wandering near the frame's edges, the light drifting), scored for the
 default settings and for --preset paper; --camera realistic: the same sessions through the
 realistic camera (docs/camera.md), the hard case.
 
@@ -30,7 +30,7 @@ from dettools import detect, inject, registry, topics
 from dettools.detect import PRESETS
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
-from dettools.metrics import false_intervals, match_intervals
+from dettools.metrics import false_intervals, match_intervals, slots
 from dettools.record.sim import SimConfig, record_sim
 
 KINDS = list(registry.INJECT_KINDS)
@@ -38,7 +38,7 @@ SPEEDS = list(registry.SPEEDS)
 
 
 def plan(offset: int = 0, camera: str = "ideal") -> list[dict]:
-    """The 70 logs; `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
+    """The logs (10 per kind, 20 clean); `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
     jobs = []
     for k, kind in enumerate(KINDS):
         for j in range(10):
@@ -86,8 +86,12 @@ def _score(args) -> dict:
     found = detect.run(path, out, PRESETS[preset], force=True)
     out.unlink()
     with LogReader(path) as r:
-        truth = [(iv.start_frame, iv.end_frame) for iv in r.intervals(topics.TRUTH_ANOMALY)]
-    f = [(iv.start_frame, iv.end_frame) for iv in found]
+        t = r.frame_times()
+        period, t0 = LogReader.frame_period_ns(t), int(t[0])
+        # in frame slots of time: the frame range where frames are evenly spaced, the gap for dropped frames
+        at = lambda iv: tuple(int(round(x)) for x in slots(iv, t0, period))  # noqa: E731
+        truth = [at(iv) for iv in r.intervals(topics.TRUTH_ANOMALY)]
+    f = [at(iv) for iv in found]
     m = match_intervals(truth, f)
     return {"name": job["name"], "kind": job["inject"]["kind"] if job["inject"] else "clean", "preset": preset,
             "found": f, "reasons": [iv.kind for iv in found], "match": m, "false": false_intervals(truth, f)}

@@ -66,6 +66,13 @@ def interval_iou(a: tuple[int, int], b: tuple[int, int]) -> float:
     return inter / union if union else 0.0
 
 
+def slots(iv, t0: int, period: int) -> tuple[float, float]:
+    """An Interval as [s, e) in frame slots of time from t0 (ns) at `period` (ns): its frame
+    range wherever the frames are evenly spaced, and the span of frames a log no longer has
+    (dropped frames: an interval of no frame, its times the gap) where they are not."""
+    return (iv.start_ns - t0) / period, (iv.end_ns - t0) / period
+
+
 def match_intervals(truth: list[tuple[int, int]], found: list[tuple[int, int]]) -> list[dict]:
     """For each true interval, the found one with the highest IoU: iou, start and end error
     (found minus true, frames; None when nothing overlaps)."""

@@ -27,9 +27,10 @@ EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------
 KINDS = ("occlusion", "lighting", "noise", "out-of-frame")  # the DET paper's four (its experiments, the grids)
-# the anomalies real cameras and scenes have (issue 19, inject/real.py): a stalled stream, a partial
-# shadow, glare, a hand with its shadow, a motion-blur burst, Gaussian noise, JPEG blocking, shake
-REAL_KINDS = ("frozen", "shadow", "glare", "hand", "blur", "gaussian", "blocking", "shake")
+# the anomalies real cameras and scenes have (issue 19, inject/real.py): a stalled stream, dropped
+# frames, a partial shadow, glare, a hand with its shadow, a motion-blur burst, Gaussian noise, JPEG
+# blocking, shake
+REAL_KINDS = ("frozen", "dropped", "shadow", "glare", "hand", "blur", "gaussian", "blocking", "shake")
 INJECT_KINDS = KINDS + REAL_KINDS
 
 # --- detection presets (det detect --preset) -----------------------------------------------------

@@ -24,7 +24,7 @@ def _flat(v: int = 200) -> np.ndarray:
 
 def test_every_real_kind_is_injectable_and_keeps_the_frame_size():
     for kind in registry.REAL_KINDS:
-        if kind == "frozen":
+        if kind in ("frozen", "dropped"):  # the frame before again; no frame at all (tests/test_stream_faults.py)
             continue
         out = _fx(kind)(_flat(), 0.5)
         assert out.shape == (*SHAPE, 3) and out.dtype == np.uint8, kind
@@ -108,7 +108,7 @@ def test_the_shake_moves_a_dot_by_its_pose():
     assert 0.5 < poses[:, 2].std() / fx.rms[2] < 1.5  # about its RMS roll
 
 
-@pytest.mark.parametrize("kind", [k for k in registry.REAL_KINDS if k != "frozen"])
+@pytest.mark.parametrize("kind", [k for k in registry.REAL_KINDS if k not in ("frozen", "dropped")])
 def test_a_real_kind_is_seeded(kind):
     a, b = _fx(kind, seed=9), _fx(kind, seed=9)
     assert np.array_equal(a(_flat(120), 0.4), b(_flat(120), 0.4))

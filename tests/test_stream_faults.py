@@ -95,3 +95,49 @@ def test_the_repair_fills_a_frozen_interval_instead_of_the_stale_angle(tmp_path)
         assert stale > 5 and filled < 0.1 * stale
         _, _, lo, hi = r.angles(topics.angle("gp"), bands=True)
         assert not np.isnan(lo[100:130]).any()  # the frozen interval has a calibrated band
+
+
+def test_dropped_frames_leave_a_gap_in_time_that_fdd_finds_and_the_stages_survive(sim_log, tmp_path):
+    from dettools import repair
+    from dettools.repair.config import RepairConfig
+    from dettools.report.scoring import score_log
+
+    inj, fdd, trk, rep = (tmp_path / f"{x}.mcap" for x in ("inj", "fdd", "trk", "rep"))
+    with LogReader(sim_log) as r:
+        t_rec = r.frame_times()
+    iv = inject.run(sim_log, inj, inject.InjectConfig(kind="dropped", start_frame=40, end_frame=52))
+    # an interval of no frame in the log, [40, 40); its times the frames that were never delivered
+    assert (iv.start_frame, iv.end_frame, iv.kind, iv.detail["dropped_frames"]) == (40, 40, "dropped", 12)
+    assert (iv.start_ns, iv.end_ns) == (t_rec[40], t_rec[52])
+    with LogReader(inj) as r:
+        t = r.frame_times()
+        assert len(t) == len(t_rec) - 12 and t[40] == t_rec[52] and t[39] == t_rec[39]
+        assert r.count(topics.TRUTH_CAMERA_IMAGE) == len(t_rec)  # the truth keeps every frame
+    found = detect.run(inj, fdd, detect.DEFAULT)
+    assert [(f.start_frame, f.end_frame, f.kind, f.start_ns, f.end_ns, f.detail["missing_frames"]) for f in found] == [
+        (40, 40, "dropped", t_rec[40], t_rec[52], 12)]
+    assert detect.run(inj, tmp_path / "paper.mcap", detect.PAPER) == []  # the paper's rules cannot see a gap in time
+    track_stage.run(fdd, trk, track_stage.TrackConfig())
+    repair.run(trk, rep, RepairConfig(methods=("gp",)))
+    with LogReader(rep) as r:
+        assert r.count(topics.angle("gp")) == len(t)  # one angle per frame the log has
+    _, det = score_log(fdd)
+    assert [(d["kind"], d["iou"], d["false_intervals"]) for d in det] == [("dropped", 1.0, 0)]
+    # dropped frames come last: the log's frame indices after them are no longer the recording's
+    with pytest.raises(DetError, match="dropped frames already"):
+        inject.run(inj, tmp_path / "x.mcap", inject.InjectConfig(kind="occlusion", start_frame=10, end_frame=20))
+    with pytest.raises(DetError, match="need a frame after them"):
+        inject.run(sim_log, tmp_path / "y.mcap", inject.InjectConfig(kind="dropped", start_frame=90, end_frame=100))
+
+
+def test_the_gap_rule_on_times():
+    from dettools.detect.flags import gaps
+
+    p = 33_333_333
+    t = np.arange(20) * p
+    assert gaps(t, 1.6) == []
+    t2 = np.delete(t, [7])  # one frame missing
+    (g,) = gaps(t2, 1.6)
+    assert (g.start_frame, g.end_frame, g.start_ns, g.end_ns, g.detail["missing_frames"]) == (7, 7, 7 * p, 8 * p, 1)
+    jitter = t + np.random.default_rng(0).uniform(-8e6, 8e6, 20).astype(np.int64)  # +-8 ms of jitter (steps up to 1.5 periods) is no gap
+    assert np.diff(jitter).max() > 1.3 * p and gaps(jitter, 1.6) == [] and gaps(t2, 0) == []

@@ -9,7 +9,7 @@ of consecutive frames without the region of interest (the ArUco marker) that mak
     config.py    FddConfig (B, T, P, k, ...), the presets
     strips.py    M as four strips; a frame's blurred strips, local extremes, impulses, own block
     baseline.py  D between two frames; the first-frame and running baselines (the onset rule)
-    flags.py     the two-way merge, the missing-marker and frozen-frame rules, intervals [S, E), their reasons
+    flags.py     the two-way merge, the missing-marker, frozen-frame and dropped-frame rules, intervals [S, E), their reasons
     quality.py   the image-quality rules (not in the paper): blur, grain, glare, shake
     score.py     the passes over the frames (forwards, backwards)
     here         run(): the log pass
@@ -30,7 +30,7 @@ import numpy as np
 from dettools import topics, vision
 from dettools.detect import quality
 from dettools.detect.config import DEFAULT, PAPER, PRESETS, FddConfig, with_options
-from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames, intervals, roi_lost, to_intervals, two_way
+from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames, gaps, intervals, roi_lost, to_intervals, two_way
 from dettools.detect.score import Progress, Scorer, Scores
 from dettools.detect.strips import band_strips, edge_mask
 from dettools.log import messages
@@ -96,6 +96,8 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         for s, e in runs:
             anomalous[s:e] = True
         found = to_intervals(runs, times, LogReader.frame_period_ns(times), flags, sc.d, sc.roi)
+        # 4. (not in the paper) the frames the log does not have: gaps in its frame times
+        found = sorted(found + gaps(times, cfg.gap_ratio), key=lambda iv: (iv.start_ns, iv.end_ns))
         params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id}
         with p.writer(params) as w:
             w.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)

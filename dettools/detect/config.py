@@ -30,6 +30,7 @@ class FddConfig:
     merge_gap: int = 2  # runs at most this many valid frames apart are one interval
     min_frames: int = 3  # shorter intervals are dropped
     edge_run_max: int = 60  # frames: longest one-pass run at the log's start or end kept
+    gap_ratio: float = 1.6  # frames further apart than this many frame periods have frames dropped between them (0 = off)
     frozen_diff: float = 0.15  # a frame whose mean |grey change| from the one before is under this is frozen (0 = off)
     # image-quality rules (detect/quality.py; not in the paper), each 0 = off
     blur_drop: float = 0.15  # fine detail (hf) this share under its running reference: blur
@@ -60,6 +61,7 @@ class FddConfig:
         check(self.impulse_pixels >= 0, "impulse_pixels", ">= 0", self.impulse_pixels)
         check(self.merge_gap >= 0, "merge_gap", ">= 0 frames", self.merge_gap)
         check(self.min_frames >= 1, "min_frames", ">= 1 frames", self.min_frames)
+        check(self.gap_ratio == 0 or self.gap_ratio > 1, "gap_ratio", "> 1 frame periods (0 = off)", self.gap_ratio)
         check(0 <= self.frozen_diff <= 10, "frozen_diff", "in [0, 10] grey levels (0 = off)", self.frozen_diff)
         check(0 <= self.blur_drop < 1, "blur_drop", "in [0, 1) (0 = off)", self.blur_drop)
         check(self.grain_rise >= 0, "grain_rise", ">= 0 (0 = off)", self.grain_rise)
@@ -80,9 +82,9 @@ class FddConfig:
 
 
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged,
-# no frozen-frame or image-quality rule (the paper has none).
+# no frozen-frame, dropped-frame or image-quality rule (the paper has none).
 PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
-                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, blur_drop=0, grain_rise=0, glare_share=0,
+                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, gap_ratio=0, blur_drop=0, grain_rise=0, glare_share=0,
                   shake_px=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}

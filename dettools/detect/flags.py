@@ -11,8 +11,9 @@ from dettools.detect.quality import Quality
 from dettools.log import messages
 
 # the paper's three in this order of precedence, then the image-quality rules' (quality.py)
-REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen", "glare", "blur", "grain", "shake")
+REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen", "glare", "blur", "grain", "shake", "dropped")
 FROZEN = "frozen"  # reported before them: a stale frame shows nothing anomalous, it is the last one again
+DROPPED = "dropped"  # frames the log does not have (gaps): an interval of no frame, its times the gap
 
 
 class Flags(NamedTuple):
@@ -108,6 +109,22 @@ def reason(flags: Flags, s: int, e: int) -> str:
             if flag[i]:
                 return name
     return REASONS[2]
+
+
+def gaps(times: np.ndarray, ratio: float) -> list[messages.Interval]:
+    """The dropped frames of a log of frame times (ns): where two frames are more than `ratio`
+    frame periods apart, an interval [j, j) of no frame before frame j, from one period after
+    frame j - 1 to frame j; detail: the frames missing (the gap in periods, less one). None with
+    ratio 0. The period is the median step, so a log must have most of its frames."""
+    if ratio <= 0 or len(times) < 3:
+        return []
+    period = int(np.median(np.diff(times)))
+    out = []
+    for j in np.flatnonzero(np.diff(times) > ratio * period) + 1:
+        gap = int(times[j] - times[j - 1])
+        out.append(messages.Interval(int(j), int(j), int(times[j - 1]) + period, int(times[j]), DROPPED,
+                                     {"missing_frames": max(1, round(gap / period) - 1), "gap_ms": round(gap / 1e6, 2)}))
+    return out
 
 
 def to_intervals(runs: list[tuple[int, int]], times: np.ndarray, period: int, flags: Flags, d: np.ndarray,

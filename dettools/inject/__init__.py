@@ -12,7 +12,8 @@ Beside them (paper.py), the anomalies real cameras and scenes have (registry.REA
 real.py; docs/camera.md): a frozen stream (the last good frame, S - 1, delivered again with its
 JPEG bytes unchanged under each new timestamp until the stream recovers at E), a partial shadow,
 glare, a hand with its shadow, a motion-blur burst, Gaussian noise, compression blocking and
-camera shake.
+camera shake; and dropped frames: frames S..E-1 not delivered at all, the log's frame S the
+recording's E. Its interval is one of no frame, [S, S) in the log's frames, its times the gap.
 
 The output log keeps every record of the input. The frames of /camera/image inside the interval
 are replaced; the clean frames are kept unchanged on /truth/camera/image (once: a second
@@ -41,8 +42,8 @@ PAPER_INTERVALS = {0.5: (68, 83), 1.0: (60, 90), 1.5: (52, 97)}
 # noise final salt-and-pepper density; out-of-frame how far out (1 = fully out of frame).
 # The lighting default is dark enough that ArUco loses the marker, as the paper says this anomaly
 # does (docs/paper-notes.md has the measurement).
-# The real kinds' strengths are in their classes (real.py); frozen has none.
-DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0, "frozen": 1.0,
+# The real kinds' strengths are in their classes (real.py); frozen and dropped have none.
+DEFAULT_STRENGTH = {"occlusion": 1.0, "lighting": 0.05, "noise": 0.5, "out-of-frame": 1.0, "frozen": 1.0, "dropped": 1.0,
                     "shadow": 0.65, "glare": 1.0, "hand": 1.0, "blur": 1.0, "gaussian": 0.6, "blocking": 0.8, "shake": 1.0}
 
 
@@ -77,11 +78,18 @@ def _interval_ns(frame_times: np.ndarray, s: int, e: int) -> tuple[int, int]:
     return int(frame_times[s]), end
 
 
-def _check_interval(r: LogReader, s: int, e: int, n: int) -> None:
-    """[s, e) lies in the clip and overlaps no anomaly injected before."""
+def _check_interval(r: LogReader, s: int, e: int, n: int, kind: str) -> None:
+    """[s, e) lies in the clip and overlaps no anomaly injected before; dropped frames come last
+    (the log's frame indices after them are no longer the recording's) and need a frame after them."""
     if e > n:
         raise InputError(r.path, f"interval {s}:{e} is outside the clip (frames 0:{n})")
+    if kind == "dropped" and e >= n:
+        raise InputError(r.path, f"dropped frames {s}:{e} need a frame after them (the clip has frames 0:{n}): a gap is between two frames")
     for iv in r.intervals(topics.TRUTH_ANOMALY):
+        if iv.kind == "dropped":
+            raise InputError(r.path, f"has dropped frames already (at {iv.start_frame}): inject every other anomaly before them")
+        if kind == "dropped" and iv.end_frame > s:
+            raise InputError(r.path, f"the {iv.kind} at {iv.start_frame}:{iv.end_frame} would move: inject dropped frames after every other anomaly")
         if iv.start_frame < e and s < iv.end_frame:
             raise InputError(r.path, f"interval {s}:{e} overlaps the {iv.kind} already injected at {iv.start_frame}:{iv.end_frame}")
 
@@ -92,7 +100,7 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
         r = p.reader
         times = r.frame_times()
         n, s, e = len(times), cfg.start_frame, cfg.end_frame
-        _check_interval(r, s, e, n)
+        _check_interval(r, s, e, n, cfg.kind)
         quality = cfg.jpeg_quality or r.jpeg_quality()
         rng = np.random.default_rng(cfg.seed)
         effect = None
@@ -104,7 +112,13 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
             def on_frame(i, msg):
                 nonlocal effect
                 data = msg.data
-                if cfg.kind == "frozen":
+                if cfg.kind == "dropped":
+                    effect = effect or real.Dropped(cfg)
+                    if s <= i < e:  # never delivered
+                        if progress:
+                            progress(i + 1, n)
+                        return
+                elif cfg.kind == "frozen":
                     if i == s - 1:
                         last["jpeg"] = messages.image_jpeg(data)
                         effect = real.Frozen(cfg, None)
@@ -127,7 +141,9 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
                 w.copy_forward(r, on_frame, skip={topics.CAMERA_IMAGE})
             else:
                 w.copy_forward(r, on_frame, rename={topics.CAMERA_IMAGE: topics.TRUTH_CAMERA_IMAGE})
-            iv = messages.Interval(s, e, *_interval_ns(times, s, e), cfg.kind, {**effect.detail(), "seed": cfg.seed, "strength": cfg.level})
+            detail = {**effect.detail(), "seed": cfg.seed, "strength": cfg.level}
+            # dropped: no frame of the log is in it (the log's frame s is the recording's e); its times are the gap
+            iv = messages.Interval(s, s if cfg.kind == "dropped" else e, *_interval_ns(times, s, e), cfg.kind, detail)
             w.write_interval(topics.TRUTH_ANOMALY, iv)
     return iv
 
@@ -142,6 +158,8 @@ def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, 
         return paper.Lighting(cfg, shape, rng)
     if cfg.kind == "noise":
         return paper.Noise(cfg, shape, rng)
+    if cfg.kind == "dropped":
+        return real.Dropped(cfg)
     if cfg.kind in real.MAKERS:
         return real.MAKERS[cfg.kind](cfg, shape, rng)
     if cfg.kind == "frozen":

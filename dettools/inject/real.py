@@ -3,6 +3,7 @@ docs/camera.md). Each is a callable (frame BGR, p in (0, 1) across the interval)
 detail() for the record, seeded by the rng it is built with:
 
 - frozen: a stalled USB or network camera, the frame before the interval (S - 1) again;
+- dropped: frames never delivered (a full USB buffer, a lost network packet): a gap in time;
 - shadow: a soft-edged shadow of something off-frame sweeping over the block (a part of the
   frame darker, not the whole: the paper's lighting is global);
 - glare: a specular highlight or a lamp in view, a bright blob over the block, saturating;
@@ -44,6 +45,19 @@ class Frozen:
 
     def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
         return self.last
+
+
+class Dropped:
+    """Frames S..E-1 left out of the log (inject.run skips them; nothing to draw)."""
+
+    def __init__(self, cfg: InjectConfig):
+        self.cfg = cfg
+
+    def detail(self) -> dict:
+        return {"dropped_frames": self.cfg.end_frame - self.cfg.start_frame, "recorded_frames": [self.cfg.start_frame, self.cfg.end_frame]}
+
+    def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
+        raise ValueError("dropped frames have no pixels to degrade")
 
 
 def _sweep(shape, edge: int, offset: float, half_width: float, depth: float) -> np.ndarray:

@@ -151,7 +151,7 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     px, the marker found on each frame (NaN where none)."""
     n = len(angle)
     # a frozen interval's frames are an earlier frame again: what they show is not their time's
-    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < n and iv.kind != FROZEN_REASON]
+    ivs = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n) and iv.kind != FROZEN_REASON]  # dropped frames: no frame
     spans = [(iv.start_frame, min(iv.end_frame, n)) for iv in ivs]
     noisy = [iv.kind == NOISY_REASON for iv in ivs]
     fit = track_fit(r)

@@ -78,7 +78,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
               adds=[img_topic, ang_topic], force=force, origin=origin) as p:
         r = p.reader
         n = r.count(topics.CAMERA_IMAGE)
-        intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS)]
+        intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
         val = _validation(r, p.log, cfg, intervals) if val is None else val
         track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], model.cfg.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, yaw)

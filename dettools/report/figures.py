@@ -46,8 +46,7 @@ def plot_log(ax, log: str | Path, methods: list[str], title: str | None = None, 
     sec = lambda t: (np.asarray(t, float) - t0) / 1e9  # noqa: E731
     lo, hi = sec(times[0]), sec(times[-1])
     if truth:
-        s, e = truth[0].start_frame, min(truth[0].end_frame, len(times))
-        a, b = sec(times[s]), sec(times[e - 1]) + (sec(times[1]) if len(times) > 1 else 0)
+        a, b = sec(truth[0].start_ns), sec(truth[0].end_ns)  # its times: dropped frames have no frame
         ax.axvspan(a, b, color="0.88", zorder=0, label=f"injected {truth[0].kind}")
         lo, hi = max(lo, a - margin_s), min(hi, b + margin_s)
     keep = lambda t: (sec(t) >= lo) & (sec(t) <= hi)  # noqa: E731

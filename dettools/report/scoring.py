@@ -95,11 +95,13 @@ def _clean_detection(log: str, found) -> dict:
             "iou": None, "start_error": None, "end_error": None, "false_intervals": len(found)}
 
 
-def _detection_rows(log: str, truth, found_ivs, speed: str, fps: float) -> list[dict]:
+def _detection_rows(log: str, truth, found_ivs, speed: str, fps: float, t0: int = 0) -> list[dict]:
     """One row per injected interval: the detected interval that matches it best, and the false
-    intervals of the whole log."""
-    found = [(f.start_frame, f.end_frame) for f in found_ivs]
-    tr = [(t.start_frame, t.end_frame) for t in truth]
+    intervals of the whole log; matched in frame slots of time (metrics.slots), so dropped
+    frames, which the log has no frame of, are matched by their gap."""
+    period = 1e9 / fps
+    found = [_rounded(metrics.slots(f, t0, period)) for f in found_ivs]
+    tr = [_rounded(metrics.slots(t, t0, period)) for t in truth]
     false = metrics.false_intervals(tr, found)
     rows = []
     for m, iv in zip(metrics.match_intervals(tr, found), truth):
@@ -107,6 +109,10 @@ def _detection_rows(log: str, truth, found_ivs, speed: str, fps: float) -> list[
                      "truth": f"{m['truth'][0]}:{m['truth'][1]}", "found": "" if m["found"] is None else f"{m['found'][0]}:{m['found'][1]}",
                      "iou": m["iou"], "start_error": m["start_error"], "end_error": m["end_error"], "false_intervals": false})
     return rows
+
+
+def _rounded(x: tuple[float, float]) -> tuple[int, int]:
+    return int(round(x[0])), int(round(x[1]))
 
 
 def _metric_rows(r: LogReader, log: str, truth, speed: str, times: np.ndarray) -> list[dict]:
@@ -118,6 +124,8 @@ def _metric_rows(r: LogReader, log: str, truth, speed: str, times: np.ndarray) -
     rows = []
     for iv in truth:
         s, e = iv.start_frame, min(iv.end_frame, len(times))
+        if e <= s:  # dropped frames: no frame of the log to score (the repair fills no missing time yet)
+            continue
         for name, ys in series.items():
             rows.append({"log": log, "kind": iv.kind, "speed": speed, "duration": duration(e - s, fps), "window": f"{s}:{e}", "method": name,
                          **window_metrics(x, ys, s, e)})
@@ -141,5 +149,5 @@ def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
         rows = _metric_rows(r, log, truth, speed, times)
         det = []
         if has_fdd:
-            det = _detection_rows(log, truth, r.intervals(topics.FDD_INTERVALS), speed, LogReader.frame_rate(times))
+            det = _detection_rows(log, truth, r.intervals(topics.FDD_INTERVALS), speed, 1e9 / LogReader.frame_period_ns(times), int(times[0]))
     return rows, det

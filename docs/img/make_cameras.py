@@ -30,7 +30,7 @@ def tiles(camera: str) -> list[np.ndarray]:
     got, plate = frames(camera)
     mid = (S + E) // 2
     tiles = [("clean", got[mid])]
-    for kind in registry.INJECT_KINDS:
+    for kind in (k for k in registry.INJECT_KINDS if k != "dropped"):  # dropped frames have no picture
         cfg = inject.InjectConfig(kind=kind, start_frame=S, end_frame=E, seed=3)
         first = got[S - 1] if kind == "frozen" else got[S]
         fx = inject.effect(cfg, got[mid].shape[:2], np.random.default_rng(3), plate, first)
