@@ -47,14 +47,16 @@ def test_the_shift_is_the_frames_translation():
     assert quality.shake_limit(DEFAULT, (720, 1280)) == DEFAULT.shake_px / 4
 
 
-def test_a_transient_change_is_flagged_both_ways_a_lasting_one_not():
+def test_a_transient_change_is_flagged_a_lasting_one_not():
     hf = np.r_[np.full(40, 3.0), np.full(20, 1.5), np.full(40, 3.0)] + np.random.default_rng(0).normal(0, 0.03, 100)
     sat = np.full(100, 0.02)
     nan = np.full(100, np.nan)
     q = quality.flags(hf, sat, nan, nan, DEFAULT, 1.0)
     assert np.flatnonzero(q.blur).tolist() == list(range(40, 60)) and not q.grain.any() and not q.glare.any()
-    lasting = np.r_[np.full(50, 3.0), np.full(50, 1.5)]  # a new light level: no end to come back to
-    assert not quality.flags(lasting, sat, nan, nan, DEFAULT, 1.0).blur.any()
+    # a new light level, 5 s into a 10 s log: the median on either side is that side's level
+    lasting = np.r_[np.full(150, 3.0), np.full(150, 1.5)]
+    q2 = quality.flags(lasting, np.full(300, 0.02), np.full(300, np.nan), np.full(300, np.nan), DEFAULT, 1.0)
+    assert not q2.blur.any() and not q2.grain.any()
     glare = sat.copy()
     glare[30:45] += 0.05
     assert np.flatnonzero(quality.flags(np.full(100, 3.0), glare, nan, nan, DEFAULT, 1.0).glare).tolist() == list(range(30, 45))

@@ -36,8 +36,8 @@ class FddConfig:
     blur_drop: float = 0.15  # fine detail (hf) this share under its running reference: blur
     grain_rise: float = 0.2  # hf this share over its reference: Gaussian noise, JPEG blocking
     glare_share: float = 0.008  # this share of the frame newly saturated: glare
-    shake_px: float = 4.0  # the frame moving by more than this from the one before: shake
-    quality_frames: int = 10  # the running reference: the median of this many unflagged frames
+    shake_px: float = 5.0  # the frame moving by more than this from the one before: shake
+    quality_frames: int = 60  # the reference: the median over this many frames either side
     onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
     recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
     own_block: float = 2.0  # mask pixels within this many marker sides of the marker don't count (0 = off)

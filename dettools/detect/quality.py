@@ -7,17 +7,20 @@ Per frame, on the grey frame at a quarter of its size (stats()):
   blur takes away and noise or blocking adds;
 - sat, the share of pixels at >= SATURATED grey levels: glare turns a patch white;
 - shift, the median over a 3x3 grid of tiles of each tile's phase-correlation shift from the
-  frame before (px at the quarter size): a shaken camera moves every tile, the hand one or two.
+  frame before (per component; px at the quarter size): a shaken camera moves every tile, the
+  hand one or two, and noise points each tile anywhere.
 
-hf and sat are compared with the median over the last `recent` frames not flagged (a running
-reference: the light drifts, the auto exposure follows), forwards and backwards in time, and a
-frame is flagged where both passes flag it, so a lasting change (a new light level) is none.
+hf and sat are compared with their median over the frames around (quality_frames either side,
+2 s: the light drifts, the auto exposure follows), once more with the frames flagged the first
+time left out of it: an anomaly shorter than the window does not pull the median its way, and a
+lasting change (a new light level) is the median on its own side of the change, so it is none.
 A shake is a run of frames whose shift exceeds the threshold; its last frame is the jump back to
 the rest pose, not a shaken frame, when that frame lines up with the frame before the run.
 """
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import cv2
@@ -69,7 +72,9 @@ class Shift:
         return d, self.shift(self.rest, q)
 
     def shift(self, a: np.ndarray, b: np.ndarray) -> float:
-        """The median over GRID x GRID tiles of the phase-correlation shift of b from a (px)."""
+        """|the median over GRID x GRID tiles of the phase-correlation shift of b from a| (px),
+        the median per component: a moved camera moves every tile alike, while tiles of noise
+        or of a moving hand point anywhere and cancel."""
         h, w = a.shape
         th, tw = h // GRID, w // GRID
         if self.win is None:
@@ -79,27 +84,33 @@ class Shift:
             for x in range(GRID):
                 sl = np.s_[y * th : (y + 1) * th, x * tw : (x + 1) * tw]
                 (dx, dy), _ = cv2.phaseCorrelate(a[sl], b[sl], self.win)
-                out.append(np.hypot(dx, dy))
-        return float(np.median(out))
+                out.append((dx, dy))
+        return float(np.hypot(*np.median(np.array(out), axis=0)))
 
 
-def _one_way(x: np.ndarray, bad, recent: int) -> np.ndarray:
-    """(n,) bool: bad(x_i, ref) over x in order, ref the median of the last `recent` values
-    not flagged (none before `recent` clean frames are seen)."""
-    out = np.zeros(len(x), bool)
-    ref: list[float] = []
-    for i, v in enumerate(x):
-        if np.isnan(v):
-            continue
-        if len(ref) >= recent and bad(v, float(np.median(ref[-recent:]))):
-            out[i] = True
-        else:
-            ref.append(float(v))
+def _reference(x: np.ndarray, half: int, drop: np.ndarray) -> np.ndarray:
+    """(n,) the median of x over frames [i - half, i + half], those in `drop` and NaN left out
+    (NaN where none is left)."""
+    v = np.where(drop, np.nan, np.asarray(x, float))
+    win = np.lib.stride_tricks.sliding_window_view(np.pad(v, half, constant_values=np.nan), 2 * half + 1)
+    out = np.full(len(v), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: no reference
+        for a in range(0, len(v), 8192):  # (8192, 2 half + 1) at a time: flat memory on an hour-long log
+            out[a : a + 8192] = np.nanmedian(win[a : a + 8192], axis=1)
     return out
 
 
-def _two_way(x: np.ndarray, bad, recent: int) -> np.ndarray:
-    return _one_way(x, bad, recent) & _one_way(x[::-1], bad, recent)[::-1]
+def _flagged(x: np.ndarray, bad, half: int) -> np.ndarray:
+    """(n,) bool: bad(x_i, ref_i) against the centred median reference, twice: the second time
+    with the first's flagged frames left out of it, so an anomaly that fills a good part of
+    the window does not pull its own reference towards it."""
+    f = np.zeros(len(x), bool)
+    for _ in range(2):
+        ref = _reference(x, half, f)
+        with np.errstate(invalid="ignore"):
+            f = ~np.isnan(ref) & ~np.isnan(x) & bad(np.asarray(x, float), ref)
+    return f
 
 
 def flags(hf: np.ndarray, sat: np.ndarray, shift: np.ndarray, back: np.ndarray, cfg, limit: float) -> Quality:
@@ -108,9 +119,9 @@ def flags(hf: np.ndarray, sat: np.ndarray, shift: np.ndarray, back: np.ndarray, 
     quality_frames; each 0 = off), limit shake_limit()."""
     n, R = len(hf), cfg.quality_frames
     off = np.zeros(n, bool)
-    blur = _two_way(hf, lambda v, r: v < (1 - cfg.blur_drop) * r, R) if cfg.blur_drop else off
-    grain = _two_way(hf, lambda v, r: v > (1 + cfg.grain_rise) * r, R) if cfg.grain_rise else off
-    glare = _two_way(sat, lambda v, r: v > r + cfg.glare_share, R) if cfg.glare_share else off
+    blur = _flagged(hf, lambda v, r: v < (1 - cfg.blur_drop) * r, R) if cfg.blur_drop else off
+    grain = _flagged(hf, lambda v, r: v > (1 + cfg.grain_rise) * r, R) if cfg.grain_rise else off
+    glare = _flagged(sat, lambda v, r: v > r + cfg.glare_share, R) if cfg.glare_share else off
     shake = off.copy()
     if cfg.shake_px:
         shake = np.nan_to_num(shift) > limit
