@@ -125,17 +125,10 @@ def flags(hf: np.ndarray, sat: np.ndarray, shift: np.ndarray, back: np.ndarray, 
     shake = off.copy()
     if cfg.shake_px:
         shake = np.nan_to_num(shift) > limit
-        i = 0
-        while i < n:  # each run's last frame: the jump back, where it lines up with the frame before the run
-            if shake[i]:
-                j = i
-                while j < n and shake[j]:
-                    j += 1
-                if j - i > 1 and back[j - 1] <= limit:
-                    shake[j - 1] = False
-                i = j
-            else:
-                i += 1
+        edges = np.flatnonzero(np.diff(np.r_[0, shake.astype(np.int8), 0]))  # the runs [a, b) of shake
+        for a, b in zip(edges[::2], edges[1::2]):
+            if b - a > 1 and back[b - 1] <= limit:  # the last frame is the jump back: it lines up with the frame before the run
+                shake[b - 1] = False
     return Quality(glare, blur, grain, shake)
 
 
