@@ -172,7 +172,7 @@ def recover(broken, out, force):
 # --- inject ----------------------------------------------------------------------------------
 @main.command()
 @click.argument("log", type=click.Path())
-@click.option("--kind", required=True, type=click.Choice(registry.INJECT_KINDS), help="The paper's four, or a real camera's (docs/camera.md): frozen, shadow, glare, hand, blur, gaussian, blocking, shake.")
+@click.option("--kind", required=True, type=click.Choice(registry.INJECT_KINDS), help="The paper's four, or a real camera's (docs/camera.md): frozen, dropped, shadow, glare, hand, blur, gaussian, blocking, shake.")
 @click.option("--interval", type=IntervalType(), default=None, help="Frames S:E, S the first anomalous frame, E the first valid one after. Default 60:90 (the paper's 1 s).")
 @click.option("--duration", type=click.Choice(["0.5", "1", "1.5"]), default=None, help="The paper's intervals: 0.5 -> 68:83, 1 -> 60:90, 1.5 -> 52:97.")
 @click.option("--strength", type=float, default=None, help="Occlusion opacity (1); lighting brightness factor (0.05); noise final density (0.5); out-of-frame distance (1 = fully out).")
