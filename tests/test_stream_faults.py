@@ -118,9 +118,15 @@ def test_dropped_frames_leave_a_gap_in_time_that_fdd_finds_and_the_stages_surviv
         (40, 40, "dropped", t_rec[40], t_rec[52], 12)]
     assert detect.run(inj, tmp_path / "paper.mcap", detect.PAPER) == []  # the paper's rules cannot see a gap in time
     track_stage.run(fdd, trk, track_stage.TrackConfig())
-    repair.run(trk, rep, RepairConfig(methods=("gp",)))
+    repair.run(trk, rep, RepairConfig(methods=("gp", "diffusion")))
     with LogReader(rep) as r:
-        assert r.count(topics.angle("gp")) == len(t)  # one angle per frame the log has
+        tg, ag = r.angles(topics.angle("gp"))
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        assert r.count(topics.angle("diffusion")) == len(t)  # a frame method: one angle per frame the log has
+    # the angle baselines fill the missing times too, in time order, close to the IMU there
+    gap = ~np.isin(tg, t)  # the times that are no frame of the log: the missing frames' (to the ns of rounding)
+    assert len(tg) == len(t) + 12 and np.all(np.diff(tg) > 0) and np.abs(tg[gap] - t_rec[40:52]).max() <= 2
+    assert np.sqrt(np.mean((ag[gap] - np.interp(tg[gap], ti, ai)) ** 2)) < 3.0
     _, det = score_log(fdd)
     assert [(d["kind"], d["iou"], d["false_intervals"]) for d in det] == [("dropped", 1.0, 0)]
     # dropped frames come last: the log's frame indices after them are no longer the recording's

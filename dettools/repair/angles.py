@@ -5,7 +5,9 @@ Valid samples are frames with a tracked angle outside every /fdd/intervals inter
 frame gets a message on /angle/<method>: the tracked angle where valid, the method's fill
 elsewhere (inside the intervals and where the marker was not found). csdi draws N fills and
 writes their median and N on the filled frames. Every method's message on an anomalous frame carries
-its calibrated band (calibrate.py: split conformal on the log's self-validation, validate.py)."""
+its calibrated band (calibrate.py: split conformal on the log's self-validation, validate.py).
+Where the log has dropped frames (FDD's gaps), the angle baselines also write their fill at each
+missing frame's time, with no frame index and no band."""
 
 from __future__ import annotations
 
@@ -115,6 +117,29 @@ def _write_evidence(w, ev, i: int, t: int) -> None:
                 messages.evidence(t, i, a, None if a is None else float(ev.variance[i]), ev.source[i], bool(ev.rejected[i])), t, sequence=i)
 
 
+def gap_times(r) -> np.ndarray:
+    """(g,) ns, sorted: the times of the frames the log does not have (FDD's dropped intervals:
+    no frame, start_ns the first missing frame's time, missing_frames of them a period apart)."""
+    out = []
+    for iv in r.intervals(topics.FDD_INTERVALS):
+        m = int(iv.detail.get("missing_frames", 0)) if iv.start_frame == iv.end_frame else 0
+        if m > 0:
+            out += [iv.start_ns + round(k * (iv.end_ns - iv.start_ns) / m) for k in range(m)]
+    return np.array(sorted(out), np.int64)
+
+
+def _at(log, m: str, times, series, observed, var, tq: np.ndarray) -> np.ndarray:
+    """(g,) deg: angle baseline m at times tq (ns) between frames, fitted as _fill fits it."""
+    if var is not None and m not in NOISE_MODELS:
+        observed = observed & (var <= KNOT_VARIANCE)
+    ts = (times - times[0]) / 1e9
+    noisy = var is not None and m in NOISE_MODELS
+    try:
+        return fill_spread(m, ts[observed], series[observed], (tq - times[0]) / 1e9, var[observed] if noisy else None)[0]
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise InputError(log, f"{m} cannot fill the dropped frames from these samples ({str(e)[:80]})") from None
+
+
 def validation(r, log, cfg: RepairConfig, angle, valid) -> validate.Validation:
     """The log's self-validation stretches (validate.prepare) as cfg asks for them."""
     return validate.prepare(r, angle, valid, cfg.stretches, cfg.evidence != "none", cfg.seed)
@@ -162,8 +187,21 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             params.update({"csdi_model": str(_csdi_path(cfg)), "samples": samples, "seed": cfg.seed})
         if ev is not None:
             params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
+        # dropped frames (no frame, FDD's gaps): the angle baselines' fill at each missing time,
+        # written in time order before the frame after the gap; no band (nothing calibrates one
+        # there), and nothing from the frame methods, csdi or auto, which work frame by frame
+        gap_t = gap_times(p.reader)
+        gap_fill = {m: _at(src, m, times, series, observed, var, gap_t) for m in methods if m not in LEARNED_ANGLE} if gap_t.size else {}
+        params["dropped_frames"] = int(gap_t.size)
         with p.writer(params) as w:
+            k = 0
+
             def on_frame(i, msg):
+                nonlocal k
+                while k < gap_t.size and gap_t[k] < msg.log_time:
+                    for m, vals in gap_fill.items():
+                        w.write_angle(topics.angle(m), messages.Angle(int(gap_t[k]), float(vals[k])))
+                    k += 1
                 for m in outs:
                     if np.isnan(filled[m][i]):  # a frame method's frame with no angle (no marker outside the intervals)
                         continue
