@@ -1,6 +1,6 @@
 """The calibrated bands and `--method auto` (issue 18) on fresh sim logs, both evidence modes.
 
-    .venv/bin/python benchmarks/bench_bands.py [--logs 48] [--seed 36000] [--variant] [--jobs 2] [-o DIR]
+    .venv/bin/python benchmarks/bench_bands.py [--logs 48] [--seed 36000] [--variant] [--camera realistic] [--jobs 2] [-o DIR]
 
 Logs: the evidence issue's grid, the four anomaly kinds x the speeds L1-L4 x the paper's three
 intervals (0.5 s 68:83, 1 s 60:90, 1.5 s 52:97) in 5 s clips, each cell once in 48 logs
@@ -173,6 +173,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=36000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--variant", action="store_true", help="the wander/light-drift scene (bench_evidence.VARIANT)")
+    ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal", help="the sim's camera (docs/camera.md)")
     ap.add_argument("-o", "--out", default="logs/bench/bands")
     ap.add_argument("--report", action="store_true", help="only print the report of DIR/results.json")
     a = ap.parse_args()
@@ -186,7 +187,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         # log i: kind i % 4, duration i % 3 (every pair in 12 logs), speed (i // 12) % 4: 48 logs are the whole grid once
         jobs = [{"kind": registry.KINDS[i % 4], "duration": DURATIONS[i % 3], "speed": registry.SPEEDS[(i // 12) % 4], "seed": a.seed + i,
-                 "tmp": tmp, "variant": a.variant} for i in range(a.logs)]
+                 "tmp": tmp, "variant": a.variant, "camera": a.camera} for i in range(a.logs)]
         with ProcessPoolExecutor(a.jobs) as ex:
             rows = list(progress(ex.map(one, jobs), total=len(jobs), description="logs"))
     (out / "results.json").write_text(json.dumps(rows, indent=1))

@@ -1,7 +1,7 @@
 """The evidence grid (issue 17): every repair method with and without the evidence inside the
 intervals (`det repair --evidence none|auto`), on fresh sim logs.
 
-    .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 33000] [--jobs 2] [--variant] [-o DIR]
+    .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 33000] [--jobs 2] [--variant] [--camera realistic] [-o DIR]
     .venv/bin/python benchmarks/bench_evidence.py --methods linear,spline --merge   # rerun some methods, into the saved rows
 
 Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
@@ -41,13 +41,14 @@ VARIANT = {"wander_px": 90.0, "light_drift": 0.3}
 
 def tracked_log(job: dict) -> tuple[Path, np.ndarray, np.ndarray, list[Path]]:
     """A paper-length sim log of the job's kind, speed, duration and seed (the variant scene
-    with job["variant"]), injected at the paper's interval, detected and tracked: (the tracked
+    with job["variant"], through job["camera"], default ideal), injected at the paper's
+    interval, detected and tracked: (the tracked
     log, its frame times, the IMU on the interval's frames, the files to delete after)."""
     kind, speed, dur, seed, tmp = job["kind"], job["speed"], job["duration"], job["seed"], Path(job["tmp"])
     s, e = inject.PAPER_INTERVALS[dur]
     stem = tmp / f"{kind}-{speed}-{dur}-{seed}"
     raw, inj, fdd, trk = (Path(f"{stem}-{x}.mcap") for x in ("raw", "inj", "fdd", "trk"))
-    record_sim(SimConfig(speed=speed, seed=seed, **(VARIANT if job.get("variant") else {})), raw)
+    record_sim(SimConfig(speed=speed, seed=seed, camera=job.get("camera", "ideal"), **(VARIANT if job.get("variant") else {})), raw)
     inject.run(raw, inj, inject.InjectConfig(kind=kind, start_frame=s, end_frame=e, seed=seed))
     detect.run(inj, fdd, detect.DEFAULT)
     track_stage.run(fdd, trk, track_stage.TrackConfig())
@@ -134,6 +135,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=33000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--variant", action="store_true", help="the block wandering and the room light drifting")
+    ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal", help="the sim's camera (docs/camera.md): realistic is the hard case")
     ap.add_argument("-o", "--out", type=Path, default=Path("logs/bench/evidence"))
     ap.add_argument("--methods", default=",".join(METHODS), help="the methods to run (comma-separated; default: every one)")
     ap.add_argument("--merge", action="store_true", help="update the saved rows of the same logs with these methods' scores")
@@ -142,7 +144,7 @@ def main() -> None:
     a = ap.parse_args()
     methods = tuple(a.methods.split(","))
     a.out.mkdir(parents=True, exist_ok=True)
-    name = "results-variant.json" if a.variant else "results.json"
+    name = ("results-variant" if a.variant else "results") + ("" if a.camera == "ideal" else f"-{a.camera}") + ".json"
     if a.saved:
         return show(json.loads((a.out / name).read_text()), a.variant, a.out / name)
     with tempfile.TemporaryDirectory() as tmp:
@@ -151,7 +153,7 @@ def main() -> None:
             for speed in registry.SPEEDS:
                 for dur in sorted(float(d) for d in a.durations.split(",")):
                     for _ in range(a.per_cell):
-                        jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant,
+                        jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant, "camera": a.camera,
                                      "methods": methods})
                         k += 1
         with ProcessPoolExecutor(a.jobs) as pool:

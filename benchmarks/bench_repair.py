@@ -240,7 +240,8 @@ def main():
         return grid(a)
     out = Path(f"logs/bench/repair-{a.seed_offset}")
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [j for j in plan(a.seed_offset) if j["inject"] is not None and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
+    # every kind but dropped frames, which leave no frame in the interval to score
+    jobs = [j for j in plan(a.seed_offset) if j["inject"] is not None and j["inject"]["kind"] != "dropped" and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
     clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
