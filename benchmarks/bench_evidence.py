@@ -42,8 +42,8 @@ VARIANT = {"wander_px": 90.0, "light_drift": 0.3}
 def tracked_log(job: dict) -> tuple[Path, np.ndarray, np.ndarray, list[Path]]:
     """A paper-length sim log of the job's kind, speed, duration and seed (the variant scene
     with job["variant"], through job["camera"], default ideal), injected at the paper's
-    interval, detected and tracked: (the tracked
-    log, its frame times, the IMU on the interval's frames, the files to delete after)."""
+    interval, detected and tracked: (the tracked log, its frame times, the IMU on the
+    interval's frames, the files to delete after)."""
     kind, speed, dur, seed, tmp = job["kind"], job["speed"], job["duration"], job["seed"], Path(job["tmp"])
     s, e = inject.PAPER_INTERVALS[dur]
     stem = tmp / f"{kind}-{speed}-{dur}-{seed}"
