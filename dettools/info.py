@@ -239,7 +239,11 @@ def _intervals_table(d: dict):
     for col in ("topic", "kind", "frames", "seconds"):
         t.add_column(col, no_wrap=col == "topic")
     for iv in d["intervals"]:
-        t.add_row(iv["topic"], iv["kind"], f"{iv['start_frame']}:{iv['end_frame']}", f"{iv['start_s']:.3f}-{iv['end_s']:.3f}")
+        frames = f"{iv['start_frame']}:{iv['end_frame']}"
+        if iv["start_frame"] == iv["end_frame"]:  # dropped frames: none of the log's, a gap before this one
+            missing = iv.get("detail", {}).get("missing_frames", iv.get("detail", {}).get("dropped_frames"))
+            frames += f" (a gap: {missing} frames dropped)"
+        t.add_row(iv["topic"], iv["kind"], frames, f"{iv['start_s']:.3f}-{iv['end_s']:.3f}")
     return t
 
 
