@@ -78,10 +78,12 @@ def bad_inputs(tmp_path, sim_log):
         "interval-outside": (["inject", sim_log, "--kind", "noise", "--interval", "90:130", "-o", tmp_path / "out.mcap"], "session.mcap: interval 90:130 is outside the clip (frames 0:100)"),
         "bad-video": (["import", bad_video, "-o", tmp_path / "out.mcap"], "broken.mp4: cannot be read as a video"),
         "exists": (["inject", sim_log, "--kind", "noise", "-o", not_mcap], "notes.mcap: already exists"),
+        "dropped-at-end": (["inject", sim_log, "--kind", "dropped", "--interval", "90:100", "-o", tmp_path / "out.mcap"],
+                           "session.mcap: dropped frames 90:100 need a frame after them"),
     }
 
 
-@pytest.mark.parametrize("case", ["not-mcap", "truncated", "no-camera", "csv-nan", "csv-backwards", "interval-outside", "bad-video", "exists"])
+@pytest.mark.parametrize("case", ["not-mcap", "truncated", "no-camera", "csv-nan", "csv-backwards", "interval-outside", "bad-video", "exists", "dropped-at-end"])
 def test_bad_input_one_line_nonzero_nothing_written(bad_inputs, tmp_path, case):
     args, expected = bad_inputs[case]
     before = sorted(p.name for p in tmp_path.iterdir())
