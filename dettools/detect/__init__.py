@@ -10,7 +10,7 @@ of consecutive frames without the region of interest (the ArUco marker) that mak
     strips.py    M as four strips; a frame's blurred strips, local extremes, impulses, own block
     baseline.py  D between two frames; the first-frame and running baselines (the onset rule)
     flags.py     the two-way merge, the missing-marker, frozen-frame and dropped-frame rules, intervals [S, E), their reasons
-    quality.py   the image-quality rules (not in the paper): blur, grain, glare, shake
+    quality.py   the image-quality rules (not in the paper): glare, blur, grain, smoothed, shake
     score.py     the passes over the frames (forwards, backwards)
     here         run(): the log pass
 
@@ -88,8 +88,8 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12),
         #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)
-        #    or (not in the paper) for a change of the picture itself: blur, grain, glare, shake
-        qual = quality.flags(sc.hf, sc.sat, sc.shift, sc.shift_back, cfg, quality.shake_limit(cfg, scorer.shape))
+        #    or (not in the paper) for a change of the picture itself: glare, blur, grain, smoothed, shake
+        qual = quality.flags(sc.hf, sc.sigma, sc.sat, sc.shift, cfg, quality.shake_limit(cfg, scorer.shape))
         flags = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill), frozen_frames(sc.change, cfg.frozen_diff), qual)
         runs = anomalous_runs(flags, cfg.merge_gap, cfg.min_frames)
         anomalous = np.zeros(len(times), bool)

@@ -33,10 +33,11 @@ class FddConfig:
     gap_ratio: float = 1.6  # frames further apart than this many frame periods have frames dropped between them (0 = off)
     frozen_diff: float = 0.15  # a frame whose mean |grey change| from the one before is under this is frozen (0 = off)
     # image-quality rules (detect/quality.py; not in the paper), each 0 = off
-    blur_drop: float = 0.15  # fine detail (hf) this share under its running reference: blur
-    grain_rise: float = 0.2  # hf this share over its reference: Gaussian noise, JPEG blocking
-    glare_share: float = 0.008  # this share of the frame newly saturated: glare
-    shake_px: float = 5.0  # the frame moving by more than this from the one before: shake
+    blur_drop: float = 0.15  # fine detail (hf) this share under its reference: blur
+    grain_rise: float = 1.0  # the sensor noise's sigma this share over its reference: Gaussian noise
+    smooth_drop: float = 0.5  # the noise's sigma this share under its reference: JPEG blocking, a denoiser
+    glare_share: float = 0.05  # this share of the frame newly saturated: glare
+    shake_px: float = 8.0  # the camera moved by more than this from its rest pose: shake
     quality_frames: int = 60  # the reference: the median over this many frames either side
     onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
     recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
@@ -65,6 +66,7 @@ class FddConfig:
         check(0 <= self.frozen_diff <= 10, "frozen_diff", "in [0, 10] grey levels (0 = off)", self.frozen_diff)
         check(0 <= self.blur_drop < 1, "blur_drop", "in [0, 1) (0 = off)", self.blur_drop)
         check(self.grain_rise >= 0, "grain_rise", ">= 0 (0 = off)", self.grain_rise)
+        check(0 <= self.smooth_drop < 1, "smooth_drop", "in [0, 1) (0 = off)", self.smooth_drop)
         check(0 <= self.glare_share < 1, "glare_share", "in [0, 1) (0 = off)", self.glare_share)
         check(self.shake_px >= 0, "shake_px", ">= 0 pixels (0 = off)", self.shake_px)
         check(self.quality_frames >= 1, "quality_frames", ">= 1 frames", self.quality_frames)
@@ -84,7 +86,7 @@ class FddConfig:
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged,
 # no frozen-frame, dropped-frame or image-quality rule (the paper has none).
 PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
-                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, gap_ratio=0, blur_drop=0, grain_rise=0, glare_share=0,
+                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, gap_ratio=0, blur_drop=0, grain_rise=0, smooth_drop=0, glare_share=0,
                   shake_px=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}

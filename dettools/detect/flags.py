@@ -11,7 +11,7 @@ from dettools.detect.quality import Quality
 from dettools.log import messages
 
 # the paper's three in this order of precedence, then the image-quality rules' (quality.py)
-REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen", "glare", "blur", "grain", "shake", "dropped")
+REASONS = ("impulse-noise", "edge-intrusion", "roi-lost", "frozen", "glare", "blur", "grain", "smoothed", "shake", "dropped")
 FROZEN = "frozen"  # reported before them: a stale frame shows nothing anomalous, it is the last one again
 DROPPED = "dropped"  # frames the log does not have (gaps): an interval of no frame, its times the gap
 
@@ -23,7 +23,7 @@ class Flags(NamedTuple):
     edge: np.ndarray  # edge intrusion: D > P against the baseline
     lost: np.ndarray  # the marker lost for k frames (roi_lost)
     frozen: np.ndarray | None = None  # the frame before it again (frozen_frames); None: off
-    quality: Quality | None = None  # glare, blur, grain, shake (quality.flags); None: off
+    quality: Quality | None = None  # glare, blur, grain, smoothed, shake (quality.flags); None: off
 
     def named(self) -> list[tuple[str, np.ndarray]]:
         """(reason, flags) of every rule but frozen, in REASONS' order of precedence."""

@@ -1,21 +1,26 @@
 """Image-quality rules (not in the paper; issue 19, docs/fdd.md step 7): the anomalies that
 leave the frame's border alone and the marker readable, or nearly, but the picture wrong: a
-motion-blur burst, Gaussian sensor noise or JPEG blocking, glare, camera shake.
+motion-blur burst, Gaussian sensor noise, JPEG blocking, glare, camera shake.
 
-Per frame, on the grey frame at a quarter of its size (stats()):
-- hf, the mean |I - G_1 * I| (I minus its Gaussian blur of sigma 1 px): the fine detail, which
-  blur takes away and noise or blocking adds;
+Per frame (stats(), Shift):
+- hf, the mean |I - G_1 * I| of the grey frame at a quarter size (I minus its Gaussian blur of
+  sigma 1 px): the fine detail, which blur and glare take away;
+- noise, the sensor noise's sigma (grey levels) by Immerkaer's estimate (1996: the mean |I * N|
+  of the Laplacian-difference kernel N, times sqrt(pi / 2) / 6) on every other pixel of every
+  other row: Gaussian noise raises it, and heavy compression (and any denoiser) takes it away,
+  while a live sensor's stays put;
 - sat, the share of pixels at >= SATURATED grey levels: glare turns a patch white;
-- shift, the median over a 3x3 grid of tiles of each tile's phase-correlation shift from the
-  frame before (per component; px at the quarter size): a shaken camera moves every tile, the
-  hand one or two, and noise points each tile anywhere.
+- shift, the camera's motion from the frame before: each of a 3x3 grid of tiles (quarter size)
+  gives its windowed phase-correlation shift, and the shift is the per-component median of the
+  nine (a shaken camera moves every tile alike, the hand one or two, and noise points each tile
+  anywhere). A shake is the frames over the limit, with gaps of up to SHAKE_GAP frames closed
+  (a shaking camera passes its rest pose); its last frame may be the jump back to rest.
 
-hf and sat are compared with their median over the frames around (quality_frames either side,
-2 s: the light drifts, the auto exposure follows), once more with the frames flagged the first
-time left out of it: an anomaly shorter than the window does not pull the median its way, and a
-lasting change (a new light level) is the median on its own side of the change, so it is none.
-A shake is a run of frames whose shift exceeds the threshold; its last frame is the jump back to
-the rest pose, not a shaken frame, when that frame lines up with the frame before the run.
+hf, noise and sat are compared with their median over the frames around (quality_frames either
+side, 2 s: the light drifts, the auto exposure follows), once more with the frames flagged the
+first time left out of it: an anomaly shorter than the window does not pull the median its way,
+and a lasting change (a new light level) is the median on its own side of the change, so it is
+none.
 """
 
 from __future__ import annotations
@@ -28,14 +33,18 @@ import numpy as np
 
 SATURATED = 250  # grey levels of a saturated pixel
 GRID = 3  # tiles per side for the shift
+SHAKE_GAP = 4  # frames under the limit inside a shake that do not end it (a shaking camera passes its rest pose)
+# Immerkaer's kernel: the difference of two Laplacians, blind to a plane and to a ramp of the image
+NOISE_KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
 
 
 class Quality(NamedTuple):
-    """Per-frame flags (n,) bool of the image-quality rules."""
+    """Per-frame flags (n,) bool of the image-quality rules, in their order of precedence."""
 
     glare: np.ndarray  # sat over its reference by glare_share (first: glare takes the detail away too)
     blur: np.ndarray  # hf under (1 - blur_drop) x its reference
-    grain: np.ndarray  # hf over (1 + grain_rise) x its reference: noise, blocking
+    grain: np.ndarray  # noise over (1 + grain_rise) x its reference: Gaussian noise
+    smoothed: np.ndarray  # noise under (1 - smooth_drop) x its reference: JPEG blocking, a denoiser
     shake: np.ndarray  # the camera moved
 
 
@@ -45,31 +54,26 @@ def quarter(gray: np.ndarray) -> np.ndarray:
     return cv2.resize(gray, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(np.float32)
 
 
-def stats(q: np.ndarray, gray: np.ndarray) -> tuple[float, float]:
-    """(hf, sat) of a frame: q its quarter() frame, gray the full one."""
-    return float(np.abs(q - cv2.GaussianBlur(q, (0, 0), 1.0)).mean()), float((gray >= SATURATED).mean())
+def stats(q: np.ndarray, gray: np.ndarray) -> tuple[float, float, float]:
+    """(hf, noise, sat) of a frame: q its quarter() frame, gray the full one."""
+    hf = float(np.abs(q - cv2.GaussianBlur(q, (0, 0), 1.0)).mean())
+    half = gray[::2, ::2].astype(np.float32)
+    noise = float(np.sqrt(np.pi / 2) / 6 * np.abs(cv2.filter2D(half, -1, NOISE_KERNEL)[1:-1, 1:-1]).mean())
+    return hf, noise, float((gray >= SATURATED).mean())
 
 
 class Shift:
-    """Per frame (call with each quarter() frame in order): (its shift from the frame before,
-    its shift from the frame before the run of frames over `limit` it is in, NaN outside one),
-    px at the quarter size; NaN at the first frame."""
+    """Per frame (call with each quarter() frame in order): its shift from the frame before (px
+    at the quarter size; NaN at the first frame)."""
 
-    def __init__(self, limit: float):
-        self.limit, self.prev, self.rest, self.win = limit, None, None, None
+    def __init__(self):
+        self.prev, self.win = None, None
 
-    def __call__(self, q: np.ndarray) -> tuple[float, float]:
+    def __call__(self, q: np.ndarray) -> float:
         prev, self.prev = self.prev, q
         if prev is None or prev.shape != q.shape:
-            self.rest = None
-            return float("nan"), float("nan")
-        d = self.shift(prev, q)
-        if d <= self.limit:
-            self.rest = None
-            return d, float("nan")
-        if self.rest is None:  # a run opens: the frame before it is the rest pose
-            self.rest = prev
-        return d, self.shift(self.rest, q)
+            return float("nan")
+        return self.shift(prev, q)
 
     def shift(self, a: np.ndarray, b: np.ndarray) -> float:
         """|the median over GRID x GRID tiles of the phase-correlation shift of b from a| (px),
@@ -113,23 +117,23 @@ def _flagged(x: np.ndarray, bad, half: int) -> np.ndarray:
     return f
 
 
-def flags(hf: np.ndarray, sat: np.ndarray, shift: np.ndarray, back: np.ndarray, cfg, limit: float) -> Quality:
-    """The image-quality flags of a log: hf, sat (n,) as stats() gives them, shift and back
-    (n,) as Shift(limit) does, cfg an FddConfig (blur_drop, grain_rise, glare_share, shake_px,
-    quality_frames; each 0 = off), limit shake_limit()."""
-    n, R = len(hf), cfg.quality_frames
-    off = np.zeros(n, bool)
-    blur = _flagged(hf, lambda v, r: v < (1 - cfg.blur_drop) * r, R) if cfg.blur_drop else off
-    grain = _flagged(hf, lambda v, r: v > (1 + cfg.grain_rise) * r, R) if cfg.grain_rise else off
+def flags(hf: np.ndarray, noise: np.ndarray, sat: np.ndarray, shift: np.ndarray, cfg, limit: float) -> Quality:
+    """The image-quality flags of a log: hf, noise, sat (n,) as stats() gives them, shift (n,)
+    as Shift(limit) does, cfg an FddConfig (blur_drop, grain_rise, smooth_drop, glare_share,
+    shake_px, quality_frames; each 0 = off), limit shake_limit()."""
+    R, off = cfg.quality_frames, np.zeros(len(hf), bool)
     glare = _flagged(sat, lambda v, r: v > r + cfg.glare_share, R) if cfg.glare_share else off
+    blur = _flagged(hf, lambda v, r: v < (1 - cfg.blur_drop) * r, R) if cfg.blur_drop else off
+    grain = _flagged(noise, lambda v, r: v > (1 + cfg.grain_rise) * r, R) if cfg.grain_rise else off
+    smoothed = _flagged(noise, lambda v, r: v < (1 - cfg.smooth_drop) * r, R) if cfg.smooth_drop else off
     shake = off.copy()
     if cfg.shake_px:
         shake = np.nan_to_num(shift) > limit
-        edges = np.flatnonzero(np.diff(np.r_[0, shake.astype(np.int8), 0]))  # the runs [a, b) of shake
-        for a, b in zip(edges[::2], edges[1::2]):
-            if b - a > 1 and back[b - 1] <= limit:  # the last frame is the jump back: it lines up with the frame before the run
-                shake[b - 1] = False
-    return Quality(glare, blur, grain, shake)
+        on = np.flatnonzero(shake)
+        for a, b in zip(on[:-1], on[1:]):
+            if 1 < b - a <= SHAKE_GAP + 1:  # a few frames where the camera passed its rest pose
+                shake[a:b] = True
+    return Quality(glare, blur, grain, smoothed, shake)
 
 
 def shake_limit(cfg, shape: tuple[int, int]) -> float:

@@ -31,9 +31,9 @@ class Scores:
     noise: np.ndarray  # bool, impulse noise
     change: np.ndarray  # float, mean |grey change| from the frame before (a quarter-size grid), NaN at 0
     hf: np.ndarray  # float, fine detail (quality.stats)
+    sigma: np.ndarray  # float, the sensor noise's sigma, grey levels (quality.stats)
     sat: np.ndarray  # float, saturated share (quality.stats)
     shift: np.ndarray  # float, px at a quarter size, from the frame before (quality.Shift), NaN at 0
-    shift_back: np.ndarray  # float, px, from the frame before its shift run (NaN outside one)
 
 
 class Scorer:
@@ -74,7 +74,7 @@ class Scorer:
         sc = Scores(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool),
                     np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool), *(np.full(n, np.nan) for _ in range(5)))
         base = self.baseline()
-        shift = quality.Shift(quality.shake_limit(self.cfg, self.shape))
+        shift = quality.Shift()
         total = 2 * n if self.cfg.baseline == "running" else n
         prev = None  # the frame before, every 4th pixel of every 4th row: (H/4, W/4) int16
         for i, _, img, gray, marker in scanned:
@@ -83,8 +83,8 @@ class Scorer:
                 sc.change[i] = float(np.abs(small - prev).mean())
             prev = small
             q = quality.quarter(gray)
-            sc.hf[i], sc.sat[i] = quality.stats(q, gray)
-            sc.shift[i], sc.shift_back[i] = shift(q)
+            sc.hf[i], sc.sigma[i], sc.sat[i] = quality.stats(q, gray)
+            sc.shift[i] = shift(q)
             sc.impulses[i] = self.impulses(gray)
             if marker is not None:
                 sc.roi[i], sc.corners[i] = True, marker.corners

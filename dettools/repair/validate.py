@@ -37,8 +37,8 @@ SHORTEST = 0.75  # where no stretch of an interval's length L fits, the longest 
 OUT_SHARE = 0.3  # a middle frame showing under this share of the reference's foreground: out of frame
 GAIN_MATCH = 0.6  # share of pixels a global gain must explain for an interval to be lighting
 # FDD reasons that name the injector's kind (detect.REASONS -> registry.INJECT_KINDS): the
-# frozen rule's, and the image-quality rules' (grain: Gaussian noise, the nearest of what it sees)
-REASON_KIND = {"frozen": "frozen", "glare": "glare", "blur": "blur", "grain": "gaussian", "shake": "shake"}
+# frozen rule's, and the image-quality rules' (grain: Gaussian noise; smoothed: blocking, the nearest of what each sees)
+REASON_KIND = {"frozen": "frozen", "glare": "glare", "blur": "blur", "grain": "gaussian", "smoothed": "blocking", "shake": "shake"}
 FG_DIFF = 30  # a pixel this far from the brightness-matched plate is foreground (as partial.PLATE_DIFF)
 
 
