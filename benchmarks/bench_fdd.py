@@ -37,11 +37,11 @@ KINDS = list(registry.INJECT_KINDS)
 SPEEDS = list(registry.SPEEDS)
 
 
-def plan(offset: int = 0, camera: str = "ideal") -> list[dict]:
-    """The logs (10 per kind, 20 clean); `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
+def plan(offset: int = 0, camera: str = "ideal", per_kind: int = 10) -> list[dict]:
+    """The logs (per_kind per kind, 20 clean); `offset` shifts every seed (a fresh set the defaults were not tuned on)."""
     jobs = []
     for k, kind in enumerate(KINDS):
-        for j in range(10):
+        for j in range(per_kind):
             seed = offset + 100 + 10 * k + j
             rng = np.random.default_rng(seed)
             inj = {"kind": kind, "start_frame": 60, "end_frame": 90, "seed": seed}
@@ -104,10 +104,11 @@ def main():
     ap.add_argument("--seed-offset", type=int, default=0, help="shift every seed: 0 is the set the defaults were chosen on")
     ap.add_argument("--preset", action="append", choices=list(PRESETS), default=None, help="only these presets (default: all)")
     ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal")
+    ap.add_argument("--per-kind", type=int, default=10, help="logs per anomaly kind (the 20 clean logs stay)")
     a = ap.parse_args()
     a.out = a.out or Path("logs/bench/fdd" + (f"-{a.seed_offset}" if a.seed_offset else "") + ("" if a.camera == "ideal" else f"-{a.camera}"))
     a.out.mkdir(parents=True, exist_ok=True)
-    jobs = plan(a.seed_offset, a.camera)
+    jobs = plan(a.seed_offset, a.camera, a.per_kind)
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
         presets = a.preset or list(PRESETS)
