@@ -21,36 +21,36 @@ def _scene(seed: int = 0, shape=(360, 480)) -> np.ndarray:
 
 def test_the_statistics_see_blur_noise_smoothing_and_saturation():
     g = _scene()
-    hf, sigma, sat = quality.stats(quality.quarter(g), g)
+    hf, sigma, sat = quality.stats(quality.working(g), g)
     blurred = cv2.GaussianBlur(g, (0, 0), 6)
-    assert quality.stats(quality.quarter(blurred), blurred)[0] < 0.5 * hf
+    assert quality.stats(quality.working(blurred), blurred)[0] < 0.5 * hf
     # the noise estimate reads a known sigma added to a smooth frame (Immerkaer: blind to the scene's ramps)
     smooth = cv2.GaussianBlur(g, (0, 0), 8)
     rng = np.random.default_rng(1)
     for sd in (5.0, 20.0):
         noisy = np.clip(smooth + rng.normal(0, sd, g.shape), 0, 255).astype(np.uint8)
-        assert abs(quality.stats(quality.quarter(noisy), noisy)[1] - sd) < 0.15 * sd
+        assert abs(quality.stats(quality.working(noisy), noisy)[1] - sd) < 0.15 * sd
     # JPEG at quality 6 takes the sensor's noise away
     noisy = np.clip(smooth + rng.normal(0, 5, g.shape), 0, 255).astype(np.uint8)
     ok, buf = cv2.imencode(".jpg", noisy, [cv2.IMWRITE_JPEG_QUALITY, 6])
     blocky = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-    assert quality.stats(quality.quarter(blocky), blocky)[1] < 0.5 * quality.stats(quality.quarter(noisy), noisy)[1]
+    assert quality.stats(quality.working(blocky), blocky)[1] < 0.5 * quality.stats(quality.working(noisy), noisy)[1]
     white = g.copy()
     white[:90, :120] = 255  # a sixteenth of the frame saturated
-    assert abs(quality.stats(quality.quarter(white), white)[2] - sat - 1 / 16) < 0.01
+    assert abs(quality.stats(quality.working(white), white)[2] - sat - 1 / 16) < 0.01
 
 
 def test_the_shift_is_the_frames_translation():
     g = _scene(shape=(480, 640))
     s = quality.Shift()
-    assert np.isnan(s(quality.quarter(g)))
-    moved = np.roll(g, (8, -12), axis=(0, 1))  # 8 down, 12 left at full size: (3, 2) px at a quarter
+    assert np.isnan(s(quality.working(g)))
+    moved = np.roll(g, (8, -12), axis=(0, 1))  # 8 down, 12 left at 480 x 640: (3, 4.5) px at the working size (180 x 240)
     # the windowed tiles' phase correlation reads a shift of a few px some 20% short; the
     # limit was measured with it (docs/fdd.md)
-    assert 0.7 * np.hypot(3, 2) < s(quality.quarter(moved)) < 1.05 * np.hypot(3, 2)
-    assert 0.7 * np.hypot(3, 2) < s(quality.quarter(g))  # the jump back
-    assert s(quality.quarter(g)) < 0.1
-    assert quality.shake_limit(DEFAULT, (720, 1280)) == DEFAULT.shake_px / 4
+    assert 0.7 * np.hypot(3, 4.5) < s(quality.working(moved)) < 1.05 * np.hypot(3, 4.5)
+    assert 0.7 * np.hypot(3, 4.5) < s(quality.working(g))  # the jump back
+    assert s(quality.working(g)) < 0.1
+    assert quality.shake_limit(DEFAULT) == DEFAULT.shake_px / 4  # a 720p frame's quarter
 
 
 def test_a_transient_change_is_flagged_a_lasting_one_not():

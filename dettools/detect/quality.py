@@ -3,14 +3,14 @@ leave the frame's border alone and the marker readable, or nearly, but the pictu
 motion-blur burst, Gaussian sensor noise, JPEG blocking, glare, camera shake.
 
 Per frame (stats(), Shift):
-- hf, the mean |I - G_1 * I| of the grey frame at a quarter size (I minus its Gaussian blur of
+- hf, the mean |I - G_1 * I| of the grey frame at a working size (I minus its Gaussian blur of
   sigma 1 px): the fine detail, which blur and glare take away;
 - noise, the sensor noise's sigma (grey levels) by Immerkaer's estimate (1996: the mean |I * N|
   of the Laplacian-difference kernel N, times sqrt(pi / 2) / 6) on every other pixel of every
   other row: Gaussian noise raises it, and heavy compression (and any denoiser) takes it away,
   while a live sensor's stays put;
 - sat, the share of pixels at >= SATURATED grey levels: glare turns a patch white;
-- shift, the camera's motion from the frame before: each of a 3x3 grid of tiles (quarter size)
+- shift, the camera's motion from the frame before: each of a 3x3 grid of tiles (working size)
   gives its windowed phase-correlation shift, and the shift is the per-component median of the
   nine (a shaken camera moves every tile alike, the hand one or two, and noise points each tile
   anywhere). A shake is the frames over the limit, with gaps of up to SHAKE_GAP frames closed
@@ -33,6 +33,7 @@ import numpy as np
 
 SATURATED = 250  # grey levels of a saturated pixel
 GRID = 3  # tiles per side for the shift
+WORK = 180  # px, the short side of the working frame (working())
 SHAKE_GAP = 4  # frames under the limit inside a shake that do not end it (a shaking camera passes its rest pose)
 # Immerkaer's kernel: the difference of two Laplacians, blind to a plane and to a ramp of the image
 NOISE_KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
@@ -48,14 +49,18 @@ class Quality(NamedTuple):
     shake: np.ndarray  # the camera moved
 
 
-def quarter(gray: np.ndarray) -> np.ndarray:
-    """(H/4, W/4) float32: the grey frame at a quarter size (area averaging)."""
+def working(gray: np.ndarray) -> np.ndarray:
+    """float32: the grey frame at the working size, its short side WORK px (a 720p frame's
+    quarter; area averaging down, linear up), so the detail and the shift, and their limits,
+    mean the same at every frame size (on a 160 px frame's quarter, 13 px tiles read noise as a
+    shift of 0.65 px)."""
     h, w = gray.shape
-    return cv2.resize(gray, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA).astype(np.float32)
+    k = WORK / min(h, w)
+    return cv2.resize(gray, (max(1, round(w * k)), max(1, round(h * k))), interpolation=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR).astype(np.float32)
 
 
 def stats(q: np.ndarray, gray: np.ndarray) -> tuple[float, float, float]:
-    """(hf, noise, sat) of a frame: q its quarter() frame, gray the full one."""
+    """(hf, noise, sat) of a frame: q its working() frame, gray the full one."""
     hf = float(np.abs(q - cv2.GaussianBlur(q, (0, 0), 1.0)).mean())
     half = gray[::2, ::2].astype(np.float32)
     noise = float(np.sqrt(np.pi / 2) / 6 * np.abs(cv2.filter2D(half, -1, NOISE_KERNEL)[1:-1, 1:-1]).mean())
@@ -63,8 +68,8 @@ def stats(q: np.ndarray, gray: np.ndarray) -> tuple[float, float, float]:
 
 
 class Shift:
-    """Per frame (call with each quarter() frame in order): its shift from the frame before (px
-    at the quarter size; NaN at the first frame)."""
+    """Per frame (call with each working() frame in order): its shift from the frame before (px
+    at the working size; NaN at the first frame)."""
 
     def __init__(self):
         self.prev, self.win = None, None
@@ -105,37 +110,36 @@ def _reference(x: np.ndarray, half: int, drop: np.ndarray) -> np.ndarray:
     return out
 
 
-def _flagged(x: np.ndarray, bad, half: int) -> np.ndarray:
-    """(n,) bool: bad(x_i, ref_i) against the centred median reference, twice: the second time
-    with the first's flagged frames left out of it, so an anomaly that fills a good part of
-    the window does not pull its own reference towards it."""
-    f = np.zeros(len(x), bool)
-    for _ in range(2):
-        ref = _reference(x, half, f)
-        with np.errstate(invalid="ignore"):
-            f = ~np.isnan(ref) & ~np.isnan(x) & bad(np.asarray(x, float), ref)
-    return f
-
-
-def flags(hf: np.ndarray, noise: np.ndarray, sat: np.ndarray, shift: np.ndarray, cfg, limit: float) -> Quality:
+def flags(hf: np.ndarray, noise: np.ndarray, sat: np.ndarray, shift: np.ndarray, cfg, limit: float, known: np.ndarray | None = None) -> Quality:
     """The image-quality flags of a log: hf, noise, sat (n,) as stats() gives them, shift (n,)
-    as Shift(limit) does, cfg an FddConfig (blur_drop, grain_rise, smooth_drop, glare_share,
-    shake_px, quality_frames; each 0 = off), limit shake_limit()."""
-    R, off = cfg.quality_frames, np.zeros(len(hf), bool)
-    glare = _flagged(sat, lambda v, r: v > r + cfg.glare_share, R) if cfg.glare_share else off
-    blur = _flagged(hf, lambda v, r: v < (1 - cfg.blur_drop) * r, R) if cfg.blur_drop else off
-    grain = _flagged(noise, lambda v, r: v > (1 + cfg.grain_rise) * r, R) if cfg.grain_rise else off
-    smoothed = _flagged(noise, lambda v, r: v < (1 - cfg.smooth_drop) * r, R) if cfg.smooth_drop else off
-    shake = off.copy()
+    as Shift does, cfg an FddConfig (blur_drop, grain_rise, smooth_drop, glare_share, shake_px,
+    quality_frames; each 0 = off), limit shake_limit(), known (n,) the frames FDD's other rules
+    flagged (left out of every reference). Each statistic against its centred median
+    reference, twice: the second time with every frame any rule flagged the first time left out
+    too, so an anomaly that fills a good part of the window (a dark interval, whose noise and
+    detail both drop) does not pull the references towards it."""
+    R, n = cfg.quality_frames, len(hf)
+    known = np.zeros(n, bool) if known is None else known
+    rules = [(sat, cfg.glare_share, lambda v, r: v > r + cfg.glare_share), (hf, cfg.blur_drop, lambda v, r: v < (1 - cfg.blur_drop) * r),
+             (noise, cfg.grain_rise, lambda v, r: v > (1 + cfg.grain_rise) * r), (noise, cfg.smooth_drop, lambda v, r: v < (1 - cfg.smooth_drop) * r)]
+    drop = known
+    for _ in range(2):
+        got = []
+        for x, on, bad in rules:
+            ref = _reference(x, R, drop) if on else np.full(n, np.nan)
+            with np.errstate(invalid="ignore"):
+                got.append(~np.isnan(ref) & ~np.isnan(x) & bad(np.asarray(x, float), ref))
+        drop = known | np.logical_or.reduce(got)
+    shake = np.zeros(n, bool)
     if cfg.shake_px:
         shake = np.nan_to_num(shift) > limit
         on = np.flatnonzero(shake)
         for a, b in zip(on[:-1], on[1:]):
             if 1 < b - a <= SHAKE_GAP + 1:  # a few frames where the camera passed its rest pose
                 shake[a:b] = True
-    return Quality(glare, blur, grain, smoothed, shake)
+    return Quality(*got, shake)
 
 
-def shake_limit(cfg, shape: tuple[int, int]) -> float:
-    """cfg.shake_px (px of a reference_side frame) at the quarter size of a frame of `shape`."""
-    return cfg.shake_px * min(shape) / cfg.reference_side / 4
+def shake_limit(cfg) -> float:
+    """cfg.shake_px (px of a reference_side frame) at the working size."""
+    return cfg.shake_px * WORK / cfg.reference_side

@@ -33,7 +33,7 @@ class Scores:
     hf: np.ndarray  # float, fine detail (quality.stats)
     sigma: np.ndarray  # float, the sensor noise's sigma, grey levels (quality.stats)
     sat: np.ndarray  # float, saturated share (quality.stats)
-    shift: np.ndarray  # float, px at a quarter size, from the frame before (quality.Shift), NaN at 0
+    shift: np.ndarray  # float, px at the working size, from the frame before (quality.Shift), NaN at 0
 
 
 class Scorer:
@@ -82,7 +82,7 @@ class Scorer:
             if prev is not None and prev.shape == small.shape:
                 sc.change[i] = float(np.abs(small - prev).mean())
             prev = small
-            q = quality.quarter(gray)
+            q = quality.working(gray)
             sc.hf[i], sc.sigma[i], sc.sat[i] = quality.stats(q, gray)
             sc.shift[i] = shift(q)
             sc.impulses[i] = self.impulses(gray)

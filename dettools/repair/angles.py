@@ -181,27 +181,10 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         report = calibrate.summary(val, bands, list(filled), cfg)
         if auto:
             filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, report, cfg, len(times), bands)
-        params = {"methods": outs, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum()), "coverage": cfg.coverage,
-                  "validation": report}
-        if any(m in LEARNED_ANGLE for m in methods):
-            params.update({"csdi_model": str(_csdi_path(cfg)), "samples": samples, "seed": cfg.seed})
-        if ev is not None:
-            params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
-        # dropped frames (no frame, FDD's gaps): the angle baselines' fill at each missing time,
-        # written in time order before the frame after the gap; no band (nothing calibrates one
-        # there), and nothing from the frame methods, csdi or auto, which work frame by frame
-        gap_t = gap_times(p.reader)
-        gap_fill = {m: _at(src, m, times, series, observed, var, gap_t) for m in methods if m not in LEARNED_ANGLE} if gap_t.size else {}
-        params["dropped_frames"] = int(gap_t.size)
-        with p.writer(params) as w:
-            k = 0
-
+        gaps = _Gaps(p.reader, src, methods, times, (series, observed, var))
+        with p.writer(_params(cfg, outs, methods, valid, report, ev, gaps)) as w:
             def on_frame(i, msg):
-                nonlocal k
-                while k < gap_t.size and gap_t[k] < msg.log_time:
-                    for m, vals in gap_fill.items():
-                        w.write_angle(topics.angle(m), messages.Angle(int(gap_t[k]), float(vals[k])))
-                    k += 1
+                gaps.write_before(w, msg.log_time)
                 for m in outs:
                     if np.isnan(filled[m][i]):  # a frame method's frame with no angle (no marker outside the intervals)
                         continue
@@ -218,6 +201,36 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
              **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
              **({"chosen": [v["chosen"] for v in report], "bands": [[b] if (b := bands[m][2][s]) else [] for s, _ in val.intervals]} if m == registry.AUTO else {})}
             for m in outs]
+
+
+def _params(cfg: RepairConfig, outs: list[str], methods: list[str], valid, report: list, ev, gaps) -> dict:
+    """The pass record's parameters: the methods, the frames valid and filled, the coverage and
+    the self-validation's report, csdi's model and draws, what the evidence gave, the gaps."""
+    params = {"methods": outs, "valid_frames": int(valid.sum()), "filled_frames": int((~valid).sum()), "coverage": cfg.coverage,
+              "validation": report, "dropped_frames": int(gaps.t.size)}
+    if any(m in LEARNED_ANGLE for m in methods):
+        params.update({"csdi_model": str(_csdi_path(cfg)), "samples": cfg.draws("csdi"), "seed": cfg.seed})
+    if ev is not None:
+        params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
+    return params
+
+
+class _Gaps:
+    """Dropped frames (FDD's gaps: no frame): each angle baseline's fill at every missing time
+    (t (g,) ns), written in time order before the frame after the gap; no band (nothing
+    calibrates one there), and nothing from the frame methods, csdi or auto, which work frame
+    by frame. obs: the (series, observed, var) the baselines fit."""
+
+    def __init__(self, r, src, methods: list[str], times, obs: tuple):
+        self.t, self.k = gap_times(r), 0
+        self.fill = {m: _at(src, m, times, *obs, self.t) for m in methods if m not in LEARNED_ANGLE} if self.t.size else {}
+
+    def write_before(self, w, t_ns: int) -> None:
+        """Write the fills of every missing time before t_ns not written yet."""
+        while self.k < self.t.size and self.t[self.k] < t_ns:
+            for m, vals in self.fill.items():
+                w.write_angle(topics.angle(m), messages.Angle(int(self.t[self.k]), float(vals[self.k])))
+            self.k += 1
 
 
 def _score(val, src, cfg: RepairConfig, methods: list[str], times, angle, valid, obs: tuple) -> None:
