@@ -89,9 +89,8 @@ def _score(args) -> dict:
         t = r.frame_times()
         period, t0 = LogReader.frame_period_ns(t), int(t[0])
         # in frame slots of time: the frame range where frames are evenly spaced, the gap for dropped frames
-        at = lambda iv: tuple(int(round(x)) for x in slots(iv, t0, period))  # noqa: E731
-        truth = [at(iv) for iv in r.intervals(topics.TRUTH_ANOMALY)]
-    f = [at(iv) for iv in found]
+        truth = [slots(iv, t0, period) for iv in r.intervals(topics.TRUTH_ANOMALY)]
+    f = [slots(iv, t0, period) for iv in found]
     m = match_intervals(truth, f)
     return {"name": job["name"], "kind": job["inject"]["kind"] if job["inject"] else "clean", "preset": preset,
             "found": f, "reasons": [iv.kind for iv in found], "match": m, "false": false_intervals(truth, f)}

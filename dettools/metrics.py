@@ -66,11 +66,12 @@ def interval_iou(a: tuple[int, int], b: tuple[int, int]) -> float:
     return inter / union if union else 0.0
 
 
-def slots(iv, t0: int, period: int) -> tuple[float, float]:
-    """An Interval as [s, e) in frame slots of time from t0 (ns) at `period` (ns): its frame
-    range wherever the frames are evenly spaced, and the span of frames a log no longer has
-    (dropped frames: an interval of no frame, its times the gap) where they are not."""
-    return (iv.start_ns - t0) / period, (iv.end_ns - t0) / period
+def slots(iv, t0: int, period: float) -> tuple[int, int]:
+    """An Interval as [s, e) in frame slots of time from t0 (ns) at `period` (ns), rounded to
+    whole slots: its frame range wherever the frames are evenly spaced, and the span of frames
+    a log no longer has (dropped frames: an interval of no frame, its times the gap) where
+    they are not."""
+    return int(round((iv.start_ns - t0) / period)), int(round((iv.end_ns - t0) / period))
 
 
 def match_intervals(truth: list[tuple[int, int]], found: list[tuple[int, int]]) -> list[dict]:

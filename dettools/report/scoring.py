@@ -95,24 +95,20 @@ def _clean_detection(log: str, found) -> dict:
             "iou": None, "start_error": None, "end_error": None, "false_intervals": len(found)}
 
 
-def _detection_rows(log: str, truth, found_ivs, speed: str, fps: float, t0: int = 0) -> list[dict]:
+def _detection_rows(log: str, truth, found_ivs, speed: str, period: float, t0: int = 0) -> list[dict]:
     """One row per injected interval: the detected interval that matches it best, and the false
     intervals of the whole log; matched in frame slots of time (metrics.slots), so dropped
     frames, which the log has no frame of, are matched by their gap."""
-    period = 1e9 / fps
-    found = [_rounded(metrics.slots(f, t0, period)) for f in found_ivs]
-    tr = [_rounded(metrics.slots(t, t0, period)) for t in truth]
+    found = [metrics.slots(f, t0, period) for f in found_ivs]
+    tr = [metrics.slots(t, t0, period) for t in truth]
     false = metrics.false_intervals(tr, found)
     rows = []
     for m, iv in zip(metrics.match_intervals(tr, found), truth):
-        rows.append({"log": log, "kind": iv.kind, "speed": speed, "duration": duration(iv.end_frame - iv.start_frame, fps),
+        # in slots, so dropped frames (no frame in the log) have the duration of their gap
+        rows.append({"log": log, "kind": iv.kind, "speed": speed, "duration": duration(m["truth"][1] - m["truth"][0], 1e9 / period),
                      "truth": f"{m['truth'][0]}:{m['truth'][1]}", "found": "" if m["found"] is None else f"{m['found'][0]}:{m['found'][1]}",
                      "iou": m["iou"], "start_error": m["start_error"], "end_error": m["end_error"], "false_intervals": false})
     return rows
-
-
-def _rounded(x: tuple[float, float]) -> tuple[int, int]:
-    return int(round(x[0])), int(round(x[1]))
 
 
 def _metric_rows(r: LogReader, log: str, truth, speed: str, times: np.ndarray) -> list[dict]:
@@ -149,5 +145,5 @@ def score_log(path: str | Path) -> tuple[list[dict], list[dict]]:
         rows = _metric_rows(r, log, truth, speed, times)
         det = []
         if has_fdd:
-            det = _detection_rows(log, truth, r.intervals(topics.FDD_INTERVALS), speed, 1e9 / LogReader.frame_period_ns(times), int(times[0]))
+            det = _detection_rows(log, truth, r.intervals(topics.FDD_INTERVALS), speed, LogReader.frame_period_ns(times), int(times[0]))
     return rows, det
