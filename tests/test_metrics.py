@@ -54,3 +54,17 @@ def test_intervals():
     assert m[0]["iou"] == pytest.approx(28 / 30)
     assert metrics.false_intervals([(60, 90)], [(10, 12), (62, 90)]) == 1
     assert metrics.match_intervals([(60, 90)], [])[0]["iou"] == 0
+
+
+def test_slots_match_dropped_frames_by_their_gap():
+    from dettools.log.messages import Interval
+
+    period = 1e9 / 30
+    # frames 60..89 recorded: [60, 90) in slots; times jitter by a tenth of a period
+    shown = Interval(60, 90, int(60.1 * period), int(89.9 * period), "occlusion")
+    assert metrics.slots(shown, 0, period) == (60, 90)
+    # 15 frames dropped after frame 40: the log has no frame there, so [41, 41) in frames,
+    # and the slots are the gap's times; t0 moves the origin
+    gap = Interval(41, 41, int(1041 * period), int(1056 * period), "dropped")
+    assert metrics.slots(gap, int(1000 * period), period) == (41, 56)
+    assert metrics.match_intervals([(41, 56)], [metrics.slots(gap, int(1000 * period), period)])[0]["iou"] == 1.0
