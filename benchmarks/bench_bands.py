@@ -29,6 +29,7 @@ from rich.table import Table
 
 from dettools import inject, registry, repair, topics
 from dettools.log import LogReader
+from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
 
 DURATIONS = (0.5, 1.0, 1.5)
@@ -123,7 +124,41 @@ def report(rows: list[dict], out: Path) -> None:
                   f"{gm([r[f'{best_single}-{mode}']['rmse'] for r in rows]):.3f}")
         src = [v["band"].get("gp") for r in rows for v in (r[f"validation-{mode}"] or [])]
         con.print(f"  bands from the log {src.count('log')}, from the reference {src.count('reference')} of {len(src)} intervals")
+        c = ceiling(rows, mode)
+        if c:
+            con.print(f"  on the logs' own {c['stretches']} stretches, against the best candidate per stretch with hindsight: "
+                      f"auto's rule (weights from the other stretches) {c['auto']:.3f}, the log's best single candidate "
+                      f"with hindsight {c['single']:.3f}, auto's weights with hindsight {c['blend']:.3f}")
     _figure(rows, out / "coverage.png")
+
+
+def ceiling(rows: list[dict], mode: str) -> dict | None:
+    """How close any rule that knows only the log can come to the per-interval oracle, measured
+    on the self-validation stretches (each method's errors against the tracked angle, as auto
+    sees them): per stretch i, the geometric-mean RMSE of auto's combination weighted from the
+    other stretches (what auto does), of the one candidate best over all the log's stretches and
+    of the combination weighted from all of them (both with hindsight, i included), each
+    against the best candidate on stretch i."""
+    got = {"auto": [], "single": [], "blend": [], "oracle": []}
+    rms = lambda x: float(np.sqrt(np.nanmean(np.square(x))))  # noqa: E731
+    for r in rows:
+        errs = {c: [np.asarray(x, float) for x in v] for c, v in r.get(f"stretches-{mode}", {}).items() if len(v) >= calibrate.MIN_STRETCHES}
+        if len(errs) < 2 or len({len(v) for v in errs.values()}) != 1:
+            continue
+        n = len(next(iter(errs.values())))
+        as_val = {c: [(e, None, None) for e in v] for c, v in errs.items()}  # calibrate._weights' (err, scale, dist)
+        w_all = calibrate._weights(as_val, list(range(n)))
+        best = min(errs, key=lambda c: np.nanmean(np.concatenate(errs[c]) ** 2))
+        for i in range(n):
+            w = calibrate._weights(as_val, [k for k in range(n) if k != i])
+            got["auto"].append(rms(sum(w[c] * errs[c][i] for c in w)))
+            got["blend"].append(rms(sum(w_all[c] * errs[c][i] for c in w_all)))
+            got["single"].append(rms(errs[best][i]))
+            got["oracle"].append(min(rms(errs[c][i]) for c in errs))
+    if not got["oracle"]:
+        return None
+    o = gm(got["oracle"])
+    return {"stretches": len(got["oracle"]), **{k: gm(got[k]) / o for k in ("auto", "single", "blend")}}
 
 
 def _figure(rows, path: Path) -> None:
