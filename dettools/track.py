@@ -11,6 +11,13 @@ with sign and offset fitted by least squares against the IMU on valid frames (ma
 in a detected anomaly interval). Without an IMU, or with fewer than 3 valid frames paired with
 it, sign = +1 and offset = 0: the raw marker yaw, and the fit says `aligned: false`.
 Frames where no marker is found have no message: never a made-up value.
+
+Where the log says which lens took it (the session's camera.* keys: dettools/lens.py), the
+marker yaw is the yaw seen from above: the screen yaw at the marker's centre mapped through the
+inverse of the lens (a camera tilted over the table sees a turn foreshortened, by up to
+(1 - cos tilt) / 2 rad at 45 deg). Alignment holds the whole map, screen yaw to angle and
+back, so every stage that reads a marker (the repair's evidence and repaired frames) turns it
+into an angle the same way; the fit records the lens it used.
 """
 
 from __future__ import annotations
@@ -22,6 +29,7 @@ import numpy as np
 
 from dettools import topics, vision
 from dettools.errors import InputError, check
+from dettools.lens import Lens
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
@@ -49,6 +57,55 @@ def output_topic(image_topic: str) -> str:
     if image_topic.startswith(prefix):
         return topics.angle(image_topic[len(prefix):])
     return topics.ANGLE_CAMERA if image_topic == topics.CAMERA_IMAGE else topics.angle(image_topic.strip("/").replace("/", "_"))
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """Screen yaw (deg, vision.yaw's sense) of a marker centred at `centre` (px) <-> angle in
+    the IMU's convention: angle = sign * from_above(yaw, centre) + offset_deg; without a lens
+    from_above is the identity. Arrays broadcast: yaw (...,), centre (..., 2).
+
+    The yaw is the top edge's (vision.yaw), and a tilted camera's keystone turns a direction by
+    an amount that changes across the frame (0.5 deg between a 140 px marker's centre and its
+    top edge at 45 deg, 6 deg of tilt), so from_above maps the top edge itself: rebuilt from the
+    centre, the yaw and the marker's side on screen (side_px, the log's median)."""
+
+    sign: int = 1
+    offset_deg: float = 0.0
+    lens: Lens | None = None
+    side_px: float = 0.0
+
+    @classmethod
+    def of(cls, fit: dict) -> Alignment:
+        """From det track's fit (align(): sign, offset_deg, lens, marker_side_px)."""
+        lens = fit.get("lens")
+        return cls(int(fit.get("sign", 1)), float(fit.get("offset_deg", 0.0)), Lens.of_session(lens) if isinstance(lens, dict) else None,
+                   float(fit.get("marker_side_px") or 0.0))
+
+    def from_above(self, yaw, centre) -> np.ndarray:
+        """Screen yaw -> the yaw seen from above (deg), on the turn nearest `yaw`."""
+        yaw = np.asarray(yaw, float)
+        if self.lens is None:
+            return yaw
+        c = np.broadcast_to(np.asarray(centre, float), yaw.shape + (2,)).reshape(-1, 2)
+        r, h = np.radians(yaw).reshape(-1, 1), 0.5 * self.side_px
+        u, v = np.c_[np.cos(r), -np.sin(r)], np.c_[np.sin(r), np.cos(r)]  # the top edge, down the side (rows grow downwards)
+        mid = c - h * v
+        d = self.lens.to_view(mid + h * u) - self.lens.to_view(mid - h * u)
+        out = np.degrees(np.arctan2(-d[:, 1], d[:, 0])).reshape(yaw.shape)
+        return yaw + (out - yaw + 180.0) % 360.0 - 180.0
+
+    def angle(self, yaw, centre) -> np.ndarray:
+        return self.sign * self.from_above(yaw, centre) + self.offset_deg
+
+    def yaw(self, angle, centre) -> np.ndarray:
+        """The inverse of angle(): the screen yaw a marker at `centre` shows at `angle` (a few
+        fixed-point steps: from_above is the identity plus a degree or two)."""
+        top = (np.asarray(angle, float) - self.offset_deg) / self.sign
+        y = top.copy()
+        for _ in range(6 if self.lens else 0):
+            y = y + (top - self.from_above(y, centre))
+        return y
 
 
 def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float]:
@@ -82,11 +139,12 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
     return times, corners, dictionary, marker_id
 
 
-def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, str | None, int | None]:
-    """(frame times ns, unwrapped marker yaw deg with NaN where not found, dictionary, id)."""
+def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None, int | None]:
+    """(frame times ns, unwrapped marker yaw on screen deg with NaN where not found, the
+    marker's corners (n, 4, 2) px, dictionary, id)."""
     times, corners, dictionary, marker_id = markers(r, topic, cfg, progress)
     yaw = vision.unwrap(vision.yaw(corners))  # one turn across the detected frames
-    return times, yaw, dictionary, marker_id
+    return times, yaw, corners, dictionary, marker_id
 
 
 def valid_mask(r: LogReader, n: int) -> np.ndarray:
@@ -97,16 +155,23 @@ def valid_mask(r: LogReader, n: int) -> np.ndarray:
     return valid
 
 
-def align(r: LogReader, times: np.ndarray, yaw: np.ndarray) -> dict:
-    """Sign and offset that put marker yaws (NaN where not found) in the IMU's convention,
-    fitted on valid frames (marker found, outside every /fdd/intervals interval)."""
-    fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0, "aligned": False}
+def align(r: LogReader, times: np.ndarray, yaw: np.ndarray, corners: np.ndarray) -> dict:
+    """Sign and offset that put marker yaws on screen (NaN where not found) of the markers
+    `corners` (n, 4, 2) in the IMU's convention, seen from above through the log's lens where its session
+    names one (Alignment), fitted on valid frames (marker found, outside every
+    /fdd/intervals interval)."""
+    lens = Lens.of_session(r.session())
+    side = vision.side(corners)
+    side = float(np.nanmedian(side)) if np.isfinite(side).any() else 0.0
+    fit = {"sign": 1, "offset_deg": 0.0, "residual_deg": None, "fit_frames": 0, "aligned": False,
+           "lens": lens.describe() if lens else None, "marker_side_px": round(side, 3)}
     if topics.IMU_ANGLE in r.channels():
         ti, ai = r.angles(topics.IMU_ANGLE)
         pair = ~np.isnan(yaw) & valid_mask(r, len(times)) & (times >= ti[0]) & (times <= ti[-1])
         if pair.sum() >= 3:
-            sign, offset, rms = fit_sign_offset(yaw[pair], np.interp(times[pair], ti, ai))
-            fit = {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum()), "aligned": True}
+            top = Alignment(lens=lens, side_px=side).from_above(yaw[pair], corners[pair].mean(axis=1))
+            sign, offset, rms = fit_sign_offset(top, np.interp(times[pair], ti, ai))
+            fit |= {"sign": sign, "offset_deg": round(offset, 4), "residual_deg": round(rms, 4), "fit_frames": int(pair.sum()), "aligned": True}
     return fit
 
 
@@ -114,12 +179,12 @@ def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, 
     """Write `dest`: `src` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
     out_topic = output_topic(cfg.image_topic)
     with Pass(src, dest, "det track", reads={cfg.image_topic: topics.SCHEMA_IMAGE}, adds=[out_topic], force=force) as p:
-        times, yaw, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress)
+        times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress)
         ok = ~np.isnan(yaw)
         if not ok.any():
             raise InputError(src, f"the marker ({dictionary}, id {marker_id}) is never found on {cfg.image_topic}")
-        fit = align(p.reader, times, yaw)
-        angle = fit["sign"] * yaw + fit["offset_deg"]
+        fit = align(p.reader, times, yaw, corners)
+        angle = Alignment.of(fit).angle(yaw, corners.mean(axis=1))
         with p.writer({**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}) as w:
             def on_frame(i, msg):
                 if ok[i]:

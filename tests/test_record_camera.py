@@ -88,12 +88,12 @@ def test_lens_images_a_point_where_the_model_says():
         y, x = np.mgrid[0:H, 0:W]
         w = np.where(img > 20, img, 0)
         got = np.array([(w * x).sum(), (w * y).sum()]) / w.sum()
-        want = C.distort_points(cfg, W, H, np.array([p]))[0]
+        want = cfg.lens(W, H).to_camera(np.array([p]))[0]
         assert np.hypot(*(got - want)) < 1.0, (p, got, want)
     # the view is aimed at the same spot: the centre stays put, and no pixel falls outside the scene
     c = np.array([[(W - 1) / 2, (H - 1) / 2]])
-    assert np.allclose(C.distort_points(cfg, W, H, c), c, atol=1e-6)
-    mx, my = C._lens_maps(cfg, W, H)
+    assert np.allclose(cfg.lens(W, H).to_camera(c), c, atol=1e-6)
+    mx, my = cfg.lens(W, H).maps()
     assert mx.min() >= -0.5 and mx.max() <= W - 0.5 and my.min() >= -0.5 and my.max() <= H - 0.5
 
 

@@ -61,3 +61,47 @@ def test_frames_without_the_marker_have_no_message(sim_log, tmp_path):
 def test_no_marker_at_all_is_a_clear_error(blank_log, tmp_path):
     with pytest.raises(InputError, match="no ArUco marker found on /camera/image"):
         track.run(blank_log, tmp_path / "t.mcap", TrackConfig())
+
+
+def _marker_seen(lens, yaw_deg: float, centre) -> np.ndarray:
+    """A 140 px marker's corners (4, 2) at `yaw_deg` seen from above at `centre`, as `lens` records them."""
+    a = np.radians(yaw_deg)
+    u, v = np.array([np.cos(a), -np.sin(a)]), np.array([np.sin(a), np.cos(a)])  # top edge, down the side
+    top = np.array(centre) + 70 * np.array([-u - v, u - v, u + v, -u + v])  # clockwise on screen from the top-left
+    return lens.to_camera(top)
+
+
+@pytest.mark.parametrize("yaw,centre", [(45.0, (360, 360)), (-30.0, (200, 520)), (10.0, (560, 180))])
+def test_alignment_reads_the_yaw_from_above_through_the_lens(yaw, centre):
+    """Known answer: a marker at a known yaw on the table, recorded through the realistic lens
+    (6 deg tilt, barrel distortion): its screen yaw is off by the foreshortening, the yaw from
+    above is back within 0.02 deg, and Alignment.yaw inverts Alignment.angle."""
+    from dettools import vision
+    from dettools.record.camera import CameraConfig
+
+    lens = CameraConfig.of("realistic").lens(720, 720)
+    seen = _marker_seen(lens, yaw, centre)
+    screen = float(vision.yaw(seen))
+    al = track.Alignment(sign=-1, offset_deg=12.0, lens=lens, side_px=float(vision.side(seen)))
+    got = float(al.angle(screen, seen.mean(axis=0)))
+    assert got == pytest.approx(-yaw + 12.0, abs=0.02)
+    if yaw == 45.0:  # at 45 deg the foreshortening is largest: what the lens model corrects
+        assert abs(screen - yaw) > 0.1
+    assert float(al.yaw(got, seen.mean(axis=0))) == pytest.approx(screen, abs=1e-4)
+    # no lens: the screen yaw as it is
+    assert float(track.Alignment(1, 0.0).angle(screen, seen.mean(axis=0))) == screen
+
+
+def test_the_fit_records_the_lens_of_a_realistic_session(tmp_path):
+    from dettools.lens import Lens
+    from dettools.record.sim import SimConfig, record_sim
+
+    for camera in ("realistic", "ideal"):
+        log, out = tmp_path / f"{camera}.mcap", tmp_path / f"{camera}-t.mcap"
+        record_sim(SimConfig(seed=3, seconds=1.0, width=320, height=320, camera=camera), log)
+        fit = track.run(log, out, TrackConfig())
+        with LogReader(log) as r:
+            want = Lens.of_session(r.session())
+        assert (fit["lens"] is None) == (camera == "ideal") == (want is None)
+        if want is not None:
+            assert Lens.of_session(fit["lens"]) == want

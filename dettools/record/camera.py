@@ -15,8 +15,8 @@ measured alone. Each effect's parameters go into the session metadata (describe(
   first, then fades as the camera catches up (converged at frame 0: the camera has been running).
 - lens: the camera tilted by tilt_deg about the image's x axis and aimed at the same spot (the
   table plane is seen in perspective: a homography of the top-down view), radial distortion k1
-  (barrel for k1 < 0), focal f_px, zoomed in just enough that no pixel falls outside the view;
-  one remap per frame, precomputed.
+  (barrel for k1 < 0), focal f_px, zoomed in just enough that no pixel falls outside the view
+  (dettools/lens.py, which the tracker inverts); one remap per frame, precomputed.
 - noise: shot noise (variance gain_dn * signal, in 8-bit numbers) and read noise (read_dn),
   a fresh draw every frame, as a live sensor's (the ideal camera cycles six fixed fields).
 - compression: JPEG at jpeg_quality (a USB/network camera's 70) instead of the session's.
@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from dettools.errors import check
+from dettools.lens import Lens
 
 EFFECTS = ("blur", "rolling-shutter", "exposure", "lens", "noise", "compression")
 MODELS = ("ideal", "realistic")
@@ -99,6 +100,10 @@ class CameraConfig:
     def focal(self, width: int) -> float:
         return float(self.f_px) if self.f_px else 0.9 * width
 
+    def lens(self, width: int, height: int) -> Lens:
+        """The lens model (dettools/lens.py) of this camera for a frame of width x height."""
+        return Lens(self.tilt_deg, self.k1, self.focal(width), width, height)
+
 
 class Camera:
     """One session's camera. capture(radiance, t) -> the 8-bit frame; `radiance(t)` gives the
@@ -111,7 +116,7 @@ class Camera:
         self.rng = np.random.default_rng([seed, 0xCA3E])  # apart from the scene's and the operator's draws
         self.gain: float | None = None  # AE gain, set from the first frame (converged)
         self.wb: np.ndarray | None = None  # (3,) white-balance gains
-        self.maps = _lens_maps(cfg, width, height) if cfg.has("lens") else None
+        self.maps = cfg.lens(width, height).maps() if cfg.has("lens") else None
 
     def offsets(self) -> np.ndarray:
         """(K,) sub-frame times after the frame's start (s): spread over the exposure and the
@@ -191,78 +196,3 @@ class Camera:
         self.gain += (1 - np.exp(-dt / c.ae_tau_s)) * (g_target - self.gain)
         self.wb = self.wb + (1 - np.exp(-dt / c.wb_tau_s)) * (wb_target - self.wb)
         return out
-
-
-def _geometry(cfg: CameraConfig, w: int, h: int) -> tuple[np.ndarray, float]:
-    """(Hf, half): Hf (3, 3) maps a pixel of the ideal top-down view to the tilted camera's
-    undistorted pixel: the view turned by tilt_deg about the image x axis (K R K^-1, K the
-    pinhole of focal f) and shifted so the frame's centre stays on the table's centre (the
-    camera is aimed at the same spot, from the side); half: the half-diagonal the distortion's
-    radius is normalised by."""
-    f = cfg.focal(w)
-    cx, cy = (w - 1) / 2, (h - 1) / 2
-    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
-    a = np.deg2rad(cfg.tilt_deg)
-    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
-    H = K @ R @ np.linalg.inv(K)
-    c = H @ np.array([cx, cy, 1.0])
-    T = np.array([[1, 0, cx - c[0] / c[2]], [0, 1, cy - c[1] / c[2]], [0, 0, 1.0]])
-    return T @ H, float(np.hypot(cx, cy))
-
-
-def _undistort(cfg: CameraConfig, w: int, h: int, pts: np.ndarray) -> np.ndarray:
-    """(N, 2) distorted pixels -> undistorted: x_d = x_u (1 + k1 |x_u|^2) (radii normalised by
-    the half-diagonal) inverted by fixed-point iteration (it converges for |k1| <= 0.5)."""
-    cx, cy = (w - 1) / 2, (h - 1) / 2
-    half = np.hypot(cx, cy)
-    xd, yd = (pts[:, 0] - cx) / half, (pts[:, 1] - cy) / half
-    xu, yu = xd.copy(), yd.copy()
-    for _ in range(10):
-        s = 1 + cfg.k1 * (xu * xu + yu * yu)
-        xu, yu = xd / s, yd / s
-    return np.c_[xu * half + cx, yu * half + cy]
-
-
-def _to_ideal(cfg: CameraConfig, w: int, h: int, pts: np.ndarray) -> np.ndarray:
-    """(N, 2) pixels of the tilted, distorted camera -> the ideal top-down view (before the zoom)."""
-    u = _undistort(cfg, w, h, pts)
-    p = np.c_[u, np.ones(len(u))] @ np.linalg.inv(_geometry(cfg, w, h)[0]).T
-    return p[:, :2] / p[:, 2:]
-
-
-def _lens_maps(cfg: CameraConfig, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
-    """(map_x, map_y) (H, W) float32 for cv2.remap: for each pixel of the tilted, distorted
-    camera, where it falls in the ideal top-down view, zoomed in about the centre (zoom() < 1)
-    just enough that every pixel falls inside the ideal frame (no border a real lens would not
-    show)."""
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
-    p = _to_ideal(cfg, w, h, np.c_[xx.ravel(), yy.ravel()])
-    z = zoom(cfg, w, h)
-    c = np.array([(w - 1) / 2, (h - 1) / 2])
-    p = c + z * (p - c)
-    return p[:, 0].reshape(h, w).astype(np.float32), p[:, 1].reshape(h, w).astype(np.float32)
-
-
-def zoom(cfg: CameraConfig, w: int, h: int) -> float:
-    """The scale (<= 1) about the centre that brings the whole frame's footprint in the ideal
-    view inside it: the frame's border pixels, undistorted and un-tilted."""
-    t = np.linspace(0, 1, 64)
-    border = np.r_[np.c_[t * (w - 1), 0 * t], np.c_[t * (w - 1), 0 * t + h - 1], np.c_[0 * t, t * (h - 1)], np.c_[0 * t + w - 1, t * (h - 1)]]
-    p = _to_ideal(cfg, w, h, border)
-    c = np.array([(w - 1) / 2, (h - 1) / 2])
-    reach = np.max(np.abs(p - c) / c, axis=0).max()
-    return float(min(1.0, 1.0 / reach))
-
-
-def distort_points(cfg: CameraConfig, w: int, h: int, pts: np.ndarray) -> np.ndarray:
-    """(N, 2) ideal top-down pixels -> where the realistic camera images them: the forward
-    model of _lens_maps (the zoom, the tilt's homography, then the distortion). For tests and
-    for a tracker that knows the camera."""
-    Hf, half = _geometry(cfg, w, h)
-    c = np.array([(w - 1) / 2, (h - 1) / 2])
-    q = c + (pts - c) / zoom(cfg, w, h)
-    q = np.c_[q, np.ones(len(q))] @ Hf.T
-    q = q[:, :2] / q[:, 2:]
-    x, y = (q[:, 0] - c[0]) / half, (q[:, 1] - c[1]) / half
-    s = 1 + cfg.k1 * (x * x + y * y)
-    return np.c_[x * s * half + c[0], y * s * half + c[1]]

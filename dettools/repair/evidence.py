@@ -44,6 +44,7 @@ from dettools import topics, vision
 from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.repair import partial
+from dettools.track import Alignment
 
 SOURCES = ("raw", "median", "gain", "partial", "edge", "median-partial")
 # Variance (deg^2) of a reading of each kind: the squared RMS error against the IMU of the
@@ -231,12 +232,16 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
     seen = {i: m for i in range(s - 1, e + 1) if (not (s <= i < e) or ev.source[i] == "raw") and (m := frames.marker(i)) is not None}
     templates = {j: partial.Template.from_frame(frames.image(j), seen[j].corners, seen[j].angle_deg, frames.plate())
                  for j in (s - 1, e) if j in seen and frames.image(j) is not None}
-    sign, offset = fit.get("sign", 1), fit.get("offset_deg", 0.0)
+    al = Alignment.of(fit)
+    centres = {j: m.corners.mean(axis=0) for j, m in seen.items()}
     for i in range(s, e):
         img = frames.image(i) if todo[i] else None
         if img is None:
             continue
-        expected = (line[i] - offset) / sign
+        # where the block should be (the lens's map of a yaw depends on it a little)
+        at = partial.centre(i, centres) if centres else None
+        at = np.array([(img.shape[1] - 1) / 2, (img.shape[0] - 1) / 2]) if at is None else at
+        expected = float(al.yaw(line[i], at))
         if ev.noisy[i]:  # the impulses removed, the whole block compared first: the best reading through noise
             med = restore_median(img)
             got = _partial(med, i, seen, templates, expected, "median-partial") or read_restored(frames.detector, frames.marker_id, img, None, True, med)
@@ -244,7 +249,7 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
             got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False) or _partial(img, i, seen, templates, expected)
         if got is not None:
             yaw, name = got
-            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(np.array(sign * yaw + offset), line[i])), VARIANCE[name], name
+            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(al.angle(yaw, at), line[i])), VARIANCE[name], name
 
 
 def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float, name: str = "partial") -> tuple[float, str] | None:

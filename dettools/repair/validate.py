@@ -31,6 +31,7 @@ from dettools.log import messages
 from dettools.log.reader import LogReader
 from dettools.repair import evidence as evidence_
 from dettools.repair.calibrate import MIN_STRETCHES
+from dettools.track import Alignment
 
 MIN_CONTEXT = 5  # valid frames a stretch needs on each side
 SHORTEST = 0.75  # where no stretch of an interval's length L fits, the longest down to this share of L
@@ -233,13 +234,13 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     line = np.interp(np.arange(len(angle)), np.flatnonzero(~np.isnan(seen)), seen[~np.isnan(seen)])
     raw = np.where(st.observed(valid), angle, np.nan)  # what det track would have read: the valid frames as they are ...
     jpeg = {i: data[i] for i in (a - 1, b) if i in data}
-    sign, offset = fit.get("sign", 1), fit.get("offset_deg", 0.0)
+    al = Alignment.of(fit)
     for i, img in frames.items():
         bad = fx(img, (i - a + 0.5) / (b - a))
         st.jpeg[i] = jpeg[i] = messages.encode_image(int(times[i]), bad, quality)
         m = vision.detect(detector, cv2.cvtColor(messages.decode_image(st.jpeg[i]), cv2.COLOR_BGR2GRAY), fit.get("marker_id_used"))
         if m is not None:  # ... and the degraded ones as ArUco reads them
-            raw[i] = float(evidence_.nearest_turn(np.array(sign * m.angle_deg + offset), line[i]))
+            raw[i] = float(evidence_.nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
     st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png)
     return st
 

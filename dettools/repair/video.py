@@ -31,7 +31,7 @@ from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
 from dettools.repair.diffusion.checkpoint import load
 from dettools.repair.diffusion.pipeline import FramePipeline, Sampling, Track, angles
-from dettools.track import TrackConfig, align, markers, valid_mask
+from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
@@ -81,8 +81,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
         val = _validation(r, p.log, cfg, intervals) if val is None else val
         track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], model.cfg.context, progress, inside=cfg.evidence != "none")
-        fit = align(r, track.times, yaw)
-        readings, ev = _evidence(p, fit, kept, track.corners, evidence) if cfg.evidence != "none" else (None, None)
+        fit = align(r, track.times, yaw, track.corners)
+        readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
         pipe = FramePipeline(model, track, sampling, gen, readings)
         quality = r.jpeg_quality()
         written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
@@ -93,7 +93,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
                 written[i] = messages.encode_image(int(track.times[i]), full, quality)
                 yaw_s[i] = yaws
-        ang = angles(yaw, yaw_s, fit, n)
+        ang = angles(yaw, yaw_s, fit, track.centres)
         seen = track.valid if ev is None else track.valid | ev.accepted
         _validate(val, method, (model, track, sampling, torch.Generator().manual_seed(cfg.seed + 1)), kept, yaw, fit, ang)
         kept.clear()
@@ -134,25 +134,25 @@ def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: 
     of its angle against the tracked angle there (ang: the pass's own angles, the tracked ones
     on valid frames). parts: (model, Track, Sampling, generator)."""
     model, track, sampling, gen = parts
-    n, K = len(track), model.cfg.context
+    K = model.cfg.context
     for k, st in enumerate(val.stretches):
         a, b = st.span
         tr = Track(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
         ev = st.evidence
-        readings = None if ev is None else (np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan), np.where(ev.accepted, ev.variance, np.nan))
+        readings = None if ev is None else (np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, track.centres), np.nan), np.where(ev.accepted, ev.variance, np.nan))
         before, after = tr.context(a, b, K)
         frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
         observed = None if ev is None else {i: messages.decode_image(st.jpeg[i]) for i in range(a, b)
                                             if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in st.jpeg}
         yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed)}
-        got = angles(yaw, yaw_s, fit, n)
+        got = angles(yaw, yaw_s, fit, track.centres)
         truth = np.array([np.nan if ang[i] is None else ang[i][0] for i in range(a, b)])
         fill = np.array([np.nan if got[i] is None else got[i][0] for i in range(a, b)])
         seen = tr.valid if ev is None else tr.valid | ev.accepted
         val.record(method, k, fill - truth, np.ones(b - a), calibrate.distance(seen)[a:b])
 
 
-def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
+def _evidence(p: Pass, fit: dict, kept: dict, track: Track, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
     """(the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2), NaN elsewhere,
     for the warp prior; the Evidence): `ev` as repair.run gathered it for every pass, or
     gathered here from the frames and markers the scan already holds."""
@@ -161,8 +161,8 @@ def _evidence(p: Pass, fit: dict, kept: dict, corners: np.ndarray, ev=None) -> t
         from dettools.repair.evidence import gather
 
         _, angle, valid = tracked(p.reader, p.log)
-        ev = gather(p.reader, angle, valid, jpeg=kept, corners=corners)
-    yaw = np.where(ev.accepted, (ev.angle - fit["offset_deg"]) / fit["sign"], np.nan)
+        ev = gather(p.reader, angle, valid, jpeg=kept, corners=track.corners)
+    yaw = np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, track.centres), np.nan)
     return (yaw, np.where(ev.accepted, ev.variance, np.nan)), ev
 
 

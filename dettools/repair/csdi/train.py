@@ -30,7 +30,7 @@ def series(path: Path) -> np.ndarray:
         r.require(topics.CAMERA_IMAGE, topics.SCHEMA_IMAGE)
         if topics.TRUTH_ANOMALY in r.channels():
             raise InputError(path, f"has {topics.TRUTH_ANOMALY}: train on clean logs (before `det inject`)")
-        _, yaw, _, _ = marker_yaws(r, topics.CAMERA_IMAGE, TrackConfig())
+        _, yaw, _, _, _ = marker_yaws(r, topics.CAMERA_IMAGE, TrackConfig())
     return yaw
 
 

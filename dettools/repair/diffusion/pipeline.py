@@ -40,6 +40,7 @@ from dettools.repair.baselines import fill as fill_with
 from dettools.repair.diffusion.data import to_bgr, to_tensor
 from dettools.repair.diffusion.nets import RepairModel, blend_prior
 from dettools.repair.diffusion.scheduler import Scheduler, ancestral
+from dettools.track import Alignment
 
 DECODE_BATCH = 8  # crops D decodes at once (decode); docs/repair.md, "Speed and the defaults"
 MIN_VALID = 5  # valid yaws a warp prior's angle fill needs (as the angle baselines do)
@@ -179,7 +180,8 @@ class Track:
 
     corners (n, 4, 2) px, NaN where ArUco found no marker; valid (n,) bool, outside every
     anomalous interval; times (n,) ns. Derived: window (crops.Window), okv (found and valid),
-    yaw_valid (n,) deg, the valid frames' yaws as one continuous turn, tsec (n,) s."""
+    yaw_valid (n,) deg, the valid frames' yaws as one continuous turn, centres (n, 2) px, the
+    marker's (the window's where ArUco found none), tsec (n,) s."""
 
     corners: np.ndarray
     valid: np.ndarray
@@ -193,6 +195,8 @@ class Track:
         self.window = crops_.Window.from_markers(self.corners.mean(axis=1), vision.side(self.corners), self.valid)
         self.okv = self.ok & self.valid
         self.yaw_valid = vision.unwrap(vision.yaw(self.corners), self.okv)
+        # the marker's centre where ArUco found it, the window's (interpolated) elsewhere
+        self.centres = np.where(np.isnan(self.corners[:, 0, :1]), self.window.centre, self.corners.mean(axis=1))
         self.tsec = (np.asarray(self.times, np.float64) - self.times[0]) / 1e9
 
     def __len__(self) -> int:
@@ -294,19 +298,21 @@ class FramePipeline:
         return fill_with(self.sampling.prior, t, y, tr.tsec[s:e], v)
 
 
-def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
+def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray) -> list:
     """Per frame None or (angle, low, high, count) in the IMU's convention (fit: track.align's
-    sign and offset_deg). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
+    sign, offset_deg and lens, track.Alignment; centres (n, 2): the marker's centre on each
+    frame, Track.centres). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
     each draw's yaw on the repaired frames. Each draw's yaw is unwrapped into the valid frames'
     series before the median over the draws is taken; a repaired frame where ArUco read no draw
     gets the interpolation of the angles on either side, with count 0 (docs/repair.md)."""
+    n, al = len(centres), Alignment.of(fit)
     outside = np.ones(n, bool)
     outside[list(yaw_s)] = False
     base = vision.unwrap(yaw, outside)
     ok = ~np.isnan(base)
     out: list = [None] * n
     for i in np.flatnonzero(ok):
-        out[i] = (fit["sign"] * base[i] + fit["offset_deg"], None, None, None)
+        out[i] = (float(al.angle(base[i], centres[i])), None, None, None)
     if not yaw_s:
         return out
     ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
@@ -315,7 +321,7 @@ def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, n: int) -> list:
         if got.size == 0:
             continue
         got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
-        a = fit["sign"] * got + fit["offset_deg"]
+        a = al.angle(got, centres[i])
         if got.size == 1 and len(ys) == 1:
             out[i] = (float(a[0]), None, None, None)
         else:
