@@ -66,7 +66,9 @@ def one(job: dict) -> dict:
     row = {k: job[k] for k in ("kind", "speed", "duration", "seed")}
     for mode in MODES:
         rep = Path(f"{stem}-{mode}.mcap")
-        results = repair.run(trk, rep, RepairConfig(methods=job["methods"], evidence=mode))
+        # stretches 0: no self-validation, which only calibrates the bands (bench_bands.py scores
+        # them) and leaves every method's fill as it is, at 3-6x the repair's cost (make bench)
+        results = repair.run(trk, rep, RepairConfig(methods=job["methods"], evidence=mode, stretches=0))
         with LogReader(rep) as r:
             for m in job["methods"]:
                 t, a = r.angles(topics.angle(m))
