@@ -110,7 +110,9 @@ def record(source, imu, realtime, flush_seconds, out, force, **o):
 @click.option("--fps", type=float, default=None, help="Frame rate (required for a folder of images; overrides a video's).")
 @click.option("--start-time", default=None, help="Log time of the first frame: ISO 8601 or Unix seconds (default 2026-01-01T00:00:00Z).")
 @click.option("--background", type=click.Path(dir_okay=False), default=None, help="Image of the empty scene, attached for the out-of-frame anomaly.")
-@click.option("--jpeg-quality", type=click.IntRange(1, 100), cls=Default, config="dettools.record.importer:ImportConfig")
+@click.option("--jpeg-quality", type=click.IntRange(1, 100), cls=Default, config="dettools.record.importer:ImportConfig",
+              help="Quality of the frames that must be encoded (an MJPG video's and a folder's JPEGs are copied as they are).")
+@click.option("--reencode", is_flag=True, help="Decode and encode every frame at --jpeg-quality, even those that could be copied.")
 @output_option
 def import_(video, imu, background, start_time, out, force, **o):
     """Import an existing recording: a video (or a folder of images) and an IMU CSV.
@@ -119,6 +121,7 @@ def import_(video, imu, background, start_time, out, force, **o):
     Examples:
       det import session.mp4 --imu imu.csv --imu-offset -0.25 -o logs/session.mcap
       det import frames/ --fps 30 --imu imu.csv -o logs/frames.mcap
+      det import webcam.avi --reencode --jpeg-quality 80 -o logs/webcam.mcap
     """
     from pathlib import Path
 
@@ -130,7 +133,9 @@ def import_(video, imu, background, start_time, out, force, **o):
                        **given({**o, "start_ns": t0}))
     with Progress("import") as p:
         r = import_recording(cfg, out, force=force, progress=p)
-    click.echo(f"wrote {out}: {r['frames']} frames at {r['fps']:g} FPS, {r['imu_samples']} IMU samples")
+    why = r["reencoded_because"]
+    how = "every one copied" if not why else f"{'every one' if not r['copied'] else 'the others than ' + str(r['copied'])} encoded: {why}"
+    click.echo(f"wrote {out}: {r['frames']} frames at {r['fps']:g} FPS ({how}), {r['imu_samples']} IMU samples")
 
 
 # --- info and recover ------------------------------------------------------------------------

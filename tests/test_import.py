@@ -97,3 +97,73 @@ def test_read_imu_csv_accepts_extra_columns_and_blank_lines(tmp_path):
     p.write_text("timestamp_s,angle_deg,temp\n0.0,1.5,20\n\n0.01,1.6,20\n")
     t, a = read_imu_csv(p)
     assert list(t) == [0.0, 0.01] and list(a) == [1.5, 1.6]
+
+
+def _jpegs(log) -> list[bytes]:
+    from dettools.log import messages
+
+    return [messages.image_jpeg(m.data) for _, _, m in log.messages([topics.CAMERA_IMAGE], log_time_order=True)]
+
+
+def test_mjpg_frames_are_copied_as_the_video_holds_them(tmp_path):
+    video = make_video(tmp_path / "clip.avi", n=12, size=(96, 64))
+    cap = cv2.VideoCapture(str(video))
+    cap.set(cv2.CAP_PROP_FORMAT, -1)
+    packets = []
+    while True:
+        ok, p = cap.read()
+        if not ok:
+            break
+        packets.append(p.tobytes())
+    ref = cv2.VideoCapture(str(video))
+    r = import_recording(ImportConfig(video), tmp_path / "c.mcap")
+    assert r["copied"] == 12 and r["reencoded_because"] == ""
+    with LogReader(tmp_path / "c.mcap") as log:
+        got = _jpegs(log)
+        assert [g == p[: len(g)] for g, p in zip(got, packets)] == [True] * 12  # the packets' bytes (up to any padding after EOI)
+        for _, _, img in log.frames():  # and they decode to the frames OpenCV shows
+            assert np.abs(img.astype(int) - ref.read()[1]).mean() < 3
+        s = log.session()
+        assert s["frames_copied"] == "12" and (s["width"], s["height"]) == ("96", "64") and 1 <= int(s["jpeg_quality"]) <= 100
+    r = import_recording(ImportConfig(video, reencode=True, jpeg_quality=60), tmp_path / "e.mcap")
+    assert r["copied"] == 0 and r["reencoded_because"] == "--reencode"
+    with LogReader(tmp_path / "e.mcap") as log:
+        assert log.jpeg_quality() == 60 and _jpegs(log)[0] != packets[0]
+
+
+def test_a_folder_of_jpegs_is_copied_and_other_images_are_encoded(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    files = []
+    for i in range(3):
+        img = np.full((40, 48, 3), 30 + 50 * i, np.uint8)
+        cv2.circle(img, (20, 20), 8, (255, 0, 0), -1)
+        ok, data = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 75])
+        (d / f"f{i}.jpg").write_bytes(data.tobytes())
+        files.append(data.tobytes())
+    r = import_recording(ImportConfig(d, fps=10), tmp_path / "a.mcap")
+    assert r["copied"] == 3 and r["reencoded_because"] == ""
+    with LogReader(tmp_path / "a.mcap") as log:
+        assert _jpegs(log) == files and log.jpeg_quality() == 75  # the files' own quality, read from their table
+    cv2.imwrite(str(d / "f3.png"), np.zeros((40, 48, 3), np.uint8))
+    r = import_recording(ImportConfig(d, fps=10), tmp_path / "b.mcap")
+    assert r["copied"] == 3 and r["reencoded_because"] == "1 of 4 images are not JPEG files"
+    (d / "f3.png").unlink()
+    (d / "f1.jpg").write_bytes(files[1][: len(files[1]) // 2])  # truncated: no end-of-image marker
+    with pytest.raises(InputError, match=r"f1.jpg: the file is not a whole JPEG"):
+        import_recording(ImportConfig(d, fps=10), tmp_path / "t.mcap")
+    assert not (tmp_path / "t.mcap").exists()
+
+
+def test_jpeg_info_reads_size_and_quality_without_decoding():
+    from dettools.record import jpeg
+
+    img = (np.random.default_rng(0).random((30, 50, 3)) * 255).astype(np.uint8)
+    for q in (10, 37, 70, 95):
+        data = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, q])[1].tobytes()
+        assert jpeg.info(data) == (50, 30, q)
+        assert jpeg.whole(data + b"\x00\x00") == data and jpeg.info(data[:-1]) is None
+    no_tables = bytearray(data)  # a motion JPEG without its Huffman tables (DHT, 0xFFC4) is not trusted
+    while (i := bytes(no_tables).find(b"\xff\xc4")) >= 0:
+        del no_tables[i : i + 2 + int.from_bytes(no_tables[i + 2 : i + 4], "big")]
+    assert jpeg.info(bytes(no_tables)) is None

@@ -2,6 +2,13 @@
 plus an IMU CSV (header `timestamp_s,angle_deg`) at its own rate, on a clock that may be offset
 from the video's.
 
+Frames that already are JPEGs (an MJPG video's packets, a folder's .jpg files) are copied into
+the log as they are, checked for being whole (record/jpeg.py) but not decoded: the camera's own
+bytes, at the cost of reading them. Every other frame (another codec, PNG, a motion JPEG without
+its own Huffman tables) is decoded and encoded at --jpeg-quality, and the import says why;
+--reencode forces that for every frame. The session's jpeg_quality is then the copied frames'
+own (the IJG quality nearest their table), which later passes re-encode repaired frames at.
+
 Clocks: the video's t = 0 is its first frame; frame i is at i / fps. An IMU sample with
 timestamp_s = t is placed at video time t + imu_offset_s. Both go into the log as start_ns plus
 video time (Unix-epoch nanoseconds, as Foxglove expects).
@@ -10,11 +17,13 @@ video time (Unix-epoch nanoseconds, as Foxglove expects).
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -23,6 +32,7 @@ from dettools import topics
 from dettools.errors import InputError, check
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
+from dettools.record import jpeg
 from dettools.record.sim import SESSION_EPOCH_NS
 
 IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
@@ -37,6 +47,7 @@ class ImportConfig:
     start_ns: int = SESSION_EPOCH_NS  # log time of the first frame
     jpeg_quality: int = 90
     background: Path | None = None  # an image of the empty scene, attached for out-of-frame
+    reencode: bool = False  # decode and encode every frame, even where its JPEG could be copied
 
     def __post_init__(self):
         check(self.fps is None or 0 < self.fps <= 1000, "fps", "in (0, 1000]", self.fps)
@@ -91,35 +102,52 @@ def _natural_key(p: Path):
     return [int(s) if s.isdigit() else s.lower() for s in re.split(r"(\d+)", p.name)]
 
 
-def _frames(cfg: ImportConfig) -> tuple[float, int, Iterator[np.ndarray]]:
-    """(fps, frame count or -1 if unknown, iterator of BGR frames) from a video or an image folder."""
+class Frame(NamedTuple):
+    """One source frame: its JPEG to copy (with its size and quality) or its image to encode."""
+
+    jpeg: bytes | None
+    image: np.ndarray | None
+    shape: tuple[int, int]  # (height, width)
+    quality: int | None = None  # the copied JPEG's (record/jpeg.py)
+
+    @classmethod
+    def copied(cls, data: bytes, where: Path, what: str) -> Frame:
+        got = jpeg.info(data)
+        if got is None:
+            raise InputError(where, f"{what} is not a whole JPEG with its own Huffman tables: import it with --reencode")
+        return cls(data, None, (got[1], got[0]), got[2])
+
+    @classmethod
+    def decoded(cls, img: np.ndarray) -> Frame:
+        return cls(None, img, img.shape[:2])
+
+
+def _frames(cfg: ImportConfig) -> tuple[float, int, Iterator[Frame], str]:
+    """(fps, frame count or -1 if unknown, iterator of Frames, why frames are encoded: "" where
+    every one is copied)."""
     src = Path(cfg.video)
     if src.is_dir():
-        files = sorted((p for p in src.iterdir() if p.suffix.lower() in IMAGE_EXTS), key=_natural_key)
-        if not files:
-            raise InputError(src, f"no images ({', '.join(sorted(IMAGE_EXTS))}) in this folder")
-        if cfg.fps is None:
-            raise InputError(src, "a folder of images has no frame rate: give --fps")
-
-        def gen():
-            shape = None
-            for p in files:
-                img = cv2.imread(str(p), cv2.IMREAD_COLOR)
-                if img is None:
-                    raise InputError(p, "cannot be read as an image")
-                if shape is not None and img.shape != shape:
-                    raise InputError(p, f"is {img.shape[1]}x{img.shape[0]}, the first image is {shape[1]}x{shape[0]}")
-                shape = img.shape
-                yield img
-
-        return cfg.fps, len(files), gen()
+        return _folder(cfg, src)
     if not src.exists():
         raise InputError(src, "no such file")
     cap = cv2.VideoCapture(str(src))
-    ok, first = cap.read() if cap.isOpened() else (False, None)
-    if not ok or first is None:
-        cap.release()
-        raise InputError(src, "cannot be read as a video (OpenCV found no decodable frame)")
+    fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("latin-1") if cap.isOpened() else ""
+    why = "--reencode" if cfg.reencode else ("" if fourcc.upper() == "MJPG" else f"the video is {fourcc.strip() or 'not MJPG'}, not MJPG")
+    first = None
+    if not why and cap.set(cv2.CAP_PROP_FORMAT, -1):  # FFmpeg hands over each packet: an MJPG frame's JPEG
+        ok, pkt = cap.read()
+        first = jpeg.whole(pkt.tobytes()) if ok and pkt is not None else None
+        if first is None or jpeg.info(first) is None or cv2.imdecode(np.frombuffer(first, np.uint8), cv2.IMREAD_COLOR) is None:
+            why, first = "its frames are not whole JPEGs with their own Huffman tables", None
+            cap.release()
+            cap = cv2.VideoCapture(str(src))
+    elif not why:
+        why = "OpenCV gives no packets of this video"
+    if first is None:
+        ok, img = cap.read() if cap.isOpened() else (False, None)
+        if not ok or img is None:
+            cap.release()
+            raise InputError(src, "cannot be read as a video (OpenCV found no decodable frame)")
     fps = cfg.fps or cap.get(cv2.CAP_PROP_FPS)
     if not fps or not (0 < fps <= 1000):
         cap.release()
@@ -128,22 +156,51 @@ def _frames(cfg: ImportConfig) -> tuple[float, int, Iterator[np.ndarray]]:
 
     def gen():
         try:
-            yield first
-            while True:
-                ok, img = cap.read()
+            yield Frame.copied(first, src, "frame 0") if first is not None else Frame.decoded(img)
+            for i in itertools.count(1):
+                ok, got = cap.read()
                 if not ok:
                     return
-                yield img
+                yield Frame.decoded(got) if first is None else Frame.copied(jpeg.whole(got.tobytes()) or b"", src, f"frame {i}")
         finally:
             cap.release()
 
-    return float(fps), count, gen()
+    return float(fps), count, gen(), why
+
+
+def _folder(cfg: ImportConfig, src: Path):
+    """_frames of a folder of images: its JPEG files copied, the others decoded."""
+    files = sorted((p for p in src.iterdir() if p.suffix.lower() in IMAGE_EXTS), key=_natural_key)
+    if not files:
+        raise InputError(src, f"no images ({', '.join(sorted(IMAGE_EXTS))}) in this folder")
+    if cfg.fps is None:
+        raise InputError(src, "a folder of images has no frame rate: give --fps")
+    copy = [not cfg.reencode and p.suffix.lower() in (".jpg", ".jpeg") for p in files]
+    why = "--reencode" if cfg.reencode else ("" if all(copy) else f"{len(files) - sum(copy)} of {len(files)} images are not JPEG files")
+
+    def gen():
+        size = None
+        for p, c in zip(files, copy):
+            data = p.read_bytes()
+            if c:
+                f = Frame.copied(data, p, "the file")
+            else:
+                img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+                if img is None:
+                    raise InputError(p, "cannot be read as an image")
+                f = Frame.decoded(img)
+            if size is not None and f.shape != size:
+                raise InputError(p, f"is {f.shape[1]}x{f.shape[0]}, the first image is {size[1]}x{size[0]}")
+            size = f.shape
+            yield f
+
+    return cfg.fps, len(files), gen(), why
 
 
 def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, progress=None) -> dict:
     """Write `out` from a video (or image folder) and an IMU CSV. progress: callable(done, total)."""
     imu_t, imu_a = read_imu_csv(cfg.imu) if cfg.imu else (np.zeros(0), np.zeros(0))
-    fps, count, frames = _frames(cfg)
+    fps, count, frames, why = _frames(cfg)
     plate = None
     if cfg.background is not None:
         plate = cv2.imread(str(cfg.background), cv2.IMREAD_COLOR)
@@ -156,14 +213,18 @@ def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, pr
     params = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}
     size = sum(Path(p).stat().st_size for p in inputs)
     with LogWriter(out, force=force, provenance=provenance("det import", params, inputs), inputs=inputs, expected_bytes=size) as w:
-        k, n, shape = 0, 0, None
-        for i, img in enumerate(frames):
+        k, n, shape, copied, quality = 0, 0, None, 0, None
+        for i, f in enumerate(frames):
             t_ns = cfg.start_ns + int(round(i / fps * 1e9))
             while k < imu_ns.size and imu_ns[k] < t_ns:
                 w.write_angle(topics.IMU_ANGLE, messages.Angle(int(imu_ns[k]), float(imu_a[k])))
                 k += 1
-            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, img, cfg.jpeg_quality), frame=i)
-            n, shape = i + 1, img.shape
+            if f.jpeg is not None:  # the source's own JPEG, as it is
+                w.write_image(topics.CAMERA_IMAGE, t_ns, messages.image_message(t_ns, f.jpeg), frame=i)
+                copied, quality = copied + 1, f.quality if quality is None else quality
+            else:
+                w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, f.image, cfg.jpeg_quality), frame=i)
+            n, shape = i + 1, (*f.shape, 3)
             if progress:
                 progress(n, count)
         for j in range(k, imu_ns.size):  # the samples after the last frame
@@ -182,7 +243,10 @@ def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, pr
             "width": shape[1],
             "height": shape[0],
             "imu_samples": int(imu_ns.size),
-            "jpeg_quality": cfg.jpeg_quality,
+            # the copied frames' own quality where every frame is theirs, else the one encoded at
+            "jpeg_quality": quality if copied == n and quality is not None else cfg.jpeg_quality,
+            "frames_copied": copied,
+            "reencoded_because": why,
         })
         w.add_pass(w.provenance)
-    return {"path": str(out), "frames": n, "imu_samples": int(imu_ns.size), "fps": fps}
+    return {"path": str(out), "frames": n, "imu_samples": int(imu_ns.size), "fps": fps, "copied": copied, "reencoded_because": why}
