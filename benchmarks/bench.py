@@ -5,7 +5,8 @@ reference measured in the same run, because these machines are noisy.
 
 - record: a 5 s 720x720 sim session, frames/s, against real time (30 FPS);
 - import: a 150-frame 720x720 MJPG video, frames/s, against decoding the same video with
-  OpenCV alone (the raw JPEG decode every import must pay);
+  OpenCV alone (what an import that decoded its frames would pay at least: det import copies
+  an MJPG video's JPEGs as they are), and beside it the same import with --reencode;
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
   writer writing the same payloads (both fsync at the end);
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
@@ -84,7 +85,9 @@ def main():
 
     t_dec = best_of(3, decode_only)
     t_imp = best_of(3, lambda: import_recording(ImportConfig(video), tmp / "imp.mcap", force=True))
-    rows.append(("import 150-frame video", f"{150 / t_imp:.1f} frames/s", f"OpenCV decode alone ({150 / t_dec:.0f} frames/s)", f"{t_dec / t_imp:.2f}x"))
+    rows.append(("import 150-frame MJPG video (frames copied)", f"{150 / t_imp:.1f} frames/s", f"OpenCV decode alone ({150 / t_dec:.0f} frames/s)", f"{t_dec / t_imp:.2f}x"))
+    t_re = best_of(2, lambda: import_recording(ImportConfig(video, reencode=True), tmp / "imp.mcap", force=True))
+    rows.append(("  with --reencode (decoded, encoded again)", f"{150 / t_re:.1f} frames/s", f"OpenCV decode alone ({150 / t_dec:.0f} frames/s)", f"{t_dec / t_re:.2f}x"))
 
     # 3. write throughput, same payloads
     mb = sum(len(d) for _, d in payloads) / 1e6
