@@ -88,7 +88,7 @@ class Alignment:
         if self.lens is None:
             return yaw
         c = np.broadcast_to(np.asarray(centre, float), yaw.shape + (2,)).reshape(-1, 2)
-        r, h = np.radians(yaw).reshape(-1, 1), 0.5 * self.side_px
+        r, h = np.radians(yaw).reshape(-1, 1), 0.5 * (self.side_px or 20.0)  # 20 px where the side is not known
         u, v = np.c_[np.cos(r), -np.sin(r)], np.c_[np.sin(r), np.cos(r)]  # the top edge, down the side (rows grow downwards)
         mid = c - h * v
         d = self.lens.to_view(mid + h * u) - self.lens.to_view(mid - h * u)
