@@ -7,7 +7,8 @@ intervals (`det repair --evidence none|auto`), on fresh sim logs.
 Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
 1.5 s 52:97), --per-cell logs each, seeds from --seed (the training logs are 10000-10023,
 the evidence variances 20000, the other benchmarks 7000, 8000, 9000, 12000 and 40000; 31000
-is the evidence's tuning set now, so report on 33000 and, with --variant, 34000). --variant: sessions with the block wandering (90 px) and the room light drifting
+is the evidence's tuning set now, so report on 33000 and, with --variant, 34000; 46000 is the
+ideal-against-realistic grid of issue 19). --variant: sessions with the block wandering (90 px) and the room light drifting
 (+30% over the session) instead of the still scene. Each log goes through detect, track and
 repair with every method both ways; the score is the RMSE over the whole injected interval
 against the IMU. Prints per (kind, speed) and per (kind, duration) the geometric means, then
