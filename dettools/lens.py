@@ -5,7 +5,7 @@ inverts it to read the marker's yaw as seen from above (vision.yaw), where the l
 lens took it (the session's camera.tilt_deg, camera.k1 and camera.f_px; docs/log-format.md).
 
 Model, for a frame of w x h pixels, centre c = ((w - 1) / 2, (h - 1) / 2):
-- zoom: the top-down view scaled about c by 1 / zoom() (zoom <= 1: just enough that every
+- zoom: the top-down view scaled about c by 1 / zoom (zoom <= 1: just enough that every
   pixel the camera records falls inside the view, no border a real lens would not show);
 - tilt: the view turned by tilt_deg about the image's x axis, K R K^-1 with K the pinhole of
   focal f_px, shifted so c stays on the table's centre (the camera aimed at the same spot);
@@ -16,6 +16,7 @@ Model, for a frame of w x h pixels, centre c = ((w - 1) / 2, (h - 1) / 2):
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -55,9 +56,10 @@ class Lens:
         """The half-diagonal, the distortion's unit radius."""
         return float(np.hypot(*self.centre))
 
+    @cached_property
     def homography(self) -> np.ndarray:
         """(3, 3): a pixel of the top-down view (before the zoom) -> the tilted camera's
-        undistorted pixel."""
+        undistorted pixel (made once per lens, as the inverse and the zoom are)."""
         cx, cy = self.centre
         K = np.array([[self.f_px, 0, cx], [0, self.f_px, cy], [0, 0, 1.0]])
         a = np.deg2rad(self.tilt_deg)
@@ -78,9 +80,14 @@ class Lens:
 
     def unzoomed(self, pts: np.ndarray) -> np.ndarray:
         """(N, 2) recorded pixels -> the top-down view before the zoom."""
-        p = np.c_[self.undistort(pts), np.ones(len(pts))] @ np.linalg.inv(self.homography()).T
+        p = np.c_[self.undistort(pts), np.ones(len(pts))] @ self._inverse.T
         return p[:, :2] / p[:, 2:]
 
+    @cached_property
+    def _inverse(self) -> np.ndarray:
+        return np.linalg.inv(self.homography)
+
+    @cached_property
     def zoom(self) -> float:
         """The scale (<= 1) about the centre that brings the whole frame's footprint in the
         top-down view inside it: the frame's border pixels, undistorted and un-tilted."""
@@ -95,14 +102,14 @@ class Lens:
         """(N, 2) recorded pixels -> pixels of the top-down view the camera was rendered from
         (the inverse of to_camera)."""
         c = self.centre
-        return c + self.zoom() * (self.unzoomed(pts) - c)
+        return c + self.zoom * (self.unzoomed(pts) - c)
 
     def to_camera(self, pts: np.ndarray) -> np.ndarray:
         """(N, 2) pixels of the top-down view -> where the camera records them: the zoom, the
         tilt's homography, then the distortion."""
         c, half = self.centre, self.half
-        q = c + (pts - c) / self.zoom()
-        q = np.c_[q, np.ones(len(q))] @ self.homography().T
+        q = c + (pts - c) / self.zoom
+        q = np.c_[q, np.ones(len(q))] @ self.homography.T
         x = (q[:, :2] / q[:, 2:] - c) / half
         return x * (1 + self.k1 * (x * x).sum(axis=1, keepdims=True)) * half + c
 

@@ -99,12 +99,15 @@ class Alignment:
         return self.sign * self.from_above(yaw, centre) + self.offset_deg
 
     def yaw(self, angle, centre) -> np.ndarray:
-        """The inverse of angle(): the screen yaw a marker at `centre` shows at `angle` (a few
-        fixed-point steps: from_above is the identity plus a degree or two)."""
+        """The inverse of angle(): the screen yaw a marker at `centre` shows at `angle`, by
+        fixed-point steps to 1e-6 deg (from_above is the identity plus a few degrees at most)."""
         top = (np.asarray(angle, float) - self.offset_deg) / self.sign
         y = top.copy()
-        for _ in range(6 if self.lens else 0):
-            y = y + (top - self.from_above(y, centre))
+        for _ in range(50 if self.lens else 0):
+            step = top - self.from_above(y, centre)
+            y = y + step
+            if not (np.abs(step) > 1e-6).any():  # NaN steps (no reading) count as done
+                break
         return y
 
 

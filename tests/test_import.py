@@ -147,10 +147,10 @@ def test_a_folder_of_jpegs_is_copied_and_other_images_are_encoded(tmp_path):
         assert _jpegs(log) == files and log.jpeg_quality() == 75  # the files' own quality, read from their table
     cv2.imwrite(str(d / "f3.png"), np.zeros((40, 48, 3), np.uint8))
     r = import_recording(ImportConfig(d, fps=10), tmp_path / "b.mcap")
-    assert r["copied"] == 3 and r["reencoded_because"] == "1 of 4 images are not JPEG files"
+    assert r["copied"] == 3 and r["reencoded_because"].startswith("1 of 4 images are not JPEG files")
     (d / "f3.png").unlink()
     (d / "f1.jpg").write_bytes(files[1][: len(files[1]) // 2])  # truncated: no end-of-image marker
-    with pytest.raises(InputError, match=r"f1.jpg: the file is not a whole JPEG"):
+    with pytest.raises(InputError, match=r"f1.jpg: cannot be read as an image"):
         import_recording(ImportConfig(d, fps=10), tmp_path / "t.mcap")
     assert not (tmp_path / "t.mcap").exists()
 
@@ -167,3 +167,23 @@ def test_jpeg_info_reads_size_and_quality_without_decoding():
     while (i := bytes(no_tables).find(b"\xff\xc4")) >= 0:
         del no_tables[i : i + 2 + int.from_bytes(no_tables[i + 2 : i + 4], "big")]
     assert jpeg.info(bytes(no_tables)) is None
+
+
+def _exif(orientation: int) -> bytes:
+    """An APP1 EXIF segment holding one tag, Orientation (0x0112)."""
+    tiff = b"II*\x00" + (8).to_bytes(4, "little") + (1).to_bytes(2, "little")
+    tiff += (0x0112).to_bytes(2, "little") + (3).to_bytes(2, "little") + (1).to_bytes(4, "little") + orientation.to_bytes(2, "little") + b"\x00\x00"
+    body = b"Exif\x00\x00" + tiff + (0).to_bytes(4, "little")
+    return b"\xff\xe1" + (len(body) + 2).to_bytes(2, "big") + body
+
+
+def test_jpeg_info_refuses_what_a_copy_would_change():
+    from dettools.record import jpeg
+
+    data = cv2.imencode(".jpg", np.full((30, 50, 3), 128, np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 80])[1].tobytes()
+    upright, turned = (data[:2] + _exif(k) + data[2:] for k in (1, 6))
+    assert jpeg.info(upright) == (50, 30, 80)
+    assert jpeg.info(turned) is None  # a decoder turns it: 30 wide, not the header's 50
+    assert cv2.imdecode(np.frombuffer(turned, np.uint8), cv2.IMREAD_COLOR).shape[:2] == (50, 30)
+    filled = data[:2] + b"\xff\xff" + data[2:]  # fill bytes before the first marker
+    assert jpeg.info(filled) == (50, 30, 80)

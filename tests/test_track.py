@@ -87,7 +87,7 @@ def test_alignment_reads_the_yaw_from_above_through_the_lens(yaw, centre):
     assert got == pytest.approx(-yaw + 12.0, abs=0.02)
     if yaw == 45.0:  # at 45 deg the foreshortening is largest: what the lens model corrects
         assert abs(screen - yaw) > 0.1
-    assert float(al.yaw(got, seen.mean(axis=0))) == pytest.approx(screen, abs=1e-4)
+    assert float(al.yaw(got, seen.mean(axis=0))) == pytest.approx(screen, abs=1e-5)
     # no lens: the screen yaw as it is
     assert float(track.Alignment(1, 0.0).angle(screen, seen.mean(axis=0))) == screen
 
@@ -105,3 +105,13 @@ def test_the_fit_records_the_lens_of_a_realistic_session(tmp_path):
         assert (fit["lens"] is None) == (camera == "ideal") == (want is None)
         if want is not None:
             assert Lens.of_session(fit["lens"]) == want
+
+
+def test_alignment_inverts_at_the_steepest_tilt_and_keeps_nan():
+    from dettools.lens import Lens
+
+    al = track.Alignment(1, 0.0, Lens(30.0, -0.1, 500.0, 720, 720), 140.0)  # the steepest tilt the sim allows
+    yaw = np.array([-170.0, -45.0, 0.0, 45.0, 179.0, np.nan])
+    at = np.array([[80, 80], [640, 90], [360, 360], [100, 650], [650, 650], [300, 300]], float)
+    back = al.yaw(al.angle(yaw, at), at)
+    assert np.allclose(back[:5], yaw[:5], atol=1e-5) and np.isnan(back[5])

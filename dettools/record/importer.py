@@ -156,12 +156,17 @@ def _frames(cfg: ImportConfig) -> tuple[float, int, Iterator[Frame], str]:
 
     def gen():
         try:
-            yield Frame.copied(first, src, "frame 0") if first is not None else Frame.decoded(img)
+            f0 = Frame.copied(first, src, "frame 0") if first is not None else Frame.decoded(img)
+            shape = f0.shape
+            yield f0
             for i in itertools.count(1):
                 ok, got = cap.read()
                 if not ok:
                     return
-                yield Frame.decoded(got) if first is None else Frame.copied(jpeg.whole(got.tobytes()) or b"", src, f"frame {i}")
+                f = Frame.decoded(got) if first is None else Frame.copied(jpeg.whole(got.tobytes()) or b"", src, f"frame {i}")
+                if f.shape != shape:
+                    raise InputError(src, f"frame {i} is {f.shape[1]}x{f.shape[0]}, frame 0 is {shape[1]}x{shape[0]}")
+                yield f
         finally:
             cap.release()
 
@@ -175,16 +180,15 @@ def _folder(cfg: ImportConfig, src: Path):
         raise InputError(src, f"no images ({', '.join(sorted(IMAGE_EXTS))}) in this folder")
     if cfg.fps is None:
         raise InputError(src, "a folder of images has no frame rate: give --fps")
-    copy = [not cfg.reencode and p.suffix.lower() in (".jpg", ".jpeg") for p in files]
-    why = "--reencode" if cfg.reencode else ("" if all(copy) else f"{len(files) - sum(copy)} of {len(files)} images are not JPEG files")
 
     def gen():
         size = None
-        for p, c in zip(files, copy):
+        for p in files:
             data = p.read_bytes()
-            if c:
-                f = Frame.copied(data, p, "the file")
-            else:
+            whole = jpeg.whole(data) if not cfg.reencode else None
+            if whole is not None and jpeg.info(whole) is not None:
+                f = Frame.copied(whole, p, "the file")
+            else:  # not a JPEG file a copy can keep (import_recording says how many)
                 img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                 if img is None:
                     raise InputError(p, "cannot be read as an image")
@@ -194,7 +198,7 @@ def _folder(cfg: ImportConfig, src: Path):
             size = f.shape
             yield f
 
-    return cfg.fps, len(files), gen(), why
+    return cfg.fps, len(files), gen(), "--reencode" if cfg.reencode else ""
 
 
 def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, progress=None) -> dict:
@@ -233,6 +237,8 @@ def import_recording(cfg: ImportConfig, out: str | Path, force: bool = False, pr
             if plate.shape != shape:
                 raise InputError(cfg.background, f"is {plate.shape[1]}x{plate.shape[0]}, the frames are {shape[1]}x{shape[0]}")
             w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", cv2.imencode(".png", plate)[1].tobytes(), cfg.start_ns)
+        if copied < n and not why:  # a folder's files that are not JPEGs a copy can keep
+            why = f"{n - copied} of {n} images are not JPEG files a copy can keep (another format, EXIF-rotated, 12-bit, ...)"
         w.add_metadata(topics.META_SESSION, {
             "source": "import",
             "video": Path(cfg.video).name,

@@ -49,29 +49,83 @@ def whole(data: bytes) -> bytes | None:
 
 
 def info(data: bytes) -> tuple[int, int, int | None] | None:
-    """(width, height, quality) of a whole JPEG (SOI first, EOI last, a baseline or progressive
-    Huffman frame header with 1 or 3 components and a Huffman table), or None where it is not
-    one a copy can be trusted for (a motion JPEG without its own Huffman tables, arithmetic
-    coding, CMYK, a truncated stream). quality: the IJG quality whose luminance table is
-    nearest the first one (exact for libjpeg's own files; for another encoder's tables, such
-    as FFmpeg's, the libjpeg quality nearest them), None without one."""
+    """(width, height, quality) of a JPEG a copy can keep: whole (SOI first, EOI last), an 8-bit
+    baseline or progressive Huffman frame with 1 or 3 components and its own Huffman tables, no
+    EXIF rotation (a decoder would turn the picture, so its size would not be the header's).
+    None for any other (a motion JPEG without its tables, arithmetic or 12-bit coding, CMYK, a
+    truncated stream). quality: the IJG quality of the first component's table (quality())."""
     if len(data) < 4 or data[:2] != b"\xff\xd8" or data[-2:] != b"\xff\xd9":
         return None
-    i, size, luma, huffman = 2, None, None, False
-    while i + 4 <= len(data) and data[i] == 0xFF:
-        marker, length = data[i + 1], int.from_bytes(data[i + 2 : i + 4], "big")
-        seg = data[i + 4 : i + 2 + length]
-        if marker == 0xDB and luma is None and seg and seg[0] >> 4 == 0 and len(seg) >= 65:
-            luma = bytes(seg[1:65])
+    tables, frame, huffman = {}, None, False
+    for marker, seg in _segments(data):
+        if marker is None:
+            return None
+        if marker == 0xDB:
+            tables.update(_tables(seg))
         elif marker == 0xC4:
             huffman = True
-        elif marker in SOF and len(seg) >= 6:
-            size = (int.from_bytes(seg[3:5], "big"), int.from_bytes(seg[1:3], "big"), seg[5])
+        elif marker in SOF and len(seg) >= 6 + 3 * seg[5]:
+            frame = seg
         elif 0xC3 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
             return None  # lossless or arithmetic-coded: not for libjpeg's default build
-        if marker == 0xDA:  # start of scan: the headers are over
-            break
-        i += 2 + length
-    if size is None or not huffman or size[2] not in (1, 3) or 0 in size[:2]:
+        elif marker == 0xE1 and _rotated(seg):
+            return None
+    if frame is None or not huffman or frame[0] != 8 or frame[5] not in (1, 3):
         return None
-    return size[0], size[1], None if luma is None else quality(luma)
+    width, height = int.from_bytes(frame[3:5], "big"), int.from_bytes(frame[1:3], "big")
+    if 0 in (width, height):
+        return None
+    luma = tables.get(frame[8])  # the first component's table id (Tq)
+    return width, height, None if luma is None else quality(luma)
+
+
+def _segments(data: bytes):
+    """(marker, its segment's bytes) of the headers after SOI, up to and with the start of
+    scan; (None, b"") where the stream is not made of markers there."""
+    i = 2
+    while i + 2 <= len(data):
+        if data[i] != 0xFF:
+            yield None, b""
+            return
+        while i + 1 < len(data) and data[i + 1] == 0xFF:  # fill bytes before a marker
+            i += 1
+        marker = data[i + 1]
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # TEM, RSTn, SOI: no length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        yield marker, data[i + 4 : i + 2 + length]
+        if marker == 0xDA:  # start of scan: the headers are over
+            return
+        i += 2 + length
+
+
+def _tables(seg: bytes) -> dict[int, bytes]:
+    """{table id: its 64 entries as bytes, zigzag order} of a DQT segment (several tables, 8- or
+    16-bit; a 16-bit entry is kept as its low byte, clipped at 255, as libjpeg's tables are)."""
+    out, j = {}, 0
+    while j < len(seg):
+        pq, tq = seg[j] >> 4, seg[j] & 15
+        n = 64 * (2 if pq else 1)
+        vals = seg[j + 1 : j + 1 + n]
+        if len(vals) < n:
+            break
+        out[tq] = vals if not pq else bytes(min(255, int.from_bytes(vals[2 * k : 2 * k + 2], "big")) for k in range(64))
+        j += 1 + n
+    return out
+
+
+def _rotated(app1: bytes) -> bool:
+    """Whether an APP1 segment is EXIF with an Orientation (tag 0x0112) other than 1."""
+    if not app1.startswith(b"Exif\x00\x00") or len(app1) < 14:
+        return False
+    t = app1[6:]
+    order = "little" if t[:2] == b"II" else "big"
+    at = int.from_bytes(t[4:8], order)
+    if at + 2 > len(t):
+        return False
+    for k in range(int.from_bytes(t[at : at + 2], order)):
+        e = t[at + 2 + 12 * k : at + 14 + 12 * k]
+        if len(e) == 12 and int.from_bytes(e[:2], order) == 0x0112:
+            return int.from_bytes(e[8:10], order) not in (0, 1)
+    return False

@@ -66,7 +66,10 @@ class Evidence:
     IMU convention; NaN where none), its variance (deg^2), its kind (SOURCES, or "" where none
     was read), and whether it was rejected; noisy: inside an interval FDD flagged for impulse
     noise; reference: the valid frame a gain restoration is scaled to (-1 outside the
-    intervals). Frames outside the intervals have no evidence."""
+    intervals); centre (n, 2) px: where the marker was taken to be when a restored or partial
+    reading was turned into an angle (track.Alignment; NaN elsewhere: a raw reading's is the
+    tracked marker's own), so the reading turns back into a screen yaw at the same place.
+    Frames outside the intervals have no evidence."""
 
     inside: np.ndarray
     angle: np.ndarray
@@ -75,6 +78,7 @@ class Evidence:
     rejected: np.ndarray
     noisy: np.ndarray
     reference: np.ndarray
+    centre: np.ndarray
 
     @property
     def accepted(self) -> np.ndarray:
@@ -129,9 +133,10 @@ def track_fit(r: LogReader) -> dict:
     return {"sign": 1, "offset_deg": 0.0, "dictionary_used": None, "marker_id_used": None}
 
 
-def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool, median: np.ndarray | None = None) -> tuple[float, str] | None:
+def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool,
+                  median: np.ndarray | None = None) -> tuple[float, str, np.ndarray] | None:
     """The first restoration that applies on which ArUco reads the marker: (yaw on screen, its
-    kind). The median only in an interval FDD flagged for impulse noise, the gain only on a
+    kind, the marker's centre (2,) px). The median only in an interval FDD flagged for impulse noise, the gain only on a
     frame whose brightness is off the reference's by more than MIN_GAIN either way: elsewhere
     neither has anything to undo. median: the frame's median restoration, if already made."""
     candidates = [("median", lambda: restore_median(img) if median is None else median)] if noisy else []
@@ -140,7 +145,7 @@ def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, 
     for name, make in candidates:
         m = vision.detect(detector, cv2.cvtColor(make(), cv2.COLOR_BGR2GRAY), marker_id)
         if m is not None:
-            return m.angle_deg, name
+            return m.angle_deg, name, m.center
     return None
 
 
@@ -177,7 +182,7 @@ def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.nda
         inside[s:e] = True
         noisy[s:e] |= z
         reference[s:e] = s - 1 if s > 0 else e
-    ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool), noisy, reference)
+    ev = Evidence(inside, np.full(n, np.nan), np.full(n, np.nan), [""] * n, np.zeros(n, bool), noisy, reference, np.full((n, 2), np.nan))
     if not spans or valid.sum() < 2:
         return ev
     line = np.interp(np.arange(n), np.flatnonzero(valid), angle[valid])
@@ -238,7 +243,7 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
         img = frames.image(i) if todo[i] else None
         if img is None:
             continue
-        # where the block should be (the lens's map of a yaw depends on it a little)
+        # where the block should be: the lens's map of a yaw depends on it (track.Alignment)
         at = partial.centre(i, centres) if centres else None
         at = np.array([(img.shape[1] - 1) / 2, (img.shape[0] - 1) / 2]) if at is None else at
         expected = float(al.yaw(line[i], at))
@@ -248,11 +253,12 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
         else:
             got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False) or _partial(img, i, seen, templates, expected)
         if got is not None:
-            yaw, name = got
-            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(al.angle(yaw, at), line[i])), VARIANCE[name], name
+            yaw, name, where = got
+            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(al.angle(yaw, where), line[i])), VARIANCE[name], name
+            ev.centre[i] = where
 
 
-def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float, name: str = "partial") -> tuple[float, str] | None:
+def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float, name: str = "partial") -> tuple[float, str, np.ndarray] | None:
     """The partial view's reading of hidden frame i (partial.py), as the source `name`: against
     the nearer template (frame S-1 or E), round where the block should be (partial.centre)."""
     c = partial.centre(i, {j: m.corners.mean(axis=0) for j, m in seen.items()})
@@ -261,4 +267,4 @@ def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: flo
     got = partial.read(img, templates[min(templates, key=lambda j: abs(j - i))], c, expected)
     if got is None:
         return None
-    return got[0], (name if got[2] > 0.99 else "edge")  # a block partly out of the frame: its own, larger variance
+    return got[0], (name if got[2] > 0.99 else "edge"), c  # a block partly out of the frame: its own, larger variance

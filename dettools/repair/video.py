@@ -81,7 +81,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
         val = _validation(r, p.log, cfg, intervals) if val is None else val
         track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], model.cfg.context, progress, inside=cfg.evidence != "none")
-        fit = align(r, track.times, yaw, track.corners)
+        fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
         readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
         pipe = FramePipeline(model, track, sampling, gen, readings)
         quality = r.jpeg_quality()
@@ -93,7 +93,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
                 written[i] = messages.encode_image(int(track.times[i]), full, quality)
                 yaw_s[i] = yaws
-        ang = angles(yaw, yaw_s, fit, track.centres)
+        ang = angles(yaw, yaw_s, fit, track.centres, track.window.centre)
         seen = track.valid if ev is None else track.valid | ev.accepted
         _validate(val, method, (model, track, sampling, torch.Generator().manual_seed(cfg.seed + 1)), kept, yaw, fit, ang)
         kept.clear()
@@ -139,13 +139,13 @@ def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: 
         a, b = st.span
         tr = Track(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
         ev = st.evidence
-        readings = None if ev is None else (np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, track.centres), np.nan), np.where(ev.accepted, ev.variance, np.nan))
+        readings = None if ev is None else (_screen_yaws(ev, fit, track), np.where(ev.accepted, ev.variance, np.nan))
         before, after = tr.context(a, b, K)
         frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
         observed = None if ev is None else {i: messages.decode_image(st.jpeg[i]) for i in range(a, b)
                                             if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in st.jpeg}
         yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed)}
-        got = angles(yaw, yaw_s, fit, track.centres)
+        got = angles(yaw, yaw_s, fit, track.centres, tr.window.centre)
         truth = np.array([np.nan if ang[i] is None else ang[i][0] for i in range(a, b)])
         fill = np.array([np.nan if got[i] is None else got[i][0] for i in range(a, b)])
         seen = tr.valid if ev is None else tr.valid | ev.accepted
@@ -162,8 +162,14 @@ def _evidence(p: Pass, fit: dict, kept: dict, track: Track, ev=None) -> tuple[tu
 
         _, angle, valid = tracked(p.reader, p.log)
         ev = gather(p.reader, angle, valid, jpeg=kept, corners=track.corners)
-    yaw = np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, track.centres), np.nan)
-    return (yaw, np.where(ev.accepted, ev.variance, np.nan)), ev
+    return (_screen_yaws(ev, fit, track), np.where(ev.accepted, ev.variance, np.nan)), ev
+
+
+def _screen_yaws(ev, fit: dict, track: Track) -> np.ndarray:
+    """(n,) the accepted readings as screen yaws (deg, NaN elsewhere), turned back at the
+    place each was turned into an angle: the evidence's own centre, or the tracked marker's."""
+    at = np.where(np.isnan(ev.centre), track.centres, ev.centre)
+    return np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, at), np.nan)
 
 
 def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:

@@ -298,10 +298,11 @@ class FramePipeline:
         return fill_with(self.sampling.prior, t, y, tr.tsec[s:e], v)
 
 
-def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray) -> list:
+def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted: np.ndarray) -> list:
     """Per frame None or (angle, low, high, count) in the IMU's convention (fit: track.align's
-    sign, offset_deg and lens, track.Alignment; centres (n, 2): the marker's centre on each
-    frame, Track.centres). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
+    sign, offset_deg and lens, track.Alignment; centres (n, 2): the marker's centre on each of
+    the log's own frames, Track.centres; pasted (n, 2): where a repaired frame's crop is pasted,
+    the window's centre). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
     each draw's yaw on the repaired frames. Each draw's yaw is unwrapped into the valid frames'
     series before the median over the draws is taken; a repaired frame where ArUco read no draw
     gets the interpolation of the angles on either side, with count 0 (docs/repair.md)."""
@@ -311,8 +312,8 @@ def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray) -> list
     base = vision.unwrap(yaw, outside)
     ok = ~np.isnan(base)
     out: list = [None] * n
-    for i in np.flatnonzero(ok):
-        out[i] = (float(al.angle(base[i], centres[i])), None, None, None)
+    for i, a in zip(np.flatnonzero(ok), al.angle(base[ok], centres[ok])):
+        out[i] = (float(a), None, None, None)
     if not yaw_s:
         return out
     ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
@@ -321,7 +322,7 @@ def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray) -> list
         if got.size == 0:
             continue
         got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
-        a = al.angle(got, centres[i])
+        a = al.angle(got, pasted[i])
         if got.size == 1 and len(ys) == 1:
             out[i] = (float(a[0]), None, None, None)
         else:
