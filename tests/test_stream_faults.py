@@ -35,9 +35,12 @@ def test_frozen_repeats_the_last_good_frame_byte_for_byte(sim_log, tmp_path):
 
 def test_frozen_rule_on_flags():
     change = np.array([np.nan, 2.0, 1.5, 0.0, 0.0, 3.0, 0.01, 2.0])
-    fz = frozen_frames(change, 0.15)
+    found = np.ones(8, bool)
+    fz = frozen_frames(change, 0.15, found)
     assert fz.tolist() == [False, False, False, True, True, False, True, False]
-    assert not frozen_frames(change, 0).any()
+    assert not frozen_frames(change, 0, found).any()
+    # where the marker is not found a still picture is not a stall (the empty table out of frame)
+    assert frozen_frames(change, 0.15, np.arange(8) != 4).tolist() == [False, False, False, True, False, False, True, False]
     none = np.zeros(8, bool)
     f = Flags(none, none, none, fz)
     # one stale frame is an interval although min_frames is 3; the reason names it

@@ -89,7 +89,7 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)
         #    or (not in the paper) for a change of the picture itself: glare, blur, grain, smoothed, shake
-        base = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill), frozen_frames(sc.change, cfg.frozen_diff))
+        base = Flags(sc.noise, sc.edge, roi_lost(sc.roi, cfg.k, cfg.backfill), frozen_frames(sc.change, cfg.frozen_diff, sc.roi))
         qual = quality.flags(sc.hf, sc.sigma, sc.sat, sc.shift, cfg, quality.shake_limit(cfg), known=base.any())
         flags = base._replace(quality=qual)
         runs = anomalous_runs(flags, cfg.merge_gap, cfg.min_frames)

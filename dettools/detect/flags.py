@@ -37,11 +37,16 @@ class Flags(NamedTuple):
         return out if self.frozen is None else out | self.frozen
 
 
-def frozen_frames(change: np.ndarray, limit: float) -> np.ndarray:
-    """(n,) bool: frames whose mean absolute grey change from the frame before (change, NaN at
-    frame 0) is under `limit`. A live camera never delivers that, its sensor noise is new every
-    frame; a stalled one delivers the last frame again (off with limit 0)."""
-    return (change < limit) if limit > 0 else np.zeros(len(change), bool)
+def frozen_frames(change: np.ndarray, limit: float, found: np.ndarray) -> np.ndarray:
+    """(n,) bool: frames on which the marker was found (found (n,) bool) whose mean absolute
+    grey change from the frame before (change, NaN at frame 0) is under `limit`. A live camera
+    never delivers that, its sensor noise is new every frame; a stalled one delivers the last
+    frame again, whose stale marker a tracker would read as the block stopped (off with limit
+    0). Where the marker is not found a repeated picture misleads no one, and near-identical
+    frames there are most often a view the sensor's noise does not reach rather than a stall
+    (the empty table an out-of-frame shift shows, a saturated or black frame): their other
+    rules name them (roi-lost, edge-intrusion), so a later stage still reads their evidence."""
+    return (change < limit) & found if limit > 0 else np.zeros(len(change), bool)
 
 
 def intervals(flags: np.ndarray, merge_gap: int) -> list[tuple[int, int]]:
