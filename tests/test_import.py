@@ -187,3 +187,13 @@ def test_jpeg_info_refuses_what_a_copy_would_change():
     assert cv2.imdecode(np.frombuffer(turned, np.uint8), cv2.IMREAD_COLOR).shape[:2] == (50, 30)
     filled = data[:2] + b"\xff\xff" + data[2:]  # fill bytes before the first marker
     assert jpeg.info(filled) == (50, 30, 80)
+
+
+def test_an_image_that_cannot_be_opened_is_named(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    cv2.imwrite(str(d / "f0.jpg"), np.zeros((16, 16, 3), np.uint8))
+    (d / "f1.jpg").mkdir()  # a folder named like an image: reading it fails as a locked file would
+    with pytest.raises(InputError, match=r"f1.jpg: cannot be opened"):
+        import_recording(ImportConfig(d, fps=10), tmp_path / "o.mcap")
+    assert not (tmp_path / "o.mcap").exists()

@@ -184,7 +184,10 @@ def _folder(cfg: ImportConfig, src: Path):
     def gen():
         size = None
         for p in files:
-            data = p.read_bytes()
+            try:
+                data = p.read_bytes()
+            except OSError as e:
+                raise InputError(p, f"cannot be opened ({e.strerror})") from None
             whole = jpeg.whole(data) if not cfg.reencode else None
             if whole is not None and jpeg.info(whole) is not None:
                 f = Frame.copied(whole, p, "the file")
