@@ -111,11 +111,17 @@ class Frame(NamedTuple):
     quality: int | None = None  # the copied JPEG's (record/jpeg.py)
 
     @classmethod
-    def copied(cls, data: bytes, where: Path, what: str) -> Frame:
-        got = jpeg.info(data)
-        if got is None:
+    def copy_of(cls, data: bytes | None) -> Frame | None:
+        """The frame of JPEG bytes a copy can keep (record/jpeg.py), or None."""
+        got = jpeg.info(data) if data else None
+        return None if got is None else cls(data, None, (got[1], got[0]), got[2])
+
+    @classmethod
+    def copied(cls, data: bytes | None, where: Path, what: str) -> Frame:
+        f = cls.copy_of(data)
+        if f is None:
             raise InputError(where, f"{what} is not a whole JPEG with its own Huffman tables: import it with --reencode")
-        return cls(data, None, (got[1], got[0]), got[2])
+        return f
 
     @classmethod
     def decoded(cls, img: np.ndarray) -> Frame:
@@ -163,7 +169,7 @@ def _frames(cfg: ImportConfig) -> tuple[float, int, Iterator[Frame], str]:
                 ok, got = cap.read()
                 if not ok:
                     return
-                f = Frame.decoded(got) if first is None else Frame.copied(jpeg.whole(got.tobytes()) or b"", src, f"frame {i}")
+                f = Frame.decoded(got) if first is None else Frame.copied(jpeg.whole(got.tobytes()), src, f"frame {i}")
                 if f.shape != shape:
                     raise InputError(src, f"frame {i} is {f.shape[1]}x{f.shape[0]}, frame 0 is {shape[1]}x{shape[0]}")
                 yield f
@@ -188,10 +194,8 @@ def _folder(cfg: ImportConfig, src: Path):
                 data = p.read_bytes()
             except OSError as e:
                 raise InputError(p, f"cannot be opened ({e.strerror})") from None
-            whole = jpeg.whole(data) if not cfg.reencode else None
-            if whole is not None and jpeg.info(whole) is not None:
-                f = Frame.copied(whole, p, "the file")
-            else:  # not a JPEG file a copy can keep (import_recording says how many)
+            f = None if cfg.reencode else Frame.copy_of(jpeg.whole(data))  # its headers read once
+            if f is None:  # not a JPEG file a copy can keep (import_recording says how many)
                 img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
                 if img is None:
                     raise InputError(p, "cannot be read as an image")
