@@ -3,6 +3,7 @@ intervals (`det repair --evidence none|auto`), on fresh sim logs.
 
     .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 33000] [--jobs 2] [--variant] [--camera realistic] [-o DIR]
     .venv/bin/python benchmarks/bench_evidence.py --methods linear,spline --merge   # rerun some methods, into the saved rows
+    .venv/bin/python benchmarks/bench_evidence.py --kinds out-of-frame --merge       # rerun one kind's logs, into the saved rows
 
 Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83, 1 s 60:90,
 1.5 s 52:97), --per-cell logs each, seeds from --seed (the training logs are 10000-10023,
@@ -144,6 +145,7 @@ def main() -> None:
     ap.add_argument("--merge", action="store_true", help="update the saved rows of the same logs with these methods' scores")
     ap.add_argument("--saved", action="store_true", help="print the tables and checks of the saved rows, run nothing")
     ap.add_argument("--durations", default="0.5,1.0,1.5", help="the paper's intervals to run, s (comma-separated)")
+    ap.add_argument("--kinds", default=",".join(registry.KINDS), help="the anomaly kinds to run (comma-separated); the seeds stay those of the whole grid, so --merge updates the same logs")
     a = ap.parse_args()
     methods = tuple(a.methods.split(","))
     a.out.mkdir(parents=True, exist_ok=True)
@@ -156,6 +158,9 @@ def main() -> None:
             for speed in registry.SPEEDS:
                 for dur in sorted(float(d) for d in a.durations.split(",")):
                     for _ in range(a.per_cell):
+                        if kind not in a.kinds.split(","):
+                            k += 1
+                            continue
                         jobs.append({"kind": kind, "speed": speed, "duration": dur, "seed": a.seed + k, "tmp": tmp, "variant": a.variant, "camera": a.camera,
                                      "methods": methods})
                         k += 1
@@ -163,7 +168,7 @@ def main() -> None:
             rows = list(progress(pool.map(one, jobs), total=len(jobs), description="logs"))
     if a.merge:  # the saved rows of the same logs, these methods' scores replaced
         new = {(r["kind"], r["speed"], r["duration"], r["seed"]): r for r in rows}
-        rows = [{**r, **new[(r["kind"], r["speed"], r["duration"], r["seed"])]} for r in json.loads((a.out / name).read_text())]
+        rows = [{**r, **new.get((r["kind"], r["speed"], r["duration"], r["seed"]), {})} for r in json.loads((a.out / name).read_text())]
     (a.out / name).write_text(json.dumps(rows, indent=1))
     show(rows, a.variant, a.out / name)
 

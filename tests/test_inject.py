@@ -123,3 +123,28 @@ def test_anomaly_at_the_end_of_the_clip(sim_log, tmp_path):
     with LogReader(tmp_path / "end.mcap") as r:
         ft = r.frame_times()
     assert iv.end_frame == 100 and iv.end_ns == ft[-1] + round(1e9 / 30)
+
+
+def test_out_of_frame_moves_through_the_lens():
+    """Known answer: with a lens the foreground moves across the table (the top-down view), so a
+    dot seen at q is seen, mid-slide, at to_camera(to_view(q) + off), the lens's own image of the
+    moved dot; a shift of the recorded pixels would put it at q + off instead."""
+    from dettools.inject.paper import OutOfFrame, envelope
+    from dettools.lens import Lens
+
+    h, w = 240, 320
+    lens = Lens(tilt_deg=12.0, k1=-0.12, f_px=400.0, width=w, height=h)  # stronger than the sim's
+    plate = np.full((h, w, 3), 100, np.uint8)
+    first = plate.copy()
+    q = np.array([250.0, 60.0])  # towards the corner, where the lens turns a shift most
+    cv2.circle(first, (int(q[0]), int(q[1])), 6, (255, 255, 255), -1)
+    fx = OutOfFrame(InjectConfig("out-of-frame", 0, 10, strength=0.6), (h, w), np.random.default_rng(0), plate, first, lens)
+    p = 0.1  # early in the slide: the dot still in view
+    off = fx.dir * fx.dist * envelope(p)
+    out = fx(first, p)
+    ys, xs = np.nonzero(np.abs(out.astype(int) - plate.astype(int)).max(axis=2) > 60)
+    seen = np.array([xs.mean(), ys.mean()])
+    want = lens.to_camera(lens.to_view(q[None]) + off)[0]
+    assert np.linalg.norm(off) > 15  # a real move, not the dot standing still
+    assert np.linalg.norm(seen - want) < 0.5
+    assert np.linalg.norm(seen - (q + off)) > 10 * np.linalg.norm(seen - want)

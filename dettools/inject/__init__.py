@@ -31,6 +31,7 @@ import numpy as np
 from dettools import topics
 from dettools.errors import InputError, LogError, check
 from dettools.inject import paper, real
+from dettools.lens import Lens
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
@@ -148,10 +149,11 @@ def run(src: str | Path, dest: str | Path, cfg: InjectConfig, *, force: bool = F
     return iv
 
 
-def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, plate: np.ndarray | None = None, first: np.ndarray | None = None):
+def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, plate: np.ndarray | None = None, first: np.ndarray | None = None, lens: Lens | None = None):
     """The anomaly of cfg as a callable (frame BGR, p in (0, 1) across the interval) -> frame.
     out-of-frame needs the empty-scene plate and a frame showing the foreground, frozen as
-    `first` the frame before the interval (ValueError without them). Also what the repair's self-validation degrades its stretches with."""
+    `first` the frame before the interval (ValueError without them); it moves the foreground
+    through the session's lens where it has one. Also what the repair's self-validation degrades its stretches with."""
     if cfg.kind == "occlusion":
         return paper.Occlusion(cfg, shape, rng)
     if cfg.kind == "lighting":
@@ -168,7 +170,7 @@ def effect(cfg: InjectConfig, shape: tuple[int, int], rng: np.random.Generator, 
         return real.Frozen(cfg, first)
     if plate is None or first is None:
         raise ValueError("out-of-frame needs the empty-scene plate")
-    return paper.OutOfFrame(cfg, shape, rng, plate, first)
+    return paper.OutOfFrame(cfg, shape, rng, plate, first, lens)
 
 
 def _make_effect(cfg: InjectConfig, shape, rng, reader: LogReader, log):
@@ -182,6 +184,6 @@ def _make_effect(cfg: InjectConfig, shape, rng, reader: LogReader, log):
         raise InputError(log, f"background plate is {plate.shape[1]}x{plate.shape[0]}, frames are {shape[1]}x{shape[0]}")
     first = next(img for _, _, img in reader.frames())
     try:
-        return effect(cfg, shape, rng, plate, first)
+        return effect(cfg, shape, rng, plate, first, Lens.of_session(reader.session()))
     except ValueError as e:
         raise InputError(log, f"out-of-frame: {e}") from None

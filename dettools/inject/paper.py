@@ -11,6 +11,7 @@ import numpy as np
 
 if TYPE_CHECKING:
     from dettools.inject import InjectConfig
+    from dettools.lens import Lens
 
 
 def envelope(p: float) -> float:
@@ -104,15 +105,25 @@ class Noise:
 
 class OutOfFrame:
     """The foreground (hand and block: what differs from the empty-scene plate) slides out of
-    the frame towards the edge the arm comes from, stays out, and comes back."""
+    the frame towards the edge the arm comes from, stays out, and comes back.
 
-    def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator, plate: np.ndarray, first: np.ndarray):
+    With a lens (the session's, dettools.lens) the slide is a move across the table, in the
+    top-down view, and each frame is imaged through the lens again: a block moved towards the
+    edge is seen with the edge's distortion and keystone, as a real camera sees a block that
+    moves. A shift of the recorded pixels would carry the centre's distortion to the edge, which
+    no camera shows, and the tracker's lens model would read the marker there wrongly."""
+
+    def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator, plate: np.ndarray, first: np.ndarray, lens: Lens | None = None):
         h, w = shape
         self.plate = plate.astype(np.float32)
+        self.lens = lens
         mask = self.mask(first)
         ys, xs = np.nonzero(mask > 0.5)
         if xs.size == 0:
             raise ValueError("no foreground against the background plate")
+        if lens is not None:  # the foreground's footprint in the top-down view, where it moves
+            self.view = lens.maps()  # (H, W) x2: each recorded pixel's place in the view
+            xs, ys = self.view[0][ys, xs], self.view[1][ys, xs]
         # the arm's side: where the foreground touches the frame border
         border = np.zeros((h, w), bool)
         border[:3], border[-3:], border[:, :3], border[:, -3:] = True, True, True, True
@@ -142,7 +153,14 @@ class OutOfFrame:
     def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
         h, w = img.shape[:2]
         off = self.dir * self.dist * envelope(p)
-        M = np.float32([[1, 0, off[0]], [0, 1, off[1]]])
-        m = cv2.warpAffine(self.mask(img), M, (w, h))[..., None]
-        fg = cv2.warpAffine(img, M, (w, h)).astype(np.float32)
+        if self.lens is None:  # dst(q) = src(q - off)
+            M = np.float32([[1, 0, off[0]], [0, 1, off[1]]])
+            m = cv2.warpAffine(self.mask(img), M, (w, h))[..., None]
+            fg = cv2.warpAffine(img, M, (w, h)).astype(np.float32)
+        else:  # dst(q) = src(to_camera(to_view(q) - off)): the move made in the view
+            vx, vy = self.view
+            src = self.lens.to_camera(np.c_[vx.ravel() - off[0], vy.ravel() - off[1]]).astype(np.float32)
+            mx, my = src[:, 0].reshape(h, w), src[:, 1].reshape(h, w)
+            m = cv2.remap(self.mask(img), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)[..., None]
+            fg = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
         return np.clip(fg * m + self.plate * (1 - m), 0, 255).astype(np.uint8)

@@ -226,15 +226,15 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     first = frames.get(a)
     if first is None:
         return st
+    al = Alignment.of(fit)
     try:
-        fx = inject.effect(inject.InjectConfig(kind=st.kind, start_frame=a, end_frame=b, seed=seed), first.shape[:2], np.random.default_rng(seed), plate, first)
+        fx = inject.effect(inject.InjectConfig(kind=st.kind, start_frame=a, end_frame=b, seed=seed), first.shape[:2], np.random.default_rng(seed), plate, first, al.lens)
     except ValueError:  # out-of-frame without a plate: the nearest kind the log can show
         fx = inject.effect(inject.InjectConfig(kind="occlusion", start_frame=a, end_frame=b, seed=seed), first.shape[:2], np.random.default_rng(seed))
     seen = np.where(st.observed(valid), angle, np.nan)
     line = np.interp(np.arange(len(angle)), np.flatnonzero(~np.isnan(seen)), seen[~np.isnan(seen)])
     raw = np.where(st.observed(valid), angle, np.nan)  # what det track would have read: the valid frames as they are ...
     jpeg = {i: data[i] for i in (a - 1, b) if i in data}
-    al = Alignment.of(fit)
     for i, img in frames.items():
         bad = fx(img, (i - a + 0.5) / (b - a))
         st.jpeg[i] = jpeg[i] = messages.encode_image(int(times[i]), bad, quality)
