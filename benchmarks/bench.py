@@ -10,7 +10,8 @@ reference measured in the same run, because these machines are noisy.
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
   writer writing the same payloads (both fsync at the end);
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
-  occlusion, against decoding its JPEGs alone;
+  occlusion, against decoding its JPEGs alone; track after detect (it reuses the markers
+  detect's scan read, /camera/image/marker) and, beside it, on a log detect never read;
 - repair: the angle baselines on that log, and the diffusion repair of its 1 s gap, seconds
   against the gap's own duration (real time), each without the self-validation that calibrates
   the bands (--stretches 0) and, beside it, with it (the default) as a ratio against the repair
@@ -141,7 +142,9 @@ def main():
     inject.run(log, occl, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), force=True)
     detect.run(occl, fdd, DEFAULT, force=True)
     t_trk = best_of(2, lambda: track.run(fdd, trk, TrackConfig(), force=True))
-    rows.append(("track 720p", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
+    rows.append(("track 720p, after detect (its markers reused)", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
+    t_own = best_of(2, lambda: track.run(occl, tmp / "occl.own.mcap", TrackConfig(), force=True))  # a log detect never read
+    rows.append(("  on a log detect did not read (every frame decoded)", f"{n / t_own:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_own:.2f}x"))
     gap_s = 30 / 30.0
     # the repair itself: without the self-validation that calibrates its bands (stretches 0: reference bands)
     t_base = best_of(2, lambda: repair.run(trk, tmp / "base.mcap", RepairConfig(methods=METHODS, stretches=0), force=True))

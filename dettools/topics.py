@@ -16,6 +16,12 @@ ANGLE_CAMERA = "/angle/camera"  # dettools.Angle tracked on the raw frames
 REPAIR_EVIDENCE = "/repair/evidence"  # dettools.Evidence: what each anomalous frame contributed (det repair --evidence auto)
 
 
+def marker(image_topic: str) -> str:
+    """Topic of the marker as det detect's scan read it on each frame of `image_topic`
+    (dettools.Marker): /camera/image -> /camera/image/marker."""
+    return f"{image_topic}/marker"
+
+
 def repaired_image(method: str) -> str:
     """Topic of the frames repaired by `method` (foxglove.CompressedImage)."""
     return f"/camera/repaired/{method}"
@@ -61,6 +67,7 @@ SCHEMA_FDD_SCORE = "dettools.FddScore"  # jsonschema, schemas/dettools.FddScore.
 SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_ROBOT_STATE = "dettools.RobotState"  # jsonschema, schemas/dettools.RobotState.json
 SCHEMA_EVIDENCE = "dettools.Evidence"  # jsonschema, schemas/dettools.Evidence.json
+SCHEMA_MARKER = "dettools.Marker"  # jsonschema, schemas/dettools.Marker.json
 SCHEMA_TRANSFORMS = "foxglove.FrameTransforms"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_SCENE_UPDATE = "foxglove.SceneUpdate"  # protobuf, from foxglove-schemas-protobuf
 

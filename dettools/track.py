@@ -125,18 +125,19 @@ def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float
 
 def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
     """(frame times ns, marker corners (n, 4, 2) with NaN where not found, dictionary, id), in
-    one decoding pass; on_frame(i, msg, image) sees every frame, its message and its decoded
-    image (for a caller that needs some of them: one pass instead of two)."""
+    one pass over the frames, decoding only those det detect's scan did not read already
+    (vision.scan_messages); on_frame(i, msg) sees every frame's message (for a caller that
+    keeps some of them: one pass instead of two)."""
     times = r.frame_times(topic)
     n = len(times)
     dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
     det = vision.make_detector(dictionary)
     corners = np.full((n, 4, 2), np.nan)
-    for i, msg, img, _, m in vision.scan(r.frames(topic), det, marker_id):
-        if m is not None:
-            corners[i] = m.corners
+    for i, msg, c in vision.scan_messages(r, topic, det, marker_id):
+        if c is not None:
+            corners[i] = c
         if on_frame is not None:
-            on_frame(i, msg, img)
+            on_frame(i, msg)
         if progress:
             progress(i + 1, n)
     return times, corners, dictionary, marker_id

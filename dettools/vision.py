@@ -7,10 +7,16 @@ image's downward rows flipped, is the marker's yaw seen from above for a camera 
 
 from __future__ import annotations
 
+import json
+import zlib
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from dettools import topics
+from dettools.errors import LogError
+from dettools.log import messages
 
 # Dictionaries tried when none is given, most common first (the sim uses the first two).
 AUTODETECT = ["DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"]
@@ -42,7 +48,13 @@ class Detector:
                 setattr(p, k, v)
             return cv2.aruco.ArucoDetector(dictionary(name), p)
 
+        self.name = name
         self.tries = [make(), make(adaptiveThreshWinSizeMin=43, adaptiveThreshWinSizeMax=43)]
+
+
+# What Detector is, as a log's marker channel records it: a pass reuses the markers another
+# pass's scan read (cached_markers) only where this is the same, so it changes with Detector.
+DETECTOR = "ArucoDetector: CORNER_REFINE_SUBPIX; where nothing is found, again with a 43 px threshold window"
 
 
 def make_detector(name: str) -> Detector:
@@ -126,6 +138,42 @@ def identify(reader, topic: str, dictionary: str | None = None, marker_id: int |
     if found is None:
         raise InputError(reader.path, f"no ArUco marker found on {topic} (tried {', '.join(AUTODETECT)}); give --dictionary")
     return found[0], found[1] if marker_id is None else marker_id
+
+
+def cached_markers(reader, topic: str, dictionary: str, marker_id: int | None) -> dict[int, tuple[np.ndarray | None, int]]:
+    """frame -> (corners (4, 2) float32 or None, CRC-32 of the frame's message) as det detect's
+    scan read them on `topic` (its <topic>/marker channel), where that scan followed the same
+    marker (dictionary, marker_id) with the same DETECTOR; {} where the log has no such scan."""
+    ch = reader.channels().get(topics.marker(topic))
+    if ch is None:
+        return {}
+    params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
+    if (params.get("dictionary_used"), params.get("marker_id_used"), params.get("detector")) != (dictionary, marker_id, DETECTOR):
+        return {}
+    out = {}
+    for _, _, m in reader.messages([topics.marker(topic)]):
+        i, corners, crc = messages.decode_marker(m.data)
+        out[i] = (corners, crc)
+    return out
+
+
+def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None):
+    """(frame index, message, corners (4, 2) float32 or None) for each frame of `topic`: the
+    marker det detect's scan read where the frame is the one it read (cached_markers, the
+    message's CRC-32 the same), else read here, decoding the frame. The same corners either way,
+    so a pass after det detect decodes no frame it does not need for itself."""
+    reader.require(topic, topics.SCHEMA_IMAGE)
+    cache = cached_markers(reader, topic, detector.name, marker_id)
+    for i, (_, _, msg) in enumerate(reader.messages([topic], log_time_order=True)):
+        hit = cache.get(i)
+        if hit is not None and hit[1] == zlib.crc32(msg.data):
+            yield i, msg, hit[0]
+            continue
+        img = messages.decode_image(msg.data)
+        if img is None:
+            raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
+        m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
+        yield i, msg, None if m is None else m.corners
 
 
 def scan(frames, detector: Detector, marker_id: int | None):

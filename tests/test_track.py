@@ -115,3 +115,54 @@ def test_alignment_inverts_at_the_steepest_tilt_and_keeps_nan():
     at = np.array([[80, 80], [640, 90], [360, 360], [100, 650], [650, 650], [300, 300]], float)
     back = al.yaw(al.angle(yaw, at), at)
     assert np.allclose(back[:5], yaw[:5], atol=1e-5) and np.isnan(back[5])
+
+
+def _decodes(monkeypatch) -> list:
+    """Counts the frames decoded from here on (messages.decode_image calls)."""
+    from dettools.log import messages
+
+    calls, real = [], messages.decode_image
+    monkeypatch.setattr(messages, "decode_image", lambda data: calls.append(1) or real(data))
+    return calls
+
+
+def test_track_reuses_the_markers_detect_read_and_gives_the_same_angles(sim_log, tmp_path, monkeypatch):
+    """After det detect, det track decodes no frame but the few it samples to identify the
+    marker (detect's scan is on /camera/image/marker), and writes the same bytes as a scan of
+    its own; a frame changed since detect read it (its CRC differs) is read again."""
+    from dettools import vision
+
+    src, fdd = tmp_path / "i.mcap", tmp_path / "f.mcap"
+    inject.run(sim_log, src, InjectConfig("occlusion", 60, 90))
+    detect.run(src, fdd, DEFAULT)
+    with LogReader(fdd) as r:
+        cache = vision.cached_markers(r, topics.CAMERA_IMAGE, "DICT_4X4_50", r.passes()[-1]["parameters"]["marker_id_used"])
+    assert len(cache) == 100 and sum(c is not None for c, _ in cache.values()) >= 60
+
+    calls = _decodes(monkeypatch)
+    fit = track.run(fdd, tmp_path / "cached.mcap", TrackConfig())
+    cached_decodes = len(calls)
+    monkeypatch.setattr(vision, "cached_markers", lambda *a: {})
+    calls.clear()
+    track.run(fdd, tmp_path / "own.mcap", TrackConfig())
+    assert cached_decodes <= 15 < 100 <= len(calls)
+
+    def angles(p):
+        with LogReader(p) as r:
+            return [m.data for _, _, m in r.messages([topics.ANGLE_CAMERA], log_time_order=True)]
+
+    assert angles(tmp_path / "cached.mcap") == angles(tmp_path / "own.mcap") and len(angles(tmp_path / "own.mcap")) == fit["found"]
+
+
+def test_a_frame_changed_after_detect_is_read_again(sim_log, tmp_path, monkeypatch):
+    """inject after detect: the injected frames' CRCs differ from what detect read, so track
+    reads those frames itself, and sees the occlusion detect never saw."""
+    fdd, src = tmp_path / "f.mcap", tmp_path / "i.mcap"
+    detect.run(sim_log, fdd, DEFAULT)
+    inject.run(fdd, src, InjectConfig("lighting", 60, 90))  # carries detect's (now stale) markers forward
+    calls = _decodes(monkeypatch)
+    fit = track.run(src, tmp_path / "t.mcap", TrackConfig())
+    assert 30 <= len(calls) <= 30 + 15  # the 30 injected frames, and the sampled ones
+    with LogReader(tmp_path / "t.mcap") as r:
+        frames = [__import__("json").loads(m.data)["frame"] for _, _, m in r.messages([topics.ANGLE_CAMERA], log_time_order=True)]
+    assert not any(60 <= f < 90 for f in frames) and fit["found"] == len(frames)

@@ -15,8 +15,10 @@ of consecutive frames without the region of interest (the ArUco marker) that mak
     here         run(): the log pass
 
 Writes /fdd/intervals (dettools.Interval, kind = the reason), /fdd/score (per frame D, impulse
-count, ROI found, anomalous: plottable) and /fdd/annotations (the edge mask and the marker
-outline, drawn by Foxglove on the camera image).
+count, ROI found, anomalous: plottable), /fdd/annotations (the edge mask and the marker
+outline, drawn by Foxglove on the camera image) and /camera/image/marker (dettools.Marker: the
+marker its scan read on each frame, which det track and det repair reuse instead of decoding
+every frame again).
 """
 
 from __future__ import annotations
@@ -63,10 +65,12 @@ def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np
     """Copy the log forward with /fdd/score and /fdd/annotations beside each frame: M's inner
     edge (red on anomalous frames, else yellow) and the marker outline (green)."""
     (h, w_), B = scorer.shape, scorer.geo.border
+    marker_topic = topics.marker(scorer.cfg.image_topic)  # the scan's markers, for the later passes (vision.scan_messages)
     inner = np.array([[B, B], [w_ - B, B], [w_ - B, h - B], [B, h - B]], float)
 
     def on_frame(i, msg):
         t = msg.log_time
+        w.write(marker_topic, topics.SCHEMA_MARKER, messages.marker(t, i, sc.corners[i], msg.data), t, sequence=i)
         w.write(topics.FDD_SCORE, topics.SCHEMA_FDD_SCORE, messages.fdd_score(t, i, sc.d[i], sc.impulses[i], sc.roi[i], anomalous[i]), t, sequence=i)
         loops = [(inner, RED if anomalous[i] else YELLOW, 2.0)]
         if sc.roi[i]:
@@ -99,7 +103,7 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         found = to_intervals(runs, times, LogReader.frame_period_ns(times), flags, sc.d, sc.roi)
         # 4. (not in the paper) the frames the log does not have: gaps in its frame times
         found = sorted(found + gaps(times, cfg.gap_ratio), key=lambda iv: (iv.start_ns, iv.end_ns))
-        params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id}
+        params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, "detector": vision.DETECTOR}
         with p.writer(params) as w:
             w.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)
             _write(w, r, scorer, sc, anomalous)

@@ -8,6 +8,7 @@ and Raw Messages panels read directly.
 from __future__ import annotations
 
 import json
+import zlib
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -166,6 +167,23 @@ def decode_image(data: bytes) -> np.ndarray | None:
 def fdd_score(t_ns: int, frame: int, d: int, impulses: int, roi: bool, anomalous: bool) -> bytes:
     msg = {"timestamp": stamp(t_ns), "frame": int(frame), "d": int(d), "impulses": int(impulses), "roi": bool(roi), "anomalous": bool(anomalous)}
     return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def marker(t_ns: int, frame: int, corners: np.ndarray, image_data: bytes) -> bytes:
+    """dettools.Marker: the marker's corners (4, 2) on one frame (NaN: not found), and the CRC-32
+    of the frame's serialized image message they were read from. The corners go out as the float32 values
+    ArUco gave (exactly: JSON writes the shortest decimal that reads back to the same double)."""
+    found = not np.isnan(corners[0, 0])
+    msg = {"timestamp": stamp(t_ns), "frame": int(frame), "found": found, "corners": [float(v) for v in corners.ravel()] if found else [],
+           "message_crc32": zlib.crc32(image_data)}
+    return json.dumps(msg, separators=(",", ":")).encode()
+
+
+def decode_marker(data: bytes) -> tuple[int, np.ndarray | None, int]:
+    """(frame, corners (4, 2) float32 or None where not found, CRC-32 of the frame it was read from)."""
+    m = json.loads(data)
+    corners = np.array(m["corners"], np.float32).reshape(4, 2) if m["found"] else None
+    return int(m["frame"]), corners, int(m["message_crc32"])
 
 
 def evidence(t_ns: int, frame: int, angle_deg: float | None, variance_deg2: float | None, source: str, rejected: bool) -> bytes:

@@ -224,6 +224,15 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None, return_std=False):
     condition it with their variance on the diagonal (in the regressor's normalised units).
     return_std: also the posterior predictive standard deviation at tq (the fitted white noise
     included)."""
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the fits' matrices are small (at most a few hundred samples), and on 2
+    # cores shared with torch's threads OpenBLAS's own spin for every Cholesky (docs/scale.md)
+    with threadpool_limits(1, user_api="blas"):
+        return _gp(t, y, tq, restarts, seed, var, return_std)
+
+
+def _gp(t, y, tq, restarts: int, seed: int, var, return_std: bool):
     if var is None:
         return _gp_fit(t, y, restarts, seed).predict(np.asarray(tq)[:, None], return_std=return_std)
     from sklearn.gaussian_process import GaussianProcessRegressor

@@ -195,7 +195,7 @@ def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> t
             need.update(range(s, e))
     kept: dict[int, bytes] = {}
 
-    def keep(i, msg, img):
+    def keep(i, msg):
         if i in need:
             kept[i] = msg.data
         if progress:
