@@ -166,10 +166,12 @@ def _evidence(p: Pass, fit: dict, kept: dict, track: Track, ev=None) -> tuple[tu
 
 
 def _screen_yaws(ev, fit: dict, track: Track) -> np.ndarray:
-    """(n,) the accepted readings as screen yaws (deg, NaN elsewhere), turned back at the
-    place each was turned into an angle: the evidence's own centre, or the tracked marker's."""
-    at = np.where(np.isnan(ev.centre), track.centres, ev.centre)
-    return np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, at), np.nan)
+    """(n,) the accepted readings as screen yaws (deg, NaN elsewhere) of the block at the
+    window's centre: where the repaired crop is pasted and its yaw is read back (angles()), so
+    the warp prior turns the crops to the yaw the block shows there. Not at the place each
+    reading was made: through a lens the same angle is another screen yaw elsewhere, and a block
+    read as it slides out of the frame (out-of-frame) is far from the window."""
+    return np.where(ev.accepted, Alignment.of(fit).yaw(ev.angle, track.window.centre), np.nan)
 
 
 def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:
