@@ -54,7 +54,7 @@ class Detector:
 
 # What Detector is, as a log's marker channel records it: a pass reuses the markers another
 # pass's scan read (cached_markers) only where this is the same, so it changes with Detector.
-DETECTOR = "ArucoDetector: CORNER_REFINE_SUBPIX; where nothing is found, again with a 43 px threshold window"
+DETECTOR = f"OpenCV {cv2.__version__} ArucoDetector: CORNER_REFINE_SUBPIX; where nothing is found, again with a 43 px threshold window"
 
 
 def make_detector(name: str) -> Detector:
@@ -152,7 +152,10 @@ def cached_markers(reader, topic: str, dictionary: str, marker_id: int | None) -
         return {}
     out = {}
     for _, _, m in reader.messages([topics.marker(topic)]):
-        i, corners, crc = messages.decode_marker(m.data)
+        try:
+            i, corners, crc = messages.decode_marker(m.data)
+        except (ValueError, KeyError, TypeError):  # a damaged message: that frame is read again
+            continue
         out[i] = (corners, crc)
     return out
 
