@@ -113,6 +113,20 @@ class Lens:
         x = (q[:, :2] / q[:, 2:] - c) / half
         return x * (1 + self.k1 * (x * x).sum(axis=1, keepdims=True)) * half + c
 
+    @cached_property
+    def view_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(map_x, map_y) (H, W) float32 for cv2.remap of a recorded frame into the top-down
+        view: for each pixel of the view, where the camera recorded it (to_camera)."""
+        yy, xx = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
+        p = self.to_camera(np.c_[xx.ravel(), yy.ravel()])
+        return tuple(p[:, k].reshape(self.height, self.width).astype(np.float32) for k in (0, 1))
+
+    @cached_property
+    def footprint(self) -> np.ndarray:
+        """(H, W) bool: the pixels of the top-down view the camera records (inside the frame)."""
+        mx, my = self.view_maps
+        return (mx >= 0) & (mx <= self.width - 1) & (my >= 0) & (my <= self.height - 1)
+
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
         """(map_x, map_y) (H, W) float32 for cv2.remap: for each recorded pixel, where it falls
         in the top-down view (to_view)."""

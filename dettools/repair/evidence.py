@@ -235,36 +235,68 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
     block centre on a hidden frame comes from the frames the marker is read on (partial.centre)."""
     s, e = span
     seen = {i: m for i in range(s - 1, e + 1) if (not (s <= i < e) or ev.source[i] == "raw") and (m := frames.marker(i)) is not None}
-    templates = {j: partial.Template.from_frame(frames.image(j), seen[j].corners, seen[j].angle_deg, frames.plate())
-                 for j in (s - 1, e) if j in seen and frames.image(j) is not None}
     al = Alignment.of(fit)
-    centres = {j: m.corners.mean(axis=0) for j, m in seen.items()}
+    top = _TopDown(al)
+    plate = frames.plate()
+    templates = {j: partial.Template.from_frame(top.image(frames.image(j)), top.points(seen[j].corners), float(vision.yaw(top.points(seen[j].corners))),
+                                                None if plate is None else top.image(plate))
+                 for j in (s - 1, e) if j in seen and frames.image(j) is not None}
+    centres = {j: top.points(m.corners).mean(axis=0) for j, m in seen.items()}  # in the partial views' frame (_TopDown)
     for i in range(s, e):
         img = frames.image(i) if todo[i] else None
         if img is None:
             continue
-        # where the block should be: the lens's map of a yaw depends on it (track.Alignment)
-        at = partial.centre(i, centres) if centres else None
-        at = np.array([(img.shape[1] - 1) / 2, (img.shape[0] - 1) / 2]) if at is None else at
-        expected = float(al.yaw(line[i], at))
         if ev.noisy[i]:  # the impulses removed, the whole block compared first: the best reading through noise
             med = restore_median(img)
-            got = _partial(med, i, seen, templates, expected, "median-partial") or read_restored(frames.detector, frames.marker_id, img, None, True, med)
+            got = _partial(top.image(med), i, centres, templates, top, line[i], "median-partial") or _angle(al, read_restored(frames.detector, frames.marker_id, img, None, True, med))
         else:
-            got = read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False) or _partial(img, i, seen, templates, expected)
+            got = _angle(al, read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False)) or _partial(top.image(img), i, centres, templates, top, line[i])
         if got is not None:
-            yaw, name, where = got
-            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(al.angle(yaw, where), line[i])), VARIANCE[name], name
+            angle, name, where = got
+            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(angle, line[i])), VARIANCE[name], name
             ev.centre[i] = where
 
 
-def _partial(img: np.ndarray, i: int, seen: dict, templates: dict, expected: float, name: str = "partial") -> tuple[float, str, np.ndarray] | None:
-    """The partial view's reading of hidden frame i (partial.py), as the source `name`: against
-    the nearer template (frame S-1 or E), round where the block should be (partial.centre)."""
-    c = partial.centre(i, {j: m.corners.mean(axis=0) for j, m in seen.items()})
+def _angle(al: Alignment, got: tuple | None) -> tuple | None:
+    """read_restored's (screen yaw, source, where) as (angle in the IMU's convention, source, where)."""
+    return None if got is None else (float(al.angle(got[0], got[2])), got[1], got[2])
+
+
+class _TopDown:
+    """Where the partial views compare: the recorded frames as they are where the log names no
+    lens, else the top-down view through its lens (Lens.view_maps). Through a lens a block
+    sliding to the frame's edge is bent and keystoned there, so the template taken beside the
+    interval matches it turned by a few degrees; in the view it keeps its shape, and its yaw
+    there is the yaw from above (angle = sign * yaw + offset)."""
+
+    def __init__(self, al: Alignment):
+        self.al, self.lens = al, al.lens
+        self.flat = al if al.lens is None else Alignment(al.sign, al.offset_deg)
+        self.footprint = None if al.lens is None else al.lens.footprint
+
+    def image(self, img: np.ndarray) -> np.ndarray:
+        if self.lens is None:
+            return img
+        return cv2.remap(img, *self.lens.view_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def points(self, pts: np.ndarray) -> np.ndarray:
+        return pts if self.lens is None else self.lens.to_view(np.asarray(pts, float).reshape(-1, 2)).reshape(np.shape(pts))
+
+    def camera(self, pt: np.ndarray) -> np.ndarray:
+        return pt if self.lens is None else self.lens.to_camera(np.asarray(pt, float)[None])[0]
+
+
+def _partial(img: np.ndarray, i: int, centres: dict, templates: dict, top: _TopDown, line: float, name: str = "partial"):
+    """(angle in the IMU's convention, source, where on the recorded frame) of hidden frame i
+    by its partial view (partial.py), as the source `name`, or None: img and `centres` {frame:
+    the marker's centre} in the partial views' frame (_TopDown), against the nearer template
+    (frame S-1 or E), round where the block should be (partial.centre), at the yaw `line` (deg,
+    the angle between the valid frames) the search starts from."""
+    c = partial.centre(i, centres)
     if not templates or c is None:
         return None
-    got = partial.read(img, templates[min(templates, key=lambda j: abs(j - i))], c, expected)
+    got = partial.read(img, templates[min(templates, key=lambda j: abs(j - i))], c, float(top.flat.yaw(line, c)), top.footprint)
     if got is None:
         return None
-    return got[0], (name if got[2] > 0.99 else "edge"), c  # a block partly out of the frame: its own, larger variance
+    # a block partly out of the frame: "edge", its own, larger variance
+    return float(top.flat.angle(got[0], c)), (name if got[2] > 0.99 else "edge"), top.camera(c)

@@ -126,12 +126,13 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
     return cost, inl, vis
 
 
-def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[float, float, float] | None:
+def read(frame: np.ndarray, tpl: Template, centre, expected: float, footprint: np.ndarray | None = None) -> tuple[float, float, float] | None:
     """(the block's yaw on screen (deg), the render's mean cost there (grey levels), the share
     of the block inside the frame) in a BGR frame by render and compare (module docstring), or
     None where the frame does not show enough of it. centre: where the marker's centre should be (px, full resolution);
     expected: the yaw it should have (the line between the valid frames), the middle of the
-    search."""
+    search. footprint (H, W) bool: the frame's pixels the camera recorded (a frame turned into
+    the top-down view has a border it did not; None: all)."""
     P = tpl.block.shape[0]
     S = int(np.ceil(SHIFT_PX * tpl.scale))
     c = np.asarray(centre, float) * tpl.scale
@@ -141,6 +142,8 @@ def read(frame: np.ndarray, tpl: Template, centre, expected: float) -> tuple[flo
     region = cv2.getRectSubPix(small, (R, R), (float(c[0]), float(c[1])))
     yy, xx = np.mgrid[:R, :R] - (R - 1) / 2
     inside = (xx + c[0] >= 0) & (xx + c[0] <= fw - 1) & (yy + c[1] >= 0) & (yy + c[1] <= fh - 1)
+    if footprint is not None:
+        inside &= cv2.getRectSubPix(_small(footprint.astype(np.float32), tpl.scale), (R, R), (float(c[0]), float(c[1]))) > 0.5
     if not inside.any() or (not tpl.masked and not inside.all()):  # without the plate, the floor would decide at the edge
         return None
     grid = np.unique(np.round(np.linspace(-S, S, 3)).astype(int))
