@@ -258,3 +258,33 @@ def test_a_marker_of_another_id_is_not_evidence():
     det = vision.make_detector("DICT_4X4_50")
     assert read_restored(det, 3, dark, _marker_frame(0.0), False) is not None
     assert read_restored(det, 7, dark, _marker_frame(0.0), False) is None  # the log's marker is id 7: id 3 says nothing
+
+
+def test_through_a_lens_a_block_half_out_of_the_frame_is_read_in_the_top_down_view():
+    """Known answer: the scene of the test above seen through a strong lens (tilt, barrel). The
+    block a third out of the frame, at 22 deg from above, read in the top-down view (Lens.view_maps,
+    the footprint: what evidence.py does for a lens camera's partial views) is 22 deg; read on
+    screen against the template of the frame beside it, which the lens bends otherwise near the
+    centre, it is several degrees off."""
+    from dettools.lens import Lens
+    from dettools.track import Alignment
+
+    lens = Lens(12.0, -0.12, 400.0, 320, 320)
+
+    def camera(view):  # the top-down scene as the lens records it
+        return cv2.remap(view, *lens.maps(), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+    def top_down(img):
+        return cv2.remap(img, *lens.view_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    ref, plate, hidden = camera(_block_frame(10.0)), camera(_block_frame(0.0, with_block=False)), camera(_block_frame(22.0, dx=-135))
+    m = vision.detect(vision.make_detector("DICT_4X4_50"), cv2.cvtColor(ref, cv2.COLOR_BGR2GRAY), 3)
+    assert m is not None and _read(hidden) is None
+    centre = np.array([159.5 - 135, 159.5])  # the hidden block's centre, in the view
+    corners = lens.to_view(m.corners)
+    tpl = partial.Template.from_frame(top_down(ref), corners, float(vision.yaw(corners)), top_down(plate))
+    yaw, _, inside = partial.read(top_down(hidden), tpl, centre + 1.5, float(vision.yaw(corners)) + 4.0, lens.footprint)
+    assert yaw == pytest.approx(22.0, abs=0.6) and 0.3 < inside < 0.9
+    on_screen = partial.read(hidden, partial.Template.from_frame(ref, m.corners, m.angle_deg, plate), lens.to_camera(centre[None])[0] + 1.5, m.angle_deg + 4.0)
+    al = Alignment(1, 0.0, lens, float(vision.side(m.corners)))
+    assert on_screen is not None and abs(float(al.angle(on_screen[0], lens.to_camera(centre[None])[0])) - 22.0) > 3.0
