@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples N] [--steps 10] [--seed-offset 8000]
     .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
+    .venv/bin/python benchmarks/bench_repair.py --camera realistic       # the same through the realistic camera (the hard case)
     .venv/bin/python benchmarks/bench_repair.py --grid --per-cell 2 --model M.safetensors   # one diffusion model alone
 
 Logs: the FDD benchmark's plan (benchmarks/bench_fdd.py) at a seed offset that neither the
@@ -149,14 +150,14 @@ CELL_METHODS = ["diffusion", "spline", "fft", "smoothing-spline", "kalman", "gp"
 
 def grid(a) -> None:
     """RMSE per cell (speed x gap length) of every method, and diffusion's ratio to each."""
-    out = Path(f"logs/bench/repair-grid-{a.seed_offset}")
+    out = Path(f"logs/bench/repair-grid-{a.seed_offset}" + ("" if a.camera == "ideal" else f"-{a.camera}"))
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
     for si, speed in enumerate(registry.SPEEDS):
         for di, (dur, (s, e)) in enumerate(DURATIONS.items()):
             for j in range(a.per_cell):
                 seed = a.seed_offset + 100 * si + 10 * di + j
-                jobs.append({"name": f"{speed}-{dur}-{j}", "sim": {"speed": speed, "seed": seed},
+                jobs.append({"name": f"{speed}-{dur}-{j}", "sim": {"speed": speed, "seed": seed, "camera": a.camera},
                              "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
@@ -234,15 +235,16 @@ def main():
     ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)
     ap.add_argument("--model", default=None, help="--grid only: score this diffusion model alone (the logs are the grid's first --per-cell of each cell)")
+    ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal", help="the sim's camera (docs/camera.md): realistic is the hard case")
     a = ap.parse_args()
     if a.grid:
         a.seed_offset = a.seed_offset if a.seed_offset != 8000 else 9000
         return grid(a)
-    out = Path(f"logs/bench/repair-{a.seed_offset}")
+    out = Path(f"logs/bench/repair-{a.seed_offset}" + ("" if a.camera == "ideal" else f"-{a.camera}"))
     out.mkdir(parents=True, exist_ok=True)
     # every kind but dropped frames, which leave no frame in the interval to score
-    jobs = [j for j in plan(a.seed_offset) if j["inject"] is not None and j["inject"]["kind"] != "dropped" and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
-    clean = [j for j in plan(a.seed_offset) if j["inject"] is None][:4]
+    jobs = [j for j in plan(a.seed_offset, a.camera) if j["inject"] is not None and j["inject"]["kind"] != "dropped" and int(j["name"].rsplit("-", 1)[1]) < a.per_kind]
+    clean = [j for j in plan(a.seed_offset, a.camera) if j["inject"] is None][:4]
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs + clean, [out] * len(jobs + clean)), total=len(jobs + clean), description="make logs"))
         rows = [r for rs in progress_track(ex.map(_run, [(p, a.samples, None, a.steps, a.decode) for p in paths[: len(jobs)]]), total=len(jobs), description="detect, track, repair")
