@@ -270,7 +270,7 @@ class _TopDown:
     there is the yaw from above (angle = sign * yaw + offset)."""
 
     def __init__(self, al: Alignment):
-        self.al, self.lens = al, al.lens
+        self.lens = al.lens
         self.flat = al if al.lens is None else Alignment(al.sign, al.offset_deg)
         self.footprint = None if al.lens is None else al.lens.footprint
 
