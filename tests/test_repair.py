@@ -151,3 +151,49 @@ def test_period_and_gp_take_repeated_and_unordered_times():
     assert period(t[::-1].copy(), y[::-1].copy()) == period(t, y)
     tq = np.array([2.1, 2.2])
     np.testing.assert_allclose(METHODS["gp"](t[::-1].copy(), y[::-1].copy(), tq), METHODS["gp"](t, y, tq), atol=1e-3)
+
+
+def test_each_run_is_filled_from_the_observations_within_span_of_it():
+    """A long series (1200 frames at 30 fps) with two gaps 600 frames apart: each is filled from
+    the valid frames within angles.SPAN of it, so changing the series far from a gap (here the
+    other gap's surroundings) leaves its fill exactly as it was, and a log of at most SPAN frames
+    is filled from all of it, as one fit."""
+    n = 1200
+    times = (np.arange(n) * 1e9 / 30).astype(np.int64)
+    y = 20 * np.sin(2 * np.pi * 0.4 * np.arange(n) / 30)
+    valid = np.ones(n, bool)
+    valid[300:330] = valid[900:930] = False
+    runs = angles.windows(~valid, valid)
+    assert [(lo, hi) for lo, hi, _ in runs] == [(300 - angles.SPAN, 330 + angles.SPAN), (900 - angles.SPAN, 930 + angles.SPAN)]
+    for m in ("gp", "kalman", "fft"):
+        out, _ = angles._baseline("x", m, times, y, valid)
+        y2 = y.copy()
+        y2[700:1200] += 15  # far from the first gap: beyond SPAN frames
+        out2, _ = angles._baseline("x", m, times, y2, valid)
+        assert np.array_equal(out[300:330], out2[300:330]), m
+        assert not np.allclose(out[900:930], out2[900:930]), m
+    # `only` fills just the run that meets it, and gives it as the whole fill does
+    whole, _ = angles._baseline("x", "gp", times, y, valid)
+    part, _ = angles._baseline("x", "gp", times, y, valid, only=(900, 901))
+    assert np.array_equal(part[300:330], y[300:330])  # left as the series has it
+    assert np.array_equal(part[900:930], whole[900:930])
+    # a short log: one fit on every valid frame, the same as the baseline on all of them
+    short, ok = times[:150], valid[:150].copy()
+    ok[40:60] = False
+    ok[100:110] = False
+    assert len(angles.windows(~ok, ok)) == 1
+    fill, _ = angles._baseline("x", "gp", short, y[:150], ok)
+    ts = (short - short[0]) / 1e9
+    assert np.array_equal(fill[~ok], METHODS["gp"](ts[ok], y[:150][ok], ts[~ok]))
+
+
+def test_a_window_with_too_few_observations_widens():
+    """A run whose SPAN frames each side hold fewer than MIN_VALID valid frames is filled from a
+    wider window (doubling), not from nothing."""
+    n = 1000
+    valid = np.zeros(n, bool)
+    valid[::200] = True  # five valid frames, 200 apart
+    q = np.zeros(n, bool)
+    q[500:510] = True
+    [(lo, hi, idx)] = angles.windows(q, valid)
+    assert valid[lo:hi].sum() >= angles.MIN_VALID and list(idx) == list(range(500, 510))

@@ -20,13 +20,17 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.passes import Pass
 from dettools.models import shipped
-from dettools.repair import calibrate, validate
+from dettools.repair import calibrate, crops, validate
 from dettools.repair.baselines import KNOT_VARIANCE, NOISE_MODELS, fill_spread
 from dettools.repair.config import RepairConfig
 from dettools.track import valid_mask
 
 DEFAULT_CSDI = shipped("sim-csdi")
 MIN_VALID = 5  # the smoothing spline needs five samples; fewer is no basis for any fill
+# frames each side of a run of frames to fill whose observations an angle baseline fits: the warp
+# prior's span (the whole of a 5 s log at 30 fps), and a bound on a fit's cost (a GP's is cubic
+# in its samples) on a long log
+SPAN = crops.PRIOR_SPAN
 LEARNED_ANGLE = registry.LEARNED_ANGLE_METHODS  # learned fills of the angle series (csdi/): a model file, several draws
 
 
@@ -47,24 +51,50 @@ def tracked(r, log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return times, angle, valid
 
 
-def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray, var: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def windows(query: np.ndarray, fit_on: np.ndarray, span: int = SPAN) -> list[tuple[int, int, np.ndarray]]:
+    """[(lo, hi, the query frames (k,) it fills)]: each run [s, e) of query frames (n,) bool is
+    filled from the frames [s - span, e + span) of the log (clipped to it; widened, span doubling,
+    until it holds MIN_VALID frames of fit_on, the frames whose count bounds a fit), and runs
+    whose windows are the same frames share one fit. So a fill costs the same on a long log as
+    on a short one, and on a log of at most `span` frames every run sees the whole log."""
+    n, out = len(query), {}
+    idx = np.flatnonzero(query)
+    cuts = np.flatnonzero(np.diff(idx) > 1) + 1
+    for run in np.split(idx, cuts) if idx.size else []:
+        w = span
+        while True:
+            lo, hi = max(0, int(run[0]) - w), min(n, int(run[-1]) + 1 + w)
+            if fit_on[lo:hi].sum() >= MIN_VALID or (lo == 0 and hi == n):
+                break
+            w *= 2
+        out.setdefault((lo, hi), []).append(run)
+    return [(lo, hi, np.concatenate(runs)) for (lo, hi), runs in out.items()]
+
+
+def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarray, var: np.ndarray | None = None,
+              only: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(the angle series with its unobserved frames (~valid) filled by the angle baseline m,
     its spread (n,) deg: the method's own posterior standard deviation where it has one
     (baselines.SPREAD), else 1). var: (n,) the variance of each observation beyond a valid
     frame's (0 there; None: all valid frames). A baseline with a noise model weighs the noisier
     observations by it and gives its estimate on them too (every frame of var > 0 is
-    re-estimated); the others take every observation as a knot."""
+    re-estimated); the others take every observation as a knot. Each run of frames to estimate
+    is fitted on the observations within SPAN frames of it (`windows`). only: (a, b), estimate
+    only the runs that meet frames [a, b) (the others stay as `angle` has them)."""
     ts = (times - times[0]) / 1e9
     out, scale = angle.copy(), np.ones(len(angle))
     noisy = var is not None and m in NOISE_MODELS
     query = ~valid | (var > 0) if noisy else ~valid
-    if query.any():
+    for lo, hi, q in windows(query, valid & (var == 0) if noisy else valid):
+        if only is not None and not ((q >= only[0]) & (q < only[1])).any():
+            continue
+        k = np.flatnonzero(valid[lo:hi]) + lo
         try:
-            out[query], sd = fill_spread(m, ts[valid], angle[valid], ts[query], var[valid] if noisy else None)
+            out[q], sd = fill_spread(m, ts[k], angle[k], ts[q], var[k] if noisy else None)
         except (ValueError, np.linalg.LinAlgError) as e:
             raise InputError(log, f"{m} cannot fill from these samples ({str(e)[:80]})") from None
         if sd is not None:
-            scale[query] = np.maximum(sd, 1e-3)
+            scale[q] = np.maximum(sd, 1e-3)
     return out, scale
 
 
@@ -89,11 +119,12 @@ def _csdi_path(cfg: RepairConfig) -> Path:
     return Path(cfg.csdi_model) if cfg.csdi_model else DEFAULT_CSDI
 
 
-def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
+def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var, only: tuple[int, int] | None = None):
     """(the series with its unobserved frames filled by method m, its spread (n,) deg (1 where
     the method has none), the frames it took as observed). A method with no noise model takes
     an observation as exact, so it keeps only the readings of variance at most
-    baselines.KNOT_VARIANCE as knots. csdi's fill is the median of its draws."""
+    baselines.KNOT_VARIANCE as knots. csdi's fill is the median of its draws. only: (a, b), an
+    angle baseline fills only the runs that meet frames [a, b) (_baseline)."""
     if var is not None and m not in NOISE_MODELS:
         observed = observed & (var <= KNOT_VARIANCE)
     if m in LEARNED_ANGLE:
@@ -105,7 +136,7 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var):
         net, _ = load_csdi(_csdi_path(cfg))
         out, _, _ = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
         return out, np.ones(len(out)), observed
-    out, scale = _baseline(src, m, times, series, observed, var)
+    out, scale = _baseline(src, m, times, series, observed, var, only)
     return out, scale, observed
 
 
@@ -129,15 +160,24 @@ def gap_times(r) -> np.ndarray:
 
 
 def _at(log, m: str, times, series, observed, var, tq: np.ndarray) -> np.ndarray:
-    """(g,) deg: angle baseline m at times tq (ns) between frames, fitted as _fill fits it."""
+    """(g,) deg: angle baseline m at times tq (ns) between frames, fitted as _fill fits it: each
+    gap on the observations within SPAN frames of it."""
     if var is not None and m not in NOISE_MODELS:
         observed = observed & (var <= KNOT_VARIANCE)
     ts = (times - times[0]) / 1e9
     noisy = var is not None and m in NOISE_MODELS
-    try:
-        return fill_spread(m, ts[observed], series[observed], (tq - times[0]) / 1e9, var[observed] if noisy else None)[0]
-    except (ValueError, np.linalg.LinAlgError) as e:
-        raise InputError(log, f"{m} cannot fill the dropped frames from these samples ({str(e)[:80]})") from None
+    pos = np.searchsorted(times, tq)  # (g,) the frame after each missing time
+    gaps = np.zeros(len(times) + 1, bool)  # a gap as a run of one slot before its next frame
+    gaps[pos] = True
+    out = np.empty(len(tq))
+    for lo, hi, q in windows(gaps, observed & (var == 0) if noisy else observed):
+        k = np.flatnonzero(observed[lo:hi]) + lo
+        at = np.isin(pos, q)
+        try:
+            out[at] = fill_spread(m, ts[k], series[k], (tq[at] - times[0]) / 1e9, var[k] if noisy else None)[0]
+        except (ValueError, np.linalg.LinAlgError) as e:
+            raise InputError(log, f"{m} cannot fill the dropped frames from these samples ({str(e)[:80]})") from None
+    return out
 
 
 def validation(r, log, cfg: RepairConfig, angle, valid) -> validate.Validation:
@@ -242,7 +282,7 @@ def _score(val, src, cfg: RepairConfig, methods: list[str], times, angle, valid,
         s2, o2, v2 = validate.observations(st, series, observed, var, valid)
         a, b = st.span
         for m in methods:
-            f2, sc2, t2 = _fill(src, m, cfg, times, s2, o2, v2)
+            f2, sc2, t2 = _fill(src, m, cfg, times, s2, o2, v2, (a, b))
             val.record(m, k, f2[a:b] - angle[a:b], sc2[a:b], calibrate.distance(t2)[a:b])
 
 
