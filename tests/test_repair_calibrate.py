@@ -11,7 +11,7 @@ import pytest
 
 from dettools import detect, inject, registry, repair, topics, track
 from dettools.log import LogReader
-from dettools.repair import baselines, calibrate, validate
+from dettools.repair import angles, baselines, calibrate, validate
 from dettools.repair.config import RepairConfig
 
 
@@ -226,3 +226,32 @@ def test_the_shipped_reference_holds_every_candidate_both_ways():
             assert cal is not None and cal.source == "reference", (mode, m)
             assert np.isfinite(cal.quantile(0.9)).all()  # enough scores in every bin, pooled where sparse
             assert calibrate.reference_rmse(m, mode) > 0
+
+
+def test_intervals_of_one_length_and_kind_share_their_stretches(tmp_path):
+    """Two occlusions of 15 frames and a frozen stretch of 10: the occlusions have the same
+    stretches (stretches() depends on the length alone), degraded by the same kind, so they are
+    made and scored once and both intervals take them; the frozen interval has its own."""
+    from dettools.record.sim import SimConfig, record_sim
+
+    raw, a, b, c, fdd, trk = (tmp_path / f"{x}.mcap" for x in ("raw", "a", "b", "c", "fdd", "trk"))
+    record_sim(SimConfig(speed="L2", seed=6, seconds=300 / 30, width=240, height=240), raw)
+    inject.run(raw, a, inject.InjectConfig("occlusion", 60, 75, seed=1))
+    inject.run(a, b, inject.InjectConfig("occlusion", 220, 235, seed=2))
+    inject.run(b, c, inject.InjectConfig("frozen", 140, 150, seed=3))
+    detect.run(c, fdd, detect.DEFAULT)
+    track.run(fdd, trk, track.TrackConfig())
+    with LogReader(trk) as r:
+        _, angle, valid = angles.tracked(r, trk)
+        val = validate.prepare(r, angle, valid, 6, evidence=True)
+    assert val.intervals == [(60, 75), (140, 150), (220, 235)]
+    assert val.kinds == ["occlusion", "frozen", "occlusion"]
+    assert val.of(0) == val.of(2) and len(val.of(0)) >= calibrate.MIN_STRETCHES
+    assert set(val.of(1)).isdisjoint(val.of(0)) and len(val.stretches) == len(val.of(0)) + len(val.of(1))
+    out = tmp_path / "gp.mcap"
+    repair.run(trk, out, RepairConfig(methods=("gp",)))
+    with LogReader(out) as r:
+        msgs = [json.loads(m.data) for _, _, m in r.messages([topics.angle("gp")])]
+    for s, e in val.intervals:  # each interval's band calibrated on the log's own stretches
+        inside = [m for m in msgs if s <= m.get("frame", -1) < e]
+        assert len(inside) == e - s and all(m["band"] == "log" for m in inside)

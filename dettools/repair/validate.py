@@ -136,16 +136,20 @@ class Validation:
     stretches, and per method the errors scored on them: errors[method][k] = (err, scale, dist),
     each (b - a,) for stretch k (NaN error where the log has no tracked angle); and per method
     what its band on the log's own frames was made from, real[method] = (fill, scale, dist),
-    each (n,) (a benchmark re-bands them at other coverages)."""
+    each (n,) (a benchmark re-bands them at other coverages). shared[j]: the interval whose
+    stretches interval j takes (the first of the same length and kind: the same stretches, so
+    they are degraded and filled once; None: each its own)."""
 
     intervals: list[tuple[int, int]]
     kinds: list[str]
     stretches: list[Stretch]
     errors: dict[str, dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]] = field(default_factory=dict)
     real: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    shared: list[int] | None = None
 
     def of(self, j: int) -> list[int]:
         """The stretches of interval j, by index."""
+        j = j if self.shared is None else self.shared[j]
         return [k for k, s in enumerate(self.stretches) if s.interval == j]
 
     def record(self, method: str, k: int, err, scale, dist) -> None:
@@ -182,7 +186,8 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     plan = [(j, st) for j, (s, e) in enumerate(spans) for st in longest(inside, ok, e - s, count)]
     fit = evidence_.track_fit(r)
     if not evidence or fit.get("dictionary_used") is None:
-        return Validation(spans, ["" for _ in spans], [Stretch(j, st, "") for j, st in plan])
+        shared = _shared(spans, ["" for _ in spans])
+        return Validation(spans, ["" for _ in spans], [Stretch(j, st, "") for j, st in plan if shared[j] == j], shared=shared)
     # the frames to read: each interval's middle and the valid frame before it (its kind), each
     # stretch with the frames beside it (its evidence's context)
     want = {i for s, e in spans for i in ((s + e) // 2, s - 1 if s > 0 else e) if 0 <= i < n}
@@ -196,8 +201,17 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
         img = lambda i: messages.decode_image(data[i]) if i in data else None  # noqa: E731
         kinds.append(kind_of(iv.kind, img((s + e) // 2), img(ref), plate))
     scene = _Scene(data, fit, vision.make_detector(fit["dictionary_used"]), plate, png, r.frame_times(), r.jpeg_quality())
+    shared = _shared(spans, kinds)
+    plan = [(j, st) for j, st in plan if shared[j] == j]
     out = [_degrade(Stretch(j, (a, b), kinds[j]), scene, angle, valid, seed + k) for k, (j, (a, b)) in enumerate(plan)]
-    return Validation(spans, kinds, out)
+    return Validation(spans, kinds, out, shared=shared)
+
+
+def _shared(spans: list[tuple[int, int]], kinds: list[str]) -> list[int]:
+    """For each interval, the first interval of its length and kind: stretches() depends on the
+    length alone, so those intervals have the same stretches, degraded by the same kind."""
+    first: dict[tuple[int, str], int] = {}
+    return [first.setdefault((e - s, k), j) for j, ((s, e), k) in enumerate(zip(spans, kinds))]
 
 
 class _Scene(NamedTuple):
