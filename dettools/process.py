@@ -8,8 +8,8 @@ the output; only the output remains, and a failed step leaves nothing.
 The output has the messages the separate commands write (tests/test_process.py checks them
 channel by channel); its pass records name the temporary logs as each pass's input, where the
 separate commands name the files a user gave them. What each frame costs: detect decodes every
-frame (forwards, and again backwards for its running baseline) and writes the marker its scan
-read on each (/camera/image/marker); track and repair take the marker from there (decoding
+frame once (its backward pass takes what the forward pass compared, decoding only the frames it
+compares anew) and writes the marker its scan read on each (/camera/image/marker); track and repair take the marker from there (decoding
 nothing for it), and repair decodes only the frames its intervals need (their context, and the
 anomalous frames for the evidence).
 """

@@ -107,3 +107,31 @@ def test_missing_image_topic_and_progress(sim_log, tmp_path):
     with LogReader(tmp_path / "b.mcap") as r:
         params = json.loads(r.channels()[topics.FDD_INTERVALS].metadata[topics.PROV_PARAMETERS])
     assert params["image_topic"] == topics.CAMERA_IMAGE and params["dictionary_used"] == "DICT_4X4_50" and params["recent_frames"] == 5
+
+
+@pytest.mark.parametrize("kinds", [("occlusion", "noise"), ("out-of-frame", "lighting")])
+def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_log, tmp_path, kinds, monkeypatch):
+    """Scorer.backward takes D outside its runs from the forward pass and decodes only where it
+    compares frames anew; its D on every frame equals the running baseline's over every decoded
+    frame (the plain backward pass, here by hand), on logs with runs, onsets and noisy frames."""
+    from dettools import vision
+    from dettools.detect import score
+    from dettools.log import messages
+
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    inject.run(sim_log, a, InjectConfig(kinds[0], 0, 20, seed=3))
+    inject.run(a, b, InjectConfig(kinds[1], 55, 80, seed=4))
+    with LogReader(b) as r:
+        dictionary, marker_id = vision.identify(r, DEFAULT.image_topic, DEFAULT.dictionary, DEFAULT.marker_id)
+        decodes = []
+        real = messages.decode_image
+        monkeypatch.setattr(messages, "decode_image", lambda d: decodes.append(1) or real(d))
+        scorer, sc = score(r, DEFAULT, dictionary, marker_id)
+        n = len(sc.d)
+        assert sc.d_back.any() and sc.noise.any() == ("noise" in kinds)
+        assert len(decodes) < n + 15 + n // 2  # the forward pass, the reference frames, and fewer than half again
+        monkeypatch.setattr(messages, "decode_image", real)
+        base, d_ref = scorer.baseline(), np.zeros(n, np.int64)
+        for i, _, img in r.frames(DEFAULT.image_topic, reverse=True):
+            d_ref[i], _ = base(scorer.view(img, None, sc.corners[i]), bool(sc.noise[i]))
+    assert np.array_equal(sc.d_back, d_ref)

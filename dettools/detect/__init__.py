@@ -48,7 +48,8 @@ RED, GREEN, YELLOW = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0), (1.0, 1.0, 0.3,
 
 def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None) -> tuple[Scorer, Scores]:
     """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id).
-    With the running baseline the frames are read twice, forwards and backwards in time."""
+    With the running baseline the frames are read again backwards in time, decoding only the few
+    that pass compares anew (Scorer.backward)."""
     reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic)]
     scorer = Scorer(cfg, reference[0].shape[:2])
     if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
@@ -57,7 +58,7 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
     frames = vision.scan(r.frames(cfg.image_topic), vision.make_detector(dictionary), marker_id)
     sc = scorer.forward(frames, n, progress)
     if cfg.baseline == "running":
-        scorer.backward(r.frames(cfg.image_topic, reverse=True), sc, progress)
+        scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)
     return scorer, sc
 
 

@@ -9,6 +9,7 @@ function, so they run as well over hand-made numbers as over frames.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Generic, TypeVar
 
@@ -34,21 +35,36 @@ def own_excused(a: Block | None, b: Block | None, jump: float) -> bool:
     return a is not None and b is not None and np.linalg.norm(a.centre - b.centre) <= jump * a.side
 
 
+def changed_masks(g: View, base: View, inners: Sequence[tuple[slice, slice]], T: int, tolerant: bool) -> list[np.ndarray]:
+    """Per strip, M's pixels where g and base differ by more than T (any colour channel),
+    (h_i, w_i) bool. Symmetric in g and base (strip_changed is)."""
+    out = []
+    for a, b, inner in zip(g.strips, base.strips, inners):
+        m = strip_changed(a, b, T, tolerant)[inner]
+        if m.ndim == 3:  # any channel: an OR of the channel planes (numpy's any(axis=2) is ~10x slower)
+            m = functools.reduce(np.logical_or, [m[..., c] for c in range(m.shape[2])])
+        out.append(m)
+    return out
+
+
+def count_changed(masks: list[np.ndarray], g: View, base: View, jump: float) -> int:
+    """D from changed_masks: their pixels, not counting those near an own block (own_excused;
+    the union of both frames' discs)."""
+    own = own_excused(g.block, base.block, jump)
+    total = 0
+    for m, a, b in zip(masks, g.strips, base.strips):
+        if own and a.keep is not None:
+            m = m & a.keep
+        if own and b.keep is not None:
+            m = m & b.keep
+        total += int(np.count_nonzero(m))
+    return total
+
+
 def changed_pixels(g: View, base: View, inners: Sequence[tuple[slice, slice]], T: int, tolerant: bool, jump: float) -> int:
     """D: pixels of M differing between frame g and base by more than T (any colour channel),
     not counting those near an own block (own_excused; the union of both frames' discs)."""
-    own = own_excused(g.block, base.block, jump)
-    total = 0
-    for a, b, inner in zip(g.strips, base.strips, inners):
-        out = strip_changed(a, b, T, tolerant)[inner]
-        if out.ndim == 3:
-            out = out.any(axis=2)
-        if own and a.keep is not None:
-            out &= a.keep
-        if own and b.keep is not None:
-            out &= b.keep
-        total += int(np.count_nonzero(out))
-    return total
+    return count_changed(changed_masks(g, base, inners, T, tolerant), g, base, jump)
 
 
 def marker_jumped(a: Block | None, b: Block | None, tol: int) -> bool:
@@ -69,9 +85,18 @@ class StripDiff:
         self.inners, self.T, self.tol, self.jump = list(inners), T, tol, jump
         self.kernel = window(tol)  # the local max and min of every View
         self.wide = window(2 * tol)  # twice the tolerance, for onsets only
+        self._last: tuple[View, View, list[np.ndarray]] | None = None  # the last pair compared, and its changed_masks
 
     def __call__(self, g: View, base: View) -> int:
-        return changed_pixels(g, base, self.inners, self.T, self.kernel is not None, self.jump)
+        """D(g, base). The masks of the last pair are kept: D the other way round (the backward
+        pass's D, Scorer.forward) costs only the count."""
+        last = self._last
+        if last is not None and ((last[0] is g and last[1] is base) or (last[0] is base and last[1] is g)):
+            masks = last[2]
+        else:
+            masks = changed_masks(g, base, self.inners, self.T, self.kernel is not None)
+            self._last = (g, base, masks)
+        return count_changed(masks, g, base, self.jump)
 
     def beyond_shift(self, g: View, prev: View, level: float) -> bool:
         """An onset candidate is not a shift of up to twice the tolerance: the marker jumped, or

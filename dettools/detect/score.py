@@ -14,6 +14,7 @@ from dettools.detect import strips as st
 from dettools.detect.baseline import FirstBaseline, RunningBaseline, StripDiff
 from dettools.detect.config import FddConfig
 from dettools.detect.flags import two_way
+from dettools.log import messages
 
 Progress = Callable[[int, int], None] | None
 
@@ -34,6 +35,9 @@ class Scores:
     sigma: np.ndarray  # float, the sensor noise's sigma, grey levels (quality.stats)
     sat: np.ndarray  # float, saturated share (quality.stats)
     shift: np.ndarray  # float, px at the working size, from the frame before (quality.Shift), NaN at 0
+    # int, D of each frame against the next frame that is not noisy, -1 where none: the backward
+    # pass's D outside its runs, taken in the forward pass (Scorer.backward)
+    d_next: np.ndarray | None = None
 
 
 class Scorer:
@@ -77,6 +81,8 @@ class Scorer:
         shift = quality.Shift()
         total = 2 * n if self.cfg.baseline == "running" else n
         prev = None  # the frame before, every 4th pixel of every 4th row: (H/4, W/4) int16
+        sc.d_next = np.full(n, -1, np.int64)
+        last = None  # (index, View) of the last frame that was not noisy
         for i, _, img, gray, marker in scanned:
             small = gray[::4, ::4].astype(np.int16)
             if prev is not None and prev.shape == small.shape:
@@ -89,19 +95,52 @@ class Scorer:
             if marker is not None:
                 sc.roi[i], sc.corners[i] = True, marker.corners
             sc.noise[i] = bool(self.cfg.impulse_level) and sc.impulses[i] > self.geo.impulse_pixels
-            sc.d[i], sc.edge[i] = base(self.view(img, gray, sc.corners[i]), bool(sc.noise[i]))
+            v = self.view(img, gray, sc.corners[i])
+            sc.d[i], sc.edge[i] = base(v, bool(sc.noise[i]))
+            if not sc.noise[i]:
+                if last is not None:
+                    sc.d_next[last[0]] = self.diff(last[1], v)
+                last = (i, v)
             if progress:
                 progress(i + 1, total)
         return sc
 
     def backward(self, frames: Iterable, sc: Scores, progress: Progress = None) -> None:
-        """The backward pass over LogReader.frames(reverse=True), on the forward pass's markers
-        and noise flags; sc.edge becomes the two passes' merge (two_way)."""
+        """The backward pass over (frame index, serialized image) latest first
+        (LogReader.frame_messages(reverse=True)), on the forward pass's markers, noise flags and
+        D against the next frame (sc.d_next); sc.edge becomes the two passes' merge (two_way).
+        Outside a run the running baseline's D is a frame's against the next one that is not
+        noisy, which the forward pass took; so a frame is decoded only where the baseline
+        compares it otherwise: an onset's shift test, and D against a run's reference. The D
+        and flags are those of the pass over every decoded frame (tests/test_detect.py)."""
         n = len(sc.d)
         back = np.zeros(n, bool)
-        base = self.baseline()
-        for j, (i, _, img) in enumerate(frames):
-            sc.d_back[i], back[i] = base(self.view(img, None, sc.corners[i]), bool(sc.noise[i]))
+        following = np.full(n, -1)  # the next frame after each that is not noisy
+        j = -1
+        for i in range(n - 1, -1, -1):
+            following[i] = j
+            if not sc.noise[i]:
+                j = i
+        data: dict[int, bytes] = {}
+        views: dict[int, st.View] = {}
+
+        def view(i: int) -> st.View:
+            if i not in views:
+                views[i] = self.view(messages.decode_image(data[i]), None, sc.corners[i])
+            return views[i]
+
+        def diff(i: int, k: int) -> int:
+            return int(sc.d_next[i]) if k == following[i] else self.diff(view(i), view(k))
+
+        base = RunningBaseline(self.geo.pixels, self.cfg.onset_ratio, self.cfg.recent_frames, diff,
+                               lambda i, k, level: self.diff.beyond_shift(view(i), view(k), level))
+        for j, (i, raw) in enumerate(frames):
+            data[i] = raw
+            sc.d_back[i], back[i] = base(i, bool(sc.noise[i]))
+            keep = {i, base.prev, base.ref}
+            for d in (data, views):
+                for k in [k for k in d if k not in keep]:
+                    del d[k]
             if progress:
                 progress(n + j + 1, 2 * n)
         sc.edge = two_way(sc.edge, back, sc.roi, self.cfg.edge_run_max)

@@ -178,12 +178,16 @@ class LogReader:
             raise LogError(self.path, f"{topic} has a log time of {max(times)} ns, past the year 2262: a damaged timestamp")
         return np.array(times, np.int64)
 
-    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message, np.ndarray]]:
-        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed)."""
+    def frame_messages(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message]]:
+        """(frame index, message) in log-time order (or reversed), not decoded."""
         self.require(topic, topics.SCHEMA_IMAGE)
         n = self.count(topic)
         for j, (_, _, m) in enumerate(self.messages([topic], log_time_order=True, reverse=reverse)):
-            i = n - 1 - j if reverse else j
+            yield (n - 1 - j if reverse else j), m
+
+    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message, np.ndarray]]:
+        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed)."""
+        for i, m in self.frame_messages(topic, reverse):
             img = messages.decode_image(m.data)
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
