@@ -40,21 +40,39 @@ class Detector:
     """
 
     def __init__(self, name: str):
-        def make(**params):
-            p = cv2.aruco.DetectorParameters()
-            # sub-pixel corners: the angle is read from the corners, so their precision is its own
-            p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-            for k, v in params.items():
-                setattr(p, k, v)
-            return cv2.aruco.ArucoDetector(dictionary(name), p)
-
         self.name = name
-        self.tries = [make(), make(adaptiveThreshWinSizeMin=43, adaptiveThreshWinSizeMax=43)]
+        self.tries = [self._make(), self._make(adaptiveThreshWinSizeMin=43, adaptiveThreshWinSizeMax=43)]
+        self._regions: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
+
+    def _make(self, scale: float = 1.0, **params):
+        p = cv2.aruco.DetectorParameters()
+        # sub-pixel corners: the angle is read from the corners, so their precision is its own
+        p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        # the perimeter limits are shares of the image's longer side: on a region `scale` times
+        # smaller than the frame, the same limits in pixels
+        p.minMarkerPerimeterRate *= scale
+        p.maxMarkerPerimeterRate *= scale
+        for k, v in params.items():
+            setattr(p, k, v)
+        return cv2.aruco.ArucoDetector(dictionary(self.name), p)
+
+    def region(self, side: int, frame_side: int):
+        """The first try's detector for a square region of `side` px of a frame whose longer
+        side is `frame_side` px: the frame's limits, in pixels."""
+        key = (side, frame_side)
+        if key not in self._regions:
+            self._regions[key] = self._make(frame_side / side)
+        return self._regions[key]
 
 
 # What Detector is, as a log's marker channel records it: a pass reuses the markers another
 # pass's scan read (cached_markers) only where this is the same, so it changes with Detector.
-DETECTOR = f"OpenCV {cv2.__version__} ArucoDetector: CORNER_REFINE_SUBPIX; where nothing is found, again with a 43 px threshold window"
+DETECTOR = (f"OpenCV {cv2.__version__} ArucoDetector: CORNER_REFINE_SUBPIX; first in a square round the last marker, then the frame; "
+            "where nothing is found, again with a 43 px threshold window")
+# The square searched first round the marker of the frame before: REGION_SIDES times its side
+# plus REGION_MARGIN px each way (past the 23 px threshold windows and the corner refinement's),
+# rounded up to 64 px so few sizes occur; moved inside the frame rather than cut by its edge.
+REGION_SIDES, REGION_MARGIN = 2.0, 48
 
 
 def make_detector(name: str) -> Detector:
@@ -97,8 +115,14 @@ class Marker:
         return self.corners.mean(axis=0)
 
 
-def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None) -> Marker | None:
-    """The marker `marker_id` (or the largest one found) in a grayscale image, or None."""
+def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, near: np.ndarray | None = None) -> Marker | None:
+    """The marker `marker_id` (or the largest one found) in a grayscale image, or None. near:
+    the marker's corners (4, 2) on the frame before (None or NaN: none): with a marker_id, the
+    square round them is searched first (detect_near), the whole frame only where it holds none."""
+    if near is not None and marker_id is not None and not np.isnan(near[0, 0]):
+        m = detect_near(detector, gray, marker_id, near)
+        if m is not None:
+            return m
     for det in detector.tries:  # the second try only where the first found nothing
         corners, ids, _ = det.detectMarkers(gray)
         if ids is None or len(ids) == 0:  # OpenCV 5 returns an empty array, 4 returned None
@@ -109,6 +133,25 @@ def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None) -
         if found:
             return max(found, key=lambda m: cv2.contourArea(m.corners))
     return None
+
+
+def detect_near(detector: Detector, gray: np.ndarray, marker_id: int, near: np.ndarray) -> Marker | None:
+    """The marker `marker_id` in the square round corners `near` (REGION_SIDES, REGION_MARGIN),
+    read by the first try with the frame's limits in pixels, or None. Its corners are the whole
+    frame's: ArUco's thresholds, contours and corner refinement are local to the marker, and the
+    square holds all they see (tests/test_vision.py compares the two on every frame of logs)."""
+    H, W = gray.shape[:2]
+    centre, s = near.mean(axis=0), float(side(near))
+    R = int(64 * np.ceil((REGION_SIDES * s + 2 * REGION_MARGIN) / 64))
+    if R >= min(H, W):
+        return None
+    x0 = int(np.clip(round(centre[0] - R / 2), 0, W - R))
+    y0 = int(np.clip(round(centre[1] - R / 2), 0, H - R))
+    corners, ids, _ = detector.region(R, max(H, W)).detectMarkers(gray[y0 : y0 + R, x0 : x0 + R])
+    if ids is None or len(ids) == 0:
+        return None
+    found = [c.reshape(4, 2) + np.float32([x0, y0]) for i, c in zip(ids.ravel(), corners) if int(i) == marker_id]
+    return Marker(marker_id, max(found, key=cv2.contourArea)) if found else None
 
 
 def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[str, int] | None:
@@ -167,21 +210,28 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
     so a pass after det detect decodes no frame it does not need for itself."""
     reader.require(topic, topics.SCHEMA_IMAGE)
     cache = cached_markers(reader, topic, detector.name, marker_id)
+    last = None  # the marker on the frame before, where it was found
     for i, (_, _, msg) in enumerate(reader.messages([topic], log_time_order=True)):
         hit = cache.get(i)
         if hit is not None and hit[1] == zlib.crc32(msg.data):
+            last = hit[0]
             yield i, msg, hit[0]
             continue
         img = messages.decode_image(msg.data)
         if img is None:
             raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
-        m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id)
-        yield i, msg, None if m is None else m.corners
+        m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id, last)
+        last = None if m is None else m.corners
+        yield i, msg, last
 
 
 def scan(frames, detector: Detector, marker_id: int | None):
     """(frame index, message, BGR image, grey image, Marker or None) for each of `frames`
-    (LogReader.frames): the one marker scan detect, track and repair share."""
+    (LogReader.frames): the one marker scan detect, track and repair share, each frame searched
+    first round the marker of the frame before (detect's near)."""
+    last = None
     for i, msg, img in frames:
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        yield i, msg, img, gray, detect(detector, gray, marker_id)
+        m = detect(detector, gray, marker_id, None if last is None else last.corners)
+        last = m
+        yield i, msg, img, gray, m
