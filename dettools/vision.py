@@ -66,7 +66,7 @@ class Detector:
 
 
 # What Detector is, as a log's marker channel records it: a pass reuses the markers another
-# pass's scan read (cached_markers) only where this is the same, so it changes with Detector.
+# pass's scan read (scan_messages) only where this is the same, so it changes with Detector.
 DETECTOR = (f"OpenCV {cv2.__version__} ArucoDetector: CORNER_REFINE_SUBPIX; first in a square round the last marker, then the frame; "
             "where nothing is found, again with a 43 px threshold window")
 # The square searched first round the marker of the frame before: REGION_SIDES times its side
@@ -183,46 +183,62 @@ def identify(reader, topic: str, dictionary: str | None = None, marker_id: int |
     return found[0], found[1] if marker_id is None else marker_id
 
 
-def cached_markers(reader, topic: str, dictionary: str, marker_id: int | None) -> dict[int, tuple[np.ndarray | None, int]]:
-    """frame -> (corners (4, 2) float32 or None, CRC-32 of the frame's message) as det detect's
-    scan read them on `topic` (its <topic>/marker channel), where that scan followed the same
-    marker (dictionary, marker_id) with the same DETECTOR; {} where the log has no such scan."""
+def _marker_scan_matches(reader, topic: str, dictionary: str, marker_id: int | None) -> bool:
+    """The log has det detect's marker channel for `topic` (<topic>/marker), from a scan that
+    followed the same marker (dictionary, marker_id) with the same DETECTOR."""
     ch = reader.channels().get(topics.marker(topic))
     if ch is None:
-        return {}
+        return False
     params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
-    if (params.get("dictionary_used"), params.get("marker_id_used"), params.get("detector")) != (dictionary, marker_id, DETECTOR):
-        return {}
-    out = {}
-    for _, _, m in reader.messages([topics.marker(topic)]):
-        try:
-            i, corners, crc = messages.decode_marker(m.data)
-        except (ValueError, KeyError, TypeError):  # a damaged message: that frame is read again
-            continue
-        out[i] = (corners, crc)
-    return out
+    return (params.get("dictionary_used"), params.get("marker_id_used"), params.get("detector")) == (dictionary, marker_id, DETECTOR)
+
+
+def _decode_marker(data: bytes) -> tuple[int, tuple[np.ndarray | None, int]] | None:
+    try:
+        i, corners, crc = messages.decode_marker(data)
+    except (ValueError, KeyError, TypeError):  # a damaged message: that frame is read again
+        return None
+    return i, (corners, crc)
 
 
 def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None):
     """(frame index, message, corners (4, 2) float32 or None) for each frame of `topic`: the
-    marker det detect's scan read where the frame is the one it read (cached_markers, the
-    message's CRC-32 the same), else read here, decoding the frame. The same corners either way,
-    so a pass after det detect decodes no frame it does not need for itself."""
+    marker det detect's scan read where the frame is the one it read (its <topic>/marker
+    message, the same CRC-32 of the frame's message), else read here, decoding the frame. The
+    same corners either way, so a pass after det detect decodes no frame it does not need for
+    itself. One pass over the log: detect wrote each frame's marker at the frame's log time, so
+    a frame waits only until a later time comes."""
     reader.require(topic, topics.SCHEMA_IMAGE)
-    cache = cached_markers(reader, topic, detector.name, marker_id)
-    last = None  # the marker on the frame before, where it was found
-    for i, (_, _, msg) in enumerate(reader.messages([topic], log_time_order=True)):
-        hit = cache.get(i)
-        if hit is not None and hit[1] == zlib.crc32(msg.data):
-            last = hit[0]
-            yield i, msg, hit[0]
-            continue
-        img = messages.decode_image(msg.data)
-        if img is None:
-            raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
-        m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id, last)
-        last = None if m is None else m.corners
-        yield i, msg, last
+    mtopic = topics.marker(topic)
+    read = [topic] + ([mtopic] if _marker_scan_matches(reader, topic, detector.name, marker_id) else [])
+    cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given
+    held: list[tuple[int, object]] = []  # frames of one log time, waiting for their markers
+    last, n = None, 0  # the marker on the frame before, where it was found; frames seen
+
+    def give():
+        nonlocal last
+        for i, msg in held:
+            hit = cache.pop(i, None)
+            if hit is not None and hit[1] == zlib.crc32(msg.data):
+                last = hit[0]
+            else:
+                img = messages.decode_image(msg.data)
+                if img is None:
+                    raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
+                m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id, last)
+                last = None if m is None else m.corners
+            yield i, msg, last
+        held.clear()
+
+    for _, ch, msg in reader.messages(read, log_time_order=True):
+        if held and msg.log_time > held[0][1].log_time:
+            yield from give()
+        if ch.topic == topic:
+            held.append((n, msg))
+            n += 1
+        elif (got := _decode_marker(msg.data)) is not None:
+            cache[got[0]] = got[1]
+    yield from give()
 
 
 def scan(frames, detector: Detector, marker_id: int | None):

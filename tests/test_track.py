@@ -131,18 +131,19 @@ def test_track_reuses_the_markers_detect_read_and_gives_the_same_angles(sim_log,
     marker (detect's scan is on /camera/image/marker), and writes the same bytes as a scan of
     its own; a frame changed since detect read it (its CRC differs) is read again."""
     from dettools import vision
+    from dettools.log import messages
 
     src, fdd = tmp_path / "i.mcap", tmp_path / "f.mcap"
     inject.run(sim_log, src, InjectConfig("occlusion", 60, 90))
     detect.run(src, fdd, DEFAULT)
     with LogReader(fdd) as r:
-        cache = vision.cached_markers(r, topics.CAMERA_IMAGE, "DICT_4X4_50", r.passes()[-1]["parameters"]["marker_id_used"])
-    assert len(cache) == 100 and sum(c is not None for c, _ in cache.values()) >= 60
+        cache = [messages.decode_marker(m.data) for _, _, m in r.messages([topics.marker(topics.CAMERA_IMAGE)])]
+    assert len(cache) == 100 and sum(c is not None for _, c, _ in cache) >= 60
 
     calls = _decodes(monkeypatch)
     fit = track.run(fdd, tmp_path / "cached.mcap", TrackConfig())
     cached_decodes = len(calls)
-    monkeypatch.setattr(vision, "cached_markers", lambda *a: {})
+    monkeypatch.setattr(vision, "_marker_scan_matches", lambda *a: False)  # as if detect had not read the log
     calls.clear()
     track.run(fdd, tmp_path / "own.mcap", TrackConfig())
     assert cached_decodes <= 15 < 100 <= len(calls)
