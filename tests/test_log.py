@@ -102,3 +102,35 @@ def test_reader_errors_name_the_file(tmp_path, sim_log):
     with LogReader(sim_log) as r:
         with pytest.raises(LogError, match=r"no /fdd/score channel \(channels: /camera/image, /imu/angle\)"):
             r.require(topics.FDD_SCORE, topics.SCHEMA_ANGLE)
+
+
+def test_ahead_keeps_the_order_raises_where_the_iterator_did_and_stops_with_its_caller():
+    import threading
+
+    from dettools.log.ahead import ahead
+
+    assert list(ahead(iter(range(100)), depth=3)) == list(range(100))
+
+    def failing():
+        yield 1
+        yield 2
+        raise ValueError("frame 2 is damaged")
+
+    got = []
+    with pytest.raises(ValueError, match="frame 2 is damaged"):
+        for x in ahead(failing()):
+            got.append(x)
+    assert got == [1, 2]  # every item before the failure, then the failure itself
+    made = []
+
+    def endless():
+        k = 0
+        while True:
+            made.append(k)
+            yield k
+            k += 1
+
+    it = ahead(endless(), depth=2)
+    assert [next(it) for _ in range(5)] == [0, 1, 2, 3, 4]
+    it.close()  # the caller stops: the thread stops too, a few items on at most
+    assert not any(t.name == "dettools-ahead" for t in threading.enumerate()) and len(made) <= 5 + 2 + 2

@@ -36,6 +36,7 @@ from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames,
 from dettools.detect.score import Progress, Scorer, Scores
 from dettools.detect.strips import band_strips, edge_mask
 from dettools.log import messages
+from dettools.log.ahead import ahead
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter
@@ -55,7 +56,8 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
     if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
         scorer.imp_ref = float(np.median([scorer.impulses(g) for g in reference]))
     n = r.count(cfg.image_topic)
-    frames = vision.scan(r.frames(cfg.image_topic), vision.make_detector(dictionary), marker_id)
+    # read, decode and find the marker in a thread of its own, a few frames ahead of the comparison
+    frames = ahead(vision.scan(r.frames(cfg.image_topic), vision.make_detector(dictionary), marker_id))
     sc = scorer.forward(frames, n, progress)
     if cfg.baseline == "running":
         scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)

@@ -124,6 +124,8 @@ def gaps(times: np.ndarray, ratio: float) -> list[messages.Interval]:
     if ratio <= 0 or len(times) < 3:
         return []
     period = int(np.median(np.diff(times)))
+    if period <= 0:  # most frames share a time (a damaged log): no period to find a gap by
+        return []
     out = []
     for j in np.flatnonzero(np.diff(times) > ratio * period) + 1:
         gap = int(times[j] - times[j - 1])

@@ -38,6 +38,7 @@ class LogReader:
         if not self.path.is_file():
             raise LogError(self.path, "no such file" if not self.path.exists() else "not a file")
         self._file = open(self.path, "rb")
+        self._times: dict[str, np.ndarray] = {}  # frame_times, by topic
         try:
             if self._file.read(8) != MAGIC:
                 raise LogError(self.path, "not an MCAP file (bad magic)")
@@ -153,9 +154,13 @@ class LogReader:
 
     # --- decoded views ----------------------------------------------------------------------
     def frame_times(self, topic: str = topics.CAMERA_IMAGE) -> np.ndarray:
-        """log_time (ns, int64) of every frame of `topic`, in frame order."""
-        self.require(topic, topics.SCHEMA_IMAGE)
-        return self._ns([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], topic)
+        """log_time (ns, int64) of every frame of `topic`, in frame order (read once per reader:
+        a pass asks several times). From the messages, not the chunks' message indexes, which
+        would be faster but carry no CRC: a damaged index would give wrong times silently."""
+        if topic not in self._times:
+            self.require(topic, topics.SCHEMA_IMAGE)
+            self._times[topic] = self._ns([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], topic)
+        return self._times[topic].copy()
 
     @staticmethod
     def frame_period_ns(times: np.ndarray) -> int:
