@@ -17,6 +17,7 @@ import numpy as np
 from dettools import topics
 from dettools.errors import LogError
 from dettools.log import messages
+from dettools.log.ahead import ahead
 
 # Dictionaries tried when none is given, most common first (the sim uses the first two).
 AUTODETECT = ["DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"]
@@ -206,28 +207,38 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
     marker det detect's scan read where the frame is the one it read (its <topic>/marker
     message, the same CRC-32 of the frame's message), else read here, decoding the frame. The
     same corners either way, so a pass after det detect decodes no frame it does not need for
-    itself. One pass over the log: detect wrote each frame's marker at the frame's log time, so
-    a frame waits only until a later time comes."""
+    itself. The reading and decoding run a few frames ahead in a thread of their own (ahead),
+    ArUco here."""
+    last = None  # the marker on the frame before, where it was found
+    for i, msg, corners, gray in ahead(_frames(reader, topic, detector.name, marker_id)):
+        if gray is not None:
+            m = detect(detector, gray, marker_id, last)
+            corners = None if m is None else m.corners
+        last = corners
+        yield i, msg, corners
+
+
+def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
+    """(frame index, message, detect's corners or None, None) for each frame detect's scan read
+    as it is (scan_messages), else (frame index, message, None, the frame in grey). One pass
+    over the log: detect wrote each frame's marker at the frame's log time, so a frame waits only
+    until a later time comes."""
     reader.require(topic, topics.SCHEMA_IMAGE)
-    mtopic = topics.marker(topic)
-    read = [topic] + ([mtopic] if _marker_scan_matches(reader, topic, detector.name, marker_id) else [])
+    read = [topic] + ([topics.marker(topic)] if _marker_scan_matches(reader, topic, dictionary, marker_id) else [])
     cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given
     held: list[tuple[int, object]] = []  # frames of one log time, waiting for their markers
-    last, n = None, 0  # the marker on the frame before, where it was found; frames seen
+    n = 0
 
     def give():
-        nonlocal last
         for i, msg in held:
             hit = cache.pop(i, None)
             if hit is not None and hit[1] == zlib.crc32(msg.data):
-                last = hit[0]
-            else:
-                img = messages.decode_image(msg.data)
-                if img is None:
-                    raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
-                m = detect(detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), marker_id, last)
-                last = None if m is None else m.corners
-            yield i, msg, last
+                yield i, msg, hit[0], None
+                continue
+            img = messages.decode_image(msg.data)
+            if img is None:
+                raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
+            yield i, msg, None, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         held.clear()
 
     for _, ch, msg in reader.messages(read, log_time_order=True):
