@@ -34,6 +34,7 @@ used. A frame none of them reads has no evidence: every method fills it as witho
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -242,19 +243,25 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
                                                 None if plate is None else top.image(plate))
                  for j in (s - 1, e) if j in seen and frames.image(j) is not None}
     centres = {j: top.points(m.corners).mean(axis=0) for j, m in seen.items()}  # in the partial views' frame (_TopDown)
-    for i in range(s, e):
-        img = frames.image(i) if todo[i] else None
+
+    def read(i: int):
+        img = frames.image(i)
         if img is None:
-            continue
+            return None
         if ev.noisy[i]:  # the impulses removed, the whole block compared first: the best reading through noise
             med = restore_median(img)
-            got = _partial(top.image(med), i, centres, templates, top, line[i], "median-partial") or _angle(al, read_restored(frames.detector, frames.marker_id, img, None, True, med))
-        else:
-            got = _angle(al, read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False)) or _partial(top.image(img), i, centres, templates, top, line[i])
-        if got is not None:
-            angle, name, where = got
-            ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(angle, line[i])), VARIANCE[name], name
-            ev.centre[i] = where
+            return _partial(top.image(med), i, centres, templates, top, line[i], "median-partial") or _angle(al, read_restored(frames.detector, frames.marker_id, img, None, True, med))
+        return _angle(al, read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False)) or _partial(top.image(img), i, centres, templates, top, line[i])
+
+    # each frame's reading depends on nothing another frame's gives (OpenCV and numpy let go of
+    # the GIL): read them on OpenCV's threads (every core; cores / jobs in a batch), in order
+    hidden = [i for i in range(s, e) if todo[i]]
+    with ThreadPoolExecutor(max(1, min(cv2.getNumThreads(), len(hidden)))) as pool:
+        for i, got in zip(hidden, pool.map(read, hidden)):
+            if got is not None:
+                angle, name, where = got
+                ev.angle[i], ev.variance[i], ev.source[i] = float(nearest_turn(angle, line[i])), VARIANCE[name], name
+                ev.centre[i] = where
 
 
 def _angle(al: Alignment, got: tuple | None) -> tuple | None:
