@@ -97,7 +97,7 @@ class Scorer:
             sc.noise[i] = bool(self.cfg.impulse_level) and sc.impulses[i] > self.geo.impulse_pixels
             v = self.view(img, gray, sc.corners[i])
             sc.d[i], sc.edge[i] = base(v, bool(sc.noise[i]))
-            if not sc.noise[i]:
+            if total > n and not sc.noise[i]:  # a backward pass follows (the running baseline)
                 if last is not None:
                     sc.d_next[last[0]] = self.diff(last[1], v)
                 last = (i, v)
