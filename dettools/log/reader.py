@@ -39,6 +39,7 @@ class LogReader:
             raise LogError(self.path, "no such file" if not self.path.exists() else "not a file")
         self._file = open(self.path, "rb")
         self._times: dict[str, np.ndarray] = {}  # frame_times, by topic
+        self._angles: dict[str, tuple[np.ndarray, ...]] = {}  # angles, by topic
         try:
             if self._file.read(8) != MAGIC:
                 raise LogError(self.path, "not an MCAP file (bad magic)")
@@ -217,7 +218,14 @@ class LogReader:
 
     def angles(self, topic: str, bands: bool = False) -> tuple[np.ndarray, ...]:
         """(t_ns int64, angle_deg float64) of an angle topic, in log-time order; with `bands`,
-        also (low_deg, high_deg), NaN where a message has no band."""
+        also (low_deg, high_deg), NaN where a message has no band. Read once per reader (a pass
+        asks several times); copies."""
+        if topic not in self._angles:
+            self._angles[topic] = self._read_angles(topic)
+        got = tuple(x.copy() for x in self._angles[topic])
+        return got if bands else got[:2]
+
+    def _read_angles(self, topic: str) -> tuple[np.ndarray, ...]:
         self.require(topic, topics.SCHEMA_ANGLE)
         t, a, lo, hi = [], [], [], []
         for _, _, m in self.messages([topic], log_time_order=True):
@@ -229,9 +237,7 @@ class LogReader:
             a.append(ang.angle_deg)
             lo.append(np.nan if ang.low_deg is None else ang.low_deg)
             hi.append(np.nan if ang.high_deg is None else ang.high_deg)
-        if bands:
-            return self._ns(t, topic), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
-        return self._ns(t, topic), np.array(a, np.float64)
+        return self._ns(t, topic), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
 
     def intervals(self, topic: str) -> list[messages.Interval]:
         """Intervals on `topic` ([] when the topic is absent)."""
