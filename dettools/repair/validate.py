@@ -183,7 +183,8 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     for s, e in spans:
         inside[s:e] = True
     ok = ~np.isnan(angle)
-    plan = [(j, st) for j, (s, e) in enumerate(spans) for st in longest(inside, ok, e - s, count)]
+    by_length = {L: longest(inside, ok, L, count) for L in {e - s for s, e in spans}}  # the stretches depend on the length alone
+    plan = [(j, st) for j, (s, e) in enumerate(spans) for st in by_length[e - s]]
     fit = evidence_.track_fit(r)
     if not evidence or fit.get("dictionary_used") is None:
         shared = _shared(spans, ["" for _ in spans])
