@@ -10,8 +10,9 @@ reference measured in the same run, because these machines are noisy.
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
   writer writing the same payloads (both fsync at the end);
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
-  occlusion, against decoding its JPEGs alone; track after detect (it reuses the markers
-  detect's scan read, /camera/image/marker) and, beside it, on a log detect never read;
+  occlusion, against decoding its JPEGs alone; track after detect (whose default half-size
+  decode writes no markers, so track reads every frame) and, beside it, after detect
+  --decode-scale 1 (track reuses the markers detect's scan read, /camera/image/marker);
 - repair: the angle baselines on that log, and the diffusion repair of its 1 s gap, seconds
   against the gap's own duration (real time), each without the self-validation that calibrates
   the bands (--stretches 0) and, beside it, with it (the default) as a ratio against the repair
@@ -34,6 +35,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -140,11 +142,13 @@ def main():
 
     occl, fdd, trk = tmp / "occl.mcap", tmp / "occl.fdd.mcap", tmp / "occl.trk.mcap"
     inject.run(log, occl, InjectConfig(kind="occlusion", start_frame=60, end_frame=90), force=True)
-    detect.run(occl, fdd, DEFAULT, force=True)
+    detect.run(occl, fdd, DEFAULT, force=True)  # its half-size decode writes no markers: track reads every frame
     t_trk = best_of(2, lambda: track.run(fdd, trk, TrackConfig(), force=True))
-    rows.append(("track 720p, after detect (its markers reused)", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
-    t_own = best_of(2, lambda: track.run(occl, tmp / "occl.own.mcap", TrackConfig(), force=True))  # a log detect never read
-    rows.append(("  on a log detect did not read (every frame decoded)", f"{n / t_own:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_own:.2f}x"))
+    rows.append(("track 720p, after detect (every frame decoded)", f"{n / t_trk:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_trk:.2f}x"))
+    fdd1 = tmp / "occl.fdd1.mcap"
+    detect.run(occl, fdd1, replace(DEFAULT, decode_scale=1), force=True)
+    t_re = best_of(2, lambda: track.run(fdd1, tmp / "occl.trk1.mcap", TrackConfig(), force=True))
+    rows.append(("  after detect --decode-scale 1 (its markers reused)", f"{n / t_re:.1f} frames/s", f"JPEG decode alone ({n / t_dec:.0f} frames/s)", f"{t_dec / t_re:.2f}x"))
     gap_s = 30 / 30.0
     # the repair itself: without the self-validation that calibrates its bands (stretches 0: reference bands)
     t_base = best_of(2, lambda: repair.run(trk, tmp / "base.mcap", RepairConfig(methods=METHODS, stretches=0), force=True))

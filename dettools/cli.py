@@ -216,6 +216,7 @@ def inject(log, kind, interval, duration, out, force, **o):
 @click.option("-k", "k", type=int, cls=Default, config=FDD, shown_only=True, help="k: consecutive frames without the marker.")
 @click.option("--tolerance", "tolerance_px", type=float, cls=Default, config=FDD, shown_only=True, help="Shift (pixels at 720) that explains a change away (paper: 0).")
 @click.option("--frozen-diff", type=float, cls=Default, config=FDD, shown_only=True, help="Mean grey change from the frame before under which a frame is frozen (a stalled camera); 0: off.")
+@click.option("--decode-scale", type=int, cls=Default, config=FDD, shown_only=True, help="Read the frames decoded at 1/N of their side (1, 2, 4, 8; less on small frames); 1 also writes the markers for det track.")
 @click.option("--image-topic", cls=Default, config=FDD)
 @click.option("--dictionary", default=None, help="ArUco dictionary, e.g. DICT_4X4_50 (default: autodetect).")
 @click.option("--marker-id", type=int, default=None, help="Marker id (default: the one seen most often).")

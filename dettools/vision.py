@@ -169,16 +169,17 @@ def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[
     return max(counts, key=counts.get) if counts else None
 
 
-def identify(reader, topic: str, dictionary: str | None = None, marker_id: int | None = None) -> tuple[str, int | None]:
+def identify(reader, topic: str, dictionary: str | None = None, marker_id: int | None = None, scale: int = 1) -> tuple[str, int | None]:
     """(dictionary, marker id) of the marker a pass follows on `topic`: the given ones, or the
-    pair seen most often on a few frames spread over the log's start (autodetect). marker_id
-    None with a dictionary given: the largest marker of that dictionary in each frame. An
-    InputError naming the log when no marker of any known dictionary is seen."""
+    pair seen most often on a few frames spread over the log's start (autodetect), decoded at
+    1/scale of their side (a pass that reads them so). marker_id None with a dictionary given:
+    the largest marker of that dictionary in each frame. An InputError naming the log when no
+    marker of any known dictionary is seen."""
     if dictionary is not None:
         return dictionary, marker_id
     from dettools.errors import InputError
 
-    found = autodetect([cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in reader.sample_frames(topic)])
+    found = autodetect([cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in reader.sample_frames(topic, scale=scale)])
     if found is None:
         raise InputError(reader.path, f"no ArUco marker found on {topic} (tried {', '.join(AUTODETECT)}); give --dictionary")
     return found[0], found[1] if marker_id is None else marker_id

@@ -22,6 +22,14 @@ def sim_log(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def sim_log_720(tmp_path_factory) -> Path:
+    """An 80-frame L2 session at 720 x 720, seed 0: big enough for detect's half-size decode."""
+    out = tmp_path_factory.mktemp("sim720") / "session.mcap"
+    record_sim(SimConfig(speed="L2", seed=0, seconds=80 / 30, width=720, height=720), out)
+    return out
+
+
+@pytest.fixture(scope="session")
 def sim_log_l4(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sim4") / "l4.mcap"
     record_sim(SimConfig(speed="L4", seed=5, **SMALL), out)

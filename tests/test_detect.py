@@ -125,13 +125,46 @@ def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_
         dictionary, marker_id = vision.identify(r, DEFAULT.image_topic, DEFAULT.dictionary, DEFAULT.marker_id)
         decodes = []
         real = messages.decode_image
-        monkeypatch.setattr(messages, "decode_image", lambda d: decodes.append(1) or real(d))
+        monkeypatch.setattr(messages, "decode_image", lambda d, scale=1: decodes.append(1) or real(d, scale))
         scorer, sc = score(r, DEFAULT, dictionary, marker_id)
         n = len(sc.d)
         assert sc.d_back.any() and sc.noise.any() == ("noise" in kinds)
         assert len(decodes) < n + 15 + n // 2  # the forward pass, the reference frames, and fewer than half again
         monkeypatch.setattr(messages, "decode_image", real)
         base, d_ref = scorer.baseline(), np.zeros(n, np.int64)
-        for i, _, img in r.frames(DEFAULT.image_topic, reverse=True):
+        for i, _, img in r.frames(DEFAULT.image_topic, reverse=True, scale=scorer.scale):
             d_ref[i], _ = base(scorer.view(img, None, sc.corners[i]), bool(sc.noise[i]))
     assert np.array_equal(sc.d_back, d_ref)
+
+
+def test_the_half_size_decode_reads_the_marker_where_the_full_frame_does_and_finds_the_same_interval(sim_log_720, tmp_path):
+    """decode_scale 2 (the default) against 1 on a 720 px log: the marker on the same frames,
+    its corners in the full frame's pixels (frame_px: no half-pixel bias, which a plain x2
+    would leave), and the same interval on a log with an occlusion."""
+    from dettools import vision
+    from dettools.detect import score
+
+    src = tmp_path / "i.mcap"
+    inject.run(sim_log_720, src, InjectConfig("occlusion", 40, 60, seed=2))
+    got = {}
+    with LogReader(src) as r:
+        dictionary, marker_id = vision.identify(r, DEFAULT.image_topic)
+        for s in (1, 2):
+            scorer, got[s] = score(r, with_options("default", decode_scale=s), dictionary, marker_id)
+            assert scorer.scale == s and scorer.shape == (720 // s, 720 // s)
+    full, half = got[1], got[2]
+    outside = np.r_[0:40, 60:80]  # inside the occlusion a half-hidden marker may be read by one alone
+    assert np.array_equal(full.roi[outside], half.roi[outside]) and full.roi[outside].all()
+    dxy = (half.corners - full.corners)[outside].reshape(-1, 2)
+    assert np.all(np.abs(dxy.mean(axis=0)) < 0.1) and np.median(np.linalg.norm(dxy, axis=1)) < 0.6
+    found = [[(iv.start_ns, iv.end_ns) for iv in run(src, tmp_path / f"d{s}.mcap", with_options("default", decode_scale=s))] for s in (1, 2)]
+    assert found[0] == found[1] and len(found[0]) == 1
+
+
+def test_a_small_frame_is_decoded_whole(sim_log):
+    """A 240 px log: a half-size decode would leave 120 px, under MIN_DECODED_SIDE, so FDD reads
+    the full frames there."""
+    from dettools.detect import decode_scale
+
+    with LogReader(sim_log) as r:
+        assert decode_scale(r, DEFAULT) == 1 and decode_scale(r, with_options("default", decode_scale=8)) == 1

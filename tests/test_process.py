@@ -31,7 +31,7 @@ def test_process_writes_what_the_separate_commands_write(sim_log, tmp_path):
     track.run(tmp_path / "d.mcap", tmp_path / "t.mcap", cfg.track)
     repair.run(tmp_path / "t.mcap", tmp_path / "r.mcap", cfg.repair)
     a, b = _channels(tmp_path / "processed.mcap"), _channels(tmp_path / "r.mcap")
-    assert sorted(a) == sorted(b) and "/camera/repaired/diffusion" in a and "/camera/image/marker" in a
+    assert sorted(a) == sorted(b) and "/camera/repaired/diffusion" in a
     for topic in a:
         assert a[topic] == b[topic], topic
     assert [(iv.start_frame, iv.end_frame) for iv in got["intervals"]] == [(60, 90)]

@@ -12,6 +12,8 @@ from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.track import TrackConfig, fit_sign_offset, output_topic
 
+FULL = detect.with_options("default", decode_scale=1)  # detect reading the full frames: it writes their markers
+
 
 def test_fit_sign_offset_known_answer():
     yaw = np.linspace(-30, 30, 50)
@@ -122,20 +124,20 @@ def _decodes(monkeypatch) -> list:
     from dettools.log import messages
 
     calls, real = [], messages.decode_image
-    monkeypatch.setattr(messages, "decode_image", lambda data: calls.append(1) or real(data))
+    monkeypatch.setattr(messages, "decode_image", lambda data, scale=1: calls.append(1) or real(data, scale))
     return calls
 
 
 def test_track_reuses_the_markers_detect_read_and_gives_the_same_angles(sim_log, tmp_path, monkeypatch):
-    """After det detect, det track decodes no frame but the few it samples to identify the
-    marker (detect's scan is on /camera/image/marker), and writes the same bytes as a scan of
-    its own; a frame changed since detect read it (its CRC differs) is read again."""
+    """After det detect on the full frames, det track decodes no frame but the few it samples to
+    identify the marker (detect's scan is on /camera/image/marker), and writes the same bytes as
+    a scan of its own; a frame changed since detect read it (its CRC differs) is read again."""
     from dettools import vision
     from dettools.log import messages
 
     src, fdd = tmp_path / "i.mcap", tmp_path / "f.mcap"
     inject.run(sim_log, src, InjectConfig("occlusion", 60, 90))
-    detect.run(src, fdd, DEFAULT)
+    detect.run(src, fdd, FULL)
     with LogReader(fdd) as r:
         cache = [messages.decode_marker(m.data) for _, _, m in r.messages([topics.marker(topics.CAMERA_IMAGE)])]
     assert len(cache) == 100 and sum(c is not None for _, c, _ in cache) >= 60
@@ -159,7 +161,7 @@ def test_a_frame_changed_after_detect_is_read_again(sim_log, tmp_path, monkeypat
     """inject after detect: the injected frames' CRCs differ from what detect read, so track
     reads those frames itself, and sees the occlusion detect never saw."""
     fdd, src = tmp_path / "f.mcap", tmp_path / "i.mcap"
-    detect.run(sim_log, fdd, DEFAULT)
+    detect.run(sim_log, fdd, FULL)
     inject.run(fdd, src, InjectConfig("lighting", 60, 90))  # carries detect's (now stale) markers forward
     calls = _decodes(monkeypatch)
     fit = track.run(src, tmp_path / "t.mcap", TrackConfig())
@@ -167,3 +169,15 @@ def test_a_frame_changed_after_detect_is_read_again(sim_log, tmp_path, monkeypat
     with LogReader(tmp_path / "t.mcap") as r:
         frames = [__import__("json").loads(m.data)["frame"] for _, _, m in r.messages([topics.ANGLE_CAMERA], log_time_order=True)]
     assert not any(60 <= f < 90 for f in frames) and fit["found"] == len(frames)
+
+
+def test_detect_at_half_size_writes_no_markers_and_track_reads_every_frame(sim_log_720, tmp_path, monkeypatch):
+    """Detect's default half-size decode on a 720 px log: its corners are not the tracker's, so
+    it writes none (no /camera/image/marker), and track decodes every frame itself."""
+    fdd = tmp_path / "f.mcap"
+    detect.run(sim_log_720, fdd, DEFAULT)
+    with LogReader(fdd) as r:
+        assert topics.marker(topics.CAMERA_IMAGE) not in r.channels() and r.count(topics.CAMERA_IMAGE) == 80
+    calls = _decodes(monkeypatch)
+    track.run(fdd, tmp_path / "t.mcap", TrackConfig())
+    assert len(calls) >= 80

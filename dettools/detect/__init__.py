@@ -16,9 +16,12 @@ of consecutive frames without the region of interest (the ArUco marker) that mak
 
 Writes /fdd/intervals (dettools.Interval, kind = the reason), /fdd/score (per frame D, impulse
 count, ROI found, anomalous: plottable), /fdd/annotations (the edge mask and the marker
-outline, drawn by Foxglove on the camera image) and /camera/image/marker (dettools.Marker: the
-marker its scan read on each frame, which det track and det repair reuse instead of decoding
-every frame again).
+outline, drawn by Foxglove on the camera image) and, where it decoded the full frames,
+/camera/image/marker (dettools.Marker: the marker its scan read on each frame, which det track
+reuses instead of decoding every frame again). By default FDD reads the frames decoded at half
+their side (decode_scale 2; the full frame under 720 px: decode_scale()): its differences, the
+marker's presence and the image statistics do not need the full frame, and the tracker, which
+does, reads the marker itself (docs/fdd.md, "The reduced decode").
 """
 
 from __future__ import annotations
@@ -47,17 +50,33 @@ __all__ = ["DEFAULT", "PAPER", "PRESETS", "REASONS", "FddConfig", "Scores", "ban
 RED, GREEN, YELLOW = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0), (1.0, 1.0, 0.3, 0.6)  # RGBA
 
 
+# the reduced decode only where the decoded frame's short side keeps at least this many pixels:
+# below it ArUco loses a marker the full frame shows (a 240 px frame at half size loses it on 8%
+# of the frames), which the missing-marker rule would read as an anomaly
+MIN_DECODED_SIDE = 360
+
+
+def decode_scale(r: LogReader, cfg: FddConfig) -> int:
+    """The scale FDD decodes cfg.image_topic's frames at: cfg.decode_scale, halved until the
+    decoded frame's short side is at least MIN_DECODED_SIDE px (or it is 1)."""
+    side, s = min(r.sample_frames(cfg.image_topic, count=1)[0].shape[:2]), cfg.decode_scale
+    while s > 1 and side / s < MIN_DECODED_SIDE:
+        s //= 2
+    return s
+
+
 def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None) -> tuple[Scorer, Scores]:
-    """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id).
-    With the running baseline the frames are read again backwards in time, decoding only the few
-    that pass compares anew (Scorer.backward)."""
-    reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic)]
-    scorer = Scorer(cfg, reference[0].shape[:2])
+    """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id), each
+    decoded at decode_scale(). With the running baseline the frames are read again backwards in
+    time, decoding only the few that pass compares anew (Scorer.backward)."""
+    scale = decode_scale(r, cfg)
+    reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic, scale=scale)]
+    scorer = Scorer(cfg, reference[0].shape[:2], scale=scale)
     if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
         scorer.imp_ref = float(np.median([scorer.impulses(g) for g in reference]))
     n = r.count(cfg.image_topic)
     # read, decode and find the marker in a thread of its own, a few frames ahead of the comparison
-    frames = ahead(vision.scan(r.frames(cfg.image_topic), vision.make_detector(dictionary), marker_id))
+    frames = ahead(vision.scan(r.frames(cfg.image_topic, scale=scale), vision.make_detector(dictionary), marker_id))
     sc = scorer.forward(frames, n, progress)
     if cfg.baseline == "running":
         scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)
@@ -66,14 +85,18 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
 
 def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np.ndarray) -> None:
     """Copy the log forward with /fdd/score and /fdd/annotations beside each frame: M's inner
-    edge (red on anomalous frames, else yellow) and the marker outline (green)."""
-    (h, w_), B = scorer.shape, scorer.geo.border
-    marker_topic = topics.marker(scorer.cfg.image_topic)  # the scan's markers, for the later passes (vision.scan_messages)
-    inner = np.array([[B, B], [w_ - B, B], [w_ - B, h - B], [B, h - B]], float)
+    edge (red on anomalous frames, else yellow) and the marker outline (green); and, where the
+    scan read the full frames, its markers (<topic>/marker), which later passes reuse
+    (vision.scan_messages); a reduced decode's corners are not as precise as the tracker's."""
+    (h, w_), B, s = scorer.shape, scorer.geo.border, scorer.scale
+    marker_topic = topics.marker(scorer.cfg.image_topic) if s == 1 else None
+    # M's inner edge on the frame as decoded, in the full frame's pixels
+    inner = np.array([[B, B], [w_ - B, B], [w_ - B, h - B], [B, h - B]], float) * s
 
     def on_frame(i, msg):
         t = msg.log_time
-        w.write(marker_topic, topics.SCHEMA_MARKER, messages.marker(t, i, sc.corners[i], msg.data), t, sequence=i)
+        if marker_topic:
+            w.write(marker_topic, topics.SCHEMA_MARKER, messages.marker(t, i, sc.corners[i], msg.data), t, sequence=i)
         w.write(topics.FDD_SCORE, topics.SCHEMA_FDD_SCORE, messages.fdd_score(t, i, sc.d[i], sc.impulses[i], sc.roi[i], anomalous[i]), t, sequence=i)
         loops = [(inner, RED if anomalous[i] else YELLOW, 2.0)]
         if sc.roi[i]:
@@ -89,9 +112,9 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
     with Pass(src, dest, "det detect", reads={cfg.image_topic: topics.SCHEMA_IMAGE},
               adds={topics.FDD_INTERVALS: "detect on the log it came from"}, force=force) as p:
         r = p.reader
-        times = r.frame_times(cfg.image_topic)
-        dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id)
+        dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id, decode_scale(r, cfg))
         scorer, sc = score(r, cfg, dictionary, marker_id, progress)
+        times = r.frame_times(cfg.image_topic)  # read by score's forward pass
         # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12),
         #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)
@@ -106,7 +129,7 @@ def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = Fals
         found = to_intervals(runs, times, LogReader.frame_period_ns(times), flags, sc.d, sc.roi)
         # 4. (not in the paper) the frames the log does not have: gaps in its frame times
         found = sorted(found + gaps(times, cfg.gap_ratio), key=lambda iv: (iv.start_ns, iv.end_ns))
-        params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, "detector": vision.DETECTOR}
+        params = {**asdict(cfg), "decode_scale_used": scorer.scale, "dictionary_used": dictionary, "marker_id_used": marker_id, "detector": vision.DETECTOR}
         with p.writer(params) as w:
             w.declare(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)
             _write(w, r, scorer, sc, anomalous)

@@ -22,6 +22,7 @@ class FddConfig:
     k: int = 3  # consecutive frames without the marker (the ROI) that make an anomaly
     blur_sigma: float = 1.5  # Gaussian blur before differencing (the paper gives no size)
     color: bool = True  # difference each colour channel (any differs); the paper uses grey
+    decode_scale: int = 2  # FDD reads each frame decoded at 1/decode_scale of its side (1, 2, 4, 8; less on small frames: detect.decode_scale); the paper: 1
     baseline: str = "running"  # "first" (the paper's first frame) or "running"
     tolerance_px: float = 8.0  # a change explained by a shift of at most this many pixels is none
     backfill: bool = True  # a run of k missing-marker frames is anomalous from its first frame
@@ -55,6 +56,7 @@ class FddConfig:
         check(0 <= self.threshold <= 255, "threshold", "in [0, 255] grey levels", self.threshold)
         check(self.pixels >= 0, "pixels", ">= 0", self.pixels)
         check(self.k >= 1, "k", ">= 1 frames", self.k)
+        check(self.decode_scale in (1, 2, 4, 8), "decode_scale", "1, 2, 4 or 8 (a frame decoded at 1/decode_scale of its side)", self.decode_scale)
         check(self.blur_sigma >= 0, "blur_sigma", ">= 0", self.blur_sigma)
         check(self.baseline in ("first", "running"), "baseline", "'first' or 'running'", self.baseline)
         check(0 <= self.tolerance_px <= 50, "tolerance_px", "in [0, 50] pixels", self.tolerance_px)
@@ -86,7 +88,7 @@ class FddConfig:
 # The paper's values and reading: first-frame baseline, T = 100, the k-th missing frame flagged,
 # no frozen-frame, dropped-frame or image-quality rule (the paper has none).
 PAPER = FddConfig(border=50, threshold=100, pixels=1000, k=3, baseline="first", backfill=False, impulse_level=0, merge_gap=0,
-                  min_frames=1, tolerance_px=0, color=False, own_block=0, frozen_diff=0, gap_ratio=0, blur_drop=0, grain_rise=0, smooth_drop=0, glare_share=0,
+                  min_frames=1, tolerance_px=0, color=False, decode_scale=1, own_block=0, frozen_diff=0, gap_ratio=0, blur_drop=0, grain_rise=0, smooth_drop=0, glare_share=0,
                   shake_px=0)
 DEFAULT = FddConfig(impulse_level=60)
 PRESETS = {"default": DEFAULT, "paper": PAPER}

@@ -59,12 +59,15 @@ def working(gray: np.ndarray) -> np.ndarray:
     return cv2.resize(gray, (max(1, round(w * k)), max(1, round(h * k))), interpolation=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR).astype(np.float32)
 
 
-def stats(q: np.ndarray, gray: np.ndarray) -> tuple[float, float, float]:
-    """(hf, noise, sat) of a frame: q its working() frame, gray the full one."""
+def stats(q: np.ndarray, gray: np.ndarray, step: int = 2) -> tuple[float, float, float]:
+    """(hf, noise, sat) of a frame: q its working() frame, gray the frame as decoded, whose
+    noise is read on every `step`-th pixel of every `step`-th row (2 on a full-size decode, 1 on
+    a half-size one: the same grid)."""
     hf = float(np.abs(q - cv2.GaussianBlur(q, (0, 0), 1.0)).mean())
-    half = gray[::2, ::2].astype(np.float32)
-    noise = float(np.sqrt(np.pi / 2) / 6 * np.abs(cv2.filter2D(half, -1, NOISE_KERNEL)[1:-1, 1:-1]).mean())
-    return hf, noise, float((gray >= SATURATED).mean())
+    # I * N in int16 (|I * N| <= 16 x 255) and its L1 norm in double: exact, and 6x faster than in float32
+    conv = cv2.filter2D(np.ascontiguousarray(gray[::step, ::step]), cv2.CV_16S, NOISE_KERNEL)[1:-1, 1:-1]
+    noise = float(np.sqrt(np.pi / 2) / 6 * cv2.norm(conv, cv2.NORM_L1) / max(1, conv.size))
+    return hf, noise, np.count_nonzero(gray >= SATURATED) / gray.size
 
 
 class Shift:

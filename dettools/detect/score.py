@@ -19,6 +19,17 @@ from dettools.log import messages
 Progress = Callable[[int, int], None] | None
 
 
+def frame_px(xy: np.ndarray, scale: int) -> np.ndarray:
+    """Points (..., 2) on a frame decoded at 1/scale of its side -> the full frame's pixels (a
+    decoded pixel is the mean of a scale x scale block; pixel centres at integers)."""
+    return xy * scale + (scale - 1) / 2
+
+
+def decoded_px(xy: np.ndarray, scale: int) -> np.ndarray:
+    """frame_px's inverse."""
+    return (xy - (scale - 1) / 2) / scale
+
+
 @dataclass
 class Scores:
     """Per-frame FDD results, arrays of length n (frames)."""
@@ -43,10 +54,12 @@ class Scores:
 class Scorer:
     """FDD over one log's frames at one frame size (Algorithm 1's loop, lines 5-14).
 
-    imp_ref: the log's own impulse count (sharp edges, JPEG), which noise is counted above."""
+    shape: the frames' size as decoded, at 1/scale of their side (detect.decode_scale);
+    imp_ref: the log's own impulse count (sharp edges, JPEG), which noise is counted above. The
+    marker corners it takes and gives are the full frame's pixels."""
 
-    def __init__(self, cfg: FddConfig, shape: tuple[int, int], imp_ref: float = 0.0):
-        self.cfg, self.shape, self.imp_ref = cfg, shape, imp_ref
+    def __init__(self, cfg: FddConfig, shape: tuple[int, int], imp_ref: float = 0.0, scale: int = 1):
+        self.cfg, self.shape, self.imp_ref, self.scale = cfg, shape, imp_ref, scale
         self.geo = st.geometry(*shape, cfg)
         self.diff = StripDiff([s.inner for s in self.geo.strips], cfg.threshold, self.geo.tol, cfg.own_block_jump)
 
@@ -63,15 +76,18 @@ class Scorer:
         if not cfg.color:
             img = gray if gray is not None else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         # the marker's place only with own_block on: off, every onset counts as a marker jump
-        block = st.block_of(corners) if cfg.own_block else None
+        block = st.block_of(decoded_px(corners, self.scale)) if cfg.own_block else None
         keep = st.own_block_masks(self.geo.strips, block, cfg.own_block)
         return st.view(st.blur(img, self.geo.strips, cfg.blur_sigma), keep, block, self.diff.kernel)
 
     def impulses(self, gray: np.ndarray) -> int:
-        """Impulse pixels in M above the log's own level (0 with impulse_level off)."""
+        """Impulse pixels in M above the log's own level (0 with impulse_level off). On a frame
+        decoded at 1/s of its side each pixel is the mean of an s x s block, which spreads an
+        impulse over it: the level is impulse_level / s there (docs/fdd.md, "The reduced decode")."""
         if not self.cfg.impulse_level:
             return 0
-        return max(0, st.impulse_count(gray, self.geo.strips, self.cfg.impulse_level) - int(self.imp_ref))
+        level = max(1, round(self.cfg.impulse_level / self.scale))
+        return max(0, st.impulse_count(gray, self.geo.strips, level) - int(self.imp_ref))
 
     def forward(self, scanned: Iterable, n: int, progress: Progress = None) -> Scores:
         """The forward pass over vision.scan's (i, message, BGR, grey, marker) for n frames."""
@@ -80,20 +96,21 @@ class Scorer:
         base = self.baseline()
         shift = quality.Shift()
         total = 2 * n if self.cfg.baseline == "running" else n
-        prev = None  # the frame before, every 4th pixel of every 4th row: (H/4, W/4) int16
+        prev = None  # the frame before, every 4th pixel of every 4th row of the full frame: (H/4, W/4) int16
+        step = max(1, 4 // self.scale)  # that grid on the frame as decoded
         sc.d_next = np.full(n, -1, np.int64)
         last = None  # (index, View) of the last frame that was not noisy
         for i, _, img, gray, marker in scanned:
-            small = gray[::4, ::4].astype(np.int16)
+            small = gray[::step, ::step].astype(np.int16)
             if prev is not None and prev.shape == small.shape:
                 sc.change[i] = float(np.abs(small - prev).mean())
             prev = small
             q = quality.working(gray)
-            sc.hf[i], sc.sigma[i], sc.sat[i] = quality.stats(q, gray)
+            sc.hf[i], sc.sigma[i], sc.sat[i] = quality.stats(q, gray, max(1, 2 // self.scale))
             sc.shift[i] = shift(q)
             sc.impulses[i] = self.impulses(gray)
             if marker is not None:
-                sc.roi[i], sc.corners[i] = True, marker.corners
+                sc.roi[i], sc.corners[i] = True, frame_px(marker.corners, self.scale)
             sc.noise[i] = bool(self.cfg.impulse_level) and sc.impulses[i] > self.geo.impulse_pixels
             v = self.view(img, gray, sc.corners[i])
             sc.d[i], sc.edge[i] = base(v, bool(sc.noise[i]))
@@ -126,7 +143,7 @@ class Scorer:
 
         def view(i: int) -> st.View:
             if i not in views:
-                views[i] = self.view(messages.decode_image(data[i]), None, sc.corners[i])
+                views[i] = self.view(messages.decode_image(data[i], self.scale), None, sc.corners[i])
             return views[i]
 
         def diff(i: int, k: int) -> int:

@@ -150,9 +150,16 @@ def image_jpeg(data: bytes) -> bytes:
     return CompressedImage.FromString(data).data
 
 
-def decode_image(data: bytes) -> np.ndarray | None:
-    """BGR uint8 image (H, W, 3) from a serialized foxglove.CompressedImage; None if the
-    payload does not decode (the caller names the file and frame)."""
+# cv2.imdecode's flag for a BGR decode at 1/scale of the frame's side: libjpeg scales in the
+# DCT (each 8x8 block becomes 8/scale px), so it skips most of the work; a PNG is decoded whole
+# and resized
+REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def decode_image(data: bytes, scale: int = 1) -> np.ndarray | None:
+    """BGR uint8 image (H, W, 3) from a serialized foxglove.CompressedImage, at 1/scale of its
+    side (1, 2, 4, 8: REDUCED; (ceil(H / scale), ceil(W / scale), 3)); None if the payload does
+    not decode (the caller names the file and frame)."""
     try:
         msg = CompressedImage.FromString(data)
     except Exception:  # protobuf raises DecodeError and friends; any failure means "bad payload"
@@ -160,7 +167,7 @@ def decode_image(data: bytes) -> np.ndarray | None:
     buf = np.frombuffer(msg.data, np.uint8)
     if buf.size == 0:
         return None
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return cv2.imdecode(buf, REDUCED[scale])
 
 
 # --- FDD per-frame score and image annotations ------------------------------------------------

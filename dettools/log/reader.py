@@ -40,6 +40,7 @@ class LogReader:
         self._file = open(self.path, "rb")
         self._times: dict[str, np.ndarray] = {}  # frame_times, by topic
         self._angles: dict[str, tuple[np.ndarray, ...]] = {}  # angles, by topic
+        self._samples: dict[tuple, list[np.ndarray]] = {}  # sample_frames, by its arguments
         try:
             if self._file.read(8) != MAGIC:
                 raise LogError(self.path, "not an MCAP file (bad magic)")
@@ -185,22 +186,36 @@ class LogReader:
         return np.array(times, np.int64)
 
     def frame_messages(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message]]:
-        """(frame index, message) in log-time order (or reversed), not decoded."""
+        """(frame index, message) in log-time order (or reversed), not decoded. A pass over all
+        of them forwards also gives frame_times, which then reads nothing."""
         self.require(topic, topics.SCHEMA_IMAGE)
         n = self.count(topic)
+        times = [] if not reverse and topic not in self._times else None
         for j, (_, _, m) in enumerate(self.messages([topic], log_time_order=True, reverse=reverse)):
+            if times is not None:
+                times.append(m.log_time)
             yield (n - 1 - j if reverse else j), m
+        if times is not None:
+            self._times[topic] = self._ns(times, topic)
 
-    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message, np.ndarray]]:
-        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed)."""
+    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False, scale: int = 1) -> Iterator[tuple[int, Message, np.ndarray]]:
+        """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed);
+        at 1/scale of the frame's side with a scale (messages.decode_image)."""
         for i, m in self.frame_messages(topic, reverse):
-            img = messages.decode_image(m.data)
+            img = messages.decode_image(m.data, scale)
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
             yield i, m, img
 
-    def sample_frames(self, topic: str = topics.CAMERA_IMAGE, count: int = 15, span: int = 900) -> list[np.ndarray]:
-        """`count` frames spread over the first `span` frames, decoding only those."""
+    def sample_frames(self, topic: str = topics.CAMERA_IMAGE, count: int = 15, span: int = 900, scale: int = 1) -> list[np.ndarray]:
+        """`count` frames spread over the first `span` frames, decoding only those (at 1/scale
+        of their side with a scale). Read once per reader (a pass asks twice); copies."""
+        key = (topic, count, span, scale)
+        if key not in self._samples:
+            self._samples[key] = self._sample_frames(topic, count, span, scale)
+        return [img.copy() for img in self._samples[key]]
+
+    def _sample_frames(self, topic: str, count: int, span: int, scale: int) -> list[np.ndarray]:
         n = self.count(topic)
         if n == 0:
             return []
@@ -208,7 +223,7 @@ class LogReader:
         out = []
         for i, (_, _, m) in enumerate(self.messages([topic], log_time_order=True)):
             if i in pick:
-                img = messages.decode_image(m.data)
+                img = messages.decode_image(m.data, scale)
                 if img is None:
                     raise LogError(self.path, f"{topic} frame {i} does not decode as an image")
                 out.append(img)
