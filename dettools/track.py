@@ -180,8 +180,10 @@ def align(r: LogReader, times: np.ndarray, yaw: np.ndarray, corners: np.ndarray)
 
 
 def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None) -> dict:
-    """Write `dest`: `src` plus the tracked angle topic. Returns the fit (sign, offset, residual)."""
-    out_topic = output_topic(cfg.image_topic)
+    """Write `dest`: `src` plus the tracked angle topic, and the markers its scan read
+    (<image topic>/marker, for det repair's scan) where the log has none (det detect writes them
+    only where it decoded the full frames). Returns the fit (sign, offset, residual)."""
+    out_topic, marker_topic = output_topic(cfg.image_topic), topics.marker(cfg.image_topic)
     with Pass(src, dest, "det track", reads={cfg.image_topic: topics.SCHEMA_IMAGE}, adds=[out_topic], force=force) as p:
         times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress)
         ok = ~np.isnan(yaw)
@@ -189,10 +191,15 @@ def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, 
             raise InputError(src, f"the marker ({dictionary}, id {marker_id}) is never found on {cfg.image_topic}")
         fit = align(p.reader, times, yaw, corners)
         angle = Alignment.of(fit).angle(yaw, corners.mean(axis=1))
-        with p.writer({**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, **fit}) as w:
+        write_markers = marker_topic not in p.reader.channels()
+        params = {**asdict(cfg), "dictionary_used": dictionary, "marker_id_used": marker_id, "detector": vision.DETECTOR, **fit}
+        with p.writer(params) as w:
             def on_frame(i, msg):
+                t = msg.log_time
+                if write_markers:
+                    w.write(marker_topic, topics.SCHEMA_MARKER, messages.marker(t, i, corners[i], msg.data), t, sequence=i)
                 if ok[i]:
-                    w.write_angle(out_topic, messages.Angle(msg.log_time, float(angle[i]), frame=i))
+                    w.write_angle(out_topic, messages.Angle(t, float(angle[i]), frame=i))
 
             w.copy_forward(p.reader, on_frame, frame_topic=cfg.image_topic)
     return {**fit, "topic": out_topic, "frames": len(times), "found": int(ok.sum()), "dictionary": dictionary, "marker_id": marker_id}

@@ -171,13 +171,20 @@ def test_a_frame_changed_after_detect_is_read_again(sim_log, tmp_path, monkeypat
     assert not any(60 <= f < 90 for f in frames) and fit["found"] == len(frames)
 
 
-def test_detect_at_half_size_writes_no_markers_and_track_reads_every_frame(sim_log_720, tmp_path, monkeypatch):
+def test_detect_at_half_size_writes_no_markers_and_track_writes_its_own(sim_log_720, tmp_path, monkeypatch):
     """Detect's default half-size decode on a 720 px log: its corners are not the tracker's, so
-    it writes none (no /camera/image/marker), and track decodes every frame itself."""
-    fdd = tmp_path / "f.mcap"
+    it writes none (no /camera/image/marker), and track decodes every frame itself; track then
+    writes the markers it read, which a later scan (det repair's) takes without decoding."""
+    from dettools import vision
+
+    fdd, trk = tmp_path / "f.mcap", tmp_path / "t.mcap"
     detect.run(sim_log_720, fdd, DEFAULT)
     with LogReader(fdd) as r:
         assert topics.marker(topics.CAMERA_IMAGE) not in r.channels() and r.count(topics.CAMERA_IMAGE) == 80
     calls = _decodes(monkeypatch)
-    track.run(fdd, tmp_path / "t.mcap", TrackConfig())
+    fit = track.run(fdd, trk, TrackConfig())
     assert len(calls) >= 80
+    calls.clear()
+    with LogReader(trk) as r:
+        got = [c for _, _, c in vision.scan_messages(r, topics.CAMERA_IMAGE, vision.make_detector(fit["dictionary"]), fit["marker_id"])]
+    assert len(calls) == 0 and sum(c is not None for c in got) == fit["found"] >= 70
