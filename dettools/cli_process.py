@@ -19,8 +19,9 @@ from dettools.cli_util import batch_options, each, repair_line
 @batch_options
 def process(logs, methods, preset, target, out, force, jobs, ray, **o):
     """Detect, track and repair a raw log in one command (and replay it with --replay): the
-    stages' own passes, with only the repaired log left. Detect decodes every frame; track and
-    repair reuse the marker its scan read, so only the frames a repair needs are decoded again.
+    stages' own passes, with only the repaired log left. Detect decodes every frame at half
+    size, track once whole for the marker; repair reuses the marker track read, so only the
+    frames a repair needs are decoded again.
 
     \b
     Examples:

@@ -8,10 +8,12 @@ the output; only the output remains, and a failed step leaves nothing.
 The output has the messages the separate commands write (tests/test_process.py checks them
 channel by channel); its pass records name the temporary logs as each pass's input, where the
 separate commands name the files a user gave them. What each frame costs: detect decodes every
-frame once (its backward pass takes what the forward pass compared, decoding only the frames it
-compares anew) and writes the marker its scan read on each (/camera/image/marker); track and repair take the marker from there (decoding
-nothing for it), and repair decodes only the frames its intervals need (their context, and the
-anomalous frames for the evidence).
+frame once at half its side (its backward pass takes what the forward pass compared, decoding
+only the frames it compares anew); track decodes every frame once whole, for the marker, and
+writes what it read on each (/camera/image/marker); repair takes the marker from there
+(decoding nothing for it) and decodes only the frames its intervals need (their context, and
+the anomalous frames for the evidence). With `--decode-scale 1` detect reads the full frames
+and writes the markers, and track decodes nothing.
 """
 
 from __future__ import annotations
