@@ -134,3 +134,23 @@ def test_ahead_keeps_the_order_raises_where_the_iterator_did_and_stops_with_its_
     assert [next(it) for _ in range(5)] == [0, 1, 2, 3, 4]
     it.close()  # the caller stops: the thread stops too, a few items on at most
     assert not any(t.name == "dettools-ahead" for t in threading.enumerate()) and len(made) <= 5 + 2 + 2
+
+
+def test_angle_topics_are_read_in_one_pass_and_a_damaged_one_fails_alone(tmp_path, monkeypatch):
+    """LogReader.angles reads every angle topic in the pass that reads the first; a message
+    that is not a dettools.Angle fails its own topic only, with its name."""
+    out = tmp_path / "a.mcap"
+    with LogWriter(out) as w:
+        for i in range(5):
+            w.write_angle(topics.IMU_ANGLE, Angle(10 * i, float(i)))
+            w.write_angle(topics.ANGLE_CAMERA, Angle(10 * i + 1, 2.0 * i))
+            w.write("/angle/bad", topics.SCHEMA_ANGLE, b"{not json" if i == 3 else json.dumps({"angle_deg": 1.0}).encode(), 10 * i + 2)
+    with LogReader(out) as r:
+        passes, real = [], r.messages
+        monkeypatch.setattr(r, "messages", lambda *a, **k: passes.append(a) or real(*a, **k))
+        t, a = r.angles(topics.IMU_ANGLE)
+        t2, a2 = r.angles(topics.ANGLE_CAMERA)
+        assert list(t) == [0, 10, 20, 30, 40] and list(a2) == [0.0, 2.0, 4.0, 6.0, 8.0] and list(t2) == [1, 11, 21, 31, 41]
+        with pytest.raises(LogError, match="/angle/bad has a message that is not a dettools.Angle"):
+            r.angles("/angle/bad")
+        assert len(passes) == 1

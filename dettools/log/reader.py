@@ -39,7 +39,7 @@ class LogReader:
             raise LogError(self.path, "no such file" if not self.path.exists() else "not a file")
         self._file = open(self.path, "rb")
         self._times: dict[str, np.ndarray] = {}  # frame_times, by topic
-        self._angles: dict[str, tuple[np.ndarray, ...]] = {}  # angles, by topic
+        self._angles: dict[str, tuple[np.ndarray, ...] | LogError] = {}  # angles (or why not), by topic
         self._samples: dict[tuple, list[np.ndarray]] = {}  # sample_frames, by its arguments
         try:
             if self._file.read(8) != MAGIC:
@@ -234,25 +234,41 @@ class LogReader:
     def angles(self, topic: str, bands: bool = False) -> tuple[np.ndarray, ...]:
         """(t_ns int64, angle_deg float64) of an angle topic, in log-time order; with `bands`,
         also (low_deg, high_deg), NaN where a message has no band. Read once per reader (a pass
-        asks several times); copies."""
+        asks several times), with every other angle topic in the same pass (_read_angles); copies."""
+        self.require(topic, topics.SCHEMA_ANGLE)
         if topic not in self._angles:
-            self._angles[topic] = self._read_angles(topic)
-        got = tuple(x.copy() for x in self._angles[topic])
+            self._read_angles()
+        got = self._angles[topic]
+        if isinstance(got, LogError):  # a damaged message fails only the pass that reads its topic
+            raise got
+        got = tuple(x.copy() for x in got)
         return got if bands else got[:2]
 
-    def _read_angles(self, topic: str) -> tuple[np.ndarray, ...]:
-        self.require(topic, topics.SCHEMA_ANGLE)
-        t, a, lo, hi = [], [], [], []
-        for _, _, m in self.messages([topic], log_time_order=True):
+    def _read_angles(self) -> None:
+        """Every angle channel not read yet, in one pass over the log: they share chunks with the
+        frames, which a read decompresses and parses whole, and a pass reads two or more (the
+        IMU's, the tracked one, the methods')."""
+        want = [t for t, ch in self.channels().items() if self.schema_name(ch) == topics.SCHEMA_ANGLE and t not in self._angles]
+        rows: dict[str, list] = {t: [] for t in want}  # topic -> [(t_ns, angle, low, high)] or a LogError
+        for _, ch, m in self.messages(want, log_time_order=True):
+            got = rows[ch.topic]
+            if isinstance(got, LogError):
+                continue
             try:
                 ang = messages.decode_angle(m.data)
             except (ValueError, KeyError, TypeError):
-                raise LogError(self.path, f"{topic} has a message that is not a dettools.Angle") from None
-            t.append(m.log_time)
-            a.append(ang.angle_deg)
-            lo.append(np.nan if ang.low_deg is None else ang.low_deg)
-            hi.append(np.nan if ang.high_deg is None else ang.high_deg)
-        return self._ns(t, topic), np.array(a, np.float64), np.array(lo, np.float64), np.array(hi, np.float64)
+                rows[ch.topic] = LogError(self.path, f"{ch.topic} has a message that is not a dettools.Angle")
+                continue
+            got.append((m.log_time, ang.angle_deg, np.nan if ang.low_deg is None else ang.low_deg, np.nan if ang.high_deg is None else ang.high_deg))
+        for t, got in rows.items():
+            if isinstance(got, LogError):
+                self._angles[t] = got
+                continue
+            try:
+                cols = list(zip(*got)) or [[], [], [], []]
+                self._angles[t] = (self._ns(list(cols[0]), t), *(np.array(c, np.float64) for c in cols[1:]))
+            except LogError as e:
+                self._angles[t] = e
 
     def intervals(self, topic: str) -> list[messages.Interval]:
         """Intervals on `topic` ([] when the topic is absent)."""
