@@ -17,7 +17,7 @@ import numpy as np
 from dettools import topics
 from dettools.errors import LogError
 from dettools.log import messages
-from dettools.log.ahead import ahead
+from dettools.log.ahead import ahead, ahead_map
 
 # Dictionaries tried when none is given, most common first (the sim uses the first two).
 AUTODETECT = ["DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"]
@@ -205,13 +205,26 @@ def _decode_marker(data: bytes) -> tuple[int, tuple[np.ndarray | None, int]] | N
 
 def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None):
     """(frame index, message, corners (4, 2) float32 or None) for each frame of `topic`: the
-    marker det detect's scan read where the frame is the one it read (its <topic>/marker
-    message, the same CRC-32 of the frame's message), else read here, decoding the frame. The
-    same corners either way, so a pass after det detect decodes no frame it does not need for
-    itself. The reading and decoding run a few frames ahead in a thread of their own (ahead),
-    ArUco here."""
+    marker an earlier pass's scan read (det detect's on the full frames, or det track's) where
+    the frame is the one it read (its <topic>/marker message, the same CRC-32 of the frame's
+    message), else read here, decoding the frame. The same corners either way, so a later pass
+    decodes no frame it does not need for itself. The reading runs ahead in a thread of its own
+    (ahead), the decoding on a few (ahead_map), ArUco here."""
     last = None  # the marker on the frame before, where it was found
-    for i, msg, corners, gray in ahead(_frames(reader, topic, detector.name, marker_id)):
+
+    def decode(item):
+        i, msg, reused = item
+        if reused is not None:
+            return i, msg, reused[0], None
+        img = messages.decode_image(msg.data)
+        if img is None:
+            raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
+        return i, msg, None, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+
+    # the log read in a thread of its own, the frames decoded on OpenCV's threads
+    # (cv2.getNumThreads(): the cores, or their share in a batch), ArUco here beside them
+    frames = ahead(_frames(reader, topic, detector.name, marker_id))
+    for i, msg, corners, gray in ahead_map(decode, frames, max(1, cv2.getNumThreads())):
         if gray is not None:
             m = detect(detector, gray, marker_id, last)
             corners = None if m is None else m.corners
@@ -220,10 +233,10 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
 
 
 def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
-    """(frame index, message, detect's corners or None, None) for each frame detect's scan read
-    as it is (scan_messages), else (frame index, message, None, the frame in grey). One pass
-    over the log: detect wrote each frame's marker at the frame's log time, so a frame waits only
-    until a later time comes."""
+    """(frame index, message, (the corners an earlier scan read,)) for each frame an earlier
+    pass's scan read as it is (scan_messages: its marker channel, the frame's CRC-32; the corners
+    None where it found no marker), else (frame index, message, None): the frames to decode. One pass over the log: the marker channel has each
+    frame's marker at the frame's log time, so a frame waits only until a later time comes."""
     reader.require(topic, topics.SCHEMA_IMAGE)
     read = [topic] + ([topics.marker(topic)] if _marker_scan_matches(reader, topic, dictionary, marker_id) else [])
     cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given
@@ -233,13 +246,7 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
     def give():
         for i, msg in held:
             hit = cache.pop(i, None)
-            if hit is not None and hit[1] == zlib.crc32(msg.data):
-                yield i, msg, hit[0], None
-                continue
-            img = messages.decode_image(msg.data)
-            if img is None:
-                raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
-            yield i, msg, None, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            yield i, msg, ((hit[0],) if hit is not None and hit[1] == zlib.crc32(msg.data) else None)
         held.clear()
 
     for _, ch, msg in reader.messages(read, log_time_order=True):

@@ -154,3 +154,25 @@ def test_angle_topics_are_read_in_one_pass_and_a_damaged_one_fails_alone(tmp_pat
         with pytest.raises(LogError, match="/angle/bad has a message that is not a dettools.Angle"):
             r.angles("/angle/bad")
         assert len(passes) == 1
+
+
+def test_ahead_map_keeps_the_order_and_raises_at_its_item():
+    """ahead_map gives fn of every item in the items' order on several threads, and raises the
+    exception fn raised where it raised it."""
+    import time
+
+    from dettools.log.ahead import ahead_map
+
+    def slow(x):
+        time.sleep(0.002 * (x % 3))  # later items finish first
+        if x == 7:
+            raise ValueError("seven")
+        return x * x
+
+    assert list(ahead_map(slow, range(7), workers=3, depth=4)) == [x * x for x in range(7)]
+    assert list(ahead_map(slow, range(5), workers=1)) == [x * x for x in range(5)]
+    got = []
+    with pytest.raises(ValueError, match="seven"):
+        for y in ahead_map(slow, range(20), workers=2, depth=3):
+            got.append(y)
+    assert got == [x * x for x in range(7)]
