@@ -28,3 +28,21 @@ def test_inference_loads_no_training_module():
     mods = _modules_after(code)
     assert "torch" in mods  # the passes did load their models' code
     assert not [m for m in mods if m.startswith("dettools") and m.rsplit(".", 1)[-1] == "train"]
+
+
+def test_a_frame_repair_with_nothing_to_repair_imports_no_torch(sim_log, tmp_path):
+    """A clean log (no interval, so no self-validation stretch): the diffusion pass reads its
+    model's header alone, loads no weights and imports no torch, and its repaired channel is the
+    original frames."""
+    from dettools import detect, topics, track
+    from dettools.log import LogReader
+
+    fdd, trk, out = tmp_path / "f.mcap", tmp_path / "t.mcap", tmp_path / "r.mcap"
+    assert detect.run(sim_log, fdd, detect.DEFAULT) == []
+    track.run(fdd, trk)
+    code = f"from dettools import repair\nfrom dettools.repair import RepairConfig\nrepair.run({str(trk)!r}, {str(out)!r}, RepairConfig(methods=('diffusion',)))"
+    assert "torch" not in _modules_after(code)
+    with LogReader(out) as r:
+        repaired = [m.data for _, _, m in r.messages([topics.repaired_image("diffusion")], log_time_order=True)]
+        frames = [m.data for _, _, m in r.messages([topics.CAMERA_IMAGE], log_time_order=True)]
+    assert len(frames) == 100 and repaired == frames

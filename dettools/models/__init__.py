@@ -26,6 +26,20 @@ def read_safetensors(path) -> tuple[dict, dict]:
     return meta, tensors
 
 
+def read_metadata(path) -> dict:
+    """The header metadata of a safetensors file, without its tensors (and without torch); a
+    one-line InputError if it is not one."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            return f.metadata() or {}
+    except FileNotFoundError:
+        raise InputError(path, "no such model file") from None
+    except Exception as e:  # safetensors raises its own error types for a bad header
+        raise InputError(path, f"not a safetensors model ({str(e)[:80]})") from None
+
+
 def load_weights(path, module, tensors: dict) -> None:
     """Load `tensors` into `module`, refusing a missing weight or a wrong shape (InputError)."""
     own = module.state_dict()

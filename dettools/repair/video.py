@@ -20,7 +20,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from dettools import registry, topics, vision
 from dettools.errors import ConfigError, InputError
@@ -29,8 +28,8 @@ from dettools.log.passes import Pass
 from dettools.models import shipped
 from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
-from dettools.repair.diffusion.checkpoint import load
-from dettools.repair.diffusion.pipeline import FramePipeline, Sampling, Track, angles
+from dettools.repair.diffusion.checkpoint import header
+from dettools.repair.diffusion.marker import Track, angles
 from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
@@ -44,17 +43,38 @@ DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 TRUST_VARIANCE = 0.03
 
 
-def _model(method: str, cfg: RepairConfig):
-    """(model, its metadata, its path, the prior to use): cfg.model or the shipped one, checked
-    to be a `method` model; the prior is cfg's or what the model was trained with."""
-    path = Path(cfg.model) if cfg.model else DEFAULT_MODELS[method]
-    model, meta, _ = load(path)
-    prior = cfg.prior or meta.get("train", {}).get("prior", "blend")  # a model without one was trained on the blend
-    if prior not in registry.PRIORS:
-        raise ConfigError("prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", prior)
-    if model.cfg.mode != method:
-        raise InputError(path, f"is a {model.cfg.mode} model, not {method}")
-    return model, meta, path, prior
+class _Model:
+    """A frame method's model file: its header (the config, the training metadata, the prior)
+    read at once, without torch; its weights, the sampler and a generator on first use
+    (parts()), so a pass with nothing to repair (no interval, no stretch) loads no model and
+    imports no torch. cfg.model or the shipped one, checked to be a `method` model; the prior is
+    cfg's or what the model was trained with."""
+
+    def __init__(self, method: str, cfg: RepairConfig):
+        self.path = Path(cfg.model) if cfg.model else DEFAULT_MODELS[method]
+        fields, self.meta = header(self.path)
+        self.prior = cfg.prior or self.meta.get("train", {}).get("prior", "blend")  # a model without one was trained on the blend
+        if self.prior not in registry.PRIORS:
+            raise ConfigError("prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", self.prior)
+        mode = fields.get("mode", "diffusion")  # ModelConfig's default
+        if mode != method:
+            raise InputError(self.path, f"is a {mode} model, not {method}")
+        self.context = int(fields.get("context", 12))  # K, ModelConfig's default
+        self.samples = 1 if method == "regress" else cfg.draws(method)  # regress is deterministic: one prediction
+        self.cfg, self._model = cfg, None
+
+    def parts(self, seed_offset: int = 0) -> tuple:
+        """(the model, its Sampling, a torch.Generator seeded cfg.seed + seed_offset)."""
+        import torch
+
+        from dettools.repair.diffusion.checkpoint import load
+        from dettools.repair.diffusion.pipeline import Sampling
+
+        if self._model is None:
+            self._model = load(self.path)[0]
+        c = self.cfg
+        sampling = Sampling(samples=self.samples, steps=c.steps, strength=c.strength, prior=self.prior, residual=c.decode == "residual")
+        return self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset)
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
@@ -66,10 +86,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     Evidence and the validate.Validation repair.run gathered once for every pass (None:
     gathered here). progress(done, total) over the two passes through the frames (read, write)."""
     (method,) = cfg.frame_methods
-    model, meta, model_path, prior = _model(method, cfg)
-    samples = 1 if method == "regress" else cfg.draws(method)  # regress is deterministic: one prediction
-    sampling = Sampling(samples=samples, steps=cfg.steps, strength=cfg.strength, prior=prior, residual=cfg.decode == "residual")
-    gen = torch.Generator().manual_seed(cfg.seed)
+    mod = _Model(method, cfg)
     img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
     needs = {topics.FDD_INTERVALS: "run `det detect` first"}
     if cfg.evidence != "none":  # the evidence is read in det track's convention (repair/evidence.py)
@@ -80,39 +97,53 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         n = r.count(topics.CAMERA_IMAGE)
         intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
         val = _validation(r, p.log, cfg, intervals) if val is None else val
-        track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], model.cfg.context, progress, inside=cfg.evidence != "none")
+        track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=cfg.evidence != "none")
         fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
         readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
-        pipe = FramePipeline(model, track, sampling, gen, readings)
-        quality = r.jpeg_quality()
-        written: dict[int, bytes] = {}  # frame -> its /camera/repaired/<method> message (draw 0)
-        yaw_s: dict[int, np.ndarray] = {}  # frame -> (N,) yaw deg, NaN where ArUco read nothing
-        for s, e in intervals:
-            before, after = track.context(s, e, model.cfg.context)
-            frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
-            for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
-                written[i] = messages.encode_image(int(track.times[i]), full, quality)
-                yaw_s[i] = yaws
+        written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
         ang = angles(yaw, yaw_s, fit, track.centres, track.window.centre)
         seen = track.valid if ev is None else track.valid | ev.accepted
-        _validate(val, method, (model, track, sampling, torch.Generator().manual_seed(cfg.seed + 1)), kept, yaw, fit, ang)
+        if val.stretches:
+            model, sampling, gen = mod.parts(seed_offset=1)
+            _validate(val, method, (model, track, sampling, gen), kept, yaw, fit, ang)
         kept.clear()
         fill = np.array([np.nan if a is None else a[0] for a in ang])
         val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
         lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
         ang = [None if a is None else (a[0], None if np.isnan(lo[i]) else float(lo[i]), None if np.isnan(hi[i]) else float(hi[i]), a[3], band[i])
                for i, a in enumerate(ang)]
-        params = {"method": method, "model": str(model_path), "model_command": meta.get("command", ""), "samples": samples, "seed": cfg.seed,
-                  "steps": cfg.steps, "prior": prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
+        params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
+                  "steps": cfg.steps, "prior": mod.prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
                   "dictionary_used": ids[0], "marker_id_used": ids[1], "coverage": cfg.coverage,
                   "validation": calibrate.summary(val, {method: (lo, hi, band)}, [method], replace(cfg, candidates=(method,))), **fit}
         if ev is not None:
             params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
-        with p.writer(params, models=[model_path], size_factor=2) as w:
+        with p.writer(params, models=[mod.path], size_factor=2) as w:
             _write(w, r, (img_topic, ang_topic), written, ang, progress)
     inside = [i for s, e in intervals for i in range(s, e)]
     read = sum(1 for i in inside if ang[i] is not None and ang[i][3] != 0)
-    return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": samples, **fit}
+    return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": mod.samples, **fit}
+
+
+def _repair(mod: _Model, intervals: list, track: Track, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:
+    """({frame: its /camera/repaired/<method> message (draw 0)}, {frame: (N,) yaw deg, NaN where
+    ArUco read nothing}): the pipeline over each interval in turn, on one generator; the model
+    loaded only where there is an interval."""
+    written: dict[int, bytes] = {}
+    yaw_s: dict[int, np.ndarray] = {}
+    if not intervals:
+        return written, yaw_s
+    from dettools.repair.diffusion.pipeline import FramePipeline
+
+    model, sampling, gen = mod.parts()
+    pipe = FramePipeline(model, track, sampling, gen, readings)
+    for s, e in intervals:
+        before, after = track.context(s, e, mod.context)
+        frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
+        for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
+            written[i] = messages.encode_image(int(track.times[i]), full, quality)
+            yaw_s[i] = yaws
+    return written, yaw_s
 
 
 def _validation(r, log, cfg: RepairConfig, intervals: list):
@@ -133,6 +164,8 @@ def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: 
     evidence as the readings, its degraded frames as the observed ones) and record the error
     of its angle against the tracked angle there (ang: the pass's own angles, the tracked ones
     on valid frames). parts: (model, Track, Sampling, generator)."""
+    from dettools.repair.diffusion.pipeline import FramePipeline
+
     model, track, sampling, gen = parts
     K = model.cfg.context
     for k, st in enumerate(val.stretches):

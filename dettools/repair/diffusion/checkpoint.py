@@ -13,11 +13,10 @@ import json
 from dataclasses import asdict
 
 from dettools.errors import InputError
-from dettools.models import load_weights, read_safetensors
-from dettools.repair.diffusion.nets import ModelConfig, RepairModel
+from dettools.models import load_weights, read_metadata, read_safetensors
 
 
-def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | None = None) -> None:
+def save(model, path, extra: dict | None = None, tensors: dict | None = None) -> None:
     """Write `model` to `path`: its weights and `tensors`, its config and `extra` in the header."""
     from safetensors.torch import save_file
 
@@ -27,18 +26,35 @@ def save(model: RepairModel, path, extra: dict | None = None, tensors: dict | No
     save_file(state, str(path), metadata=meta)
 
 
-def load(path) -> tuple[RepairModel, dict, dict]:
-    """(model in eval mode, extra metadata, the other tensors) from a file written by save();
-    a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
-    meta, tensors = read_safetensors(path)
+def header(path) -> tuple[dict, dict]:
+    """(the model's config as a dict (ModelConfig's fields), its extra metadata) from a file written
+    by save(), without its weights and without torch: what a pass needs of a model it may not run;
+    a one-line InputError naming the file if it is not one."""
+    meta = read_metadata(path)
     if "dettools.model" not in meta:
         raise InputError(path, "not a dettools repair model (no dettools.model metadata)")
     try:
-        cfg = ModelConfig(**json.loads(meta["dettools.model"]))
+        cfg = json.loads(meta["dettools.model"])
+    except ValueError as e:
+        raise InputError(path, f"bad model config ({str(e)[:80]})") from None
+    if not isinstance(cfg, dict):
+        raise InputError(path, "bad model config (not a JSON object)")
+    return cfg, json.loads(meta.get("dettools.extra", "{}"))
+
+
+def load(path):
+    """(RepairModel in eval mode, extra metadata, the other tensors) from a file written by save();
+    a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
+    from dettools.repair.diffusion.nets import ModelConfig, RepairModel
+
+    fields, extra = header(path)
+    try:
+        cfg = ModelConfig(**fields)
     except (TypeError, ValueError) as e:
         raise InputError(path, f"bad model config ({str(e)[:80]})") from None
+    _, tensors = read_safetensors(path)
     model = RepairModel(cfg)
     load_weights(path, model, tensors)
     model.eval()
     own = model.state_dict()
-    return model, json.loads(meta.get("dettools.extra", "{}")), {k: v for k, v in tensors.items() if k not in own}
+    return model, extra, {k: v for k, v in tensors.items() if k not in own}

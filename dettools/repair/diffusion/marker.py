@@ -1,0 +1,84 @@
+"""What the frame repair knows of a log's marker (Track) and the angle its repaired frames read
+(angles): the pipeline's (pipeline.py) first and last steps, without torch, so a pass with
+nothing to repair (video.py) loads no model and imports no torch."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dettools import vision
+from dettools.repair import crops as crops_
+from dettools.track import Alignment
+
+
+@dataclass
+class Track:
+    """What the pipeline knows of a log's marker, frame by frame (n frames).
+
+    corners (n, 4, 2) px, NaN where ArUco found no marker; valid (n,) bool, outside every
+    anomalous interval; times (n,) ns. Derived: window (crops.Window), okv (found and valid),
+    yaw_valid (n,) deg, the valid frames' yaws as one continuous turn, centres (n, 2) px, the
+    marker's (the window's where ArUco found none), tsec (n,) s."""
+
+    corners: np.ndarray
+    valid: np.ndarray
+    times: np.ndarray
+    detector: object
+    marker_id: int | None
+
+    def __post_init__(self):
+        self.ok = ~np.isnan(self.corners[:, 0, 0])
+        # ValueError where the marker is never found on a valid frame
+        self.window = crops_.Window.from_markers(self.corners.mean(axis=1), vision.side(self.corners), self.valid)
+        self.okv = self.ok & self.valid
+        self.yaw_valid = vision.unwrap(vision.yaw(self.corners), self.okv)
+        # the marker's centre where ArUco found it, the window's (interpolated) elsewhere
+        self.centres = np.where(np.isnan(self.corners[:, 0, :1]), self.window.centre, self.corners.mean(axis=1))
+        self.tsec = (np.asarray(self.times, np.float64) - self.times[0]) / 1e9
+
+    def __len__(self) -> int:
+        return len(self.corners)
+
+    def context(self, s: int, e: int, K: int) -> tuple[range, range]:
+        """The frames of Clip_A (up to K before s) and of Clip_B (up to K from e)."""
+        return range(max(0, s - K), s), range(e, min(len(self), e + K))
+
+
+def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted: np.ndarray) -> list:
+    """Per frame None or (angle, low, high, count) in the IMU's convention (fit: track.align's
+    sign, offset_deg and lens, track.Alignment; centres (n, 2): the marker's centre on each of
+    the log's own frames, Track.centres; pasted (n, 2): where a repaired frame's crop is pasted,
+    the window's centre). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
+    each draw's yaw on the repaired frames. Each draw's yaw is unwrapped into the valid frames'
+    series before the median over the draws is taken; a repaired frame where ArUco read no draw
+    gets the interpolation of the angles on either side, with count 0 (docs/repair.md)."""
+    n, al = len(centres), Alignment.of(fit)
+    outside = np.ones(n, bool)
+    outside[list(yaw_s)] = False
+    base = vision.unwrap(yaw, outside)
+    ok = ~np.isnan(base)
+    out: list = [None] * n
+    for i, a in zip(np.flatnonzero(ok), al.angle(base[ok], centres[ok])):
+        out[i] = (float(a), None, None, None)
+    if not yaw_s:
+        return out
+    ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
+    for i, ys in yaw_s.items():
+        got = ys[~np.isnan(ys)]
+        if got.size == 0:
+            continue
+        got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
+        a = al.angle(got, pasted[i])
+        if got.size == 1 and len(ys) == 1:
+            out[i] = (float(a[0]), None, None, None)
+        else:
+            out[i] = (float(np.median(a)), float(np.quantile(a, 0.05)), float(np.quantile(a, 0.95)), int(got.size))
+    have = np.array([a is not None for a in out])
+    if have.any():
+        vals = np.array([a[0] if a is not None else np.nan for a in out])
+        for i in yaw_s:
+            if out[i] is None:
+                out[i] = (float(np.interp(i, np.flatnonzero(have), vals[have])), None, None, 0)
+    return out
