@@ -56,10 +56,12 @@ class _Model:
         self.prior = cfg.prior or self.meta.get("train", {}).get("prior", "blend")  # a model without one was trained on the blend
         if self.prior not in registry.PRIORS:
             raise ConfigError("prior", f"'blend' or one of {', '.join(registry.ANGLE_METHODS)}", self.prior)
-        mode = fields.get("mode", "diffusion")  # ModelConfig's default
+        try:
+            mode, self.context = fields["mode"], int(fields["context"])  # K, the frames of Clip_A and of Clip_B the model sees
+        except (KeyError, TypeError, ValueError):
+            raise InputError(self.path, "bad model config (no mode or context)") from None
         if mode != method:
             raise InputError(self.path, f"is a {mode} model, not {method}")
-        self.context = int(fields.get("context", 12))  # K, ModelConfig's default
         self.samples = 1 if method == "regress" else cfg.draws(method)  # regress is deterministic: one prediction
         self.cfg, self._model = cfg, None
 
