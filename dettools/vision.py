@@ -235,8 +235,9 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
 def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
     """(frame index, message, (the corners an earlier scan read,)) for each frame an earlier
     pass's scan read as it is (scan_messages: its marker channel, the frame's CRC-32; the corners
-    None where it found no marker), else (frame index, message, None): the frames to decode. One pass over the log: the marker channel has each
-    frame's marker at the frame's log time, so a frame waits only until a later time comes."""
+    None where it found no marker), else (frame index, message, None): the frames to decode. One
+    pass over the log: the marker channel has each frame's marker at the frame's log time, so a
+    frame waits only until a later time comes."""
     reader.require(topic, topics.SCHEMA_IMAGE)
     read = [topic] + ([topics.marker(topic)] if _marker_scan_matches(reader, topic, dictionary, marker_id) else [])
     cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given

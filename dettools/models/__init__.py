@@ -11,29 +11,14 @@ def shipped(name: str) -> Path:
     return Path(__file__).resolve().parent / f"{name}.safetensors"
 
 
-def read_safetensors(path) -> tuple[dict, dict]:
-    """(header metadata, tensors) of a safetensors file; a one-line InputError if it is not one."""
+def read_safetensors(path, tensors: bool = True) -> tuple[dict, dict]:
+    """(header metadata, tensors) of a safetensors file; a one-line InputError if it is not one.
+    tensors False: the header alone ({} for the tensors), read without torch."""
     from safetensors import safe_open
 
     try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}
-    except FileNotFoundError:
-        raise InputError(path, "no such model file") from None
-    except Exception as e:  # safetensors raises its own error types for a bad header
-        raise InputError(path, f"not a safetensors model ({str(e)[:80]})") from None
-    return meta, tensors
-
-
-def read_metadata(path) -> dict:
-    """The header metadata of a safetensors file, without its tensors (and without torch); a
-    one-line InputError if it is not one."""
-    from safetensors import safe_open
-
-    try:
-        with safe_open(str(path), framework="numpy") as f:
-            return f.metadata() or {}
+        with safe_open(str(path), framework="pt" if tensors else "numpy") as f:
+            return f.metadata() or {}, {k: f.get_tensor(k) for k in f.keys()} if tensors else {}
     except FileNotFoundError:
         raise InputError(path, "no such model file") from None
     except Exception as e:  # safetensors raises its own error types for a bad header

@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict
 
 from dettools.errors import InputError
-from dettools.models import load_weights, read_metadata, read_safetensors
+from dettools.models import load_weights, read_safetensors
 
 
 def save(model, path, extra: dict | None = None, tensors: dict | None = None) -> None:
@@ -30,7 +30,11 @@ def header(path) -> tuple[dict, dict]:
     """(the model's config as a dict (ModelConfig's fields), its extra metadata) from a file written
     by save(), without its weights and without torch: what a pass needs of a model it may not run;
     a one-line InputError naming the file if it is not one."""
-    meta = read_metadata(path)
+    return _fields(path, read_safetensors(path, tensors=False)[0])
+
+
+def _fields(path, meta: dict) -> tuple[dict, dict]:
+    """header() of a file's metadata `meta`."""
     if "dettools.model" not in meta:
         raise InputError(path, "not a dettools repair model (no dettools.model metadata)")
     try:
@@ -47,12 +51,12 @@ def load(path):
     a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
     from dettools.repair.diffusion.nets import ModelConfig, RepairModel
 
-    fields, extra = header(path)
+    meta, tensors = read_safetensors(path)
+    fields, extra = _fields(path, meta)
     try:
         cfg = ModelConfig(**fields)
     except (TypeError, ValueError) as e:
         raise InputError(path, f"bad model config ({str(e)[:80]})") from None
-    _, tensors = read_safetensors(path)
     model = RepairModel(cfg)
     load_weights(path, model, tensors)
     model.eval()

@@ -15,8 +15,8 @@ For one interval (S, E) of a log (FramePipeline):
    prior (fill);
 4. each repaired crop is pasted back over a background made from frames S-1 and E with their
    blocks inpainted away (crops.py), and ArUco reads each draw's yaw in a box round the crop.
-Then `angles` (marker.py, with Track) turns every frame's yaws into the angle in the IMU's convention, with a 5-95% band
-over the draws.
+Then `angles` (marker.py, with Track) turns every frame's yaws into the angle in the IMU's
+convention, with a 5-95% band over the draws.
 
 An interval at the very start (no Clip_A) or end (no Clip_B) of the log takes the missing side's
 context from the other side's nearest frame repeated: the model has only seen two-sided gaps,
