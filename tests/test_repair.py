@@ -70,6 +70,26 @@ def test_one_cycle_sinusoid_is_filled_far_better_than_any_constant(method, noise
     assert rmse(truth[GAP].mean(), truth[GAP]) > 5 * tol
 
 
+def test_the_gp_fits_a_long_window_on_thinned_samples_and_conditions_on_all(monkeypatch):
+    """A 10 s window of 0.9 Hz turns (L3) with 0.3 deg noise and a 1 s gap: 270 samples, over
+    FIT_SAMPLES, so the hyperparameters come from every second one. The fill is as close to the
+    truth as the whole fit's, and it conditions on every sample (it differs from a fill of the
+    thinned samples alone); at FIT_SAMPLES samples or fewer nothing is thinned."""
+    from dettools.repair import baselines
+
+    t = np.arange(300) / 30
+    truth = 20 * np.sin(2 * np.pi * 0.9 * t)
+    y = truth + np.random.default_rng(3).normal(0, 0.3, 300)
+    gap = (t >= 5) & (t < 6)
+    thinned = baselines.gp(t[~gap], y[~gap], t[gap])
+    assert rmse(thinned, truth[gap]) < 0.1
+    assert np.max(np.abs(thinned - baselines.gp(t[~gap][::2], y[~gap][::2], t[gap]))) > 1e-3
+    short = baselines.gp(T[~GAP], y[:150][~GAP], T[GAP])  # 120 samples
+    monkeypatch.setattr(baselines, "FIT_SAMPLES", 10**6)
+    assert rmse(thinned, truth[gap]) < 1.5 * rmse(baselines.gp(t[~gap], y[~gap], t[gap]), truth[gap])
+    np.testing.assert_array_equal(short, baselines.gp(T[~GAP], y[:150][~GAP], T[GAP]))
+
+
 def test_paper_fft_is_one_pass_and_iterating_helps_on_l2():
     """At gamma = 0.01 the single pass fills the 1 s gap near the mean (about 25 deg off, as the
     paper's Table III has FFT at 22-25 deg); Gerchberg-Papoulis iterations recover the sine."""

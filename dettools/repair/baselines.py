@@ -250,7 +250,25 @@ def _gp(t, y, tq, restarts: int, seed: int, var, return_std: bool):
     return cond.predict(np.asarray(tq)[:, None]) * sd + mu
 
 
+# the most samples gp's hyperparameters are fitted on: more are thinned to every k-th (k the
+# smallest that leaves at most this many), and the fitted kernel then conditions on all of them.
+# A 5 s log (150 frames) is fitted whole; a fit's cost grows about cubically with its samples, and
+# on long logs the thinned fit was both 5x faster and closer to the IMU (docs/repair.md, "The GP
+# on long logs")
+FIT_SAMPLES = 150
+
+
 def _gp_fit(t, y, restarts: int, seed: int):
+    """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y) thinned to at
+    most FIT_SAMPLES samples, conditioned on all of (t, y)."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    k = -(-len(t) // FIT_SAMPLES)
+    g = _gp_kernels(t[::k], y[::k], restarts, seed)
+    return g if k == 1 else GaussianProcessRegressor(g.kernel_, normalize_y=True, optimizer=None).fit(t[:, None], y)
+
+
+def _gp_kernels(t, y, restarts: int, seed: int):
     """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y)."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
