@@ -26,6 +26,11 @@ reference measured in the same run, because these machines are noisy.
 - batch: 8 such logs through detect with --jobs 2, against --jobs 1 (the speed-up; about 2 on
   2 cores).
 
+Everything runs with glibc's allocator tuned as the det command tunes it (dettools/runtime.py),
+the reference decodes too: in a fresh process with the allocator as it comes, a decoded frame's
+pages are faulted in afresh for every frame, which made a plain decode 1.7-3x slower here
+(docs/scale.md, "The allocator").
+
 Accuracy has its own benchmarks: bench_fdd.py, bench_track.py, bench_repair.py (ratios against
 the best baseline) and bench_replay.py.
 """
@@ -43,7 +48,7 @@ from mcap.writer import Writer
 from rich.console import Console
 from rich.table import Table
 
-from dettools import topics
+from dettools import runtime, topics
 from dettools.log import LogReader, LogWriter
 from dettools.log.messages import image_schema
 from dettools.record.importer import ImportConfig, import_recording
@@ -60,6 +65,7 @@ def best_of(n, fn):
 
 
 def main():
+    runtime.tune_allocator()
     tmp = Path(tempfile.mkdtemp(prefix="detbench-"))
     rows = []
 

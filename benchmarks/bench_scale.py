@@ -81,7 +81,7 @@ def _jpeg(data: bytes) -> bytes:
 
 def run_pass(name: str, src: Path, dest: Path) -> tuple[float, float]:
     """(seconds of the pass, peak RSS in MB of its process), the pass run in a process of its own."""
-    code = "import sys, time; " + PASS[name] + "; print(time.perf_counter() - t)"
+    code = "import sys, time; from dettools import runtime; runtime.tune_allocator(); " + PASS[name] + "; print(time.perf_counter() - t)"  # as det does
     p = subprocess.Popen([sys.executable, "-c", code, str(src), str(dest)], stdout=subprocess.PIPE, text=True)
     out = p.stdout.read()
     _, status, usage = os.wait4(p.pid, 0)

@@ -13,17 +13,27 @@ q $B/det inject $D/raw.mcap --kind occlusion --interval 300:330 -o $D/i1.mcap --
 q $B/det inject $D/i1.mcap --kind occlusion --interval 900:930 -o $D/i2.mcap --force
 q $B/det inject $D/i2.mcap --kind occlusion --interval 1500:1530 -o $D/i3.mcap --force
 for x in raw i1; do q $B/det detect $D/$x.mcap -o $D/$x-d.mcap --force; q $B/det track $D/$x-d.mcap -o $D/$x-t.mcap --force; done
-$B/python - "$D" >> "$O" <<'P'
+# the reference decode in a fresh interpreter, with glibc's allocator as it comes and tuned as the
+# det command tunes it (dettools/runtime.py); the faster is the reference
+for how in default tuned; do $B/python - "$D" $how >> "$O" <<'P'
 import sys, time
+from dettools import runtime
+if sys.argv[2] == "tuned":
+    runtime.tune_allocator()
 from dettools.log import LogReader, messages
-from dettools.log.writer import LogWriter
-d = sys.argv[1]
-with LogReader(f"{d}/i3.mcap") as r:
+with LogReader(f"{sys.argv[1]}/i3.mcap") as r:
     data = [m.data for _, _, m in r.messages(["/camera/image"], log_time_order=True)]
 t = time.perf_counter()
 for x in data:
     messages.decode_image(x)
-print(f"decode {len(data)} frames {time.perf_counter() - t:.2f} s")
+print(f"decode {len(data)} frames, allocator {sys.argv[2]}, {time.perf_counter() - t:.2f} s")
+P
+done
+$B/python - "$D" >> "$O" <<'P'
+import sys, time
+from dettools.log import LogReader
+from dettools.log.writer import LogWriter
+d = sys.argv[1]
 t = time.perf_counter()
 with LogReader(f"{d}/raw-t.mcap") as r, LogWriter(f"{d}/copy.mcap", force=True) as w:
     w.copy_forward(r)

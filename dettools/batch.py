@@ -68,6 +68,10 @@ def _init_worker(threads: int) -> None:
     os.environ["OMP_NUM_THREADS"] = str(threads)
     import cv2
 
+    from dettools import runtime
+
+    runtime.tune_allocator()  # as the det command does (a spawned worker starts with glibc's defaults)
+
     cv2.setNumThreads(threads)
 
 

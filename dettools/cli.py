@@ -8,19 +8,15 @@ Heavy imports (cv2, torch) happen inside the commands, so `det --help` stays fas
 
 from __future__ import annotations
 
-import os
 import sys
 
 import click
 
-# FFmpeg inside OpenCV prints its own complaints ("moov atom not found") to stderr; a bad video is
-# reported in one line, so keep it quiet unless the user asks for its logs.
-os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+from dettools import __version__, registry, runtime
+from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option, repair_line, sim_only
+from dettools.errors import DetError
 
-from dettools import __version__, registry  # noqa: E402
-from dettools.cli_util import Default, IntervalType, Progress, batch_options, each, given, output_option, repair_line, sim_only  # noqa: E402
-from dettools.errors import DetError  # noqa: E402
+runtime.configure()  # OpenCV's own logging quiet, glibc's allocator tuned (dettools/runtime.py)
 
 
 class _Group(click.Group):

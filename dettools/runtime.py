@@ -1,0 +1,50 @@
+"""Process-wide settings: the `det` command applies them when it starts (`configure`), and each
+batch worker tunes its allocator; a library caller may call either itself.
+
+FFmpeg inside OpenCV prints its own complaints ("moov atom not found") to stderr; a bad video is
+reported in one line, so they are kept quiet unless the user asks for them (OpenCV reads these
+variables when it is first imported, which the commands do lazily).
+
+glibc's malloc takes a block over its mmap threshold straight from the kernel and gives it back
+when it is freed, and it gives back the free memory at the top of its heap past its trim
+threshold. Both thresholds start low (128 kB) and move with what the process frees, so in a
+fresh process a decoded frame (2.7 MB at 1280x720) often comes fresh from the kernel, every page
+of it faulted in and zeroed, and is handed back a moment later. On this project's machines that
+was half the time of a plain decode of a 60 s log (docs/scale.md, "The allocator"). With the
+mmap threshold at MMAP_THRESHOLD and the trim threshold at TRIM_THRESHOLD a freed frame's memory
+is kept for the next one.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+
+# mallopt's parameter numbers (glibc's malloc.h)
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+MMAP_THRESHOLD = 32 << 20  # bytes: blocks up to this come from the heap (glibc's own ceiling for its moving threshold)
+TRIM_THRESHOLD = 64 << 20  # bytes of free memory at the heap's top kept before any is given back
+
+
+def configure() -> None:
+    """OpenCV's and FFmpeg's logging quiet (unless the environment sets it) and the allocator tuned."""
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    tune_allocator()
+
+
+def tune_allocator() -> bool:
+    """Set glibc's mmap and trim thresholds (module docstring), unless the environment already
+    sets either (MALLOC_MMAP_THRESHOLD_, MALLOC_TRIM_THRESHOLD_: the user's choice stands).
+    True when both were set; False where the C library has no mallopt (not glibc) or it refused."""
+    if "MALLOC_MMAP_THRESHOLD_" in os.environ or "MALLOC_TRIM_THRESHOLD_" in os.environ:
+        return False
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    if not hasattr(libc, "gnu_get_libc_version"):  # glibc's own symbol: other C libraries' mallopt differ or do nothing
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
