@@ -97,7 +97,8 @@ def _run(args) -> list[dict]:
         track.run(fdd, tr, TrackConfig(), force=True)
         if model:  # --model: that diffusion model alone (e.g. one trained on a time budget)
             run(tr, rep, RepairConfig(methods=("diffusion",), samples=samples, model=model, steps=steps, decode=decode), force=True)
-            return [r for r in score_log(rep)[0] if r["method"] == "diffusion"] + [{"method": "diffusion:frames", **frame_quality(rep)}]
+            # the report names it diffusion+evidence where the evidence was used (the default)
+            return [{**r, "method": "diffusion"} for r in score_log(rep)[0] if r["method"].split("+")[0] == "diffusion"] + [{"method": "diffusion:frames", **frame_quality(rep)}]
         run(tr, rep, RepairConfig(methods=(*METHODS, *LEARNED), samples=samples, steps=steps, decode=decode), force=True)
         rows, _ = score_log(rep)
         rows.append({"method": "diffusion:frames", **frame_quality(rep)})

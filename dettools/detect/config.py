@@ -38,7 +38,7 @@ class FddConfig:
     grain_rise: float = 1.0  # the sensor noise's sigma this share over its reference: Gaussian noise
     smooth_drop: float = 0.5  # the noise's sigma this share under its reference: JPEG blocking, a denoiser
     glare_share: float = 0.05  # this share of the frame newly saturated: glare
-    shake_px: float = 8.0  # the camera moved by more than this from its rest pose: shake
+    shake_px: float = 8.0  # the picture moved by more than this since the frame before (quality.Shift): shake; runs up to SHAKE_GAP frames apart joined
     quality_frames: int = 60  # the reference: the median over this many frames either side
     onset_ratio: float = 3.0  # a run opens when D > P + onset_ratio * mean(recent D)
     recent_frames: int = 5  # how many frame-to-frame D values "recent" is (the onset rule)
