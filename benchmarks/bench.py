@@ -142,7 +142,7 @@ def main():
     from dettools import inject, repair, replay, track
     from dettools.inject import InjectConfig
     from dettools.registry import ANGLE_METHODS as METHODS
-    from dettools.repair.config import RepairConfig
+    from dettools.repair.config import DEFAULT_STEPS, RepairConfig
     from dettools.replay import ReplayConfig
     from dettools.track import TrackConfig
 
@@ -162,7 +162,7 @@ def main():
     t_sv = best_of(1, lambda: repair.run(trk, tmp / "base-sv.mcap", RepairConfig(methods=METHODS), force=True))
     rows.append(("  with self-validation (default, 6 stretches: the bands)", f"{t_sv:.2f} s", "the repair itself (stretches 0)", f"{t_sv / t_base:.2f}x"))
     t_diff = best_of(2, lambda: repair.run(trk, tmp / "diff.mcap", RepairConfig(methods=("diffusion",), stretches=0), force=True))
-    rows.append(("repair, diffusion (defaults: 1 draw, 10 steps), 1 s gap, whole pass", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
+    rows.append((f"repair, diffusion (defaults: 1 draw, {DEFAULT_STEPS} steps), 1 s gap, whole pass", f"{t_diff:.2f} s", f"the gap's duration ({gap_s:g} s)", f"{gap_s / t_diff:.2f}x"))
     t_dsv = best_of(1, lambda: repair.run(trk, tmp / "diff-sv.mcap", RepairConfig(methods=("diffusion",)), force=True))
     rows.append(("  with self-validation (default, 6 stretches: the bands)", f"{t_dsv:.2f} s", "the repair itself (stretches 0)", f"{t_dsv / t_diff:.2f}x"))
     # the same pass over the clean session (FDD finds no interval there): what any pass over 5 s
