@@ -53,6 +53,9 @@ def _current(entry: dict | None, key: dict, dest: Path) -> bool:
 def _call(task: Callable, src: str, dest: str, cfg) -> tuple[str, str | None]:
     """Run one task (it replaces `dest` atomically: an old output stays until the new one is
     whole); a DetError comes back as its one-line message (other errors are bugs)."""
+    from dettools import runtime
+
+    runtime.tune_allocator()  # as the det command does: a spawned or Ray worker starts with glibc's defaults
     try:
         task(Path(src), Path(dest), cfg, force=True)
         return src, None
@@ -67,10 +70,6 @@ def _init_worker(threads: int) -> None:
     seconds, for passes that never use it)."""
     os.environ["OMP_NUM_THREADS"] = str(threads)
     import cv2
-
-    from dettools import runtime
-
-    runtime.tune_allocator()  # as the det command does (a spawned worker starts with glibc's defaults)
 
     cv2.setNumThreads(threads)
 

@@ -9,10 +9,9 @@ glibc's malloc takes a block over its mmap threshold straight from the kernel an
 when it is freed, and it gives back the free memory at the top of its heap past its trim
 threshold. Both thresholds start low (128 kB) and move with what the process frees, so in a
 fresh process a decoded frame (2.7 MB at 1280x720) often comes fresh from the kernel, every page
-of it faulted in and zeroed, and is handed back a moment later. On this project's machines that
-was half the time of a plain decode of a 60 s log (docs/scale.md, "The allocator"). With the
-mmap threshold at MMAP_THRESHOLD and the trim threshold at TRIM_THRESHOLD a freed frame's memory
-is kept for the next one.
+of it faulted in and zeroed, and is handed back a moment later (docs/scale.md, "The allocator",
+has what that costs). With the mmap threshold at MMAP_THRESHOLD and the trim threshold at
+TRIM_THRESHOLD a freed frame's memory is kept for the next one.
 """
 
 from __future__ import annotations

@@ -252,9 +252,8 @@ def _gp(t, y, tq, restarts: int, seed: int, var, return_std: bool):
 
 # the most samples gp's hyperparameters are fitted on: more are thinned to every k-th (k the
 # smallest that leaves at most this many), and the fitted kernel then conditions on all of them.
-# A 5 s log (150 frames) is fitted whole; a fit's cost grows about cubically with its samples, and
-# on long logs the thinned fit was both 5x faster and closer to the IMU (docs/repair.md, "The GP
-# on long logs")
+# A 5 s log (150 frames) is fitted whole; a fit's cost grows about cubically with its samples
+# (docs/repair.md, "The GP on long logs", has the measurements)
 FIT_SAMPLES = 150
 
 

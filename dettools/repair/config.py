@@ -19,7 +19,7 @@ from dettools.errors import check
 # the warp prior fixes the turn, and the 1-D csdi imputer's do (docs/repair.md, "Speed and the
 # defaults", has the measurements).
 DEFAULT_SAMPLES = {"diffusion": 1, "regress": 1, "csdi": 8}
-DEFAULT_STEPS = 2  # diffusion sampling steps (of the L = 100 of a full chain): as accurate as 10 on both cameras (docs/repair.md, "The sampler's steps")
+DEFAULT_STEPS = 2  # diffusion sampling steps (of the L = 100 of a full chain), chosen on the tuning grid (docs/repair.md, "The sampler's steps")
 DECODES = registry.DECODES  # residual = warp + D(z) - D(E(warp)); direct = D(z) alone
 
 
