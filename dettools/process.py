@@ -25,6 +25,7 @@ from pathlib import Path
 from dettools import detect, repair, replay, track
 from dettools.detect import FddConfig
 from dettools.errors import ConfigError, OutputError
+from dettools.log.writer import scratch
 from dettools.repair import RepairConfig
 from dettools.replay import ReplayConfig
 from dettools.track import TrackConfig
@@ -71,10 +72,11 @@ def run(src: str | Path, dest: str | Path, cfg: ProcessConfig, *, force: bool = 
         return None if progress is None else (lambda done, total: progress(SHARE * k + SHARE * done // max(total, 1), SHARE * len(steps)))
 
     try:
-        found = detect.run(src, out["detect"], cfg.detect, force=True, progress=step("detect"))
-        fit = track.run(out["detect"], out["track"], cfg.track, force=True, progress=step("track"))
-        results = repair.run(out["track"], out["repair"], cfg.repair, force=True, progress=step("repair"))
-        played = replay.run(out["repair"], dest, cfg.replay, force=True, progress=step("replay")) if cfg.replay is not None else None
+        with scratch(*temps.values()):  # the logs between the stages are not fsynced (LogWriter)
+            found = detect.run(src, out["detect"], cfg.detect, force=True, progress=step("detect"))
+            fit = track.run(out["detect"], out["track"], cfg.track, force=True, progress=step("track"))
+            results = repair.run(out["track"], out["repair"], cfg.repair, force=True, progress=step("repair"))
+            played = replay.run(out["repair"], dest, cfg.replay, force=True, progress=step("replay")) if cfg.replay is not None else None
     finally:
         for t in temps.values():
             if t.exists():

@@ -176,3 +176,71 @@ def test_ahead_map_keeps_the_order_and_raises_at_its_item():
         for y in ahead_map(slow, range(20), workers=2, depth=3):
             got.append(y)
     assert got == [x * x for x in range(7)]
+
+
+def _frames_log(path, n: int, size: int = 60_000, seed: int = 0, twice: bool = False):
+    """A log of n incompressible 'frames' (random bytes, size each) at 10 ms steps; twice: each
+    also on a second topic, as a repaired channel carries the original frame."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    data = [rng.integers(0, 256, size, dtype=np.uint8).tobytes() for _ in range(n)]
+    with LogWriter(path) as w:
+        for i, d in enumerate(data):
+            w.write_image(topics.CAMERA_IMAGE, 10_000_000 * (i + 1), d, i)
+            if twice:
+                w.write_image("/camera/repaired/x", 10_000_000 * (i + 1), d, i)
+    return data
+
+
+def test_frame_data_reads_only_the_chunks_of_the_frames_it_is_asked_for(tmp_path, monkeypatch):
+    """frame_data gives the bytes of the frames asked for (none past the end), and reads those
+    frames' chunks only: far less of the file than a pass over the topic."""
+    out = tmp_path / "f.mcap"
+    data = _frames_log(out, 120)  # about 7 MB, 1 MB chunks
+    with LogReader(out) as r:
+        r.frame_times()  # the read every pass makes first (cached)
+        read, real = [0], r._file.read
+        monkeypatch.setattr(r._file, "read", lambda *a: (lambda b: read.__setitem__(0, read[0] + len(b)) or b)(real(*a)))
+        got = r.frame_data([3, 4, 5, 60, 119, 500])
+        assert got == {i: data[i] for i in (3, 4, 5, 60, 119)}
+        assert read[0] < 0.4 * out.stat().st_size, read[0]
+
+
+def test_frame_data_with_repeated_times_reads_the_topic_in_frame_order(tmp_path):
+    """Two frames at one log time are told apart by their order, as a pass over the topic does."""
+    out = tmp_path / "d.mcap"
+    with LogWriter(out) as w:
+        for i, t in enumerate([10, 20, 20, 30]):
+            w.write_image(topics.CAMERA_IMAGE, t, bytes([i]) * 10, i)
+    with LogReader(out) as r:
+        assert r.frame_data([1, 2, 3]) == {1: b"\x01" * 10, 2: b"\x02" * 10, 3: b"\x03" * 10}
+
+
+def test_chunks_still_find_a_frame_stored_twice(tmp_path):
+    """The chunks' fast zstd level (writer.ZSTD_LEVEL) still finds a frame written on two
+    channels in one chunk: the log is about half the size of its frames' bytes."""
+    out = tmp_path / "t.mcap"
+    data = _frames_log(out, 40, size=30_000, twice=True)
+    assert out.stat().st_size < 0.6 * 2 * sum(map(len, data))
+
+
+def test_scratch_logs_are_not_fsynced(tmp_path, monkeypatch):
+    """A LogWriter onto a path of `scratch` writes and renames its log without fsync; any other
+    fsyncs the file and its folder."""
+    import os
+
+    from dettools.log import writer
+
+    synced = []
+    monkeypatch.setattr(writer.os, "fsync", lambda fd: synced.append(fd))
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    with writer.scratch(a):
+        for p in (a, b):
+            with LogWriter(p) as w:
+                w.write_angle(topics.IMU_ANGLE, Angle(1, 1.0))
+            assert len(synced) == (0 if p == a else 2)
+    assert a.exists() and b.exists() and os.path.getsize(a) == os.path.getsize(b)
+    with LogWriter(tmp_path / "c.mcap", force=True) as w:  # outside the block: fsynced again
+        w.write_angle(topics.IMU_ANGLE, Angle(1, 1.0))
+    assert len(synced) == 4

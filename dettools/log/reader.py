@@ -109,11 +109,15 @@ class LogReader:
         return ch
 
     # --- records --------------------------------------------------------------------------
-    def messages(self, topics_: list[str] | None = None, log_time_order: bool = False, reverse: bool = False) -> Iterator[tuple[Schema | None, Channel, Message]]:
+    def messages(self, topics_: list[str] | None = None, log_time_order: bool = False, reverse: bool = False,
+                 start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """(schema, channel, message) records; file order by default (fastest, and the order
-        a copy should keep); reverse: latest first (log-time order only)."""
+        a copy should keep); reverse: latest first (log-time order only). start_ns, end_ns:
+        only the messages with start_ns <= log time < end_ns, reading only the chunks whose
+        time range meets that span (the chunk index's)."""
         try:
-            yield from self._reader.iter_messages(topics=topics_, log_time_order=log_time_order or reverse, reverse=reverse)
+            yield from self._reader.iter_messages(topics=topics_, start_time=start_ns, end_time=end_ns,
+                                                  log_time_order=log_time_order or reverse, reverse=reverse)
         except _READ_ERRORS as e:
             raise LogError(self.path, f"damaged MCAP while reading messages ({type(e).__name__}: {str(e)[:80]})") from None
 
@@ -206,6 +210,27 @@ class LogReader:
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
             yield i, m, img
+
+    def frame_data(self, want, topic: str = topics.CAMERA_IMAGE) -> dict[int, bytes]:
+        """{frame index: its message's bytes (the JPEG or PNG)} of the frames `want` (indexes
+        past the last frame are left out), reading only the chunks that hold them: each run of
+        consecutive frames is the time span of its frames (frame_times), so a pass that wants
+        the frames round a few intervals reads those, not the whole video. Where two frames
+        share a log time, a span would not tell them apart: the whole topic is read instead."""
+        times = self.frame_times(topic)
+        want = sorted({int(i) for i in want if 0 <= i < len(times)})
+        if len(times) > 1 and not (np.diff(times) > 0).all():
+            keep = set(want)
+            return {i: m.data for i, m in self.frame_messages(topic) if i in keep}
+        out: dict[int, bytes] = {}
+        runs = np.split(np.array(want, int), np.flatnonzero(np.diff(want) > 1) + 1) if want else []
+        for run in runs:
+            a, b = int(run[0]), int(run[-1])
+            for _, _, m in self.messages([topic], log_time_order=True, start_ns=int(times[a]), end_ns=int(times[b]) + 1):
+                out[int(np.searchsorted(times, m.log_time))] = m.data
+        if len(out) != len(want):
+            raise LogError(self.path, f"{topic}: {len(want)} frames asked for, {len(out)} found in their time spans (a damaged chunk index?)")
+        return out
 
     def sample_frames(self, topic: str = topics.CAMERA_IMAGE, count: int = 15, span: int = 900, scale: int = 1) -> list[np.ndarray]:
         """`count` frames spread over the first `span` frames, decoding only those (at 1/scale

@@ -13,10 +13,15 @@ import itertools
 import json
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
+import mcap.writer
+import zstandard
 from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
@@ -27,6 +32,39 @@ from dettools.log import messages
 _SERIAL = itertools.count()  # temporary names stay unique within a process
 CHUNK_SIZE = 1 << 20  # bytes of messages per chunk (a chunk is the unit of compression and of a crash's loss)
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+# zstd's level for a chunk. Nearly all of a log is JPEG bytes, which no level compresses; what zstd
+# does find there is a frame stored twice in one chunk (a repaired channel outside its intervals,
+# an injected log's /truth copy), and its fastest levels find that as well as level 3 does, at a
+# fraction of the time (docs/log-format.md, "Chunks").
+ZSTD_LEVEL = -1
+
+
+class _ChunkZstd:
+    """What mcap's Writer calls to compress a chunk (its module's `zstandard.compress`, which it
+    calls at zstd's default level 3: it has no option for the level), at ZSTD_LEVEL."""
+
+    @staticmethod
+    def compress(data: bytes) -> bytes:
+        return zstandard.compress(data, level=ZSTD_LEVEL)
+
+
+mcap.writer.zstandard = _ChunkZstd
+
+# The outputs of a longer command that it reads back and deletes before it ends (`det process`'s
+# logs between its stages, `det repair`'s between its passes): not fsynced, since no one may
+# keep them; a crash reruns the command. Set by `scratch`.
+_SCRATCH: ContextVar[frozenset[Path]] = ContextVar("scratch", default=frozenset())
+
+
+@contextmanager
+def scratch(*paths: str | Path) -> Iterator[None]:
+    """Within this block a LogWriter onto one of `paths` is a scratch log: written and renamed
+    into place as any other, but not fsynced."""
+    token = _SCRATCH.set(_SCRATCH.get() | {Path(p).absolute() for p in paths})
+    try:
+        yield
+    finally:
+        _SCRATCH.reset(token)
 
 
 @dataclass(frozen=True)
@@ -260,18 +298,22 @@ class LogWriter:
 
     # --- lifecycle ------------------------------------------------------------------------
     def finish(self) -> Path:
-        """Write the summary, fsync, and rename the temporary file onto the target."""
+        """Write the summary, fsync (not a scratch log), and rename the temporary file onto the target."""
         if not self._done:
+            durable = self.path.absolute() not in _SCRATCH.get()
             try:
                 self._mcap.finish()
                 self._file.flush()
-                os.fsync(self._file.fileno())
+                if durable:
+                    os.fsync(self._file.fileno())
                 self._file.close()
                 os.replace(self._tmp, self.path)
             except BaseException:
                 self.abort()
                 raise
             self._done = True
+            if not durable:
+                return self.path
             # make the rename itself durable
             fd = os.open(self.path.parent, os.O_RDONLY)
             try:

@@ -32,6 +32,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     from dataclasses import replace
 
     from dettools.errors import OutputError
+    from dettools.log.writer import scratch
     from dettools.repair import angles, video
 
     dest, src = Path(dest), Path(src)
@@ -51,7 +52,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             if not last:
                 temps.append(step_dest)
             one = replace(cfg, methods=(m,))
-            results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev, val=val)})
+            with scratch(*temps):  # the logs between the passes are not fsynced (LogWriter)
+                results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev, val=val)})
             step_src = step_dest
         if angle:
             results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src, evidence=ev, val=val)

@@ -164,7 +164,7 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     fit = track_fit(r)
     if jpeg is None and fit.get("dictionary_used") is not None and spans and valid.sum() >= 2:
         want = {i for s, e in spans for i in range(max(0, s - 1), min(n, e + 1))}  # compressed: memory grows by a JPEG a frame
-        jpeg = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want}
+        jpeg = r.frame_data(want)
     return collect(spans, noisy, angle, valid, fit, jpeg or {}, r.attachment(topics.ATTACHMENT_BACKGROUND), corners)
 
 

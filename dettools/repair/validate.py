@@ -193,7 +193,7 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     # stretch with the frames beside it (its evidence's context)
     want = {i for s, e in spans for i in ((s + e) // 2, s - 1 if s > 0 else e) if 0 <= i < n}
     want |= {i for _, (a, b) in plan for i in range(max(0, a - 1), min(n, b + 1))}
-    data = {i: m.data for i, (_, _, m) in enumerate(r.messages([topics.CAMERA_IMAGE], log_time_order=True)) if i in want} if want else {}
+    data = r.frame_data(want)
     png = r.attachment(topics.ATTACHMENT_BACKGROUND)
     plate = None if png is None else cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
     kinds = []
