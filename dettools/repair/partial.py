@@ -110,8 +110,10 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
     d = np.zeros_like(tpl.disc)
     d.ravel()[np.flatnonzero(tpl.disc)[::every]] = True
     cost, inl, vis = (np.empty((len(yaws), len(shifts))) for _ in range(3))
-    # (3, k, |disc|) uint8, channel-major: the largest over the channels is two elementwise maxima
-    views = np.round(np.stack([region[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts]).transpose(2, 0, 1)).astype(np.uint8)
+    # (3, k, |disc|) uint8, channel-major: the largest over the channels is two elementwise
+    # maxima. The region is rounded once, before it is cut into the k views.
+    region = np.round(region).astype(np.uint8)
+    views = np.stack([region[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts]).transpose(2, 0, 1)
     seen = np.stack([inside[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts])  # (k, |disc|) bool
     T = np.uint8(TRUNCATE)
     for a, y in enumerate(yaws):
