@@ -8,7 +8,9 @@ reference measured in the same run, because these machines are noisy.
   OpenCV alone (what an import that decoded its frames would pay at least: det import copies
   an MJPG video's JPEGs as they are), and beside it the same import with --reencode;
 - write: MB/s of LogWriter writing the payloads of a recorded log, against the plain mcap
-  writer writing the same payloads (both fsync at the end);
+  writer writing the same payloads (both fsync at the end, both compress their chunks at
+  writer.ZSTD_LEVEL, which importing dettools.log sets for mcap's Writer: the row is what
+  LogWriter adds to the writer it wraps);
 - detect (default and --preset paper) and track: frames/s on the 720p log with a 1 s
   occlusion, against decoding its JPEGs alone; track after detect (whose default half-size
   decode writes no markers, so track reads every frame) and, beside it, after detect
@@ -120,7 +122,7 @@ def main():
 
     t_plain = best_of(5, plain)
     t_ours = best_of(5, ours)
-    rows.append(("write JPEG payloads", f"{mb / t_ours:.0f} MB/s", f"plain mcap writer ({mb / t_plain:.0f} MB/s)", f"{t_plain / t_ours:.2f}x"))
+    rows.append(("write JPEG payloads", f"{mb / t_ours:.0f} MB/s", f"plain mcap writer, same zstd level ({mb / t_plain:.0f} MB/s)", f"{t_plain / t_ours:.2f}x"))
 
     # 4. FDD speed on the 720p log, against decoding the same JPEGs alone (detect decodes twice:
     # its forward and backward passes)
