@@ -202,7 +202,8 @@ def test_frame_data_reads_only_the_chunks_of_the_frames_it_is_asked_for(tmp_path
         r.frame_times()  # the read every pass makes first (cached)
         read, real = [0], r._file.read
         monkeypatch.setattr(r._file, "read", lambda *a: (lambda b: read.__setitem__(0, read[0] + len(b)) or b)(real(*a)))
-        got = r.frame_data([3, 4, 5, 60, 119, 500])
+        got = r.frame_data([3, 4, 5, 60, 119, 500, -1])
+        assert r.frame_data([]) == {}
         assert got == {i: data[i] for i in (3, 4, 5, 60, 119)}
         assert read[0] < 0.4 * out.stat().st_size, read[0]
 

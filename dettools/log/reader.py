@@ -213,12 +213,15 @@ class LogReader:
 
     def frame_data(self, want, topic: str = topics.CAMERA_IMAGE) -> dict[int, bytes]:
         """{frame index: its message's bytes (the JPEG or PNG)} of the frames `want` (indexes
-        past the last frame are left out), reading only the chunks that hold them: each run of
+        outside the frames are left out), reading only the chunks that hold them: each run of
         consecutive frames is the time span of its frames (frame_times), so a pass that wants
         the frames round a few intervals reads those, not the whole video. Where two frames
         share a log time, a span would not tell them apart: the whole topic is read instead."""
+        want = {int(i) for i in want}
+        if not want:
+            return {}
         times = self.frame_times(topic)
-        want = sorted({int(i) for i in want if 0 <= i < len(times)})
+        want = sorted(i for i in want if 0 <= i < len(times))
         if len(times) > 1 and not (np.diff(times) > 0).all():
             keep = set(want)
             return {i: m.data for i, m in self.frame_messages(topic) if i in keep}
