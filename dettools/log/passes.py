@@ -15,9 +15,11 @@ without an error (LogWriter); on an error nothing is left. The input is never mo
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from dettools.errors import InputError, OutputError
 from dettools.log.reader import LogReader
@@ -26,6 +28,22 @@ from dettools.log.writer import LogWriter, provenance
 
 def _hinted(topics_: dict[str, str] | Iterable[str]) -> dict[str, str]:
     return dict(topics_) if isinstance(topics_, dict) else {t: "" for t in topics_}
+
+
+@dataclass
+class Plan:
+    """What a pass writes, worked out before its copy, so that several passes of one command can
+    share one copy of the log (Pass.write): its pass record's parameters, the model files it
+    read, the topics it writes, on_frame(writer, i, message) writing its messages beside frame i,
+    and what the stage's run returns. size_factor: the output's size against the input's."""
+
+    params: dict
+    topics: Iterable[str]
+    on_frame: Callable
+    result: Any = None
+    models: tuple = ()
+    size_factor: float = 1.0
+    extra: dict = field(default_factory=dict)  # the stage's own, for the caller
 
 
 class Pass:
@@ -73,6 +91,19 @@ class Pass:
         for topic, hint in self.adds.items():
             if topic in have:
                 raise InputError(self.log, f"already has {topic}" + (f"; {hint}" if hint else ""))
+
+    def write(self, plans: list[Plan]) -> None:
+        """The output: the input copied forward once, with every plan's messages beside each
+        frame (the plans in order), each plan's topics made with its own provenance and each
+        plan recorded as a pass of its own, in order: the log the separate passes would write
+        one after the other, in one copy."""
+        provs = [provenance(self.tool, pl.params, [self.origin, *pl.models]) for pl in plans]
+        need = int(max(pl.size_factor for pl in plans) * self.log.stat().st_size)
+        with LogWriter(self.out, force=self.force, provenance=provs[0], inputs=[self.log], expected_bytes=need) as w:
+            w.topic_provenance.update({t: prov for pl, prov in zip(plans, provs) for t in pl.topics})
+            w.copy_forward(self.reader, lambda i, msg: [pl.on_frame(w, i, msg) for pl in plans])
+            for prov in provs:
+                w.add_pass(prov)
 
     @contextmanager
     def writer(self, parameters: dict, models: Iterable[str | Path] = (), size_factor: float = 1.0,

@@ -151,6 +151,7 @@ class LogWriter:
         if free < expected_bytes * 1.5 + (16 << 20):
             raise OutputError(self.path, f"not enough free disk ({free >> 20} MiB free, about {int(expected_bytes * 1.5) >> 20} MiB needed)")
         self.provenance = dict(provenance or {})
+        self.topic_provenance: dict[str, dict[str, str]] = {}  # a topic's own, where one pass of several writes it (Pass.write)
         if partial:
             self._tmp = partial_path(self.path)
             if self._tmp.exists() and not force:
@@ -202,16 +203,16 @@ class LogWriter:
         if topic not in self._channels:
             spec = schema_spec(schema_name)
             self._channel(topic, spec.name, self._schema_id(spec.name, spec.encoding, spec.data), spec.message_encoding,
-                          self.provenance if metadata is None else metadata)
+                          self.topic_provenance.get(topic, self.provenance) if metadata is None else metadata)
 
     def write(self, topic: str, schema_name: str, data: bytes, log_time: int, sequence: int = 0, publish_time: int | None = None) -> None:
         """Write one serialized message; the channel is created with this writer's provenance
-        on first use, and refuses a second type later."""
+        (or the topic's own, topic_provenance) on first use, and refuses a second type later."""
         known = self._channels.get(topic)
         if known is None:
             spec = schema_spec(schema_name)
             sid = self._schema_id(spec.name, spec.encoding, spec.data)
-            cid = self._channel(topic, spec.name, sid, spec.message_encoding, self.provenance)
+            cid = self._channel(topic, spec.name, sid, spec.message_encoding, self.topic_provenance.get(topic, self.provenance))
         elif known[1] != schema_name:
             raise DetError(f"{self.path}: topic {topic} has type {known[1]}; cannot write {schema_name} to it")
         else:

@@ -22,7 +22,9 @@ __all__ = ["DECODES", "DEFAULT_SAMPLES", "DEFAULT_STEPS", "RepairConfig", "run"]
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, keep: list | None = None) -> list[dict]:
     """Write `dest`: `src` plus /angle/<method> for every method of cfg (and
     /camera/repaired/<method> for the frame methods). Each frame method is one pass over the
-    video (a temporary log beside `dest`), then the angle methods one pass onto `dest`; only
+    video, then the angle methods one pass; the last frame method's pass and the angle methods'
+    share one copy of the log onto `dest` (Pass.write: each its own channels' provenance and its
+    own pass record), and every other frame method writes a temporary log beside `dest`. Only
     `dest` remains, and every channel's provenance names `src`, not a temporary.
 
     Returns one dict per method, in cfg's order of passes: {"method", "topic", "filled",
@@ -32,6 +34,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     from dataclasses import replace
 
     from dettools.errors import OutputError
+    from dettools.log.passes import Pass
     from dettools.log.writer import scratch
     from dettools.repair import angles, video
 
@@ -45,18 +48,24 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     if keep is not None and val is not None:
         keep.append(val)
     results, temps, step_src = [], [], src
+    angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
     try:
-        for k, m in enumerate(frame):
-            last = k == len(frame) - 1 and not angle
-            step_dest = dest if last else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
-            if not last:
+        for m in frame[:-1] if angle else frame:  # each frame method a pass of its own, the last onto dest
+            step_dest = dest if m == frame[-1] else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
+            if step_dest != dest:
                 temps.append(step_dest)
-            one = replace(cfg, methods=(m,))
             with scratch(*temps):  # the logs between the passes are not fsynced (LogWriter)
-                results.append({"method": m, **video.run(step_src, step_dest, one, force=True, progress=progress, origin=src, evidence=ev, val=val)})
+                results.append({"method": m, **video.run(step_src, step_dest, replace(cfg, methods=(m,)), force=True, progress=progress, origin=src, evidence=ev, val=val)})
             step_src = step_dest
-        if angle:
-            results += angles.run(step_src, dest, replace(cfg, methods=angle, model=None), force=True, origin=src, evidence=ev, val=val)
+        if angle and frame:  # the last frame method and the angle methods: two passes in one copy of the log
+            one = replace(cfg, methods=(frame[-1],))
+            v, a = video.claims(one), angles.claims(angle_cfg)
+            with Pass(step_src, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=src) as p:
+                plans = [video.prepare(p, one, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
+                p.write(plans)
+            results += [{"method": frame[-1], **plans[0].result}, *plans[1].result]
+        elif angle:
+            results += angles.run(step_src, dest, angle_cfg, force=True, origin=src, evidence=ev, val=val)
     finally:
         for t in temps:
             if t.exists():

@@ -18,7 +18,7 @@ import numpy as np
 from dettools import registry, topics
 from dettools.errors import InputError
 from dettools.log import messages
-from dettools.log.passes import Pass
+from dettools.log.passes import Pass, Plan
 from dettools.models import shipped
 from dettools.repair import calibrate, crops, validate
 from dettools.repair.baselines import KNOT_VARIANCE, NOISE_MODELS, fill_spread
@@ -196,51 +196,67 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
     intermediate of repair.run; evidence, val: what repair.run gathered once for every pass.
     """
+    with Pass(src, dest, "det repair", force=force, origin=origin, **claims(cfg)) as p:
+        plan = prepare(p, cfg, evidence, val)
+        p.write([plan])
+    return plan.result
+
+
+def claims(cfg: RepairConfig) -> dict:
+    """What the pass of cfg's angle methods needs and adds (Pass's arguments)."""
+    auto = registry.AUTO in cfg.methods
+    outs = [m for m in cfg.angle_methods if m != registry.AUTO] + ([registry.AUTO] if auto else [])
+    # /fdd/intervals is asked for first: a log without it has no tracked angle either, and detection comes first
+    needs = {topics.FDD_INTERVALS: "run `det detect` first", topics.ANGLE_CAMERA: "run `det track` first"}
+    return {"needs": needs, "adds": [topics.angle(m) for m in outs] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])}
+
+
+def prepare(p: Pass, cfg: RepairConfig, evidence=None, val: validate.Validation | None = None) -> Plan:
+    """cfg's angle methods on the log of the open pass `p` (run's work before its copy): its
+    Plan, writing each method's angles (and the evidence). A frame method that `auto` takes is
+    read from val.real, where its pass of this command put it, or else from the log."""
+    src = p.origin
     methods = [m for m in cfg.angle_methods if m != registry.AUTO]
     auto = registry.AUTO in cfg.methods
     samples = cfg.draws("csdi")
-    # /fdd/intervals is asked for first: a log without it has no tracked angle either, and detection comes first
-    needs = {topics.FDD_INTERVALS: "run `det detect` first", topics.ANGLE_CAMERA: "run `det track` first"}
     outs = methods + ([registry.AUTO] if auto else [])
-    adds = [topics.angle(m) for m in outs] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])
-    with Pass(src, dest, "det repair", needs=needs, adds=adds, force=force, origin=origin) as p:
-        times, angle, valid = tracked(p.reader, src)
-        series, observed, var, ev = _observations(p.reader, cfg, angle, valid, evidence)
-        val = validation(p.reader, src, cfg, angle, valid) if val is None else val
-        filled, scale, took = {}, {}, {}
-        for m in methods:
-            filled[m], scale[m], took[m] = _fill(src, m, cfg, times, series, observed, var)
-        _score(val, src, cfg, methods, times, angle, valid, (series, observed, var))
-        for m in (c for c in cfg.candidates if auto and c not in methods):  # a frame method, as its pass made it
-            if m in val.real:
-                filled[m], scale[m], took[m] = val.real[m][0], val.real[m][1], val.real[m][2] == 0
-            else:  # a pass of another command: its angle, read back (no self-validation: a reference band)
-                filled[m], scale[m], took[m] = frame_fill(p.reader, m, len(times)), np.ones(len(times)), observed
-        val.real.update({m: (filled[m], scale[m], calibrate.distance(took[m])) for m in filled})
-        bands = {m: calibrate.bands(val, m, *val.real[m], cfg) for m in filled}
-        report = calibrate.summary(val, bands, list(filled), cfg)
-        if auto:
-            filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, report, cfg, len(times), bands)
-        gaps = _Gaps(p.reader, src, methods, times, (series, observed, var))
-        with p.writer(_params(cfg, outs, methods, valid, report, ev, gaps)) as w:
-            def on_frame(i, msg):
-                gaps.write_before(w, msg.log_time)
-                for m in outs:
-                    if np.isnan(filled[m][i]):  # a frame method's frame with no angle (no marker outside the intervals)
-                        continue
-                    lo, hi = bands[m][0][i], bands[m][1][i]
-                    band = None if np.isnan(lo) else bands[m][2][i]
-                    w.write_angle(topics.angle(m), messages.Angle(
-                        msg.log_time, float(filled[m][i]), frame=i, low_deg=None if band is None else float(lo), high_deg=None if band is None else float(hi),
-                        samples=samples if m in LEARNED_ANGLE and not took[m][i] else None, band=band, method=chosen[i] if m == registry.AUTO else None))
-                if ev is not None:
-                    _write_evidence(w, ev, i, msg.log_time)
+    times, angle, valid = tracked(p.reader, src)
+    series, observed, var, ev = _observations(p.reader, cfg, angle, valid, evidence)
+    val = validation(p.reader, src, cfg, angle, valid) if val is None else val
+    filled, scale, took = {}, {}, {}
+    for m in methods:
+        filled[m], scale[m], took[m] = _fill(src, m, cfg, times, series, observed, var)
+    _score(val, src, cfg, methods, times, angle, valid, (series, observed, var))
+    for m in (c for c in cfg.candidates if auto and c not in methods):  # a frame method, as its pass made it
+        if m in val.real:
+            filled[m], scale[m], took[m] = val.real[m][0], val.real[m][1], val.real[m][2] == 0
+        else:  # a pass of another command: its angle, read back (no self-validation: a reference band)
+            filled[m], scale[m], took[m] = frame_fill(p.reader, m, len(times)), np.ones(len(times)), observed
+    val.real.update({m: (filled[m], scale[m], calibrate.distance(took[m])) for m in filled})
+    bands = {m: calibrate.bands(val, m, *val.real[m], cfg) for m in filled}
+    report = calibrate.summary(val, bands, list(filled), cfg)
+    if auto:
+        filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, report, cfg, len(times), bands)
+    gaps = _Gaps(p.reader, src, methods, times, (series, observed, var))
 
-            w.copy_forward(p.reader, on_frame)
-    return [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()) if m in took else int((~valid).sum()), "valid": int(valid.sum()),
-             **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
-             **({"chosen": [v["chosen"] for v in report], "bands": [[b] if (b := bands[m][2][s]) else [] for s, _ in val.intervals]} if m == registry.AUTO else {})}
-            for m in outs]
+    def on_frame(w, i, msg):
+        gaps.write_before(w, msg.log_time)
+        for m in outs:
+            if np.isnan(filled[m][i]):  # a frame method's frame with no angle (no marker outside the intervals)
+                continue
+            lo, hi = bands[m][0][i], bands[m][1][i]
+            band = None if np.isnan(lo) else bands[m][2][i]
+            w.write_angle(topics.angle(m), messages.Angle(
+                msg.log_time, float(filled[m][i]), frame=i, low_deg=None if band is None else float(lo), high_deg=None if band is None else float(hi),
+                samples=samples if m in LEARNED_ANGLE and not took[m][i] else None, band=band, method=chosen[i] if m == registry.AUTO else None))
+        if ev is not None:
+            _write_evidence(w, ev, i, msg.log_time)
+
+    result = [{"method": m, "topic": topics.angle(m), "filled": int((~took[m]).sum()) if m in took else int((~valid).sum()), "valid": int(valid.sum()),
+               **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
+               **({"chosen": [v["chosen"] for v in report], "bands": [[b] if (b := bands[m][2][s]) else [] for s, _ in val.intervals]} if m == registry.AUTO else {})}
+              for m in outs]
+    return Plan(_params(cfg, outs, methods, valid, report, ev, gaps), claims(cfg)["adds"], on_frame, result)
 
 
 def _params(cfg: RepairConfig, outs: list[str], methods: list[str], valid, report: list, ev, gaps) -> dict:

@@ -24,7 +24,7 @@ import numpy as np
 from dettools import registry, topics, vision
 from dettools.errors import ConfigError, InputError
 from dettools.log import messages
-from dettools.log.passes import Pass
+from dettools.log.passes import Pass, Plan
 from dettools.models import shipped
 from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
@@ -87,44 +87,56 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     log the provenance names, when `src` is an intermediate of repair.run; evidence, val: the
     Evidence and the validate.Validation repair.run gathered once for every pass (None:
     gathered here). progress(done, total) over the two passes through the frames (read, write)."""
+    with Pass(src, dest, "det repair", force=force, origin=origin, **claims(cfg)) as p:
+        plan = prepare(p, cfg, progress, evidence, val)
+        p.write([plan])
+    return plan.result
+
+
+def claims(cfg: RepairConfig) -> dict:
+    """What the pass of cfg's one frame method reads, needs and adds (Pass's arguments)."""
     (method,) = cfg.frame_methods
-    mod = _Model(method, cfg)
-    img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
     needs = {topics.FDD_INTERVALS: "run `det detect` first"}
     if cfg.evidence != "none":  # the evidence is read in det track's convention (repair/evidence.py)
         needs[topics.ANGLE_CAMERA] = "run `det track` first"
-    with Pass(src, dest, "det repair", reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, needs=needs,
-              adds=[img_topic, ang_topic], force=force, origin=origin) as p:
-        r = p.reader
-        n = r.count(topics.CAMERA_IMAGE)
-        intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
-        val = _validation(r, p.log, cfg, intervals) if val is None else val
-        track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=cfg.evidence != "none")
-        fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
-        readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
-        written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
-        ang = angles(yaw, yaw_s, fit, track.centres, track.window.centre)
-        seen = track.valid if ev is None else track.valid | ev.accepted
-        if val.stretches:
-            model, sampling, gen = mod.parts(seed_offset=1)
-            _validate(val, method, (model, track, sampling, gen), kept, yaw, fit, ang)
-        kept.clear()
-        fill = np.array([np.nan if a is None else a[0] for a in ang])
-        val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
-        lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
-        ang = [None if a is None else (a[0], None if np.isnan(lo[i]) else float(lo[i]), None if np.isnan(hi[i]) else float(hi[i]), a[3], band[i])
-               for i, a in enumerate(ang)]
-        params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
-                  "steps": cfg.steps, "prior": mod.prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
-                  "dictionary_used": ids[0], "marker_id_used": ids[1], "coverage": cfg.coverage,
-                  "validation": calibrate.summary(val, {method: (lo, hi, band)}, [method], replace(cfg, candidates=(method,))), **fit}
-        if ev is not None:
-            params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
-        with p.writer(params, models=[mod.path], size_factor=2) as w:
-            _write(w, r, (img_topic, ang_topic), written, ang, progress)
+    return {"reads": {topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, "needs": needs, "adds": [topics.repaired_image(method), topics.angle(method)]}
+
+
+def prepare(p: Pass, cfg: RepairConfig, progress=None, evidence=None, val=None) -> Plan:
+    """The repair of cfg's one frame method on the log of the open pass `p` (run's work before
+    its copy): its Plan, writing the repaired frames and their angles."""
+    (method,) = cfg.frame_methods
+    mod = _Model(method, cfg)
+    img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
+    r = p.reader
+    n = r.count(topics.CAMERA_IMAGE)
+    intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
+    val = _validation(r, p.log, cfg, intervals) if val is None else val
+    track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=cfg.evidence != "none")
+    fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
+    readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
+    written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
+    ang = angles(yaw, yaw_s, fit, track.centres, track.window.centre)
+    seen = track.valid if ev is None else track.valid | ev.accepted
+    if val.stretches:
+        model, sampling, gen = mod.parts(seed_offset=1)
+        _validate(val, method, (model, track, sampling, gen), kept, yaw, fit, ang)
+    kept.clear()
+    fill = np.array([np.nan if a is None else a[0] for a in ang])
+    val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
+    lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
+    ang = [None if a is None else (a[0], None if np.isnan(lo[i]) else float(lo[i]), None if np.isnan(hi[i]) else float(hi[i]), a[3], band[i])
+           for i, a in enumerate(ang)]
+    params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
+              "steps": cfg.steps, "prior": mod.prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
+              "dictionary_used": ids[0], "marker_id_used": ids[1], "coverage": cfg.coverage,
+              "validation": calibrate.summary(val, {method: (lo, hi, band)}, [method], replace(cfg, candidates=(method,))), **fit}
+    if ev is not None:
+        params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
     inside = [i for s, e in intervals for i in range(s, e)]
     read = sum(1 for i in inside if ang[i] is not None and ang[i][3] != 0)
-    return {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": mod.samples, **fit}
+    result = {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": mod.samples, **fit}
+    return Plan(params, (img_topic, ang_topic), _writes((img_topic, ang_topic), written, ang, progress), result, models=(mod.path,), size_factor=2)
 
 
 def _repair(mod: _Model, intervals: list, track: Track, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:
@@ -246,13 +258,13 @@ def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> t
     return track, vision.yaw(corners), kept, (dictionary, marker_id)
 
 
-def _write(w, r, out_topics: tuple[str, str], written: dict, ang: list, progress) -> None:
-    """Copy the log forward with the repaired image (or the original's bytes) and the angle of
-    every frame."""
+def _writes(out_topics: tuple[str, str], written: dict, ang: list, progress):
+    """on_frame(w, i, msg) of the copy: the repaired image (or the original's bytes) and the
+    angle of every frame."""
     img_topic, ang_topic = out_topics
     n = len(ang)
 
-    def on_frame(i, msg):
+    def on_frame(w, i, msg):
         t = msg.log_time
         if i in written:
             w.write_image(img_topic, t, written[i], frame=i)
@@ -264,4 +276,4 @@ def _write(w, r, out_topics: tuple[str, str], written: dict, ang: list, progress
         if progress:
             progress(n + i + 1, 2 * n)
 
-    w.copy_forward(r, on_frame, frame_topic=topics.CAMERA_IMAGE)
+    return on_frame
