@@ -245,3 +245,22 @@ def test_scratch_logs_are_not_fsynced(tmp_path, monkeypatch):
     with LogWriter(tmp_path / "c.mcap", force=True) as w:  # outside the block: fsynced again
         w.write_angle(topics.IMU_ANGLE, Angle(1, 1.0))
     assert len(synced) == 4
+
+
+def test_two_plans_share_one_copy_each_with_its_provenance_and_pass_record(tmp_path):
+    """Pass.write: every input message copied once, each plan's messages beside every frame,
+    each plan's topics made with its own parameters, and a pass record for each, in order."""
+    from dettools.log.passes import Pass, Plan
+
+    src, out = tmp_path / "in.mcap", tmp_path / "out.mcap"
+    _frames_log(src, 5, size=1000)
+    plans = [Plan({"step": k}, [f"/angle/p{k}"], lambda w, i, msg, k=k: w.write_angle(f"/angle/p{k}", Angle(msg.log_time, float(10 * k + i), frame=i)))
+             for k in (1, 2)]
+    with Pass(src, out, "det test", adds=[p.topics[0] for p in plans]) as p:
+        p.write(plans)
+    with LogReader(out) as r:
+        assert r.count(topics.CAMERA_IMAGE) == 5
+        for k in (1, 2):
+            assert list(r.angles(f"/angle/p{k}")[1]) == [10.0 * k + i for i in range(5)]
+            assert json.loads(r.channels()[f"/angle/p{k}"].metadata[topics.PROV_PARAMETERS]) == {"step": k}
+        assert [d[topics.PROV_PARAMETERS] for d in r.passes() if d[topics.PROV_TOOL] == "det test"] == [{"step": 1}, {"step": 2}]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,6 @@ class Plan:
     result: Any = None
     models: tuple = ()
     size_factor: float = 1.0
-    extra: dict = field(default_factory=dict)  # the stage's own, for the caller
 
 
 class Pass:
