@@ -221,6 +221,11 @@ def test_frame_data_with_repeated_times_reads_the_topic_in_frame_order(tmp_path)
 def test_chunks_still_find_a_frame_stored_twice(tmp_path):
     """The chunks' fast zstd level (writer.ZSTD_LEVEL) still finds a frame written on two
     channels in one chunk: the log is about half the size of its frames' bytes."""
+    import mcap.writer
+
+    from dettools.log import writer
+
+    assert mcap.writer.zstandard is writer._ChunkZstd  # what mcap's Writer compresses with
     out = tmp_path / "t.mcap"
     data = _frames_log(out, 40, size=30_000, twice=True)
     assert out.stat().st_size < 0.6 * 2 * sum(map(len, data))

@@ -24,6 +24,7 @@ MAGIC = b"\x89MCAP0\r\n"
 DEFAULT_FPS = 30.0  # a log of a single frame has no rate of its own: the paper's 30 FPS
 DEFAULT_PERIOD_NS = 33_333_333
 DEFAULT_JPEG_QUALITY = 90
+SPAN_GAP = 32  # frame_data reads frames fewer than this apart as one span (a 1 MB chunk holds 3-30 frames)
 # What a damaged file can make mcap-python raise besides McapError (struct unpacking, bad zstd
 # frames, bad UTF-8 in strings, absurd lengths).
 _READ_ERRORS = (McapError, OSError, struct.error, ValueError, KeyError, EOFError, OverflowError, MemoryError, UnicodeDecodeError, IndexError,
@@ -116,7 +117,7 @@ class LogReader:
         only the messages with start_ns <= log time < end_ns, reading only the chunks whose
         time range meets that span (the chunk index's)."""
         try:
-            yield from self._reader.iter_messages(topics=topics_, start_time=start_ns, end_time=end_ns,
+            yield from self._reader.iter_messages(topics=topics_, starting_at=start_ns, ending_before=end_ns,
                                                   log_time_order=log_time_order or reverse, reverse=reverse)
         except _READ_ERRORS as e:
             raise LogError(self.path, f"damaged MCAP while reading messages ({type(e).__name__}: {str(e)[:80]})") from None
@@ -214,7 +215,7 @@ class LogReader:
     def frame_data(self, want, topic: str = topics.CAMERA_IMAGE) -> dict[int, bytes]:
         """{frame index: its message's bytes (the JPEG or PNG)} of the frames `want` (indexes
         outside the frames are left out), reading only the chunks that hold them: each run of
-        consecutive frames is the time span of its frames (frame_times), so a pass that wants
+        frames (fewer than SPAN_GAP apart) is the time span of its frames (frame_times), so a pass that wants
         the frames round a few intervals reads those, not the whole video. Where two frames
         share a log time, a span would not tell them apart: the whole topic is read instead."""
         want = {int(i) for i in want}
@@ -222,15 +223,17 @@ class LogReader:
             return {}
         times = self.frame_times(topic)
         want = sorted(i for i in want if 0 <= i < len(times))
+        keep = set(want)
         if len(times) > 1 and not (np.diff(times) > 0).all():
-            keep = set(want)
             return {i: m.data for i, m in self.frame_messages(topic) if i in keep}
         out: dict[int, bytes] = {}
-        runs = np.split(np.array(want, int), np.flatnonzero(np.diff(want) > 1) + 1) if want else []
-        for run in runs:
-            a, b = int(run[0]), int(run[-1])
+        # one span for frames fewer than SPAN_GAP apart: their chunks would be read once for each
+        spans = np.split(np.array(want, int), np.flatnonzero(np.diff(want) >= SPAN_GAP) + 1) if want else []
+        for span in spans:
+            a, b = int(span[0]), int(span[-1])
             for _, _, m in self.messages([topic], log_time_order=True, start_ns=int(times[a]), end_ns=int(times[b]) + 1):
-                out[int(np.searchsorted(times, m.log_time))] = m.data
+                if (i := int(np.searchsorted(times, m.log_time))) in keep:
+                    out[i] = m.data
         if len(out) != len(want):
             raise LogError(self.path, f"{topic}: {len(want)} frames asked for, {len(out)} found in their time spans (a damaged chunk index?)")
         return out

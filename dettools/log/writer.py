@@ -4,6 +4,9 @@ A pass never modifies its input: it opens a LogWriter on a new path, copies ever
 input through it (`copy`, `copy_attachments_and_metadata`), and adds its own channels. The file
 is written under a temporary name beside the target and renamed into place by `finish()`; an
 exception inside `with LogWriter(...)` removes the temporary file, so no partial output is left.
+
+Importing this module sets the zstd level mcap's Writer compresses chunks at (ZSTD_LEVEL, by
+replacing the `zstandard` its module calls), for every mcap Writer in the process.
 """
 
 from __future__ import annotations
@@ -97,8 +100,9 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def provenance(tool: str, parameters: dict, inputs: list[str | Path] = ()) -> dict[str, str]:
-    """Channel metadata recording which tool made a channel, with what, from which file."""
+def provenance(tool: str, parameters: dict, inputs: list[str | Path] = (), sha256=file_sha256) -> dict[str, str]:
+    """Channel metadata recording which tool made a channel, with what, from which file (sha256:
+    the hash of a file, file_sha256 or a cache of it)."""
     meta = {
         topics.PROV_TOOL: tool,
         topics.PROV_VERSION: __version__,
@@ -106,7 +110,7 @@ def provenance(tool: str, parameters: dict, inputs: list[str | Path] = ()) -> di
     }
     if inputs:
         meta[topics.PROV_INPUT] = ",".join(Path(p).name for p in inputs)
-        meta[topics.PROV_INPUT_SHA256] = ",".join(file_sha256(p) for p in inputs)
+        meta[topics.PROV_INPUT_SHA256] = ",".join(sha256(p) for p in inputs)
     return meta
 
 

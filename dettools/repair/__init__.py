@@ -49,19 +49,20 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
         keep.append(val)
     results, temps, step_src = [], [], src
     angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
+    merge = bool(frame and angle) and val is not None  # val None: _shared found the log lacking, and a pass says what
     try:
-        for m in frame[:-1] if angle else frame:  # each frame method a pass of its own, the last onto dest
-            step_dest = dest if m == frame[-1] else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
+        for m in frame[:-1] if merge else frame:  # each frame method a pass of its own, the last onto dest (or the merged pass's input)
+            step_dest = dest if m == frame[-1] and not angle else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
             if step_dest != dest:
                 temps.append(step_dest)
             with scratch(*temps):  # the logs between the passes are not fsynced (LogWriter)
                 results.append({"method": m, **video.run(step_src, step_dest, replace(cfg, methods=(m,)), force=True, progress=progress, origin=src, evidence=ev, val=val)})
             step_src = step_dest
-        if angle and frame:  # the last frame method and the angle methods: two passes in one copy of the log
+        if merge:  # the last frame method and the angle methods: two passes in one copy of the log
             one = replace(cfg, methods=(frame[-1],))
-            v, a = video.claims(one), angles.claims(angle_cfg)
+            v, a, mod = video.claims(one), angles.claims(angle_cfg), video.model(one)
             with Pass(step_src, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=src) as p:
-                plans = [video.prepare(p, one, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
+                plans = [video.prepare(p, one, mod, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
                 p.write(plans)
             results += [{"method": frame[-1], **plans[0].result}, *plans[1].result]
         elif angle:

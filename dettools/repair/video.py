@@ -87,10 +87,17 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     log the provenance names, when `src` is an intermediate of repair.run; evidence, val: the
     Evidence and the validate.Validation repair.run gathered once for every pass (None:
     gathered here). progress(done, total) over the two passes through the frames (read, write)."""
+    mod = model(cfg)  # a bad model is refused before the log is read
     with Pass(src, dest, "det repair", force=force, origin=origin, **claims(cfg)) as p:
-        plan = prepare(p, cfg, progress, evidence, val)
+        plan = prepare(p, cfg, mod, progress, evidence, val)
         p.write([plan])
     return plan.result
+
+
+def model(cfg: RepairConfig) -> _Model:
+    """The model of cfg's one frame method, its header read and checked."""
+    (method,) = cfg.frame_methods
+    return _Model(method, cfg)
 
 
 def claims(cfg: RepairConfig) -> dict:
@@ -102,11 +109,10 @@ def claims(cfg: RepairConfig) -> dict:
     return {"reads": {topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, "needs": needs, "adds": [topics.repaired_image(method), topics.angle(method)]}
 
 
-def prepare(p: Pass, cfg: RepairConfig, progress=None, evidence=None, val=None) -> Plan:
-    """The repair of cfg's one frame method on the log of the open pass `p` (run's work before
-    its copy): its Plan, writing the repaired frames and their angles."""
+def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=None, val=None) -> Plan:
+    """The repair of cfg's one frame method with its model `mod` (model()) on the log of the open
+    pass `p` (run's work before its copy): its Plan, writing the repaired frames and their angles."""
     (method,) = cfg.frame_methods
-    mod = _Model(method, cfg)
     img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
     r = p.reader
     n = r.count(topics.CAMERA_IMAGE)
