@@ -55,30 +55,35 @@ class Pass:
     adds: the topics this pass writes, or {topic: hint}; one already in the log is refused:
       "already has /angle/gp" (a pass adds, it never rewrites).
     origin: the log the provenance names, when `log` is an intermediate of a longer command.
+    log: the input's path, or a LogReader of it the caller holds open (and closes), so that what
+      it has read already (the frame times, the angles) is not read again.
     """
 
-    def __init__(self, log: str | Path, out: str | Path, tool: str, *, reads: dict[str, str] | None = None,
+    def __init__(self, log: str | Path | LogReader, out: str | Path, tool: str, *, reads: dict[str, str] | None = None,
                  needs: dict[str, str] | None = None, adds: dict[str, str] | Iterable[str] = (), force: bool = False,
                  origin: str | Path | None = None):
-        self.log, self.out, self.tool, self.force = Path(log), Path(out), tool, force
+        self._own = not isinstance(log, LogReader)
+        self.reader: LogReader | None = None if self._own else log
+        self.log, self.out, self.tool, self.force = Path(log if self._own else log.path), Path(out), tool, force
         self.origin = Path(origin) if origin else self.log
         self.reads, self.needs, self.adds = dict(reads or {}), dict(needs or {}), _hinted(adds)
-        self.reader: LogReader | None = None
 
     def __enter__(self) -> Pass:
         # the output is refused before any work (LogWriter checks again when it opens it)
         if self.out.exists() and not self.force:
             raise OutputError(self.out, "already exists (use --force to overwrite)")
-        self.reader = LogReader(self.log)
+        if self._own:
+            self.reader = LogReader(self.log)
         try:
             self.check(self.reader)
         except BaseException:
-            self.reader.close()
+            self.__exit__()
             raise
         return self
 
     def __exit__(self, *exc) -> None:
-        self.reader.close()
+        if self._own:
+            self.reader.close()
 
     def check(self, r: LogReader) -> None:
         """The input has what this pass reads and lacks what it adds (InputError, one line)."""

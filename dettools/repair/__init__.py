@@ -34,7 +34,6 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     from dataclasses import replace
 
     from dettools.errors import OutputError
-    from dettools.log.passes import Pass
     from dettools.log.writer import scratch
     from dettools.repair import angles, video
 
@@ -44,7 +43,10 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     if dest.exists() and dest.resolve() == src.resolve():
         raise OutputError(dest, "is the input file; a pass never modifies its input")
     frame, angle = cfg.frame_methods, cfg.angle_methods
-    ev, val = _shared(src, cfg) if (frame and angle) or keep is not None else (None, None)
+    # one reader of src for what every pass shares and for the pass that reads src (None where
+    # src does not open: the pass says why)
+    r = _open(src) if (frame and angle) or keep is not None else None
+    ev, val = _shared(r, src, cfg) if r is not None else (None, None)
     if keep is not None and val is not None:
         keep.append(val)
     results, temps, step_src = [], [], src
@@ -59,37 +61,61 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
                 results.append({"method": m, **video.run(step_src, step_dest, replace(cfg, methods=(m,)), force=True, progress=progress, origin=src, evidence=ev, val=val)})
             step_src = step_dest
         if merge:  # the last frame method and the angle methods: two passes in one copy of the log
-            one = replace(cfg, methods=(frame[-1],))
-            v, a, mod = video.claims(one), angles.claims(angle_cfg), video.model(one)
-            with Pass(step_src, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=src) as p:
-                plans = [video.prepare(p, one, mod, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
-                p.write(plans)
-            results += [{"method": frame[-1], **plans[0].result}, *plans[1].result]
+            log = r if step_src == src else step_src  # the reader that gathered what the passes share, where it reads this log
+            results += _merged(log, dest, replace(cfg, methods=(frame[-1],)), angle_cfg, progress, src, (ev, val))
         elif angle:
             results += angles.run(step_src, dest, angle_cfg, force=True, origin=src, evidence=ev, val=val)
     finally:
         for t in temps:
             if t.exists():
                 os.unlink(t)
+        if r is not None:
+            r.close()
     return results
 
 
-def _shared(src: Path, cfg: RepairConfig):
-    """(the Evidence of `src` or None with evidence off, its self-validation stretches), gathered
-    once for every pass of one command (each pass would otherwise decode the intervals and read
-    the partial views again, and score its methods on other stretches than the others'); (None,
-    None) for a log a pass will refuse with its own message (no intervals, no tracked angle)."""
-    from dettools import topics
+def _open(src: Path):
+    """A LogReader of src, or None where it does not open (the pass reading it says why)."""
     from dettools.errors import DetError
     from dettools.log.reader import LogReader
+
+    try:
+        return LogReader(src)
+    except DetError:
+        return None
+
+
+def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progress, origin: Path, shared: tuple) -> list[dict]:
+    """The pass of frame method `one` and the pass of the angle methods of angle_cfg, from `log`
+    (a path, or an open LogReader of it) to `dest` in one copy of it (Pass.write); shared: (the
+    evidence, the self-validation) _shared gathered."""
+    from dettools.log.passes import Pass
+    from dettools.repair import angles, video
+
+    ev, val = shared
+    v, a, mod = video.claims(one), angles.claims(angle_cfg), video.model(one)
+    with Pass(log, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=origin) as p:
+        plans = [video.prepare(p, one, mod, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
+        p.write(plans)
+    (method,) = one.frame_methods
+    return [{"method": method, **plans[0].result}, *plans[1].result]
+
+
+def _shared(r, src: Path, cfg: RepairConfig):
+    """(the Evidence of the log `src` (read by `r`) or None with evidence off, its
+    self-validation stretches), gathered once for every pass of one command (each pass would
+    otherwise decode the intervals and read the partial views again, and score its methods on
+    other stretches than the others'); (None, None) for a log a pass will refuse with its own
+    message (no intervals, no tracked angle)."""
+    from dettools import topics
+    from dettools.errors import DetError
     from dettools.repair.angles import tracked, validation
     from dettools.repair.evidence import gather
 
     try:
-        with LogReader(src) as r:
-            if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
-                return None, None
-            _, angle, valid = tracked(r, src)
-            return (None if cfg.evidence == "none" else gather(r, angle, valid)), validation(r, src, cfg, angle, valid)
+        if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
+            return None, None
+        _, angle, valid = tracked(r, src)
+        return (None if cfg.evidence == "none" else gather(r, angle, valid)), validation(r, src, cfg, angle, valid)
     except DetError:
         return None, None
