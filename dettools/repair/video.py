@@ -30,6 +30,7 @@ from dettools.repair import calibrate
 from dettools.repair.config import RepairConfig
 from dettools.repair.diffusion.checkpoint import header
 from dettools.repair.diffusion.marker import Track, angles
+from dettools.repair.evidence import track_fit
 from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
@@ -256,7 +257,11 @@ def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> t
         if progress:
             progress(i + 1, 2 * n)
 
-    times, corners, dictionary, marker_id = markers(r, topics.CAMERA_IMAGE, TrackConfig(), on_frame=keep)
+    # the marker det track followed (its pass record), which the tracked angle is of: not looked for again
+    fit = track_fit(r)
+    known = fit.get("dictionary_used") is not None and fit.get("marker_id_used") is not None
+    follow = TrackConfig(dictionary=fit["dictionary_used"], marker_id=int(fit["marker_id_used"])) if known else TrackConfig()
+    times, corners, dictionary, marker_id = markers(r, topics.CAMERA_IMAGE, follow, on_frame=keep)
     try:
         track = Track(corners, valid_mask(r, n), times, vision.make_detector(dictionary), marker_id)
     except ValueError:
