@@ -46,13 +46,13 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     # one reader of src for what every pass shares and for the pass that reads src (None where
     # src does not open: the pass says why)
     r = _open(src) if (frame and angle) or keep is not None else None
-    ev, val = _shared(r, src, cfg) if r is not None else (None, None)
-    if keep is not None and val is not None:
-        keep.append(val)
     results, temps, step_src = [], [], src
-    angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
-    merge = bool(frame and angle) and val is not None  # val None: _shared found the log lacking, and a pass says what
     try:
+        ev, val = _shared(r, src, cfg) if r is not None else (None, None)
+        if keep is not None and val is not None:
+            keep.append(val)
+        angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
+        merge = bool(frame and angle) and val is not None  # val None: _shared found the log lacking, and a pass says what
         for m in frame[:-1] if merge else frame:  # each frame method a pass of its own, the last onto dest (or the merged pass's input)
             step_dest = dest if m == frame[-1] and not angle else dest.with_name(f".{dest.name}.{m}.tmp.mcap")
             if step_dest != dest:
