@@ -68,8 +68,8 @@ class Detector:
 
 # What Detector is, as a log's marker channel records it: a pass reuses the markers another
 # pass's scan read (scan_messages) only where this is the same, so it changes with Detector.
-DETECTOR = (f"OpenCV {cv2.__version__} ArucoDetector: CORNER_REFINE_SUBPIX; first in a square round the last marker, then the frame; "
-            "where nothing is found, again with a 43 px threshold window")
+DETECTOR = (f"OpenCV {cv2.__version__} ArucoDetector on the JPEG's luma (IMREAD_GRAYSCALE): CORNER_REFINE_SUBPIX; first in a square "
+            "round the last marker, then the frame; where nothing is found, again with a 43 px threshold window")
 # The square searched first round the marker of the frame before: REGION_SIDES times its side
 # plus REGION_MARGIN px each way (past the 23 px threshold windows and the corner refinement's),
 # rounded up to 64 px so few sizes occur; moved inside the frame rather than cut by its edge.
@@ -207,8 +207,9 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
     """(frame index, message, corners (4, 2) float32 or None) for each frame of `topic`: the
     marker an earlier pass's scan read (det detect's on the full frames, or det track's) where
     the frame is the one it read (its <topic>/marker message, the same CRC-32 of the frame's
-    message), else read here, decoding the frame. The same corners either way, so a later pass
-    decodes no frame it does not need for itself. The reading runs ahead in a thread of its own
+    message), else read here on the frame's luma (messages.decode_gray: what every kept
+    reading is made on, DETECTOR). The same corners either way, so a later pass decodes no frame
+    it does not need for itself. The reading runs ahead in a thread of its own
     (ahead), the decoding on a few (ahead_map), ArUco here."""
     last = None  # the marker on the frame before, where it was found
 
@@ -216,10 +217,10 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
         i, msg, reused = item
         if reused is not None:
             return i, msg, reused[0], None
-        img = messages.decode_image(msg.data)
-        if img is None:
+        gray = messages.decode_gray(msg.data)
+        if gray is None:
             raise LogError(reader.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")
-        return i, msg, None, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return i, msg, None, gray
 
     # the log read in a thread of its own, the frames decoded on OpenCV's threads
     # (cv2.getNumThreads(): the cores, or their share in a batch), ArUco here beside them
@@ -261,13 +262,15 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
     yield from give()
 
 
-def scan(frames, detector: Detector, marker_id: int | None):
+def scan(frames, detector: Detector, marker_id: int | None, luma: bool = False):
     """(frame index, message, BGR image, grey image, Marker or None) for each of `frames`
-    (LogReader.frames): the one marker scan detect, track and repair share, each frame searched
-    first round the marker of the frame before (detect's near)."""
+    (LogReader.frames), each frame searched first round the marker of the frame before (detect's
+    near). The grey is the BGR image's conversion; ArUco reads it, or with `luma` the frame's
+    own luma decoded besides (messages.decode_gray), as scan_messages does: det detect on the
+    full frames, whose markers later passes reuse."""
     last = None
     for i, msg, img in frames:
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        m = detect(detector, gray, marker_id, None if last is None else last.corners)
+        m = detect(detector, messages.decode_gray(msg.data) if luma else gray, marker_id, None if last is None else last.corners)
         last = m
         yield i, msg, img, gray, m

@@ -269,3 +269,22 @@ def test_two_plans_share_one_copy_each_with_its_provenance_and_pass_record(tmp_p
             assert list(r.angles(f"/angle/p{k}")[1]) == [10.0 * k + i for i in range(5)]
             assert json.loads(r.channels()[f"/angle/p{k}"].metadata[topics.PROV_PARAMETERS]) == {"step": k}
         assert [d[topics.PROV_PARAMETERS] for d in r.passes() if d[topics.PROV_TOOL] == "det test"] == [{"step": 1}, {"step": 2}]
+
+
+def test_decode_gray_is_the_jpegs_luma_close_to_the_colour_decodes_conversion():
+    """messages.decode_gray gives the JPEG's own grey (its Y plane), the frame's size, within a
+    few grey levels of the colour decode converted; None for a payload that is not an image."""
+    import cv2
+    import numpy as np
+
+    from dettools.log import messages
+
+    rng = np.random.default_rng(3)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (96, 128, 3), dtype=np.uint8), (7, 7), 2)
+    cv2.rectangle(img, (30, 20), (70, 60), (20, 200, 90), -1)
+    data = messages.encode_image(0, img, 90)
+    gray = messages.decode_gray(data)
+    conv = cv2.cvtColor(messages.decode_image(data), cv2.COLOR_BGR2GRAY)
+    assert gray.shape == (96, 128) and gray.dtype == np.uint8
+    assert np.abs(gray.astype(int) - conv).max() <= 3
+    assert messages.decode_gray(b"not a message") is None and messages.decode_gray(messages.image_message(0, b"")) is None

@@ -120,11 +120,12 @@ def test_alignment_inverts_at_the_steepest_tilt_and_keeps_nan():
 
 
 def _decodes(monkeypatch) -> list:
-    """Counts the frames decoded from here on (messages.decode_image calls)."""
+    """Counts the frames decoded from here on (messages.decode_image and decode_gray calls)."""
     from dettools.log import messages
 
-    calls, real = [], messages.decode_image
+    calls, real, real_gray = [], messages.decode_image, messages.decode_gray
     monkeypatch.setattr(messages, "decode_image", lambda data, scale=1: calls.append(1) or real(data, scale))
+    monkeypatch.setattr(messages, "decode_gray", lambda data: calls.append(1) or real_gray(data))
     return calls
 
 

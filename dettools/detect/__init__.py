@@ -75,8 +75,9 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
     if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
         scorer.imp_ref = float(np.median([scorer.impulses(g) for g in reference]))
     n = r.count(cfg.image_topic)
-    # read, decode and find the marker in a thread of its own, a few frames ahead of the comparison
-    frames = ahead(vision.scan(r.frames(cfg.image_topic, scale=scale), vision.make_detector(dictionary), marker_id))
+    # read, decode and find the marker in a thread of its own, a few frames ahead of the comparison;
+    # on the full frames ArUco reads each frame's luma, as det track does: their markers are kept
+    frames = ahead(vision.scan(r.frames(cfg.image_topic, scale=scale), vision.make_detector(dictionary), marker_id, luma=scale == 1))
     sc = scorer.forward(frames, n, progress)
     if cfg.baseline == "running":
         scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)

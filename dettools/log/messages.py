@@ -170,6 +170,19 @@ def decode_image(data: bytes, scale: int = 1) -> np.ndarray | None:
     return cv2.imdecode(buf, REDUCED[scale])
 
 
+def decode_gray(data: bytes) -> np.ndarray | None:
+    """Grey uint8 image (H, W) from a serialized foxglove.CompressedImage, at full size: a JPEG's
+    own luma (libjpeg's Y plane: no chroma is upsampled or converted, about 0.6x of a colour
+    decode's cost), a PNG's grey as OpenCV converts it; None if the payload does not decode.
+    What ArUco reads wherever its corners are kept (vision.scan_messages, vision.scan with luma)."""
+    try:
+        msg = CompressedImage.FromString(data)
+    except Exception:  # as decode_image
+        return None
+    buf = np.frombuffer(msg.data, np.uint8)
+    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+
+
 # --- FDD per-frame score and image annotations ------------------------------------------------
 def fdd_score(t_ns: int, frame: int, d: int, impulses: int, roi: bool, anomalous: bool) -> bytes:
     msg = {"timestamp": stamp(t_ns), "frame": int(frame), "d": int(d), "impulses": int(impulses), "roi": bool(roi), "anomalous": bool(anomalous)}

@@ -226,8 +226,8 @@ class _Frames:
         if self.corners is not None:
             c = self.corners[i] if 0 <= i < len(self.corners) else None
             return None if c is None or np.isnan(c).any() else vision.Marker(-1 if self.marker_id is None else self.marker_id, c)
-        img = self.image(i)
-        return None if img is None else vision.detect(self.detector, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), self.marker_id)
+        gray = messages.decode_gray(self.jpeg[i]) if i in self.jpeg else None  # the frame's luma, as det track reads it
+        return None if gray is None else vision.detect(self.detector, gray, self.marker_id)
 
 
 def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: np.ndarray, span: tuple[int, int]) -> None:

@@ -253,7 +253,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     for i, img in frames.items():
         bad = fx(img, (i - a + 0.5) / (b - a))
         st.jpeg[i] = jpeg[i] = messages.encode_image(int(times[i]), bad, quality)
-        m = vision.detect(detector, cv2.cvtColor(messages.decode_image(st.jpeg[i]), cv2.COLOR_BGR2GRAY), fit.get("marker_id_used"))
+        m = vision.detect(detector, messages.decode_gray(st.jpeg[i]), fit.get("marker_id_used"))  # on its luma, as track reads
         if m is not None:  # ... and the degraded ones as ArUco reads them
             raw[i] = float(evidence_.nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
     st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png)
