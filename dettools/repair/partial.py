@@ -105,25 +105,35 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
     green block on a red floor can have the floor's grey). region: the frame round the expected
     centre, (P + 2 S, P + 2 S, 3) with S the largest shift; inside (P + 2 S, P + 2 S): its
     pixels inside the frame. every: one disc pixel in `every` (the coarse search)."""
-    P = tpl.block.shape[0]
-    S = (region.shape[0] - P) // 2
-    d = np.zeros_like(tpl.disc)
-    d.ravel()[np.flatnonzero(tpl.disc)[::every]] = True
+    P, R = tpl.block.shape[0], region.shape[0]
+    S = (R - P) // 2
+    at = np.flatnonzero(tpl.disc)[::every]  # the compared pixels, flat in the P x P template (|disc|,)
+    rows, cols = np.divmod(at, P)
+    idx = (S + shifts[:, 1, None] + rows) * R + (S + shifts[:, 0, None] + cols)  # the same pixels of each shifted view, flat in the region (k, |disc|)
     cost, inl, vis = (np.empty((len(yaws), len(shifts))) for _ in range(3))
-    # (3, k, |disc|) uint8, channel-major: the largest over the channels is two elementwise
-    # maxima. The region is rounded once, before it is cut into the k views.
-    region = np.round(region).astype(np.uint8)
-    views = np.stack([region[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts]).transpose(2, 0, 1)
-    seen = np.stack([inside[S + dy : S + dy + P, S + dx : S + dx + P][d] for dx, dy in shifts])  # (k, |disc|) bool
-    T = np.uint8(TRUNCATE)
+    # (3, k, |disc|) uint8, channel-major and contiguous, so that the largest over the channels is
+    # two elementwise maxima and every operation below runs on whole rows (np.take, not fancy
+    # indexing: about 10x faster here). The region is rounded once, before it is cut into views.
+    views = np.take(np.round(region).astype(np.uint8).transpose(2, 0, 1).reshape(3, -1), idx, axis=1)
+    seen = np.take(inside.ravel(), idx)  # (k, |disc|) bool
+    every_seen, seen_f = bool(seen.all()), seen.astype(np.float32)
+    T = np.full(seen.shape, TRUNCATE, np.uint8)  # an array, not a scalar: numpy's minimum with a scalar is about 10x slower
+    hi, lo = np.empty_like(views), np.empty_like(views)
     for a, y in enumerate(yaws):
-        r = crops.rotate(tpl.block, tpl.centre, float(y) - tpl.yaw)[d].T  # the render at yaw y and its weights, (4, |disc|)
+        # the render at yaw y and its weights, (4, |disc|), contiguous rows (a strided row makes
+        # each broadcast below several times slower)
+        r = np.ascontiguousarray(np.take(crops.rotate(tpl.block, tpl.centre, float(y) - tpl.yaw).reshape(-1, 4), at, axis=0).T)
         rc = np.round(r[:3]).astype(np.uint8)[:, None]
-        diff = np.maximum(views, rc) - np.minimum(views, rc)  # |view - render| in uint8, (3, k, |disc|)
-        diff = np.minimum(np.maximum(np.maximum(diff[0], diff[1]), diff[2]), T) * seen  # (k, |disc|); out of the frame: 0
+        np.maximum(views, rc, out=hi)
+        np.subtract(hi, np.minimum(views, rc, out=lo), out=hi)  # |view - render| in uint8, (3, k, |disc|)
+        diff = np.minimum(np.maximum(np.maximum(hi[0], hi[1]), hi[2]), T)  # (k, |disc|)
+        near = diff < T
+        if not every_seen:  # out of the frame: no cost, not an inlier
+            diff *= seen
+            near &= seen
         w = r[3]
-        n = np.maximum(seen @ w, 1e-6)  # the block's weight inside the frame, (k,)
-        cost[a], inl[a], vis[a] = diff.astype(np.float32) @ w / n, ((diff < T) & seen) @ w / n, n / max(float(w.sum()), 1e-6)
+        n = np.maximum(seen_f @ w, 1e-6)  # the block's weight inside the frame, (k,)
+        cost[a], inl[a], vis[a] = diff.astype(np.float32) @ w / n, near @ w / n, n / max(float(w.sum()), 1e-6)
     cost[vis < MIN_VISIBLE] = np.inf
     return cost, inl, vis
 
