@@ -28,6 +28,7 @@ import numpy as np
 
 from dettools import inject, topics, vision
 from dettools.log import messages
+from dettools.log.ahead import ahead_map
 from dettools.log.reader import LogReader
 from dettools.repair import evidence as evidence_
 from dettools.repair.calibrate import MIN_STRETCHES
@@ -237,8 +238,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     if st.kind == "frozen":  # stale frames hold no evidence, as the real interval's hold none
         st.evidence = evidence_.collect([], [], angle, st.observed(valid), fit, {}, png)
         return st
-    frames = {i: messages.decode_image(data[i]) for i in range(a, b) if i in data}
-    first = frames.get(a)
+    first = messages.decode_image(data[a]) if a in data else None
     if first is None:
         return st
     al = Alignment.of(fit)
@@ -250,10 +250,21 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     line = np.interp(np.arange(len(angle)), np.flatnonzero(~np.isnan(seen)), seen[~np.isnan(seen)])
     raw = np.where(st.observed(valid), angle, np.nan)  # what det track would have read: the valid frames as they are ...
     jpeg = {i: data[i] for i in (a - 1, b) if i in data}
-    for i, img in frames.items():
-        bad = fx(img, (i - a + 0.5) / (b - a))
-        st.jpeg[i] = jpeg[i] = messages.encode_image(int(times[i]), bad, quality)
-        m = vision.detect(detector, messages.decode_gray(st.jpeg[i]), fit.get("marker_id_used"))  # on its luma, as track reads
+    # each frame decoded, and its degraded version encoded and read, on OpenCV's threads (the
+    # cores); the effect itself in frame order, as it draws from its generator frame by frame
+    workers = max(1, cv2.getNumThreads())
+
+    def degraded():
+        for i, img in ahead_map(lambda i: (i, messages.decode_image(data[i])), [i for i in range(a, b) if i in data], workers):
+            yield i, fx(img, (i - a + 0.5) / (b - a))
+
+    def read(item):
+        i, bad = item
+        enc = messages.encode_image(int(times[i]), bad, quality)
+        return i, enc, vision.detect(detector, messages.decode_gray(enc), fit.get("marker_id_used"))  # on its luma, as track reads
+
+    for i, enc, m in ahead_map(read, degraded(), workers):
+        st.jpeg[i] = jpeg[i] = enc
         if m is not None:  # ... and the degraded ones as ArUco reads them
             raw[i] = float(evidence_.nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
     st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png)
