@@ -16,7 +16,7 @@ Model, for a frame of w x h pixels, centre c = ((w - 1) / 2, (h - 1) / 2):
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -129,7 +129,16 @@ class Lens:
 
     def maps(self) -> tuple[np.ndarray, np.ndarray]:
         """(map_x, map_y) (H, W) float32 for cv2.remap: for each recorded pixel, where it falls
-        in the top-down view (to_view)."""
-        yy, xx = np.mgrid[0 : self.height, 0 : self.width].astype(np.float64)
-        p = self.to_view(np.c_[xx.ravel(), yy.ravel()])
-        return tuple(p[:, k].reshape(self.height, self.width).astype(np.float32) for k in (0, 1))
+        in the top-down view (to_view). Made once per lens (_maps: a lens is its values, so the
+        lens of every Alignment of one log is one key), read-only."""
+        return _maps(self)
+
+
+@lru_cache(maxsize=4)
+def _maps(lens: Lens) -> tuple[np.ndarray, np.ndarray]:
+    yy, xx = np.mgrid[0 : lens.height, 0 : lens.width].astype(np.float64)
+    p = lens.to_view(np.c_[xx.ravel(), yy.ravel()])
+    out = tuple(p[:, k].reshape(lens.height, lens.width).astype(np.float32) for k in (0, 1))
+    for m in out:
+        m.flags.writeable = False  # shared by every caller of this lens
+    return out

@@ -117,6 +117,7 @@ class OutOfFrame:
         h, w = shape
         self.plate = plate.astype(np.float32)
         self.lens = lens
+        self._last: tuple = (None, None)  # (offset, its remap maps): _remap
         mask = self.mask(first)
         ys, xs = np.nonzero(mask > 0.5)
         if xs.size == 0:
@@ -142,8 +143,20 @@ class OutOfFrame:
     def detail(self) -> dict:
         return {"direction": [round(float(v), 3) for v in self.dir], "distance_px": round(self.dist, 1)}
 
+    def _remap(self, off: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        """(map_x, map_y) (h, w) float32 of the move by `off` (px in the view) through the lens:
+        to_camera of every pixel, about half a frame's cost, made again only where the offset
+        changes (it holds over the middle of the interval: envelope)."""
+        key = (float(off[0]), float(off[1]))
+        if self._last[0] != key:
+            vx, vy = self.view
+            src = self.lens.to_camera(np.c_[vx.ravel() - off[0], vy.ravel() - off[1]]).astype(np.float32)
+            self._last = (key, (src[:, 0].reshape(h, w), src[:, 1].reshape(h, w)))
+        return self._last[1]
+
     def mask(self, img: np.ndarray) -> np.ndarray:
-        diff = np.abs(img.astype(np.float32) - self.plate).max(axis=2)
+        d = np.abs(img.astype(np.float32) - self.plate)
+        diff = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])  # the largest over the channels (numpy's max(axis=2) is ~20x slower)
         m = (diff > 30).astype(np.uint8)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
         m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k, iterations=2)
@@ -158,9 +171,7 @@ class OutOfFrame:
             m = cv2.warpAffine(self.mask(img), M, (w, h))[..., None]
             fg = cv2.warpAffine(img, M, (w, h)).astype(np.float32)
         else:  # dst(q) = src(to_camera(to_view(q) - off)): the move made in the view
-            vx, vy = self.view
-            src = self.lens.to_camera(np.c_[vx.ravel() - off[0], vy.ravel() - off[1]]).astype(np.float32)
-            mx, my = src[:, 0].reshape(h, w), src[:, 1].reshape(h, w)
+            mx, my = self._remap(off, h, w)
             m = cv2.remap(self.mask(img), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)[..., None]
             fg = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
         return np.clip(fg * m + self.plate * (1 - m), 0, 255).astype(np.uint8)
