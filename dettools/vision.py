@@ -8,7 +8,6 @@ image's downward rows flipped, is the marker's yaw seen from above for a camera 
 from __future__ import annotations
 
 import json
-import zlib
 from dataclasses import dataclass
 
 import cv2
@@ -18,6 +17,7 @@ from dettools import topics
 from dettools.errors import LogError
 from dettools.log import messages
 from dettools.log.ahead import ahead, ahead_map
+from dettools.log.crc import crc32
 
 # Dictionaries tried when none is given, most common first (the sim uses the first two).
 AUTODETECT = ["DICT_4X4_50", "DICT_5X5_50", "DICT_6X6_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL", "DICT_APRILTAG_36h11"]
@@ -248,7 +248,7 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
     def give():
         for i, msg in held:
             hit = cache.pop(i, None)
-            yield i, msg, ((hit[0],) if hit is not None and hit[1] == zlib.crc32(msg.data) else None)
+            yield i, msg, ((hit[0],) if hit is not None and hit[1] == crc32(msg.data) else None)
         held.clear()
 
     for _, ch, msg in reader.messages(read, log_time_order=True):

@@ -288,3 +288,27 @@ def test_decode_gray_is_the_jpegs_luma_close_to_the_colour_decodes_conversion():
     assert gray.shape == (96, 128) and gray.dtype == np.uint8
     assert np.abs(gray.astype(int) - conv).max() <= 3
     assert messages.decode_gray(b"not a message") is None and messages.decode_gray(messages.image_message(0, b"")) is None
+
+
+def test_mcaps_crcs_are_zlib_ngs_and_the_same_as_zlibs(tmp_path):
+    """dettools.log.crc hands mcap-python's modules zlib-ng for their CRC-32: a log written here has
+    chunk CRCs that the standard library's zlib computes too (any MCAP reader checks the same)."""
+    import zlib
+
+    import mcap.writer
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from dettools.log import crc
+
+    assert mcap.writer.zlib is crc.zlib_ng and crc.crc32(b"dettools") == zlib.crc32(b"dettools")
+    path = tmp_path / "a.mcap"
+    with LogWriter(path) as w:
+        for i in range(50):
+            w.write_angle("/a", Angle(i * 1_000_000, float(i), frame=i))
+    with open(path, "rb") as f:
+        chunks = [r for r in StreamReader(f, skip_magic=False, emit_chunks=True, validate_crcs=False).records if isinstance(r, Chunk)]
+    assert chunks and all(zlib.crc32(zstandard.decompress(c.data, c.uncompressed_size)) == c.uncompressed_crc != 0 for c in chunks)
+    with LogReader(path) as r:  # and our reader, which checks every chunk, reads it
+        assert len(list(r.messages(["/a"]))) == 50

@@ -8,7 +8,6 @@ and Raw Messages panels read directly.
 from __future__ import annotations
 
 import json
-import zlib
 from dataclasses import dataclass, field
 from importlib import resources
 
@@ -24,6 +23,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from dettools import topics
+from dettools.log.crc import crc32
 
 _NS = 1_000_000_000
 
@@ -195,7 +195,7 @@ def marker(t_ns: int, frame: int, corners: np.ndarray, image_data: bytes) -> byt
     ArUco gave (exactly: JSON writes the shortest decimal that reads back to the same double)."""
     found = not np.isnan(corners[0, 0])
     msg = {"timestamp": stamp(t_ns), "frame": int(frame), "found": found, "corners": [float(v) for v in corners.ravel()] if found else [],
-           "message_crc32": zlib.crc32(image_data)}
+           "message_crc32": crc32(image_data)}
     return json.dumps(msg, separators=(",", ":")).encode()
 
 
