@@ -156,7 +156,7 @@ class OutOfFrame:
 
     def mask(self, img: np.ndarray) -> np.ndarray:
         d = np.abs(img.astype(np.float32) - self.plate)
-        diff = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])  # the largest over the channels (numpy's max(axis=2) is ~20x slower)
+        diff = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])  # the largest over the channels (numpy's max(axis=2) is far slower)
         m = (diff > 30).astype(np.uint8)
         k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
         m = cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, k), cv2.MORPH_CLOSE, k, iterations=2)

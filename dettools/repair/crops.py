@@ -113,7 +113,7 @@ def keep_observed(generated: np.ndarray, observed: np.ndarray, expected: np.ndar
     in; None: `generated` itself) by TRUST_GREY in a blob TRUST_BLOB wide. The data consistency
     of DDNM and DDRM: the model fills only what the observation does not show."""
     d = cv2.absdiff(generated if expected is None else expected, observed)
-    d = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])  # the largest over the channels (numpy's max(axis=2) is ~20x slower)
+    d = np.maximum(np.maximum(d[..., 0], d[..., 1]), d[..., 2])  # the largest over the channels (numpy's max(axis=2) is far slower)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (TRUST_BLOB, TRUST_BLOB))
     bad = cv2.dilate(cv2.morphologyEx((d > TRUST_GREY).astype(np.uint8), cv2.MORPH_OPEN, k), k)
     return np.where(bad[..., None] > 0, generated, observed)

@@ -112,12 +112,12 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
     idx = (S + shifts[:, 1, None] + rows) * R + (S + shifts[:, 0, None] + cols)  # the same pixels of each shifted view, flat in the region (k, |disc|)
     cost, inl, vis = (np.empty((len(yaws), len(shifts))) for _ in range(3))
     # (3, k, |disc|) uint8, channel-major and contiguous, so that the largest over the channels is
-    # two elementwise maxima and every operation below runs on whole rows (np.take, not fancy
-    # indexing: about 10x faster here). The region is rounded once, before it is cut into views.
+    # two elementwise maxima and every operation below runs on whole rows (np.take: fancy
+    # indexing is far slower here). The region is rounded once, before it is cut into views.
     views = np.take(np.round(region).astype(np.uint8).transpose(2, 0, 1).reshape(3, -1), idx, axis=1)
     seen = np.take(inside.ravel(), idx)  # (k, |disc|) bool
     every_seen, seen_f = bool(seen.all()), seen.astype(np.float32)
-    T = np.full(seen.shape, TRUNCATE, np.uint8)  # an array, not a scalar: numpy's minimum with a scalar is about 10x slower
+    T = np.full(seen.shape, TRUNCATE, np.uint8)  # an array, not a scalar: numpy's minimum with a scalar is far slower
     hi, lo = np.empty_like(views), np.empty_like(views)
     for a, y in enumerate(yaws):
         # the render at yaw y and its weights, (4, |disc|), contiguous rows (a strided row makes
