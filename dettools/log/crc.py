@@ -1,7 +1,8 @@
 """CRC-32 for the log layer: zlib-ng's, the same CRC-32 as zlib's (the one MCAP specifies for
-its chunks, summary and data section), several times faster (docs/scale.md, "Session 13"). Every log is checked chunk by chunk as it is read (LogReader validates CRCs) and
-summed as it is written, and the marker channel names each frame by its CRC-32 (messages.marker),
-so a pass over a 300 MB log computes several.
+its chunks, summary and data section), several times faster (docs/scale.md, "Session 13").
+Every log is checked chunk by chunk as it is read (LogReader validates CRCs) and summed as it
+is written, and the marker channel names each frame by its CRC-32 (messages.marker), so a pass
+over a 300 MB log computes several.
 
 Importing this module makes mcap-python's reader and writer modules use it: they call
 `zlib.crc32` on the module they imported, which has no option for another, so each of those
