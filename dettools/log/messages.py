@@ -160,14 +160,7 @@ def decode_image(data: bytes, scale: int = 1) -> np.ndarray | None:
     """BGR uint8 image (H, W, 3) from a serialized foxglove.CompressedImage, at 1/scale of its
     side (1, 2, 4, 8: REDUCED; (ceil(H / scale), ceil(W / scale), 3)); None if the payload does
     not decode (the caller names the file and frame)."""
-    try:
-        msg = CompressedImage.FromString(data)
-    except Exception:  # protobuf raises DecodeError and friends; any failure means "bad payload"
-        return None
-    buf = np.frombuffer(msg.data, np.uint8)
-    if buf.size == 0:
-        return None
-    return cv2.imdecode(buf, REDUCED[scale])
+    return _decode(data, REDUCED[scale])
 
 
 def decode_gray(data: bytes) -> np.ndarray | None:
@@ -175,12 +168,16 @@ def decode_gray(data: bytes) -> np.ndarray | None:
     own luma (libjpeg's Y plane: no chroma is upsampled or converted, about 0.6x of a colour
     decode's cost), a PNG's grey as OpenCV converts it; None if the payload does not decode.
     What ArUco reads wherever its corners are kept (vision.scan_messages, vision.scan with luma)."""
+    return _decode(data, cv2.IMREAD_GRAYSCALE)
+
+
+def _decode(data: bytes, flag: int) -> np.ndarray | None:
     try:
         msg = CompressedImage.FromString(data)
-    except Exception:  # as decode_image
+    except Exception:  # protobuf raises DecodeError and friends; any failure means "bad payload"
         return None
     buf = np.frombuffer(msg.data, np.uint8)
-    return cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+    return cv2.imdecode(buf, flag) if buf.size else None
 
 
 # --- FDD per-frame score and image annotations ------------------------------------------------

@@ -255,7 +255,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     workers = max(1, cv2.getNumThreads())
 
     def degraded():
-        for i, img in ahead_map(lambda i: (i, messages.decode_image(data[i])), [i for i in range(a, b) if i in data], workers):
+        for i, img in ahead_map(lambda i: (i, first if i == a else messages.decode_image(data[i])), [i for i in range(a, b) if i in data], workers):
             yield i, fx(img, (i - a + 0.5) / (b - a))
 
     def read(item):
