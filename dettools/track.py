@@ -128,18 +128,18 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
     one pass over the frames, decoding only those det detect's scan did not read already
     (vision.scan_messages); on_frame(i, msg) sees every frame's message (for a caller that
     keeps some of them: one pass instead of two)."""
-    times = r.frame_times(topic)
-    n = len(times)
+    n = r.count(topic)  # for the progress; the frames are those the scan reads
     dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
     det = vision.make_detector(dictionary)
-    corners = np.full((n, 4, 2), np.nan)
+    found = []  # (4, 2) per frame, NaN where not found
     for i, msg, c in vision.scan_messages(r, topic, det, marker_id):
-        if c is not None:
-            corners[i] = c
+        found.append(np.full((4, 2), np.nan) if c is None else c)
         if on_frame is not None:
             on_frame(i, msg)
         if progress:
             progress(i + 1, n)
+    times = r.frame_times(topic)  # gathered by the scan's read (LogReader.read_through)
+    corners = np.array(found, np.float64).reshape(-1, 4, 2)
     return times, corners, dictionary, marker_id
 
 

@@ -171,18 +171,40 @@ def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[
 
 def identify(reader, topic: str, dictionary: str | None = None, marker_id: int | None = None, scale: int = 1) -> tuple[str, int | None]:
     """(dictionary, marker id) of the marker a pass follows on `topic`: the given ones, or the
-    pair seen most often on a few frames spread over the log's start (autodetect), decoded at
-    1/scale of their side (a pass that reads them so). marker_id None with a dictionary given:
-    the largest marker of that dictionary in each frame. An InputError naming the log when no
+    pair det detect followed (followed()), or the pair seen most often on a few frames spread
+    over the log's start (autodetect), decoded at 1/scale of their side (a pass that reads them
+    so). marker_id None with a dictionary given: the largest marker of that dictionary in each
+    frame. An InputError naming the log when no
     marker of any known dictionary is seen."""
     if dictionary is not None:
         return dictionary, marker_id
+    if (prior := followed(reader, topic)) is not None:
+        return prior[0], prior[1] if marker_id is None else marker_id
     from dettools.errors import InputError
 
     found = autodetect([cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in reader.sample_frames(topic, scale=scale)])
     if found is None:
         raise InputError(reader.path, f"no ArUco marker found on {topic} (tried {', '.join(AUTODETECT)}); give --dictionary")
     return found[0], found[1] if marker_id is None else marker_id
+
+
+def followed(reader, topic: str) -> tuple[str, int | None] | None:
+    """(dictionary, marker id) that det detect followed on `topic` (its /fdd/intervals
+    channel's parameters), or None where the log has no such detection. A later pass follows
+    the same marker, and skips autodetect's sample decodes."""
+    ch = reader.channels().get(topics.FDD_INTERVALS)
+    if ch is None:
+        return None
+    try:
+        params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
+    except ValueError:
+        return None
+    name, marker_id = params.get("dictionary_used"), params.get("marker_id_used")
+    if params.get("image_topic") != topic or not isinstance(name, str) or getattr(cv2.aruco, name, None) is None:
+        return None
+    if not (marker_id is None or isinstance(marker_id, int)):
+        return None
+    return name, marker_id
 
 
 def _marker_scan_matches(reader, topic: str, dictionary: str, marker_id: int | None) -> bool:
@@ -251,7 +273,7 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
             yield i, msg, ((hit[0],) if hit is not None and hit[1] == crc32(msg.data) else None)
         held.clear()
 
-    for _, ch, msg in reader.messages(read, log_time_order=True):
+    for _, ch, msg in reader.read_through(read):  # the angles and frame times gathered on the way
         if held and msg.log_time > held[0][1].log_time:
             yield from give()
         if ch.topic == topic:

@@ -156,6 +156,32 @@ def test_angle_topics_are_read_in_one_pass_and_a_damaged_one_fails_alone(tmp_pat
         assert len(passes) == 1
 
 
+def test_a_read_through_the_frames_gathers_the_angles_and_frame_times_only_when_whole(tmp_path, monkeypatch):
+    """LogReader.read_through gives the frames, and the angles and frame times come with them:
+    after a whole read neither angles() nor frame_times() reads the log again, and they equal
+    a fresh reader's; a read stopped early keeps nothing (a later ask reads them itself)."""
+    from dettools.log import messages
+
+    out = tmp_path / "f.mcap"
+    with LogWriter(out) as w:
+        for i in range(6):
+            w.write_image(topics.CAMERA_IMAGE, 100 * i, messages.image_message(100 * i, b"\xff\xd8 not a real jpeg"), frame=i)
+            w.write_angle(topics.IMU_ANGLE, Angle(100 * i + 5, 3.0 * i))
+    with LogReader(out) as fresh:
+        times, (ti, ai) = fresh.frame_times(), fresh.angles(topics.IMU_ANGLE)
+    assert list(times) == [0, 100, 200, 300, 400, 500] and list(ai) == [0.0, 3.0, 6.0, 9.0, 12.0, 15.0]
+    with LogReader(out) as r:
+        got = [m.log_time for _, ch, m in r.read_through([topics.CAMERA_IMAGE])]
+        assert got == list(times)  # the frames only
+        monkeypatch.setattr(r, "messages", lambda *a, **k: pytest.fail("read the log again"))
+        assert list(r.frame_times()) == list(times) and list(r.angles(topics.IMU_ANGLE)[1]) == list(ai)
+    with LogReader(out) as r:
+        for _ in r.read_through([topics.CAMERA_IMAGE]):
+            break
+        assert topics.CAMERA_IMAGE not in r._times and topics.IMU_ANGLE not in r._angles
+        assert list(r.frame_times()) == list(times) and list(r.angles(topics.IMU_ANGLE)[1]) == list(ai)
+
+
 def test_ahead_map_keeps_the_order_and_raises_at_its_item():
     """ahead_map gives fn of every item in the items' order on several threads, and raises the
     exception fn raised where it raised it."""

@@ -130,9 +130,9 @@ def _decodes(monkeypatch) -> list:
 
 
 def test_track_reuses_the_markers_detect_read_and_gives_the_same_angles(sim_log, tmp_path, monkeypatch):
-    """After det detect on the full frames, det track decodes no frame but the few it samples to
-    identify the marker (detect's scan is on /camera/image/marker), and writes the same bytes as
-    a scan of its own; a frame changed since detect read it (its CRC differs) is read again."""
+    """After det detect on the full frames, det track decodes no frame (detect's scan is on
+    /camera/image/marker, and the marker it follows is the one detect followed, so it samples
+    none to identify it), and writes the same bytes as a scan of its own."""
     from dettools import vision
     from dettools.log import messages
 
@@ -149,7 +149,7 @@ def test_track_reuses_the_markers_detect_read_and_gives_the_same_angles(sim_log,
     monkeypatch.setattr(vision, "_marker_scan_matches", lambda *a: False)  # as if detect had not read the log
     calls.clear()
     track.run(fdd, tmp_path / "own.mcap", TrackConfig())
-    assert cached_decodes <= 15 < 100 <= len(calls)
+    assert cached_decodes == 0 and 100 <= len(calls)
 
     def angles(p):
         with LogReader(p) as r:
@@ -166,7 +166,7 @@ def test_a_frame_changed_after_detect_is_read_again(sim_log, tmp_path, monkeypat
     inject.run(fdd, src, InjectConfig("lighting", 60, 90))  # carries detect's (now stale) markers forward
     calls = _decodes(monkeypatch)
     fit = track.run(src, tmp_path / "t.mcap", TrackConfig())
-    assert 30 <= len(calls) <= 30 + 15  # the 30 injected frames, and the sampled ones
+    assert len(calls) == 30  # the 30 injected frames (the marker is the one detect followed: no samples)
     with LogReader(tmp_path / "t.mcap") as r:
         frames = [__import__("json").loads(m.data)["frame"] for _, _, m in r.messages([topics.ANGLE_CAMERA], log_time_order=True)]
     assert not any(60 <= f < 90 for f in frames) and fit["found"] == len(frames)
@@ -189,3 +189,27 @@ def test_detect_at_half_size_writes_no_markers_and_track_writes_its_own(sim_log_
     with LogReader(trk) as r:
         got = [c for _, _, c in vision.scan_messages(r, topics.CAMERA_IMAGE, vision.make_detector(fit["dictionary"]), fit["marker_id"])]
     assert len(calls) == 0 and sum(c is not None for c in got) == fit["found"] >= 70
+
+
+def test_a_later_pass_follows_the_marker_detect_named_and_only_a_real_one():
+    """vision.followed: the (dictionary, id) in /fdd/intervals' parameters for the same image
+    topic; None (autodetect, as before detect) for another topic, an unknown dictionary, a
+    marker id that is not an integer, or parameters that are not JSON."""
+    import json
+    from types import SimpleNamespace
+
+    from dettools import vision
+
+    def log(params):
+        meta = {topics.PROV_PARAMETERS: params if isinstance(params, str) else json.dumps(params)}
+        return SimpleNamespace(channels=lambda: {topics.FDD_INTERVALS: SimpleNamespace(metadata=meta)})
+
+    good = {"image_topic": topics.CAMERA_IMAGE, "dictionary_used": "DICT_5X5_50", "marker_id_used": 25}
+    assert vision.followed(log(good), topics.CAMERA_IMAGE) == ("DICT_5X5_50", 25)
+    assert vision.identify(log(good), topics.CAMERA_IMAGE, marker_id=7) == ("DICT_5X5_50", 7)
+    assert vision.followed(log({**good, "marker_id_used": None}), topics.CAMERA_IMAGE) == ("DICT_5X5_50", None)
+    assert vision.followed(log(good), "/other/image") is None
+    assert vision.followed(log({**good, "dictionary_used": "DICT_NOPE"}), topics.CAMERA_IMAGE) is None
+    assert vision.followed(log({**good, "marker_id_used": "25"}), topics.CAMERA_IMAGE) is None
+    assert vision.followed(log("{not json"), topics.CAMERA_IMAGE) is None
+    assert vision.followed(SimpleNamespace(channels=dict), topics.CAMERA_IMAGE) is None

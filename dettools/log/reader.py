@@ -39,7 +39,7 @@ class LogReader:
         if not self.path.is_file():
             raise LogError(self.path, "no such file" if not self.path.exists() else "not a file")
         self._file = open(self.path, "rb")
-        self._times: dict[str, np.ndarray] = {}  # frame_times, by topic
+        self._times: dict[str, np.ndarray | LogError] = {}  # frame_times (or why not), by topic
         self._angles: dict[str, tuple[np.ndarray, ...] | LogError] = {}  # angles (or why not), by topic
         self._samples: dict[tuple, list[np.ndarray]] = {}  # sample_frames, by its arguments
         try:
@@ -162,12 +162,17 @@ class LogReader:
     # --- decoded views ----------------------------------------------------------------------
     def frame_times(self, topic: str = topics.CAMERA_IMAGE) -> np.ndarray:
         """log_time (ns, int64) of every frame of `topic`, in frame order (read once per reader:
-        a pass asks several times). From the messages, not the chunks' message indexes, which
-        would be faster but carry no CRC: a damaged index would give wrong times silently."""
+        a pass asks several times; by read_through, so the angles come with them). From the
+        messages, not the chunks' message indexes, which would be faster but carry no CRC: a
+        damaged index would give wrong times silently."""
         if topic not in self._times:
             self.require(topic, topics.SCHEMA_IMAGE)
-            self._times[topic] = self._ns([m.log_time for _, _, m in self.messages([topic], log_time_order=True)], topic)
-        return self._times[topic].copy()
+            for _ in self.read_through([topic]):  # the angles with them: the same chunks
+                pass
+        got = self._times[topic]
+        if isinstance(got, LogError):
+            raise got
+        return got.copy()
 
     @staticmethod
     def frame_period_ns(times: np.ndarray) -> int:
@@ -279,27 +284,46 @@ class LogReader:
         """Every angle channel not read yet, in one pass over the log: they share chunks with the
         frames, which a read decompresses and parses whole, and a pass reads two or more (the
         IMU's, the tracked one, the methods')."""
-        want = [t for t, ch in self.channels().items() if self.schema_name(ch) == topics.SCHEMA_ANGLE and t not in self._angles]
+        for _ in self.read_through([]):
+            pass
+
+    def read_through(self, topics_: list[str]) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        """messages(topics_, log_time_order=True), gathering on the way what angles() and
+        frame_times() give: every angle channel not read yet, and the frame times of the image
+        topics among topics_. A pass that reads the frames so reads the log once, not once for
+        its frames and again for the angles (the IMU's are in every chunk). Kept only from a
+        read that runs to its end."""
+        want = [t for t, ch in self.channels().items() if self.schema_name(ch) == topics.SCHEMA_ANGLE and t not in self._angles and t not in topics_]
         rows: dict[str, list] = {t: [] for t in want}  # topic -> [(t_ns, angle, low, high)] or a LogError
-        for _, ch, m in self.messages(want, log_time_order=True):
-            got = rows[ch.topic]
-            if isinstance(got, LogError):
-                continue
-            try:
-                ang = messages.decode_angle(m.data)
-            except (ValueError, KeyError, TypeError):
-                rows[ch.topic] = LogError(self.path, f"{ch.topic} has a message that is not a dettools.Angle")
-                continue
-            got.append((m.log_time, ang.angle_deg, np.nan if ang.low_deg is None else ang.low_deg, np.nan if ang.high_deg is None else ang.high_deg))
+        frame_times: dict[str, list[int]] = {t: [] for t in topics_ if t not in self._times and t in self.channels()
+                                              and self.schema_name(self.channels()[t]) == topics.SCHEMA_IMAGE}
+        for rec in self.messages(list(topics_) + want, log_time_order=True):
+            _, ch, m = rec
+            got = rows.get(ch.topic)
+            if got is None:
+                if ch.topic in frame_times:
+                    frame_times[ch.topic].append(m.log_time)
+                yield rec
+            elif not isinstance(got, LogError):
+                try:
+                    ang = messages.decode_angle(m.data)
+                except (ValueError, KeyError, TypeError):
+                    rows[ch.topic] = LogError(self.path, f"{ch.topic} has a message that is not a dettools.Angle")
+                    continue
+                got.append((m.log_time, ang.angle_deg, np.nan if ang.low_deg is None else ang.low_deg, np.nan if ang.high_deg is None else ang.high_deg))
         for t, got in rows.items():
-            if isinstance(got, LogError):
-                self._angles[t] = got
-                continue
             try:
+                if isinstance(got, LogError):
+                    raise got
                 cols = list(zip(*got)) or [[], [], [], []]
                 self._angles[t] = (self._ns(list(cols[0]), t), *(np.array(c, np.float64) for c in cols[1:]))
-            except LogError as e:
+            except LogError as e:  # a damaged message fails only the pass that reads its topic
                 self._angles[t] = e
+        for t, ts in frame_times.items():
+            try:
+                self._times[t] = self._ns(ts, t)
+            except LogError as e:  # a damaged stamp: frame_times says so where it is asked
+                self._times[t] = e
 
     def intervals(self, topic: str) -> list[messages.Interval]:
         """Intervals on `topic` ([] when the topic is absent)."""
