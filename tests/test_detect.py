@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -112,29 +113,38 @@ def test_missing_image_topic_and_progress(sim_log, tmp_path):
 @pytest.mark.parametrize("kinds", [("occlusion", "noise"), ("out-of-frame", "lighting")])
 def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_log, tmp_path, kinds, monkeypatch):
     """Scorer.backward takes D outside its runs from the forward pass and decodes only where it
-    compares frames anew; its D on every frame equals the running baseline's over every decoded
-    frame (the plain backward pass, here by hand), on logs with runs, onsets and noisy frames."""
+    compares frames anew, and not even there where the forward pass kept the frame's strips
+    (score.Kept); its D on every frame equals the running baseline's over every decoded frame
+    (the plain backward pass, here by hand), on logs with runs, onsets and noisy frames, with
+    the strips kept and without."""
     from dettools import vision
     from dettools.detect import score
     from dettools.log import messages
 
+    scoring = sys.modules["dettools.detect.score"]
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
     inject.run(sim_log, a, InjectConfig(kinds[0], 0, 20, seed=3))
     inject.run(a, b, InjectConfig(kinds[1], 55, 80, seed=4))
+    real = messages.decode_image
     with LogReader(b) as r:
         dictionary, marker_id = vision.identify(r, DEFAULT.image_topic, DEFAULT.dictionary, DEFAULT.marker_id)
-        decodes = []
-        real = messages.decode_image
-        monkeypatch.setattr(messages, "decode_image", lambda d, scale=1: decodes.append(1) or real(d, scale))
-        scorer, sc = score(r, DEFAULT, dictionary, marker_id)
+        got = {}
+        for kept in (0, scoring.KEPT_BYTES):
+            decodes = []
+            monkeypatch.setattr(scoring, "KEPT_BYTES", kept)
+            monkeypatch.setattr(messages, "decode_image", lambda d, scale=1: decodes.append(1) or real(d, scale))
+            scorer, sc = score(r, DEFAULT, dictionary, marker_id)
+            got[kept] = sc.d_back, len(decodes)
         n = len(sc.d)
         assert sc.d_back.any() and sc.noise.any() == ("noise" in kinds)
-        assert len(decodes) < n + 15 + n // 2  # the forward pass, the reference frames, and fewer than half again
+        assert got[0][1] < n + 15 + n // 2  # the forward pass, the reference frames, and fewer than half again
+        assert got[scoring.KEPT_BYTES][1] < got[0][1]  # fewer with the strips kept
         monkeypatch.setattr(messages, "decode_image", real)
         base, d_ref = scorer.baseline(), np.zeros(n, np.int64)
         for i, _, img in r.frames(DEFAULT.image_topic, reverse=True, scale=scorer.scale):
-            d_ref[i], _ = base(scorer.view(img, None, sc.corners[i]), bool(sc.noise[i]))
-    assert np.array_equal(sc.d_back, d_ref)
+            d_ref[i], _ = base(scorer.view(scorer.cut(img, None), sc.corners[i]), bool(sc.noise[i]))
+    for d_back, _ in got.values():
+        assert np.array_equal(d_back, d_ref)
 
 
 def test_the_half_size_decode_reads_the_marker_where_the_full_frame_does_and_finds_the_same_interval(sim_log_720, tmp_path):

@@ -17,6 +17,7 @@ from dettools.detect.flags import two_way
 from dettools.log import messages
 
 Progress = Callable[[int, int], None] | None
+KEPT_BYTES = 64 << 20  # the strips the forward pass keeps for the backward one, at most (Kept)
 
 
 def frame_px(xy: np.ndarray, scale: int) -> np.ndarray:
@@ -51,6 +52,40 @@ class Scores:
     d_next: np.ndarray | None = None
 
 
+class Kept:
+    """The strips (Scorer.cut, copied) of the frames the backward pass will likely compare anew,
+    kept by the forward pass so that pass decodes them only where they were not: each frame the
+    forward pass flagged (in a run, or D over P) and the frames either side of it (a run's
+    reference, the frame its backward run closes on), up to KEPT_BYTES."""
+
+    def __init__(self):
+        self.strips: dict[int, list[np.ndarray]] = {}
+        self.bytes, self.flagged = 0, -2  # the last flagged frame
+
+    def _keep(self, i: int, cuts: list[np.ndarray]) -> None:
+        size = sum(c.nbytes for c in cuts)
+        if i not in self.strips and self.bytes + size <= KEPT_BYTES:
+            self.strips[i] = [c.copy() for c in cuts]
+            self.bytes += size
+
+    def offer(self, i: int, cuts: list[np.ndarray], before: tuple[int, list[np.ndarray]] | None, flagged: bool) -> None:
+        """Frame i's strips, the strips of the frame compared before it, and whether i is flagged."""
+        if flagged:
+            if before is not None:
+                self._keep(*before)
+            self._keep(i, cuts)
+            self.flagged = i
+        elif before is not None and before[0] == self.flagged:
+            self._keep(i, cuts)
+
+    def take(self, i: int) -> list[np.ndarray] | None:
+        """Frame i's kept strips (given once), or None: not kept."""
+        got = self.strips.pop(i, None)
+        if got is not None:
+            self.bytes -= sum(c.nbytes for c in got)
+        return got
+
+
 class Scorer:
     """FDD over one log's frames at one frame size (Algorithm 1's loop, lines 5-14).
 
@@ -62,6 +97,7 @@ class Scorer:
         self.cfg, self.shape, self.imp_ref, self.scale = cfg, shape, imp_ref, scale
         self.geo = st.geometry(*shape, cfg)
         self.diff = StripDiff([s.inner for s in self.geo.strips], cfg.threshold, self.geo.tol, cfg.own_block_jump)
+        self.kept = Kept()  # the forward pass's strips for the backward one
 
     def baseline(self) -> FirstBaseline | RunningBaseline:
         """A fresh baseline for one pass over the frames."""
@@ -69,16 +105,21 @@ class Scorer:
             return FirstBaseline(self.geo.pixels, self.diff)
         return RunningBaseline(self.geo.pixels, self.cfg.onset_ratio, self.cfg.recent_frames, self.diff, self.diff.beyond_shift)
 
-    def view(self, img: np.ndarray, gray: np.ndarray | None, corners: np.ndarray) -> st.View:
-        """The frame as D compares it: its blurred strips (colour or grey), the marker, and the
-        mask of M's pixels near it. gray: None to convert here (only if needed)."""
-        cfg = self.cfg
-        if not cfg.color:
+    def cut(self, img: np.ndarray, gray: np.ndarray | None) -> list[np.ndarray]:
+        """The padded strips D reads from a frame (colour or grey; st.cut). gray: None to
+        convert here (only if needed)."""
+        if not self.cfg.color:
             img = gray if gray is not None else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return st.cut(img, self.geo.strips)
+
+    def view(self, cuts: list[np.ndarray], corners: np.ndarray) -> st.View:
+        """The frame as D compares it: its blurred strips (cut()), the marker, and the mask of
+        M's pixels near it."""
+        cfg = self.cfg
         # the marker's place only with own_block on: off, every onset counts as a marker jump
         block = st.block_of(decoded_px(corners, self.scale)) if cfg.own_block else None
         keep = st.own_block_masks(self.geo.strips, block, cfg.own_block)
-        return st.view(st.blur(img, self.geo.strips, cfg.blur_sigma), keep, block, self.diff.kernel)
+        return st.view(st.blur(cuts, cfg.blur_sigma), keep, block, self.diff.kernel)
 
     def impulses(self, gray: np.ndarray) -> int:
         """Impulse pixels in M above the log's own level (0 with impulse_level off). On a frame
@@ -100,6 +141,8 @@ class Scorer:
         step = max(1, 4 // self.scale)  # that grid on the frame as decoded
         sc.d_next = np.full(n, -1, np.int64)
         last = None  # (index, View) of the last frame that was not noisy
+        self.kept = Kept()
+        before = None  # (index, strips) of the frame before
         for i, _, img, gray, marker in scanned:
             small = gray[::step, ::step].astype(np.int16)
             if prev is not None and prev.shape == small.shape:
@@ -112,12 +155,15 @@ class Scorer:
             if marker is not None:
                 sc.roi[i], sc.corners[i] = True, frame_px(marker.corners, self.scale)
             sc.noise[i] = bool(self.cfg.impulse_level) and sc.impulses[i] > self.geo.impulse_pixels
-            v = self.view(img, gray, sc.corners[i])
+            cuts = self.cut(img, gray)
+            v = self.view(cuts, sc.corners[i])
             sc.d[i], sc.edge[i] = base(v, bool(sc.noise[i]))
             if total > n and not sc.noise[i]:  # a backward pass follows (the running baseline)
                 if last is not None:
                     sc.d_next[last[0]] = self.diff(last[1], v)
                 last = (i, v)
+                self.kept.offer(i, cuts, before, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
+                before = (i, cuts)
             if progress:
                 progress(i + 1, total)
         return sc
@@ -143,7 +189,10 @@ class Scorer:
 
         def view(i: int) -> st.View:
             if i not in views:
-                views[i] = self.view(messages.decode_image(data[i], self.scale), None, sc.corners[i])
+                cuts = self.kept.take(i)
+                if cuts is None:
+                    cuts = self.cut(messages.decode_image(data[i], self.scale), None)
+                views[i] = self.view(cuts, sc.corners[i])
             return views[i]
 
         def diff(i: int, k: int) -> int:
@@ -161,3 +210,4 @@ class Scorer:
             if progress:
                 progress(n + j + 1, 2 * n)
         sc.edge = two_way(sc.edge, back, sc.roi, self.cfg.edge_run_max)
+        self.kept = Kept()  # what the backward pass did not compare anew

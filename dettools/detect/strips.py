@@ -101,11 +101,16 @@ def geometry(h: int, w: int, cfg: FddConfig) -> Geometry:
     return Geometry(B, cfg.pixels * s * s, cfg.impulse_pixels * s * s, tol, strips(h, w, B, pad))
 
 
-def blur(img: np.ndarray, strips_: tuple[Strip, ...], sigma: float) -> list[np.ndarray]:
-    """The padded strips of `img` (grey or BGR) as float32, Gaussian-blurred (sigma 0: not)."""
+def cut(img: np.ndarray, strips_: tuple[Strip, ...]) -> list[np.ndarray]:
+    """The padded strips of `img` (grey or BGR), as views into it."""
+    return [img[s.outer] for s in strips_]
+
+
+def blur(cuts: list[np.ndarray], sigma: float) -> list[np.ndarray]:
+    """Padded strips (cut()) as float32, Gaussian-blurred (sigma 0: not)."""
     out = []
-    for s in strips_:
-        g = img[s.outer].astype(np.float32)
+    for c in cuts:
+        g = c.astype(np.float32)
         out.append(cv2.GaussianBlur(g, (0, 0), sigma) if sigma > 0 else g)
     return out
 
