@@ -3,6 +3,7 @@ flags, forwards and (running baseline) backwards in time. I/O is only the frames
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
@@ -18,6 +19,7 @@ from dettools.log import messages
 
 Progress = Callable[[int, int], None] | None
 KEPT_BYTES = 64 << 20  # the strips the forward pass keeps for the backward one, at most (Kept)
+RECENT = 64  # frames before a flagged one whose strips it keeps
 
 
 def frame_px(xy: np.ndarray, scale: int) -> np.ndarray:
@@ -55,28 +57,34 @@ class Scores:
 class Kept:
     """The strips (Scorer.cut, copied) of the frames the backward pass will likely compare anew,
     kept by the forward pass so that pass decodes them only where they were not: each frame the
-    forward pass flagged (in a run, or D over P) and the frames either side of it (a run's
-    reference, the frame its backward run closes on), up to KEPT_BYTES."""
+    forward pass flagged (in a run, or D over P), the frame after it (where a backward run
+    opens) and the RECENT frames before it (a backward run compares the frames before an
+    anomaly with its reference, the frame after it, until they match again), up to KEPT_BYTES."""
 
     def __init__(self):
         self.strips: dict[int, list[np.ndarray]] = {}
+        self.recent: deque[tuple[int, list[np.ndarray]]] = deque(maxlen=RECENT)  # copies of the last frames not kept
         self.bytes, self.flagged = 0, -2  # the last flagged frame
 
     def _keep(self, i: int, cuts: list[np.ndarray]) -> None:
         size = sum(c.nbytes for c in cuts)
         if i not in self.strips and self.bytes + size <= KEPT_BYTES:
-            self.strips[i] = [c.copy() for c in cuts]
+            self.strips[i] = cuts
             self.bytes += size
 
-    def offer(self, i: int, cuts: list[np.ndarray], before: tuple[int, list[np.ndarray]] | None, flagged: bool) -> None:
-        """Frame i's strips, the strips of the frame compared before it, and whether i is flagged."""
-        if flagged:
-            if before is not None:
-                self._keep(*before)
+    def offer(self, i: int, cuts: list[np.ndarray], flagged: bool) -> None:
+        """Frame i's strips (not copied: views into its frame), and whether i is flagged."""
+        if KEPT_BYTES <= 0:
+            return
+        cuts = [c.copy() for c in cuts]
+        if flagged or i == self.flagged + 1:
+            for k, c in self.recent:
+                self._keep(k, c)
+            self.recent.clear()
             self._keep(i, cuts)
-            self.flagged = i
-        elif before is not None and before[0] == self.flagged:
-            self._keep(i, cuts)
+            self.flagged = i if flagged else self.flagged
+        else:
+            self.recent.append((i, cuts))
 
     def take(self, i: int) -> list[np.ndarray] | None:
         """Frame i's kept strips (given once), or None: not kept."""
@@ -142,7 +150,6 @@ class Scorer:
         sc.d_next = np.full(n, -1, np.int64)
         last = None  # (index, View) of the last frame that was not noisy
         self.kept = Kept()
-        before = None  # (index, strips) of the frame before
         for i, _, img, gray, marker in scanned:
             small = gray[::step, ::step].astype(np.int16)
             if prev is not None and prev.shape == small.shape:
@@ -162,8 +169,7 @@ class Scorer:
                 if last is not None:
                     sc.d_next[last[0]] = self.diff(last[1], v)
                 last = (i, v)
-                self.kept.offer(i, cuts, before, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
-                before = (i, cuts)
+                self.kept.offer(i, cuts, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
             if progress:
                 progress(i + 1, total)
         return sc
