@@ -180,8 +180,9 @@ class Scorer:
         D against the next frame (sc.d_next); sc.edge becomes the two passes' merge (two_way).
         Outside a run the running baseline's D is a frame's against the next one that is not
         noisy, which the forward pass took; so a frame is decoded only where the baseline
-        compares it otherwise: an onset's shift test, and D against a run's reference. The D
-        and flags are those of the pass over every decoded frame (tests/test_detect.py)."""
+        compares it otherwise (an onset's shift test, and D against a run's reference) and the
+        forward pass did not keep its strips (Kept). The D and flags are those of the pass
+        over every decoded frame (tests/test_detect.py)."""
         n = len(sc.d)
         back = np.zeros(n, bool)
         following = np.full(n, -1)  # the next frame after each that is not noisy
