@@ -174,8 +174,7 @@ def identify(reader, topic: str, dictionary: str | None = None, marker_id: int |
     pair det detect followed (followed()), or the pair seen most often on a few frames spread
     over the log's start (autodetect), decoded at 1/scale of their side (a pass that reads them
     so). marker_id None with a dictionary given: the largest marker of that dictionary in each
-    frame. An InputError naming the log when no
-    marker of any known dictionary is seen."""
+    frame. An InputError naming the log when no marker of any known dictionary is seen."""
     if dictionary is not None:
         return dictionary, marker_id
     if (prior := followed(reader, topic)) is not None:
@@ -198,6 +197,8 @@ def followed(reader, topic: str) -> tuple[str, int | None] | None:
     try:
         params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
     except ValueError:
+        return None
+    if not isinstance(params, dict):
         return None
     name, marker_id = params.get("dictionary_used"), params.get("marker_id_used")
     if params.get("image_topic") != topic or not isinstance(name, str) or getattr(cv2.aruco, name, None) is None:

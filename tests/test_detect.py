@@ -130,9 +130,9 @@ def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_
         dictionary, marker_id = vision.identify(r, DEFAULT.image_topic, DEFAULT.dictionary, DEFAULT.marker_id)
         got = {}
         for kept in (0, scoring.KEPT_BYTES):
-            decodes = []
+            decodes: list[int] = []
             monkeypatch.setattr(scoring, "KEPT_BYTES", kept)
-            monkeypatch.setattr(messages, "decode_image", lambda d, scale=1: decodes.append(1) or real(d, scale))
+            monkeypatch.setattr(messages, "decode_image", lambda d, scale=1, seen=decodes: seen.append(1) or real(d, scale))
             scorer, sc = score(r, DEFAULT, dictionary, marker_id)
             got[kept] = sc.d_back, len(decodes)
         n = len(sc.d)

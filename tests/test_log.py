@@ -168,7 +168,7 @@ def test_a_read_through_the_frames_gathers_the_angles_and_frame_times_only_when_
             w.write_image(topics.CAMERA_IMAGE, 100 * i, messages.image_message(100 * i, b"\xff\xd8 not a real jpeg"), frame=i)
             w.write_angle(topics.IMU_ANGLE, Angle(100 * i + 5, 3.0 * i))
     with LogReader(out) as fresh:
-        times, (ti, ai) = fresh.frame_times(), fresh.angles(topics.IMU_ANGLE)
+        times, (_, ai) = fresh.frame_times(), fresh.angles(topics.IMU_ANGLE)
     assert list(times) == [0, 100, 200, 300, 400, 500] and list(ai) == [0.0, 3.0, 6.0, 9.0, 12.0, 15.0]
     with LogReader(out) as r:
         got = [m.log_time for _, ch, m in r.read_through([topics.CAMERA_IMAGE])]

@@ -212,4 +212,5 @@ def test_a_later_pass_follows_the_marker_detect_named_and_only_a_real_one():
     assert vision.followed(log({**good, "dictionary_used": "DICT_NOPE"}), topics.CAMERA_IMAGE) is None
     assert vision.followed(log({**good, "marker_id_used": "25"}), topics.CAMERA_IMAGE) is None
     assert vision.followed(log("{not json"), topics.CAMERA_IMAGE) is None
+    assert vision.followed(log("[1, 2]"), topics.CAMERA_IMAGE) is None
     assert vision.followed(SimpleNamespace(channels=dict), topics.CAMERA_IMAGE) is None
