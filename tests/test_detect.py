@@ -147,6 +147,23 @@ def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_
         assert np.array_equal(d_back, d_ref)
 
 
+def test_the_kept_strips_hold_a_flagged_frame_its_neighbours_and_stay_within_their_budget(monkeypatch):
+    """score.Kept: a flagged frame, the frame after it and the RECENT frames before it are kept
+    (copies), each given once; the frames before are fewer where their strips would pass a
+    quarter of the budget, and nothing is kept past the budget."""
+    scoring = sys.modules["dettools.detect.score"]
+    monkeypatch.setattr(scoring, "KEPT_BYTES", 4 * 10 * 1000)  # a quarter holds 10 frames of 1000 bytes
+    kept = scoring.Kept()
+    frame = [np.zeros(1000, np.uint8)]
+    for i in range(30):
+        kept.offer(i, frame, flagged=i == 20)
+    assert sorted(kept.strips) == list(range(10, 22))  # 10 before, the flagged one, the one after
+    assert kept.strips[20][0] is not frame[0] and kept.take(20) is not None and kept.take(20) is None
+    for i in range(30, 100):
+        kept.offer(i, frame, flagged=True)
+    assert kept.bytes == scoring.KEPT_BYTES and len(kept.strips) == 40 and 99 not in kept.strips  # full: the last not kept
+
+
 def test_the_half_size_decode_reads_the_marker_where_the_full_frame_does_and_finds_the_same_interval(sim_log_720, tmp_path):
     """decode_scale 2 (the default) against 1 on a 720 px log: the marker on the same frames,
     its corners in the full frame's pixels (frame_px: no half-pixel bias, which a plain x2

@@ -59,11 +59,12 @@ class Kept:
     kept by the forward pass so that pass decodes them only where they were not: each frame the
     forward pass flagged (in a run, or D over P), the frame after it (where a backward run
     opens) and the RECENT frames before it (a backward run compares the frames before an
-    anomaly with its reference, the frame after it, until they match again), up to KEPT_BYTES."""
+    anomaly with its reference, the frame after it, until they match again; fewer where their
+    strips would take more than a quarter of KEPT_BYTES), up to KEPT_BYTES."""
 
     def __init__(self):
         self.strips: dict[int, list[np.ndarray]] = {}
-        self.recent: deque[tuple[int, list[np.ndarray]]] = deque(maxlen=RECENT)  # copies of the last frames not kept
+        self.recent: deque[tuple[int, list[np.ndarray]]] = deque()  # copies of the last frames not kept
         self.bytes, self.flagged = 0, -2  # the last flagged frame
 
     def _keep(self, i: int, cuts: list[np.ndarray]) -> None:
@@ -83,8 +84,11 @@ class Kept:
             self.recent.clear()
             self._keep(i, cuts)
             self.flagged = i if flagged else self.flagged
-        else:
+        else:  # at most RECENT frames, and a quarter of the budget (a large frame's strips)
             self.recent.append((i, cuts))
+            size = sum(c.nbytes for c in cuts)
+            while len(self.recent) > max(1, min(RECENT, KEPT_BYTES // 4 // max(1, size))):
+                self.recent.popleft()
 
     def take(self, i: int) -> list[np.ndarray] | None:
         """Frame i's kept strips (given once), or None: not kept."""
