@@ -7,7 +7,6 @@ image's downward rows flipped, is the marker's yaw seen from above for a camera 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import cv2
@@ -191,30 +190,19 @@ def followed(reader, topic: str) -> tuple[str, int | None] | None:
     """(dictionary, marker id) that det detect followed on `topic` (its /fdd/intervals
     channel's parameters), or None where the log has no such detection. A later pass follows
     the same marker, and skips autodetect's sample decodes."""
-    ch = reader.channels().get(topics.FDD_INTERVALS)
-    if ch is None:
-        return None
-    try:
-        params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
-    except ValueError:
-        return None
-    if not isinstance(params, dict):
-        return None
+    params = reader.channel_parameters(topics.FDD_INTERVALS)
     name, marker_id = params.get("dictionary_used"), params.get("marker_id_used")
     if params.get("image_topic") != topic or not isinstance(name, str) or getattr(cv2.aruco, name, None) is None:
         return None
-    if not (marker_id is None or isinstance(marker_id, int)):
-        return None
-    return name, marker_id
+    return (name, marker_id) if marker_id is None or isinstance(marker_id, int) else None
 
 
 def _marker_scan_matches(reader, topic: str, dictionary: str, marker_id: int | None) -> bool:
     """The log has det detect's marker channel for `topic` (<topic>/marker), from a scan that
     followed the same marker (dictionary, marker_id) with the same DETECTOR."""
-    ch = reader.channels().get(topics.marker(topic))
-    if ch is None:
+    if topics.marker(topic) not in reader.channels():
         return False
-    params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
+    params = reader.channel_parameters(topics.marker(topic))
     return (params.get("dictionary_used"), params.get("marker_id_used"), params.get("detector")) == (dictionary, marker_id, DETECTOR)
 
 

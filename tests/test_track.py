@@ -200,9 +200,18 @@ def test_a_later_pass_follows_the_marker_detect_named_and_only_a_real_one():
 
     from dettools import vision
 
+    class Log:  # the channels of a log, and LogReader's reading of their parameters
+        channel_parameters = LogReader.channel_parameters
+
+        def __init__(self, chans):
+            self.chans = chans
+
+        def channels(self):
+            return self.chans
+
     def log(params):
         meta = {topics.PROV_PARAMETERS: params if isinstance(params, str) else json.dumps(params)}
-        return SimpleNamespace(channels=lambda: {topics.FDD_INTERVALS: SimpleNamespace(metadata=meta)})
+        return Log({topics.FDD_INTERVALS: SimpleNamespace(metadata=meta)})
 
     good = {"image_topic": topics.CAMERA_IMAGE, "dictionary_used": "DICT_5X5_50", "marker_id_used": 25}
     assert vision.followed(log(good), topics.CAMERA_IMAGE) == ("DICT_5X5_50", 25)
@@ -213,4 +222,4 @@ def test_a_later_pass_follows_the_marker_detect_named_and_only_a_real_one():
     assert vision.followed(log({**good, "marker_id_used": "25"}), topics.CAMERA_IMAGE) is None
     assert vision.followed(log("{not json"), topics.CAMERA_IMAGE) is None
     assert vision.followed(log("[1, 2]"), topics.CAMERA_IMAGE) is None
-    assert vision.followed(SimpleNamespace(channels=dict), topics.CAMERA_IMAGE) is None
+    assert vision.followed(Log({}), topics.CAMERA_IMAGE) is None

@@ -140,6 +140,16 @@ class LogReader:
         found = [data for name, data in self.metadata() if name == topics.META_SESSION]
         return found[-1] if found else {}
 
+    def channel_parameters(self, topic: str) -> dict:
+        """The parameters of the pass that made `topic`'s channel (its provenance), {} where the
+        topic is absent or they are not a JSON object."""
+        ch = self.channels().get(topic)
+        try:
+            params = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}")) if ch is not None else {}
+        except ValueError:
+            return {}
+        return params if isinstance(params, dict) else {}
+
     def passes(self) -> list[dict]:
         out = []
         for name, data in self.metadata():
@@ -293,10 +303,10 @@ class LogReader:
         topics among topics_. A pass that reads the frames so reads the log once, not once for
         its frames and again for the angles (the IMU's are in every chunk). Kept only from a
         read that runs to its end."""
-        want = [t for t, ch in self.channels().items() if self.schema_name(ch) == topics.SCHEMA_ANGLE and t not in self._angles and t not in topics_]
+        chans = self.channels()
+        want = [t for t, ch in chans.items() if self.schema_name(ch) == topics.SCHEMA_ANGLE and t not in self._angles and t not in topics_]
         rows: dict[str, list] = {t: [] for t in want}  # topic -> [(t_ns, angle, low, high)] or a LogError
-        frame_times: dict[str, list[int]] = {t: [] for t in topics_ if t not in self._times and t in self.channels()
-                                              and self.schema_name(self.channels()[t]) == topics.SCHEMA_IMAGE}
+        frame_times: dict[str, list[int]] = {t: [] for t in topics_ if t not in self._times and t in chans and self.schema_name(chans[t]) == topics.SCHEMA_IMAGE}
         for rec in self.messages(list(topics_) + want, log_time_order=True):
             _, ch, m = rec
             got = rows.get(ch.topic)

@@ -12,7 +12,6 @@ error against each injected interval, and intervals that match none; on a clean 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -38,12 +37,7 @@ def method_name(r: LogReader, name: str, topic: str) -> str:
     """The name a report gives the method on `topic`: `name`, or name+evidence where the pass
     that wrote it ran with `det repair --evidence auto` (its channel's provenance says so), so
     logs repaired both ways are reported side by side."""
-    ch = r.channels()[topic]
-    try:
-        par = json.loads(ch.metadata.get(topics.PROV_PARAMETERS, "{}"))
-    except ValueError:
-        par = {}
-    return name + EVIDENCE if isinstance(par, dict) and par.get("evidence", "none") != "none" else name
+    return name + EVIDENCE if r.channel_parameters(topic).get("evidence", "none") != "none" else name
 
 
 def duration(frames: int, fps: float) -> float:
