@@ -51,7 +51,12 @@ def main():
         frames.append((img, gray, m))
     scorer = Scorer(cfg, frames[0][1].shape, scale=scale)
     base, shift, nan = scorer.baseline(), quality.Shift(), np.full((4, 2), np.nan, np.float32)
+    prev, step = None, max(1, 4 // scale)
     for img, gray, m in frames:  # the comparison thread's work
+        small = timed("compare: change from the frame before", lambda g=gray: g[::step, ::step].astype(np.int16))
+        if prev is not None:
+            timed("compare: change from the frame before", lambda a=small, b=prev: float(np.abs(a - b).mean()))
+        prev = small
         q = timed("compare: working frame", quality.working, gray)
         timed("compare: noise, detail, saturation", quality.stats, q, gray, max(1, 2 // scale))
         timed("compare: shift (phase correlations)", shift, q)
