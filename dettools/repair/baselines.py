@@ -273,6 +273,8 @@ def _gp_kernels(t, y, restarts: int, seed: int):
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
 
+    from dettools.repair import gp_lml
+
     span = float(t.max() - t.min()) or 1.0
     dt = _step(t)
     kernels = [
@@ -281,8 +283,8 @@ def _gp_kernels(t, y, restarts: int, seed: int):
         + WhiteKernel(0.1, (1e-4, 10.0)),
     ]
     best = None
-    for kern in kernels:
-        g = GaussianProcessRegressor(kern, normalize_y=True, n_restarts_optimizer=restarts, random_state=seed)
+    for kind, kern in zip(("matern", "qp"), kernels):  # the search on gp_lml's evaluation of the regressor's objective
+        g = GaussianProcessRegressor(kern, normalize_y=True, optimizer=gp_lml.optimizer(kind, t, y), n_restarts_optimizer=restarts, random_state=seed)
         with warnings.catch_warnings():  # hyperparameters at a bound are a fit, not an error
             warnings.simplefilter("ignore", ConvergenceWarning)
             g.fit(t[:, None], y)

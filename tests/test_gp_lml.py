@@ -1,0 +1,60 @@
+"""repair/gp_lml.py: the objective equals scikit-learn's log marginal likelihood and gradient, and
+the search on it finds scikit-learn's hyperparameters."""
+
+import warnings
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
+
+from dettools.repair import gp_lml
+
+
+def _series(n=120, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0, 4, n))
+    return t, 20 * np.sin(2 * np.pi * 0.7 * t) + 5 * t + rng.normal(0, 0.5, n)
+
+
+def _kernel(kind, t):  # as baselines._gp_kernels builds them
+    span, dt = float(t.max() - t.min()), 1 / 30
+    if kind == "matern":
+        return ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0))
+    return ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, 1.4, (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span)) + WhiteKernel(0.1, (1e-4, 10.0))
+
+
+@pytest.mark.parametrize("kind", ["matern", "qp"])
+def test_objective_is_sklearns(kind):
+    t, y = _series()
+    kern = _kernel(kind, t)
+    ref = GaussianProcessRegressor(kern, normalize_y=True, optimizer=None).fit(t[:, None], y)
+    obj = gp_lml.Objective(kind, t, y)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        theta = kern.theta + rng.normal(0, 0.7, len(kern.theta))
+        lml, grad = ref.log_marginal_likelihood(theta, eval_gradient=True)
+        f, g = obj(theta)
+        assert -f == pytest.approx(lml, rel=1e-9, abs=1e-9)
+        np.testing.assert_allclose(-g, grad, rtol=1e-7, atol=1e-7 * np.abs(grad).max())
+
+
+@pytest.mark.parametrize("kind", ["matern", "qp"])
+def test_search_finds_sklearns_hyperparameters(kind):
+    t, y = _series(seed=2)
+    fits = []
+    for opt in ("fmin_l_bfgs_b", gp_lml.optimizer(kind, t, y)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fits.append(GaussianProcessRegressor(_kernel(kind, t), normalize_y=True, optimizer=opt).fit(t[:, None], y))
+    np.testing.assert_allclose(fits[1].kernel_.theta, fits[0].kernel_.theta, atol=1e-4)
+    assert fits[1].log_marginal_likelihood_value_ == pytest.approx(fits[0].log_marginal_likelihood_value_, rel=1e-7)
+    tq = np.linspace(0, 4, 9)[:, None]
+    np.testing.assert_allclose(fits[1].predict(tq), fits[0].predict(tq), atol=1e-3)
+
+
+def test_singular_kernel_is_refused_not_raised():
+    # two samples at one time, a variance that swamps the jitter: K is singular in floating point, and the search must step away from it
+    t, y = np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 0.0])
+    f, g = gp_lml.Objective("matern", t, y)(np.log([1e13, 1.0, 1e-300]))
+    assert f == np.inf and not np.any(g)
