@@ -6,9 +6,9 @@ import warnings
 import numpy as np
 import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
 
-from dettools.repair import gp_lml
+from dettools.repair import baselines, gp_lml
 
 
 def _series(n=120, seed=0):
@@ -17,17 +17,15 @@ def _series(n=120, seed=0):
     return t, 20 * np.sin(2 * np.pi * 0.7 * t) + 5 * t + rng.normal(0, 0.5, n)
 
 
-def _kernel(kind, t):  # as baselines._gp_kernels builds them
-    span, dt = float(t.max() - t.min()), 1 / 30
-    if kind == "matern":
-        return ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0))
-    return ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, 1.4, (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span)) + WhiteKernel(0.1, (1e-4, 10.0))
+def _kernel(kind, t, y):  # baselines.gp's kernel of that kind for (t, y)
+    return baselines.gp_kernels(t, y)[["matern", "qp"].index(kind)]
 
 
 @pytest.mark.parametrize("kind", ["matern", "qp"])
 def test_objective_is_sklearns(kind):
     t, y = _series()
-    kern = _kernel(kind, t)
+    kern = _kernel(kind, t, y)
+    assert gp_lml.kind_of(kern) == kind
     ref = GaussianProcessRegressor(kern, normalize_y=True, optimizer=None).fit(t[:, None], y)
     obj = gp_lml.Objective(kind, t, y)
     rng = np.random.default_rng(1)
@@ -43,10 +41,10 @@ def test_objective_is_sklearns(kind):
 def test_search_finds_sklearns_hyperparameters(kind):
     t, y = _series(seed=2)
     fits = []
-    for opt in ("fmin_l_bfgs_b", gp_lml.optimizer(kind, t, y)):
+    for opt in ("fmin_l_bfgs_b", gp_lml.optimizer(_kernel(kind, t, y), t, y)):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            fits.append(GaussianProcessRegressor(_kernel(kind, t), normalize_y=True, optimizer=opt).fit(t[:, None], y))
+            fits.append(GaussianProcessRegressor(_kernel(kind, t, y), normalize_y=True, optimizer=opt).fit(t[:, None], y))
     np.testing.assert_allclose(fits[1].kernel_.theta, fits[0].kernel_.theta, atol=1e-4)
     assert fits[1].log_marginal_likelihood_value_ == pytest.approx(fits[0].log_marginal_likelihood_value_, rel=1e-7)
     tq = np.linspace(0, 4, 9)[:, None]
@@ -58,3 +56,10 @@ def test_singular_kernel_is_refused_not_raised():
     t, y = np.array([0.0, 0.0, 1.0]), np.array([1.0, 2.0, 0.0])
     f, g = gp_lml.Objective("matern", t, y)(np.log([1e13, 1.0, 1e-300]))
     assert f == np.inf and not np.any(g)
+
+
+def test_other_kernels_keep_sklearns_own_search():
+    t, y = _series()
+    assert gp_lml.optimizer(RBF(1.0) + WhiteKernel(0.1), t, y) == "fmin_l_bfgs_b"
+    assert gp_lml.kind_of(ConstantKernel(1.0) * Matern(1.0, nu=1.5) + WhiteKernel(0.1)) is None
+    assert gp_lml.kind_of(ConstantKernel(1.0, "fixed") * Matern(1.0, nu=2.5) + WhiteKernel(0.1)) is None

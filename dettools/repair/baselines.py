@@ -267,24 +267,30 @@ def _gp_fit(t, y, restarts: int, seed: int):
     return g if k == 1 else GaussianProcessRegressor(g.kernel_, normalize_y=True, optimizer=None).fit(t[:, None], y)
 
 
-def _gp_kernels(t, y, restarts: int, seed: int):
-    """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y)."""
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.gaussian_process import GaussianProcessRegressor
+def gp_kernels(t, y) -> list:
+    """gp's two kernels for samples (t, y), at their starting hyperparameters and bounds: Matern
+    5/2, and quasi-periodic from the Lomb-Scargle period (each with a scale and white noise)."""
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, WhiteKernel
-
-    from dettools.repair import gp_lml
 
     span = float(t.max() - t.min()) or 1.0
     dt = _step(t)
-    kernels = [
+    return [
         ConstantKernel(100.0, (1e-2, 1e5)) * Matern(span / 5, (dt, 10 * span), nu=2.5) + WhiteKernel(0.1, (1e-4, 10.0)),
         ConstantKernel(100.0, (1e-2, 1e5)) * ExpSineSquared(1.0, period(t, y), (0.05, 20.0), (2 * dt, 10 * span)) * RBF(span, (span / 10, 100 * span))
         + WhiteKernel(0.1, (1e-4, 10.0)),
     ]
+
+
+def _gp_kernels(t, y, restarts: int, seed: int):
+    """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y)."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    from dettools.repair import gp_lml
+
     best = None
-    for kind, kern in zip(("matern", "qp"), kernels):  # the search on gp_lml's evaluation of the regressor's objective
-        g = GaussianProcessRegressor(kern, normalize_y=True, optimizer=gp_lml.optimizer(kind, t, y), n_restarts_optimizer=restarts, random_state=seed)
+    for kern in gp_kernels(t, y):  # the search on gp_lml's evaluation of the regressor's objective
+        g = GaussianProcessRegressor(kern, normalize_y=True, optimizer=gp_lml.optimizer(kern, t, y), n_restarts_optimizer=restarts, random_state=seed)
         with warnings.catch_warnings():  # hyperparameters at a bound are a fit, not an error
             warnings.simplefilter("ignore", ConvergenceWarning)
             g.fit(t[:, None], y)

@@ -87,12 +87,33 @@ class Objective:
         return -lml, -grad
 
 
-def optimizer(kind: str, t: np.ndarray, y: np.ndarray):
-    """GaussianProcessRegressor's optimizer= for kernel `kind` fitted on (t, y) with
-    normalize_y=True: L-BFGS-B from the regressor's start within its bounds, as its default
-    ("fmin_l_bfgs_b"), on Objective instead of the regressor's own evaluation."""
+def kind_of(kernel) -> str | None:
+    """KERNELS' name for a scikit-learn kernel of one of their two forms (as baselines.gp_kernels
+    builds them: every hyperparameter free and scalar), None for any other."""
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, ExpSineSquared, Matern, Product, Sum, WhiteKernel
+
+    if not (isinstance(kernel, Sum) and type(kernel.k2) is WhiteKernel and isinstance(kernel.k1, Product)):
+        return None
+    if any(h.fixed or h.n_elements != 1 for h in kernel.hyperparameters):
+        return None
+    left, right = kernel.k1.k1, kernel.k1.k2
+    if type(left) is ConstantKernel and type(right) is Matern and right.nu == 2.5:
+        return "matern"
+    if isinstance(left, Product) and type(left.k1) is ConstantKernel and type(left.k2) is ExpSineSquared and type(right) is RBF:
+        return "qp"
+    return None
+
+
+def optimizer(kernel, t: np.ndarray, y: np.ndarray):
+    """GaussianProcessRegressor's optimizer= for `kernel` fitted on (t, y) with normalize_y=True:
+    L-BFGS-B from the regressor's start within its bounds, as its default ("fmin_l_bfgs_b"), on
+    Objective instead of the regressor's own evaluation; that default itself for a kernel of
+    another form (kind_of)."""
     from scipy.optimize import minimize
 
+    kind = kind_of(kernel)
+    if kind is None:
+        return "fmin_l_bfgs_b"
     obj = Objective(kind, t, y)
 
     def run(_obj_func, initial_theta, bounds):
