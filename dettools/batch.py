@@ -16,14 +16,13 @@ processes and Ray can ship them), given by the caller.
 from __future__ import annotations
 
 import json
-import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
 from dettools.errors import ConfigError, DetError, InputError, OutputError, check
 from dettools.log.writer import file_sha256
+from dettools.runtime import imap
 
 MANIFEST = ".dettools-batch.json"
 
@@ -61,17 +60,6 @@ def _call(task: Callable, src: str, dest: str, cfg) -> tuple[str, str | None]:
         return src, None
     except DetError as e:
         return src, str(e)
-
-
-def _init_worker(threads: int) -> None:
-    """Split the cores between the workers: OpenCV and torch would each start a thread per core
-    in every worker, and N workers x all cores oversubscribes the machine. torch reads
-    OMP_NUM_THREADS when a task first imports it (importing it here would cost every worker
-    seconds, for passes that never use it)."""
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    import cv2
-
-    cv2.setNumThreads(threads)
 
 
 def _check(inputs: list[Path], out_dir: Path) -> None:
@@ -126,38 +114,3 @@ def run(task: Callable, inputs: list[Path], out_dir: Path, cfg, batch: BatchConf
     for result in imap(_call, [(task, str(p), str(out_dir / p.name), cfg) for p in todo], batch.jobs, batch.ray):
         finished(*result)
     return {"done": done, "skipped": skipped, "failed": failed, "out": str(out_dir)}
-
-
-def imap(fn: Callable, args: list[tuple], jobs: int = 1, ray: str | None = None):
-    """fn(*a) for every a, yielding the results as they finish (any order): in this process
-    (jobs 1), in `jobs` spawned processes (the cores split between them), or as Ray tasks of one
-    CPU each (ray: auto or an address). fn must be a top-level function, so it can be shipped.
-    Every task reads and writes its files by path: on a cluster, the inputs and outputs must be
-    on storage every node sees (docs/scale.md)."""
-    if ray is not None:
-        try:
-            import ray as ray_
-        except ImportError:
-            raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", ray) from None
-        if not ray_.is_initialized():
-            ray_.init(address=ray, ignore_reinit_error=True, log_to_driver=False)
-        remote = ray_.remote(num_cpus=1)(fn)
-        pending = [remote.remote(*a) for a in args]
-        while pending:
-            ready, pending = ray_.wait(pending, num_returns=1)
-            yield ray_.get(ready[0])
-    elif jobs == 1 or len(args) <= 1:
-        for a in args:
-            yield fn(*a)
-    else:
-        import multiprocessing as mp
-
-        threads = max(1, (os.cpu_count() or 1) // jobs)
-        with ProcessPoolExecutor(min(jobs, len(args)), mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
-            futures = [pool.submit(fn, *a) for a in args]
-            try:
-                for f in as_completed(futures):
-                    yield f.result()
-            finally:  # stopped early (an error, Ctrl-C): do not start the rest
-                for f in futures:
-                    f.cancel()

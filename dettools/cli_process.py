@@ -29,6 +29,7 @@ def process(logs, methods, preset, target, out, force, jobs, ray, **o):
       det process raw.mcap --method spline --method gp --method diffusion -o repaired.mcap
       det process raw.mcap --replay /angle/diffusion -o robot.mcap
       det process 'logs/week12/*.mcap' -o logs/week12-processed/ --jobs 2
+      det process long.mcap -o long-repaired.mcap --jobs 4
     """
     from dataclasses import replace
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 import sys
 from pathlib import Path
 
@@ -104,16 +105,18 @@ def output_option(f):
 def batch_options(f):
     """LOGS... -o OUT: one log to a file, or many (paths or globs) into the folder OUT."""
     f = click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]').")(f)
-    f = click.option("--jobs", "-j", type=click.IntRange(1, 256), default=1, help="Logs processed in parallel (processes).")(f)
+    f = click.option("--jobs", "-j", type=click.IntRange(1, 256), default=1,
+                     help="Processes: logs in parallel; one log's time spans with det detect, track and process (the same output).")(f)
     f = click.option("--force", is_flag=True, help="Overwrite OUT if it exists (many logs: redo outputs that are current too).")(f)
     f = click.option("-o", "--output", "out", required=True, type=click.Path(), help="The log to write; with several logs, or a folder (ending in /), the folder to write them into.")(f)
     return click.argument("logs", nargs=-1, required=True, type=click.Path())(f)
 
 
 def each(run, logs, out: str, cfg, *, models=(), force: bool, jobs: int, ray: str | None):
-    """A pass over LOGS: `run(log, out, cfg)` for one log to one file, returning its result; or,
-    for many logs (or -o a folder), one task per log through dettools.batch, reporting what
-    happened and returning None (exit 1 if any failed)."""
+    """A pass over LOGS: `run(log, out, cfg)` for one log to one file, returning its result
+    (a run that takes `jobs` given them: its processes over the log's time spans); or, for many
+    logs (or -o a folder), one task per log through dettools.batch, reporting what happened and
+    returning None (exit 1 if any failed)."""
     from dettools.batch import BatchConfig
     from dettools.batch import run as run_batch
 
@@ -121,7 +124,8 @@ def each(run, logs, out: str, cfg, *, models=(), force: bool, jobs: int, ray: st
     paths = expand(logs)
     if len(paths) == 1 and not out.endswith("/") and not Path(out).is_dir() and ray is None:
         with Progress(label) as p:
-            return run(paths[0].as_posix(), out, cfg, force=force, progress=p)
+            spans = "jobs" in inspect.signature(run).parameters  # detect, track, process (dettools.log.spans)
+            return run(paths[0].as_posix(), out, cfg, force=force, progress=p, **({"jobs": jobs} if spans else {}))
     with Progress(label) as p:
         res = run_batch(run, paths, Path(out), cfg, BatchConfig(jobs=jobs, ray=ray), models=[m for m in models if m], force=force, progress=p)
     for src, why in res["failed"]:

@@ -1,5 +1,6 @@
 """Process-wide settings: the `det` command applies them when it starts (`configure`), and each
-batch worker tunes its allocator; a library caller may call either itself.
+batch worker tunes its allocator; a library caller may call either itself. And the worker
+processes every parallel pass runs on (`imap`: the logs of a batch, the time spans of one log).
 
 FFmpeg inside OpenCV prints its own complaints ("moov atom not found") to stderr; a bad video is
 reported in one line, so they are kept quiet unless the user asks for them (OpenCV reads these
@@ -18,6 +19,10 @@ from __future__ import annotations
 
 import ctypes
 import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+
+from dettools.errors import ConfigError
 
 # mallopt's parameter numbers (glibc's malloc.h)
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
@@ -47,3 +52,49 @@ def tune_allocator() -> bool:
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     return mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 and mallopt(M_TRIM_THRESHOLD, TRIM_THRESHOLD) == 1
+
+
+def _init_worker(threads: int) -> None:
+    """Split the cores between the workers: OpenCV and torch would each start a thread per core
+    in every worker, and N workers x all cores oversubscribes the machine. torch reads
+    OMP_NUM_THREADS when a task first imports it (importing it here would cost every worker
+    seconds, for passes that never use it)."""
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    import cv2
+
+    cv2.setNumThreads(threads)
+
+
+def imap(fn: Callable, args: list[tuple], jobs: int = 1, ray: str | None = None):
+    """fn(*a) for every a, yielding the results as they finish (any order): in this process
+    (jobs 1), in `jobs` spawned processes (the cores split between them), or as Ray tasks of one
+    CPU each (ray: auto or an address). fn must be a top-level function, so it can be shipped.
+    Every task reads and writes its files by path: on a cluster, the inputs and outputs must be
+    on storage every node sees (docs/scale.md)."""
+    if ray is not None:
+        try:
+            import ray as ray_
+        except ImportError:
+            raise ConfigError("ray", "the optional extra: pip install 'dettools[cluster]'", ray) from None
+        if not ray_.is_initialized():
+            ray_.init(address=ray, ignore_reinit_error=True, log_to_driver=False)
+        remote = ray_.remote(num_cpus=1)(fn)
+        pending = [remote.remote(*a) for a in args]
+        while pending:
+            ready, pending = ray_.wait(pending, num_returns=1)
+            yield ray_.get(ready[0])
+    elif jobs == 1 or len(args) <= 1:
+        for a in args:
+            yield fn(*a)
+    else:
+        import multiprocessing as mp
+
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        with ProcessPoolExecutor(min(jobs, len(args)), mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
+            futures = [pool.submit(fn, *a) for a in args]
+            try:
+                for f in as_completed(futures):
+                    yield f.result()
+            finally:  # stopped early (an error, Ctrl-C): do not start the rest
+                for f in futures:
+                    f.cancel()

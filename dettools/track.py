@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from dettools import topics, vision
-from dettools.errors import InputError, check
+from dettools.errors import InputError, LogError, check
 from dettools.lens import Lens
-from dettools.log import messages
+from dettools.log import messages, spans
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
 
@@ -123,16 +123,22 @@ def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float
     return best
 
 
-def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
+def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None, jobs: int = 1) -> tuple[np.ndarray, np.ndarray, str, int | None]:
     """(frame times ns, marker corners (n, 4, 2) with NaN where not found, dictionary, id), in
     one pass over the frames, decoding only those det detect's scan did not read already
     (vision.scan_messages); on_frame(i, msg) sees every frame's message (for a caller that
-    keeps some of them: one pass instead of two)."""
+    keeps some of them: one pass instead of two). jobs > 1 (and no on_frame): the scan over
+    time spans of the log on that many processes (dettools.log.spans; the same corners)."""
     n = r.count(topic)  # for the progress; the frames are those the scan reads
     dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
-    det = vision.make_detector(dictionary)
+    plan = spans.plan(r, topic, jobs if on_frame is None else 1)
+    if len(plan) > 1:
+        part = spans.run(_scan_span, (str(r.path), topic, dictionary, marker_id), plan, jobs, progress, n)
+        if len(part) != n:
+            raise LogError(r.path, f"{topic} has {len(part)} frames in its messages against {n} in its summary")
+        return part.times, part.rows["corners"], dictionary, marker_id
     found = []  # (4, 2) per frame, NaN where not found
-    for i, msg, c in vision.scan_messages(r, topic, det, marker_id):
+    for i, msg, c in vision.scan_messages(r, topic, vision.make_detector(dictionary), marker_id):
         found.append(np.full((4, 2), np.nan) if c is None else c)
         if on_frame is not None:
             on_frame(i, msg)
@@ -143,10 +149,22 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
     return times, corners, dictionary, marker_id
 
 
-def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None, int | None]:
+def _scan_span(k: int, path: str, topic: str, dictionary: str, marker_id: int | None, span: spans.Span) -> tuple[int, spans.Part]:
+    """A worker's share of markers(): the scan over one span (k: its number, given back). The
+    state after a frame is its marker, which the next frame is searched round."""
+    times, found = [], []
+    with LogReader(path) as r:
+        for _, msg, c in vision.scan_messages(r, topic, vision.make_detector(dictionary), marker_id, span):
+            times.append(msg.log_time)
+            found.append(np.full((4, 2), np.nan) if c is None else c)
+    corners = np.array(found, np.float64).reshape(-1, 4, 2)
+    return k, spans.Part(np.array(times, np.int64), {"corners": corners}, [c.tobytes() for c in corners])
+
+
+def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None, jobs: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None, int | None]:
     """(frame times ns, unwrapped marker yaw on screen deg with NaN where not found, the
-    marker's corners (n, 4, 2) px, dictionary, id)."""
-    times, corners, dictionary, marker_id = markers(r, topic, cfg, progress)
+    marker's corners (n, 4, 2) px, dictionary, id); jobs as in markers()."""
+    times, corners, dictionary, marker_id = markers(r, topic, cfg, progress, jobs=jobs)
     yaw = vision.unwrap(vision.yaw(corners))  # one turn across the detected frames
     return times, yaw, corners, dictionary, marker_id
 
@@ -179,13 +197,14 @@ def align(r: LogReader, times: np.ndarray, yaw: np.ndarray, corners: np.ndarray)
     return fit
 
 
-def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None) -> dict:
+def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None, jobs: int = 1) -> dict:
     """Write `dest`: `src` plus the tracked angle topic, and the markers its scan read
     (<image topic>/marker, for det repair's scan) where the log has none (det detect writes them
-    only where it decoded the full frames). Returns the fit (sign, offset, residual)."""
+    only where it decoded the full frames). Returns the fit (sign, offset, residual). jobs:
+    processes for the scan (markers()); the same log whatever the number."""
     out_topic, marker_topic = output_topic(cfg.image_topic), topics.marker(cfg.image_topic)
     with Pass(src, dest, "det track", reads={cfg.image_topic: topics.SCHEMA_IMAGE}, adds=[out_topic], force=force) as p:
-        times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress)
+        times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress, jobs)
         ok = ~np.isnan(yaw)
         if not ok.any():
             raise InputError(src, f"the marker ({dictionary}, id {marker_id}) is never found on {cfg.image_topic}")

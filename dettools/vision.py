@@ -214,14 +214,15 @@ def _decode_marker(data: bytes) -> tuple[int, tuple[np.ndarray | None, int]] | N
     return i, (corners, crc)
 
 
-def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None):
+def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None, span=None):
     """(frame index, message, corners (4, 2) float32 or None) for each frame of `topic`: the
     marker an earlier pass's scan read (det detect's on the full frames, or det track's) where
     the frame is the one it read (its <topic>/marker message, the same CRC-32 of the frame's
     message), else read here on the frame's luma (messages.decode_gray: what every kept
     reading is made on, DETECTOR). The same corners either way, so a later pass decodes no frame
     it does not need for itself. The reading runs ahead in a thread of its own
-    (ahead), the decoding on a few (ahead_map), ArUco here."""
+    (ahead), the decoding on a few (ahead_map), ArUco here. span: only its frames
+    (dettools.log.spans.Span; frame indexes from 0)."""
     last = None  # the marker on the frame before, where it was found
 
     def decode(item):
@@ -235,7 +236,7 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
 
     # the log read in a thread of its own, the frames decoded on OpenCV's threads
     # (cv2.getNumThreads(): the cores, or their share in a batch), ArUco here beside them
-    frames = ahead(_frames(reader, topic, detector.name, marker_id))
+    frames = ahead(_frames(reader, topic, detector.name, marker_id, span))
     for i, msg, corners, gray in ahead_map(decode, frames, max(1, cv2.getNumThreads())):
         if gray is not None:
             m = detect(detector, gray, marker_id, last)
@@ -244,12 +245,13 @@ def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None)
         yield i, msg, corners
 
 
-def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
+def _frames(reader, topic: str, dictionary: str, marker_id: int | None, span=None):
     """(frame index, message, (the corners an earlier scan read,)) for each frame an earlier
     pass's scan read as it is (scan_messages: its marker channel, the frame's CRC-32; the corners
     None where it found no marker), else (frame index, message, None): the frames to decode. One
     pass over the log: the marker channel has each frame's marker at the frame's log time, so a
-    frame waits only until a later time comes."""
+    frame waits only until a later time comes. span: its frames only (not gathering the
+    angles and frame times: a worker's, dettools.log.spans)."""
     reader.require(topic, topics.SCHEMA_IMAGE)
     read = [topic] + ([topics.marker(topic)] if _marker_scan_matches(reader, topic, dictionary, marker_id) else [])
     cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given
@@ -262,7 +264,8 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None):
             yield i, msg, ((hit[0],) if hit is not None and hit[1] == crc32(msg.data) else None)
         held.clear()
 
-    for _, ch, msg in reader.read_through(read):  # the angles and frame times gathered on the way
+    records = reader.read_through(read) if span is None else reader.messages(read, log_time_order=True, start_ns=span.read_from, end_ns=span.end_ns)
+    for _, ch, msg in records:  # the whole log's read gathers the angles and frame times on the way
         if held and msg.log_time > held[0][1].log_time:
             yield from give()
         if ch.topic == topic:

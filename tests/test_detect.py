@@ -133,7 +133,7 @@ def test_the_backward_pass_decoding_few_frames_is_the_pass_over_every_frame(sim_
             decodes: list[int] = []
             monkeypatch.setattr(scoring, "KEPT_BYTES", kept)
             monkeypatch.setattr(messages, "decode_image", lambda d, scale=1, seen=decodes: seen.append(1) or real(d, scale))
-            scorer, sc = score(r, DEFAULT, dictionary, marker_id)
+            scorer, sc, _ = score(r, DEFAULT, dictionary, marker_id)
             got[kept] = sc.d_back, len(decodes)
         n = len(sc.d)
         assert sc.d_back.any() and sc.noise.any() == ("noise" in kinds)
@@ -177,7 +177,7 @@ def test_the_half_size_decode_reads_the_marker_where_the_full_frame_does_and_fin
     with LogReader(src) as r:
         dictionary, marker_id = vision.identify(r, DEFAULT.image_topic)
         for s in (1, 2):
-            scorer, got[s] = score(r, with_options("default", decode_scale=s), dictionary, marker_id)
+            scorer, got[s], _ = score(r, with_options("default", decode_scale=s), dictionary, marker_id)
             assert scorer.scale == s and scorer.shape == (720 // s, 720 // s)
     full, half = got[1], got[2]
     outside = np.r_[0:40, 60:80]  # inside the occlusion a half-hidden marker may be read by one alone

@@ -38,7 +38,8 @@ from dettools.detect.config import DEFAULT, PAPER, PRESETS, FddConfig, with_opti
 from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames, gaps, intervals, roi_lost, to_intervals, two_way
 from dettools.detect.score import Progress, Scorer, Scores
 from dettools.detect.strips import band_strips, edge_mask
-from dettools.log import messages
+from dettools.errors import LogError
+from dettools.log import messages, spans
 from dettools.log.ahead import ahead
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
@@ -65,23 +66,59 @@ def decode_scale(r: LogReader, cfg: FddConfig) -> int:
     return s
 
 
-def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None) -> tuple[Scorer, Scores]:
+def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None,
+          jobs: int = 1) -> tuple[Scorer, Scores, np.ndarray]:
     """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id), each
-    decoded at decode_scale(). With the running baseline the frames are read again backwards in
-    time, decoding only the few that pass compares anew (Scorer.backward)."""
+    decoded at decode_scale(); and the frames' times (ns). With the running baseline the frames
+    are read again backwards in time, decoding only the few that pass compares anew
+    (Scorer.backward). jobs > 1: the forward pass over time spans of the log on that many
+    processes (dettools.log.spans; the same scores), the backward one here."""
     scale = decode_scale(r, cfg)
     reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic, scale=scale)]
     scorer = Scorer(cfg, reference[0].shape[:2], scale=scale)
     if cfg.impulse_level:  # the log's own impulse level, from a few frames over its start
         scorer.imp_ref = float(np.median([scorer.impulses(g) for g in reference]))
     n = r.count(cfg.image_topic)
-    # read, decode and find the marker in a thread of its own, a few frames ahead of the comparison;
-    # on the full frames ArUco reads each frame's luma, as det track does: their markers are kept
-    frames = ahead(vision.scan(r.frames(cfg.image_topic, scale=scale), vision.make_detector(dictionary), marker_id, luma=scale == 1))
-    sc = scorer.forward(frames, n, progress)
+    plan = spans.plan(r, cfg.image_topic, jobs if cfg.baseline == "running" else 1)  # the first frame's baseline: one pass
+    if len(plan) == 1:
+        sc = _forward(r, scorer, dictionary, marker_id, progress)[0]
+        times = r.frame_times(cfg.image_topic)  # read by the forward pass
+    else:
+        total = 2 * n if cfg.baseline == "running" else n
+        part = spans.run(_forward_span, (str(r.path), scorer, dictionary, marker_id), plan, jobs, progress, total)
+        if len(part) != n:
+            raise LogError(r.path, f"{cfg.image_topic} has {len(part)} frames in its messages against {n} in its summary")
+        sc, times = Scores.of_rows(part.rows), part.times
     if cfg.baseline == "running":
         scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)
-    return scorer, sc
+    return scorer, sc, times
+
+
+def _forward(r: LogReader, scorer: Scorer, dictionary: str, marker_id: int | None, progress: Progress = None,
+             span: spans.Span | None = None) -> tuple[Scores, list, list[int]]:
+    """Scorer.forward over the frames of r, or of a span of them (then also the pass's state
+    after each frame and the frames' times: a spans.Part's). The frames are read, decoded and
+    their marker found in a thread of its own, a few frames ahead of the comparison; on the full
+    frames ArUco reads each frame's luma, as det track does: their markers are kept."""
+    topic, states, times = scorer.cfg.image_topic, None, []
+    frames = r.frames(topic, scale=scorer.scale)
+    if span is not None:
+        states, frames = [], r.frames(topic, scale=scorer.scale, start_ns=span.read_from, end_ns=span.end_ns)
+
+    def timed(frames):
+        for i, m, img in frames:
+            times.append(m.log_time)
+            yield i, m, img
+
+    scanned = ahead(vision.scan(timed(frames), vision.make_detector(dictionary), marker_id, luma=scorer.scale == 1))
+    return scorer.forward(scanned, r.count(topic), progress, states), states, times
+
+
+def _forward_span(k: int, path: str, scorer: Scorer, dictionary: str, marker_id: int | None, span: spans.Span) -> tuple[int, spans.Part]:
+    """A worker's share of score(): the forward pass over one span (k: its number, given back)."""
+    with LogReader(path) as r:
+        sc, states, times = _forward(r, scorer, dictionary, marker_id, span=span)
+    return k, spans.Part(np.array(times, np.int64), sc.rows(), states)
 
 
 def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np.ndarray) -> None:
@@ -107,15 +144,16 @@ def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np
     w.copy_forward(r, on_frame, frame_topic=scorer.cfg.image_topic)
 
 
-def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = False, progress: Progress = None) -> list[messages.Interval]:
+def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = False, progress: Progress = None,
+        jobs: int = 1) -> list[messages.Interval]:
     """Write `dest`: `src` plus /fdd/score, /fdd/annotations and /fdd/intervals. Returns the
-    intervals found. progress(done, total) after each frame of each pass."""
+    intervals found. progress(done, total) after each frame of each pass. jobs: processes for
+    the forward pass (score()); the same log whatever the number."""
     with Pass(src, dest, "det detect", reads={cfg.image_topic: topics.SCHEMA_IMAGE},
               adds={topics.FDD_INTERVALS: "detect on the log it came from"}, force=force) as p:
         r = p.reader
         dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id, decode_scale(r, cfg))
-        scorer, sc = score(r, cfg, dictionary, marker_id, progress)
-        times = r.frame_times(cfg.image_topic)  # read by score's forward pass
+        scorer, sc, times = score(r, cfg, dictionary, marker_id, progress, jobs)
         # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12),
         #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)

@@ -136,6 +136,11 @@ class RunningBaseline(Generic[F]):
         self.ref: F | None = None
         self.recent: list[int] = []  # frame-to-frame D of the last `window` frames outside runs
 
+    def state(self) -> tuple[int, ...] | None:
+        """What the rest of the pass depends on besides the last frame: None inside a run (its
+        reference), else the recent D (dettools.log.spans compares it between two runs)."""
+        return None if self.ref is not None else tuple(self.recent)
+
     def __call__(self, g: F, noisy: bool = False) -> tuple[int, bool]:
         """(D, in a run) for the next frame."""
         if noisy:

@@ -50,8 +50,30 @@ class Scores:
     sat: np.ndarray  # float, saturated share (quality.stats)
     shift: np.ndarray  # float, px at the working size, from the frame before (quality.Shift), NaN at 0
     # int, D of each frame against the next frame that is not noisy, -1 where none: the backward
-    # pass's D outside its runs, taken in the forward pass (Scorer.backward)
+    # pass's D outside its runs, taken in the forward pass (Scorer.backward; d_next_of)
     d_next: np.ndarray | None = None
+    # int, D of each frame that is not noisy against the last one before it, -1 where none (d_in
+    # is per frame, and so stitches as the other rows do: dettools.log.spans)
+    d_in: np.ndarray | None = None
+
+    def rows(self) -> dict[str, np.ndarray]:
+        """The forward pass's arrays by name (not d_back and d_next: the parent's, from these)."""
+        return {k: v for k, v in vars(self).items() if k not in ("d_back", "d_next")}
+
+    @classmethod
+    def of_rows(cls, rows: dict[str, np.ndarray]) -> Scores:
+        """rows() again, with d_back zero and d_next from d_in."""
+        sc = cls(**rows, d_back=np.zeros(len(rows["d"]), np.int64))
+        sc.d_next = d_next_of(sc.d_in, sc.noise)
+        return sc
+
+
+def d_next_of(d_in: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    """Scores.d_next from Scores.d_in: each frame that is not noisy takes the next one's d_in."""
+    out = np.full(len(d_in), -1, np.int64)
+    ok = np.flatnonzero(~noise)
+    out[ok[:-1]] = d_in[ok[1:]]
+    return out
 
 
 class Kept:
@@ -142,8 +164,11 @@ class Scorer:
         level = max(1, round(self.cfg.impulse_level / self.scale))
         return max(0, st.impulse_count(gray, self.geo.strips, level) - int(self.imp_ref))
 
-    def forward(self, scanned: Iterable, n: int, progress: Progress = None) -> Scores:
-        """The forward pass over vision.scan's (i, message, BGR, grey, marker) for n frames."""
+    def forward(self, scanned: Iterable, n: int, progress: Progress = None, states: list | None = None) -> Scores:
+        """The forward pass over vision.scan's (i, message, BGR, grey, marker) for up to n
+        frames (the arrays are cut to those given). states: given a list, the pass's state after
+        each frame is appended to it (dettools.log.spans; the running baseline only), and no
+        strips are kept for a backward pass here."""
         sc = Scores(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool),
                     np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool), *(np.full(n, np.nan) for _ in range(5)))
         base = self.baseline()
@@ -151,10 +176,12 @@ class Scorer:
         total = 2 * n if self.cfg.baseline == "running" else n
         prev = None  # the frame before, every 4th pixel of every 4th row of the full frame: (H/4, W/4) int16
         step = max(1, 4 // self.scale)  # that grid on the frame as decoded
-        sc.d_next = np.full(n, -1, np.int64)
-        last = None  # (index, View) of the last frame that was not noisy
+        sc.d_in = np.full(n, -1, np.int64)
+        last = None  # the View of the last frame that was not noisy
         self.kept = Kept()
+        m = 0
         for i, _, img, gray, marker in scanned:
+            m = i + 1
             small = gray[::step, ::step].astype(np.int16)
             if prev is not None and prev.shape == small.shape:
                 sc.change[i] = float(np.abs(small - prev).mean())
@@ -171,11 +198,16 @@ class Scorer:
             sc.d[i], sc.edge[i] = base(v, bool(sc.noise[i]))
             if total > n and not sc.noise[i]:  # a backward pass follows (the running baseline)
                 if last is not None:
-                    sc.d_next[last[0]] = self.diff(last[1], v)
-                last = (i, v)
-                self.kept.offer(i, cuts, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
+                    sc.d_in[i] = self.diff(last, v)
+                last = v
+                if states is None:
+                    self.kept.offer(i, cuts, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
+            if states is not None:  # the baseline's, and the marker the scan searches round next
+                states.append(None if sc.noise[i] or base.state() is None else (base.state(), sc.corners[i].tobytes()))
             if progress:
                 progress(i + 1, total)
+        sc = Scores.of_rows({k: v[:m] for k, v in sc.rows().items()}) if m < n else sc
+        sc.d_next = d_next_of(sc.d_in, sc.noise)
         return sc
 
     def backward(self, frames: Iterable, sc: Scores, progress: Progress = None) -> None:

@@ -12,12 +12,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from dettools import report, topics
-from dettools.batch import imap
 from dettools.errors import DetError, OutputError
 from dettools.experiment.paper import paper_comparison
 from dettools.experiment.planning import EXPERIMENTS, ExperimentConfig, check_source, interval, plan
 from dettools.log.reader import LogReader
 from dettools.report import figures
+from dettools.runtime import imap
 
 
 def _record(job: dict, work: Path) -> Path:

@@ -205,23 +205,29 @@ class LogReader:
             raise LogError(self.path, f"{topic} has a log time of {max(times)} ns, past the year 2262: a damaged timestamp")
         return np.array(times, np.int64)
 
-    def frame_messages(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False) -> Iterator[tuple[int, Message]]:
+    def frame_messages(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False,
+                       start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[int, Message]]:
         """(frame index, message) in log-time order (or reversed), not decoded. A pass over all
-        of them forwards also gives frame_times, which then reads nothing."""
+        of them forwards also gives frame_times, which then reads nothing. start_ns, end_ns:
+        only the frames with start_ns <= log time < end_ns (messages()), numbered from 0 (a
+        span of the log: dettools.log.spans)."""
         self.require(topic, topics.SCHEMA_IMAGE)
         n = self.count(topic)
-        times = [] if not reverse and topic not in self._times else None
-        for j, (_, _, m) in enumerate(self.messages([topic], log_time_order=True, reverse=reverse)):
+        whole = start_ns is None and end_ns is None
+        times = [] if whole and not reverse and topic not in self._times else None
+        for j, (_, _, m) in enumerate(self.messages([topic], log_time_order=True, reverse=reverse, start_ns=start_ns, end_ns=end_ns)):
             if times is not None:
                 times.append(m.log_time)
-            yield (n - 1 - j if reverse else j), m
+            yield (n - 1 - j if reverse and whole else j), m
         if times is not None:
             self._times[topic] = self._ns(times, topic)
 
-    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False, scale: int = 1) -> Iterator[tuple[int, Message, np.ndarray]]:
+    def frames(self, topic: str = topics.CAMERA_IMAGE, reverse: bool = False, scale: int = 1,
+               start_ns: int | None = None, end_ns: int | None = None) -> Iterator[tuple[int, Message, np.ndarray]]:
         """(frame index, message, BGR image (H, W, 3) uint8) in log-time order (or reversed);
-        at 1/scale of the frame's side with a scale (messages.decode_image)."""
-        for i, m in self.frame_messages(topic, reverse):
+        at 1/scale of the frame's side with a scale (messages.decode_image); start_ns, end_ns as
+        in frame_messages."""
+        for i, m in self.frame_messages(topic, reverse, start_ns, end_ns):
             img = messages.decode_image(m.data, scale)
             if img is None:
                 raise LogError(self.path, f"{topic} frame {i} does not decode as a JPEG/PNG image")

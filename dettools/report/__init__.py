@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dettools.batch import imap
 from dettools.errors import DetError
 from dettools.report.aggregate import (
     DIMENSIONS,
@@ -36,6 +35,7 @@ from dettools.report.aggregate import (
 from dettools.report.provenance import code_version, log_provenance
 from dettools.report.render import METRIC_LABEL, fmt, group_label, markdown, markdown_table, print_tables, table_blocks, write
 from dettools.report.scoring import ROBOT, score_log, scored_topics
+from dettools.runtime import imap
 
 __all__ = ["DIMENSIONS", "ENTITIES", "METHOD_ORDER", "METRICS", "METRIC_LABEL", "ROBOT", "aggregate", "code_version", "detection_summary",
            "fmt", "group_key", "group_label", "log_provenance", "markdown", "markdown_table", "method_order", "pivot", "print_tables",

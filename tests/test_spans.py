@@ -1,0 +1,85 @@
+"""dettools.log.spans: a log's time spans on several processes give the single pass's result,
+on a toy pass whose state is known, and on detect and track themselves (the same bytes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dettools import detect, inject, track
+from dettools.inject import InjectConfig
+from dettools.log import spans
+from dettools.log.spans import Part, Span
+
+from .conftest import sha256
+
+# the toy pass: frame i at 10 i ns; its output is how many frames in a row up to it were positive,
+# which is also its state (a span that starts cold inside a long positive run is wrong until a 0)
+X = np.array([0, 1, 1, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 1, 0, 1, 1, 1, 0, 0, 1, 1, 1, 1, 1, 1])
+
+
+def _toy(span: Span) -> Part:
+    t = np.arange(len(X)) * 10
+    lo = 0 if span.read_from is None else int(np.searchsorted(t, span.read_from))
+    hi = len(X) if span.end_ns is None else int(np.searchsorted(t, span.end_ns))
+    run, out = 0, []
+    for x in X[lo:hi]:
+        run = run + 1 if x > 0 else 0
+        out.append(run)
+    return Part(t[lo:hi], {"run": np.array(out)}, list(out))
+
+
+def test_stitch_gives_the_single_pass_and_reads_a_span_again_where_it_must():
+    whole = _toy(Span(None, None)).rows["run"]
+    plan = [Span(None, 80), Span(80, 160, 20), Span(160, 240, 20), Span(240, None, 20)]
+    redone = []
+
+    def redo(span):
+        redone.append(span)
+        return _toy(span)
+
+    got = spans.stitch([_toy(s) for s in plan], plan, redo)
+    assert np.array_equal(got.rows["run"], whole) and np.array_equal(got.times, np.arange(len(X)) * 10)
+    # the span from 80 ns starts cold inside the run of frames 4-14: read again from further back
+    # (once); the others agree within their warm-up (a 0 in it)
+    assert [(s.start_ns, s.warm_ns) for s in redone] == [(80, 80)]
+    # without the warm-up agreeing anywhere, the stitch is wrong: the check is what makes it right
+    cold = [_toy(s) for s in plan]
+    assert not np.array_equal(np.concatenate([p.rows["run"][-p.own(s):] for p, s in zip(cold, plan)]), whole)
+
+
+def test_plan_splits_only_a_long_enough_log(sim_log, monkeypatch):
+    from dettools.log import LogReader
+
+    with LogReader(sim_log) as r:
+        assert spans.plan(r, "/camera/image", 2) == [Span(None, None)]  # 100 frames < 2 MIN_SPAN
+        monkeypatch.setattr(spans, "MIN_SPAN", 20)
+        plan = spans.plan(r, "/camera/image", 2)
+        assert len(plan) == 2 * spans.SPANS_PER_JOB and spans.plan(r, "/camera/image", 1) == [Span(None, None)]
+        assert plan[0].start_ns is None and plan[-1].end_ns is None
+        assert all(a.end_ns == b.start_ns and b.warm_ns > 0 for a, b in zip(plan, plan[1:]))
+
+
+@pytest.mark.parametrize("kind", ["occlusion", "out-of-frame"])
+def test_detect_and_track_on_two_processes_write_the_same_log(sim_log, tmp_path, monkeypatch, kind):
+    # spans of 25 frames and a warm-up of 2: the anomaly over 60:90 crosses a seam, where a span
+    # starts inside a run and must be read again
+    monkeypatch.setattr(spans, "MIN_SPAN", 20)
+    monkeypatch.setattr(spans, "WARM_FRAMES", 2)
+    redone, stitch = [], spans.stitch
+
+    def spy(parts, plan, redo):
+        return stitch(parts, plan, lambda s: redone.append(s) or redo(s))
+
+    monkeypatch.setattr(spans, "stitch", spy)
+    raw = tmp_path / "raw.mcap"
+    inject.run(sim_log, raw, InjectConfig(kind, 60, 90))
+    with_jobs = {}
+    for jobs in (1, 2):
+        d, t = tmp_path / f"d{jobs}.mcap", tmp_path / f"t{jobs}.mcap"
+        with_jobs[jobs] = detect.run(raw, d, detect.DEFAULT, jobs=jobs)
+        track.run(raw, t, track.TrackConfig(), jobs=jobs)  # its own scan: every frame decoded for ArUco
+    assert [(iv.start_frame, iv.end_frame) for iv in with_jobs[2]] == [(iv.start_frame, iv.end_frame) for iv in with_jobs[1]]
+    assert with_jobs[1] and sha256(tmp_path / "d1.mcap") == sha256(tmp_path / "d2.mcap")
+    assert sha256(tmp_path / "t1.mcap") == sha256(tmp_path / "t2.mcap")
+    assert redone  # some span was read again (detect's, which starts inside the anomaly's run)
