@@ -104,7 +104,7 @@ def output_option(f):
 
 def batch_options(f):
     """LOGS... -o OUT: one log to a file, or many (paths or globs) into the folder OUT."""
-    f = click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]').")(f)
+    f = click.option("--ray", default=None, metavar="auto|ADDRESS", help="Run the logs as Ray tasks (pip install 'dettools[cluster]'); one log with --jobs N: its time spans.")(f)
     f = click.option("--jobs", "-j", type=click.IntRange(1, 256), default=1,
                      help="Processes: logs in parallel; one log's time spans with det detect, track and process (the same output).")(f)
     f = click.option("--force", is_flag=True, help="Overwrite OUT if it exists (many logs: redo outputs that are current too).")(f)
@@ -114,7 +114,8 @@ def batch_options(f):
 
 def each(run, logs, out: str, cfg, *, models=(), force: bool, jobs: int, ray: str | None):
     """A pass over LOGS: `run(log, out, cfg)` for one log to one file, returning its result
-    (a run that takes `jobs` given them: its processes over the log's time spans); or, for many
+    (a run that takes `jobs` given them and `ray`: its processes, or with --ray and --jobs over
+    1 its Ray tasks, over the log's time spans); or, for many
     logs (or -o a folder), one task per log through dettools.batch, reporting what happened and
     returning None (exit 1 if any failed)."""
     from dettools.batch import BatchConfig
@@ -122,10 +123,10 @@ def each(run, logs, out: str, cfg, *, models=(), force: bool, jobs: int, ray: st
 
     label = run.__module__.rsplit(".", 1)[-1]  # dettools.track -> track
     paths = expand(logs)
-    if len(paths) == 1 and not out.endswith("/") and not Path(out).is_dir() and ray is None:
+    spans = "jobs" in inspect.signature(run).parameters  # detect, track, process (dettools.log.spans)
+    if len(paths) == 1 and not out.endswith("/") and not Path(out).is_dir() and (ray is None or (spans and jobs > 1)):
         with Progress(label) as p:
-            spans = "jobs" in inspect.signature(run).parameters  # detect, track, process (dettools.log.spans)
-            return run(paths[0].as_posix(), out, cfg, force=force, progress=p, **({"jobs": jobs} if spans else {}))
+            return run(paths[0].as_posix(), out, cfg, force=force, progress=p, **({"jobs": jobs, "ray": ray} if spans else {}))
     with Progress(label) as p:
         res = run_batch(run, paths, Path(out), cfg, BatchConfig(jobs=jobs, ray=ray), models=[m for m in models if m], force=force, progress=p)
     for src, why in res["failed"]:

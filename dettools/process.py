@@ -54,11 +54,12 @@ class ProcessConfig:
             raise ConfigError("replay", "a ReplayConfig or None", type(self.replay).__name__)
 
 
-def run(src: str | Path, dest: str | Path, cfg: ProcessConfig, *, force: bool = False, progress=None, jobs: int = 1) -> dict:
+def run(src: str | Path, dest: str | Path, cfg: ProcessConfig, *, force: bool = False, progress=None, jobs: int = 1,
+        ray: str | None = None) -> dict:
     """Write `dest`: `src` through detect, track, repair (and replay). Returns {"intervals": the
     detected ones, "track": track's fit, "repair": repair's results, "replay": replay's or None}.
-    progress(done, total) over the whole run, each stage an equal share of it. jobs: processes
-    for detect's and track's passes over the frames (their own `jobs`)."""
+    progress(done, total) over the whole run, each stage an equal share of it. jobs (ray):
+    processes (Ray tasks) for detect's and track's passes over the frames (their own)."""
     src, dest = Path(src), Path(dest)
     if dest.exists() and not force:
         raise OutputError(dest, "already exists (use --force to overwrite)")
@@ -74,8 +75,8 @@ def run(src: str | Path, dest: str | Path, cfg: ProcessConfig, *, force: bool = 
 
     try:
         with scratch(*temps.values()):  # the logs between the stages are not fsynced (LogWriter)
-            found = detect.run(src, out["detect"], cfg.detect, force=True, progress=step("detect"), jobs=jobs)
-            fit = track.run(out["detect"], out["track"], cfg.track, force=True, progress=step("track"), jobs=jobs)
+            found = detect.run(src, out["detect"], cfg.detect, force=True, progress=step("detect"), jobs=jobs, ray=ray)
+            fit = track.run(out["detect"], out["track"], cfg.track, force=True, progress=step("track"), jobs=jobs, ray=ray)
             results = repair.run(out["track"], out["repair"], cfg.repair, force=True, progress=step("repair"))
             played = replay.run(out["repair"], dest, cfg.replay, force=True, progress=step("replay")) if cfg.replay is not None else None
     finally:

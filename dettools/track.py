@@ -123,17 +123,19 @@ def fit_sign_offset(yaw: np.ndarray, imu: np.ndarray) -> tuple[int, float, float
     return best
 
 
-def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None, jobs: int = 1) -> tuple[np.ndarray, np.ndarray, str, int | None]:
+def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=None, jobs: int = 1,
+            ray: str | None = None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
     """(frame times ns, marker corners (n, 4, 2) with NaN where not found, dictionary, id), in
     one pass over the frames, decoding only those det detect's scan did not read already
     (vision.scan_messages); on_frame(i, msg) sees every frame's message (for a caller that
     keeps some of them: one pass instead of two). jobs > 1 (and no on_frame): the scan over
-    time spans of the log on that many processes (dettools.log.spans; the same corners)."""
+    time spans of the log on that many processes, or as Ray tasks with ray (dettools.log.spans;
+    the same corners)."""
     n = r.count(topic)  # for the progress; the frames are those the scan reads
     dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
     plan = spans.plan(r, topic, jobs if on_frame is None else 1)
     if len(plan) > 1:
-        part = spans.run(_scan_span, (str(r.path), topic, dictionary, marker_id), plan, jobs, progress, n)
+        part = spans.run(_scan_span, (str(r.path), topic, dictionary, marker_id), plan, jobs, progress, n, ray)
         if len(part) != n:
             raise LogError(r.path, f"{topic} has {len(part)} frames in its messages against {n} in its summary")
         return part.times, part.rows["corners"], dictionary, marker_id
@@ -161,10 +163,11 @@ def _scan_span(k: int, path: str, topic: str, dictionary: str, marker_id: int | 
     return k, spans.Part(np.array(times, np.int64), {"corners": corners}, [c.tobytes() for c in corners])
 
 
-def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None, jobs: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None, int | None]:
+def marker_yaws(r: LogReader, topic: str, cfg: TrackConfig, progress=None, jobs: int = 1,
+                ray: str | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None, int | None]:
     """(frame times ns, unwrapped marker yaw on screen deg with NaN where not found, the
-    marker's corners (n, 4, 2) px, dictionary, id); jobs as in markers()."""
-    times, corners, dictionary, marker_id = markers(r, topic, cfg, progress, jobs=jobs)
+    marker's corners (n, 4, 2) px, dictionary, id); jobs and ray as in markers()."""
+    times, corners, dictionary, marker_id = markers(r, topic, cfg, progress, jobs=jobs, ray=ray)
     yaw = vision.unwrap(vision.yaw(corners))  # one turn across the detected frames
     return times, yaw, corners, dictionary, marker_id
 
@@ -197,14 +200,15 @@ def align(r: LogReader, times: np.ndarray, yaw: np.ndarray, corners: np.ndarray)
     return fit
 
 
-def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None, jobs: int = 1) -> dict:
+def run(src: str | Path, dest: str | Path, cfg: TrackConfig = TrackConfig(), *, force: bool = False, progress=None, jobs: int = 1,
+        ray: str | None = None) -> dict:
     """Write `dest`: `src` plus the tracked angle topic, and the markers its scan read
     (<image topic>/marker, for det repair's scan) where the log has none (det detect writes them
-    only where it decoded the full frames). Returns the fit (sign, offset, residual). jobs:
-    processes for the scan (markers()); the same log whatever the number."""
+    only where it decoded the full frames). Returns the fit (sign, offset, residual). jobs (ray):
+    processes (Ray tasks) for the scan (markers()); the same log whatever the number."""
     out_topic, marker_topic = output_topic(cfg.image_topic), topics.marker(cfg.image_topic)
     with Pass(src, dest, "det track", reads={cfg.image_topic: topics.SCHEMA_IMAGE}, adds=[out_topic], force=force) as p:
-        times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress, jobs)
+        times, yaw, corners, dictionary, marker_id = marker_yaws(p.reader, cfg.image_topic, cfg, progress, jobs, ray)
         ok = ~np.isnan(yaw)
         if not ok.any():
             raise InputError(src, f"the marker ({dictionary}, id {marker_id}) is never found on {cfg.image_topic}")

@@ -13,6 +13,7 @@ from dettools.batch import MANIFEST, BatchConfig
 from dettools.batch import run as run_batch
 from dettools.cli import main
 from dettools.inject import InjectConfig
+from dettools.log import spans
 from dettools.record.sim import SimConfig, record_sim
 from dettools.repair.config import RepairConfig
 from tests.conftest import sha256
@@ -76,7 +77,7 @@ def test_a_batch_refuses_its_inputs_folder_and_duplicate_names(logs, tmp_path):
     assert res.exit_code == 1 and "different file names" in res.stderr
 
 
-def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
+def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path, monkeypatch):
     import ray  # the 'cluster' extra, which `make test` installs: a broken install fails here
     local = tmp_path / "local"
     run_batch(detect.run, logs, local / "fdd", detect.DEFAULT)
@@ -104,5 +105,12 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path):
         assert exp["failed"] == [] and len(list((tmp_path / "exp" / "logs" / "durations").glob("*.mcap"))) == 3
         again = run_batch(detect.run, logs, tmp_path / "ray" / "fdd", detect.DEFAULT, cfg)
         assert again["skipped"] == 3 and again["done"] == 0
+        # one log's time spans as Ray tasks (dettools.log.spans): the bytes of one process
+        monkeypatch.setattr(spans, "MIN_SPAN", 20)
+        detect.run(logs[0], tmp_path / "spans-fdd.mcap", detect.DEFAULT, jobs=2, ray="auto")
+        assert sha256(tmp_path / "spans-fdd.mcap") == sha256(local / "fdd" / logs[0].name)
+        track.run(local / "fdd" / logs[0].name, tmp_path / "spans-trk.mcap", track.TrackConfig(), jobs=2, ray="auto")
+        track.run(local / "fdd" / logs[0].name, tmp_path / "trk.mcap", track.TrackConfig())
+        assert sha256(tmp_path / "spans-trk.mcap") == sha256(tmp_path / "trk.mcap")
     finally:
         ray.shutdown()

@@ -83,3 +83,26 @@ def test_detect_and_track_on_two_processes_write_the_same_log(sim_log, tmp_path,
     assert with_jobs[1] and sha256(tmp_path / "d1.mcap") == sha256(tmp_path / "d2.mcap")
     assert sha256(tmp_path / "t1.mcap") == sha256(tmp_path / "t2.mcap")
     assert redone  # some span was read again (detect's, which starts inside the anomaly's run)
+
+
+def test_the_jobs_option_on_one_log_reads_its_spans(sim_log, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from dettools.cli import main
+
+    monkeypatch.setattr(spans, "MIN_SPAN", 20)
+    calls, run = [], spans.run
+    monkeypatch.setattr(spans, "run", lambda *a, **k: calls.append(a[3]) or run(*a, **k))
+    for jobs in ("1", "2"):
+        res = CliRunner().invoke(main, ["process", str(sim_log), "--method", "spline", "-o", str(tmp_path / f"p{jobs}.mcap"), "--jobs", jobs])
+        assert res.exit_code == 0, res.output
+    assert calls == [2, 2]  # detect's and track's passes, on two processes
+    with_jobs = [_messages(tmp_path / f"p{jobs}.mcap") for jobs in "12"]
+    assert with_jobs[0] == with_jobs[1]
+
+
+def _messages(path) -> list:
+    from dettools.log import LogReader
+
+    with LogReader(path) as r:
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in r.messages(log_time_order=True)]

@@ -67,12 +67,12 @@ def decode_scale(r: LogReader, cfg: FddConfig) -> int:
 
 
 def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, progress: Progress = None,
-          jobs: int = 1) -> tuple[Scorer, Scores, np.ndarray]:
+          jobs: int = 1, ray: str | None = None) -> tuple[Scorer, Scores, np.ndarray]:
     """FDD over the frames of cfg.image_topic, following the marker (dictionary, marker_id), each
     decoded at decode_scale(); and the frames' times (ns). With the running baseline the frames
     are read again backwards in time, decoding only the few that pass compares anew
     (Scorer.backward). jobs > 1: the forward pass over time spans of the log on that many
-    processes (dettools.log.spans; the same scores), the backward one here."""
+    processes (or Ray tasks, with ray: dettools.log.spans; the same scores), the backward one here."""
     scale = decode_scale(r, cfg)
     reference = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in r.sample_frames(cfg.image_topic, scale=scale)]
     scorer = Scorer(cfg, reference[0].shape[:2], scale=scale)
@@ -85,7 +85,7 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
         times = r.frame_times(cfg.image_topic)  # read by the forward pass
     else:
         total = 2 * n if cfg.baseline == "running" else n
-        part = spans.run(_forward_span, (str(r.path), scorer, dictionary, marker_id), plan, jobs, progress, total)
+        part = spans.run(_forward_span, (str(r.path), scorer, dictionary, marker_id), plan, jobs, progress, total, ray)
         if len(part) != n:
             raise LogError(r.path, f"{cfg.image_topic} has {len(part)} frames in its messages against {n} in its summary")
         sc, times = Scores.of_rows(part.rows), part.times
@@ -145,15 +145,15 @@ def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np
 
 
 def run(src: str | Path, dest: str | Path, cfg: FddConfig, *, force: bool = False, progress: Progress = None,
-        jobs: int = 1) -> list[messages.Interval]:
+        jobs: int = 1, ray: str | None = None) -> list[messages.Interval]:
     """Write `dest`: `src` plus /fdd/score, /fdd/annotations and /fdd/intervals. Returns the
-    intervals found. progress(done, total) after each frame of each pass. jobs: processes for
-    the forward pass (score()); the same log whatever the number."""
+    intervals found. progress(done, total) after each frame of each pass. jobs (ray): processes
+    (Ray tasks) for the forward pass (score()); the same log whatever the number."""
     with Pass(src, dest, "det detect", reads={cfg.image_topic: topics.SCHEMA_IMAGE},
               adds={topics.FDD_INTERVALS: "detect on the log it came from"}, force=force) as p:
         r = p.reader
         dictionary, marker_id = vision.identify(r, cfg.image_topic, cfg.dictionary, cfg.marker_id, decode_scale(r, cfg))
-        scorer, sc, times = score(r, cfg, dictionary, marker_id, progress, jobs)
+        scorer, sc, times = score(r, cfg, dictionary, marker_id, progress, jobs, ray)
         # 1. a frame is anomalous for impulse noise, D > P or k frames without the ROI (lines 11-12),
         #    or (not in the paper) for being the frame before it again: frozen
         # 2. the anomalous runs [S, E), and 3. the intervals with their Clip_A / Clip_B (lines 15-17)

@@ -102,12 +102,13 @@ def stitch(parts: list[Part], spans: list[Span], redo: Callable[[Span], Part]) -
     return out
 
 
-def run(worker: Callable, args: tuple, spans: list[Span], jobs: int, progress=None, total: int = 0) -> Part:
-    """worker(k, *args, span) -> (k, Part) for every span, on `jobs` processes (dettools.runtime.imap),
-    stitched; progress(frames done, total) as each span finishes. worker is a top-level function."""
+def run(worker: Callable, args: tuple, spans: list[Span], jobs: int, progress=None, total: int = 0, ray: str | None = None) -> Part:
+    """worker(k, *args, span) -> (k, Part) for every span, on `jobs` processes or as Ray tasks
+    (ray: auto or an address; dettools.runtime.imap), stitched; progress(frames done, total) as
+    each span finishes. worker is a top-level function."""
     parts: dict[int, Part] = {}
     done = 0
-    for k, part in imap(worker, [(k, *args, s) for k, s in enumerate(spans)], jobs):
+    for k, part in imap(worker, [(k, *args, s) for k, s in enumerate(spans)], jobs, ray):
         parts[k] = part
         done += part.own(spans[k])
         if progress:
