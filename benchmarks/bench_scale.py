@@ -1,14 +1,16 @@
-"""Long logs (issue 8): detect, track and train over a synthetic long 720p log, peak memory and
-frames/s, beside the same figures for a 5 s log, measured in the same run.
+"""Long logs (issue 8): detect, track, det process and train over a synthetic long 720p log,
+peak memory and frames/s, beside the same figures for a 5 s log, measured in the same run; with
+--jobs, the long log's passes on that many processes too (its time spans: docs/scale.md, "One log
+on several cores"), each beside the single-process run.
 
-    .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--passes detect track train] [--keep DIR]
+    .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--passes detect track process train] [--jobs 1 2] [--keep DIR]
 
 The long log repeats a 5 s 720x720 sim session (its JPEG frames and IMU samples, re-stamped
 so time runs on) for --minutes: the passes do the same work per frame as on a real session,
 and writing it costs seconds instead of the 20 minutes the simulator would need. A one-hour
 log is 108,000 frames, about 10 GB, and takes detect about 35 minutes on 2 cores; --minutes
 makes a shorter one. Each pass runs in its own process, and its peak resident memory is that
-process's ru_maxrss (os.wait4).
+process's ru_maxrss (os.wait4: the largest of it and its worker processes).
 """
 
 from __future__ import annotations
@@ -31,9 +33,12 @@ from dettools.log.writer import provenance
 from dettools.record.sim import SimConfig, record_sim
 
 # each prints the seconds of the pass itself (imports excluded: they would count against the short log)
+# (sys.argv[3]: the processes, for the passes that take them)
 PASS = {
-    "detect": "from dettools import detect; t = time.perf_counter(); detect.run(sys.argv[1], sys.argv[2], detect.DEFAULT, force=True)",
-    "track": "from dettools import track; t = time.perf_counter(); track.run(sys.argv[1], sys.argv[2], track.TrackConfig(), force=True)",
+    "detect": "from dettools import detect; t = time.perf_counter(); detect.run(sys.argv[1], sys.argv[2], detect.DEFAULT, force=True, jobs=int(sys.argv[3]))",
+    "track": "from dettools import track; t = time.perf_counter(); track.run(sys.argv[1], sys.argv[2], track.TrackConfig(), force=True, jobs=int(sys.argv[3]))",
+    # the default methods (gp and diffusion); the long log's seams, where the clip starts again, are anomalies to repair
+    "process": "from dettools import process; t = time.perf_counter(); process.run(sys.argv[1], sys.argv[2], process.ProcessConfig(), force=True, jobs=int(sys.argv[3]))",
     # det train reads its logs as a stream into a crop store on disk (train.Clips); a few steps
     # of each phase, so the figure is the reading's (the steps cost the same on any data set)
     "train": "from pathlib import Path; from dettools.repair.config import TrainConfig; from dettools.repair.diffusion.train import train; t = time.perf_counter(); "
@@ -79,10 +84,11 @@ def _jpeg(data: bytes) -> bytes:
     return CompressedImage.FromString(data).data
 
 
-def run_pass(name: str, src: Path, dest: Path) -> tuple[float, float]:
+def run_pass(name: str, src: Path, dest: Path, jobs: int = 1) -> tuple[float, float]:
     """(seconds of the pass, peak RSS in MB of its process), the pass run in a process of its own."""
     code = "import sys, time; from dettools import runtime; runtime.tune_allocator(); " + PASS[name] + "; print(time.perf_counter() - t)"  # as det does
-    p = subprocess.Popen([sys.executable, "-c", code, str(src), str(dest)], stdout=subprocess.PIPE, text=True)
+    code = f"if __name__ == '__main__':\n    {code}"  # the passes' worker processes are spawned, and import __main__
+    p = subprocess.Popen([sys.executable, "-c", code, str(src), str(dest), str(jobs)], stdout=subprocess.PIPE, text=True)
     out = p.stdout.read()
     _, status, usage = os.wait4(p.pid, 0)
     if status != 0:
@@ -94,6 +100,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=60.0, help="length of the long log (the issue's: 60)")
     ap.add_argument("--passes", nargs="+", choices=list(PASS), default=list(PASS), help="which passes (track needs detect's output)")
+    ap.add_argument("--jobs", type=int, nargs="+", default=[1], help="processes for the long log's detect, track and process (a row each)")
     ap.add_argument("--keep", type=Path, default=None, help="folder for the logs (default: a temporary one, removed)")
     a = ap.parse_args()
     tmp = a.keep or Path(tempfile.mkdtemp(prefix="detscale-"))
@@ -108,15 +115,19 @@ def main():
         table = Table(title=f"{', '.join(a.passes)}: a {a.minutes:g}-minute 720p log ({n} frames, {size:.1f} GB, written in {t_write:.0f} s) against a 5 s one")
         for c in ("pass", "5 s: frames/s", "5 s: peak MB", "long: frames/s", "long: peak MB", "frames/s, long / 5 s", "peak memory, long / 5 s"):
             table.add_column(c, justify="right" if c != "pass" else "left")
-        src = {"detect": (clip, tmp / "long.mcap"), "track": (tmp / "clip.fdd.mcap", tmp / "long.fdd.mcap"), "train": (clip, tmp / "long.mcap")}
-        dest = {"detect": "fdd.mcap", "track": "trk.mcap", "train": "model.safetensors"}
+        src = {"detect": (clip, tmp / "long.mcap"), "track": (tmp / "clip.fdd.mcap", tmp / "long.fdd.mcap"), "train": (clip, tmp / "long.mcap"),
+               "process": (clip, tmp / "long.mcap")}
+        dest = {"detect": "fdd.mcap", "track": "trk.mcap", "train": "model.safetensors", "process": "processed.mcap"}
         for name in a.passes:
             short, long_ = src[name]
             s_secs, s_mb = run_pass(name, short, tmp / f"clip.{dest[name]}")
-            l_secs, l_mb = run_pass(name, long_, tmp / f"long.{dest[name]}")
-            s_fps, l_fps = 150 / s_secs, n / l_secs
-            table.add_row(name, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
-            Console(width=160).print(f"{name}: done ({l_secs:.0f} s on the long log)")
+            s_fps = 150 / s_secs
+            for jobs in a.jobs if name != "train" else [1]:  # the long log's own output last: track reads detect's
+                l_secs, l_mb = run_pass(name, long_, tmp / f"long.{dest[name]}", jobs)
+                l_fps = n / l_secs
+                label = name if jobs == 1 else f"{name}, --jobs {jobs}"
+                table.add_row(label, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
+                Console(width=160).print(f"{label}: done ({l_secs:.0f} s on the long log)")
         Console(width=160).print(table)
     finally:
         if a.keep is None:
