@@ -48,6 +48,12 @@ def test_stitch_gives_the_single_pass_and_reads_a_span_again_where_it_must():
     assert not np.array_equal(np.concatenate([p.rows["run"][-p.own(s):] for p, s in zip(cold, plan)]), whole)
 
 
+def test_a_span_without_frames_of_its_own_adds_nothing():
+    plan = [Span(None, 100), Span(100, 100, 20), Span(100, None, 20)]  # the middle one is empty
+    got = spans.stitch([_toy(s) for s in plan], plan, _toy)
+    assert np.array_equal(got.rows["run"], _toy(Span(None, None)).rows["run"])
+
+
 def test_plan_splits_only_a_long_enough_log(sim_log, monkeypatch):
     from dettools.log import LogReader
 

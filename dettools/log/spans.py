@@ -83,6 +83,8 @@ def stitch(parts: list[Part], spans: list[Span], redo: Callable[[Span], Part]) -
     again (with a longer warm-up)."""
     out = parts[0]
     for part, span in zip(parts[1:], spans[1:]):
+        if part.own(span) == 0:  # no frame of its own (a pause in the camera's stream): nothing to add
+            continue
         for _ in range(64):  # a warm-up 4^64 times longer reaches the first frame of any log
             m = len(part) - part.own(span)  # the warm-up: the last m frames of `out`
             tail = out.cut(len(out) - m) if m <= len(out) else None
