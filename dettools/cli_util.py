@@ -113,11 +113,11 @@ def batch_options(f):
 
 
 def each(run, logs, out: str, cfg, *, models=(), force: bool, jobs: int, ray: str | None):
-    """A pass over LOGS: `run(log, out, cfg)` for one log to one file, returning its result
-    (a run that takes `jobs` given them and `ray`: its processes, or with --ray and --jobs over
-    1 its Ray tasks, over the log's time spans); or, for many
-    logs (or -o a folder), one task per log through dettools.batch, reporting what happened and
-    returning None (exit 1 if any failed)."""
+    """A pass over LOGS: `run(log, out, cfg)` for one log to one file, returning its result (a
+    run that takes `jobs` is given them and `ray`: the log's time spans on that many processes,
+    or as Ray tasks with --ray and --jobs over 1); or, for many logs (or -o a folder), one task
+    per log through dettools.batch, reporting what happened and returning None (exit 1 if any
+    failed)."""
     from dettools.batch import BatchConfig
     from dettools.batch import run as run_batch
 
