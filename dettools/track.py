@@ -135,7 +135,7 @@ def markers(r: LogReader, topic: str, cfg: TrackConfig, progress=None, on_frame=
     dictionary, marker_id = vision.identify(r, topic, cfg.dictionary, cfg.marker_id)
     plan = spans.plan(r, topic, jobs if on_frame is None else 1)
     if len(plan) > 1:
-        part = spans.run(_scan_span, (str(r.path), topic, dictionary, marker_id), plan, jobs, progress, n, ray)
+        part = spans.run(_scan_span, (str(r.path.absolute()), topic, dictionary, marker_id), plan, jobs, progress, n, ray)
         if len(part) != n:
             raise LogError(r.path, f"{topic} has {len(part)} frames in its messages against {n} in its summary")
         return part.times, part.rows["corners"], dictionary, marker_id

@@ -85,7 +85,7 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
         times = r.frame_times(cfg.image_topic)  # read by the forward pass
     else:
         total = 2 * n if cfg.baseline == "running" else n
-        part = spans.run(_forward_span, (str(r.path), scorer, dictionary, marker_id), plan, jobs, progress, total, ray)
+        part = spans.run(_forward_span, (str(r.path.absolute()), scorer, dictionary, marker_id), plan, jobs, progress, total, ray)
         if len(part) != n:
             raise LogError(r.path, f"{cfg.image_topic} has {len(part)} frames in its messages against {n} in its summary")
         sc, times = Scores.of_rows(part.rows), part.times
