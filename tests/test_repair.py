@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dettools import detect, inject, registry, topics, track
+from dettools import detect, inject, registry, repair, topics, track
 from dettools.detect import DEFAULT
 from dettools.errors import InputError
 from dettools.inject import InjectConfig
@@ -217,3 +217,19 @@ def test_a_window_with_too_few_observations_widens():
     q[500:510] = True
     [(lo, hi, idx)] = angles.windows(q, valid)
     assert valid[lo:hi].sum() >= angles.MIN_VALID and list(idx) == list(range(500, 510))
+
+
+def test_a_log_with_nothing_to_repair_is_read_once_before_its_copy(sim_log, tmp_path, monkeypatch):
+    """No interval: no stretch and no evidence to gather first, so the frame pass's scan is the
+    one whole read before the copy (it gives the tracked angle its frame times and angles)."""
+    fdd, tr = tmp_path / "f.mcap", tmp_path / "t.mcap"
+    detect.run(sim_log, fdd, DEFAULT)
+    track.run(fdd, tr, TrackConfig())
+    reads, read_through = [], LogReader.read_through
+    monkeypatch.setattr(LogReader, "read_through", lambda self, t: reads.append(list(t)) or read_through(self, t))
+    for methods in (("gp", "diffusion"), ("diffusion",)):
+        reads.clear()
+        repair.run(tr, tmp_path / "r.mcap", RepairConfig(methods=methods), force=True)
+        assert reads == [[topics.CAMERA_IMAGE, topics.marker(topics.CAMERA_IMAGE)]], methods  # the scan's
+        with LogReader(tmp_path / "r.mcap") as r:
+            assert r.count(topics.angle("diffusion")) == r.count(topics.ANGLE_CAMERA) > 0

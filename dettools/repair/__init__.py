@@ -106,15 +106,21 @@ def _shared(r, src: Path, cfg: RepairConfig):
     self-validation stretches), gathered once for every pass of one command (each pass would
     otherwise decode the intervals and read the partial views again, and score its methods on
     other stretches than the others'); (None, None) for a log a pass will refuse with its own
-    message (no intervals, no tracked angle)."""
+    message (no intervals, no tracked angle). A log whose intervals are all empty has no
+    evidence and no stretches to share: (None, no stretches), without the read of the whole log
+    the tracked angle takes (the passes' own reads give it them)."""
     from dettools import topics
     from dettools.errors import DetError
+    from dettools.repair import validate
     from dettools.repair.angles import tracked, validation
     from dettools.repair.evidence import gather
 
     try:
         if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
             return None, None
+        n = r.count(topics.CAMERA_IMAGE)
+        if not any(iv.start_frame < min(iv.end_frame, n) for iv in r.intervals(topics.FDD_INTERVALS)):
+            return None, validate.Validation([], [], [], shared=[])
         _, angle, valid = tracked(r, src)
         return (None if cfg.evidence == "none" else gather(r, angle, valid)), validation(r, src, cfg, angle, valid)
     except DetError:

@@ -10,7 +10,9 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from scipy.interpolate import CubicSpline, make_smoothing_spline
+
+# scipy's modules are imported where they are used: a repair with nothing to fill needs none of
+# them (docs/scale.md, "A repair with nothing to repair", has what their import costs)
 
 # The variance (deg^2) of a tracked angle on a valid frame: ArUco's reading of a clean frame, as
 # evidence.VARIANCE["raw"] (docs/repair.md). The noise models weigh a noisier observation (repair/evidence.py) against it.
@@ -23,6 +25,8 @@ def linear(t, y, tq):
 
 def spline(t, y, tq):
     """The paper's cubic spline: interpolating, C2, through every valid sample (not-a-knot ends)."""
+    from scipy.interpolate import CubicSpline
+
     return CubicSpline(t, y)(tq)
 
 
@@ -42,6 +46,8 @@ def smoothing_spline(t, y, tq, var=None):
     valid = np.ones(len(t), bool) if var is None else np.asarray(var, float) == 0
     lam = gcv_lambda(t[valid], y[valid], np.asarray(tq, float))
     w = None if var is None else TRACK_VARIANCE / (TRACK_VARIANCE + np.asarray(var, float))
+    from scipy.interpolate import make_smoothing_spline
+
     return make_smoothing_spline(t, y, w=w, lam=lam)(tq)
 
 
@@ -52,6 +58,7 @@ def gcv_lambda(t, y, near=None) -> float:
     lam=None) searches (0, n) on a linear scale and can stop at a local minimum orders of
     magnitude too smooth on fast sines (docs/repair.md has the measurement). near: the times
     of the gaps; of a longer series, the GCV_SAMPLES samples nearest their middle choose."""
+    from scipy.interpolate import make_smoothing_spline
     from scipy.optimize import minimize_scalar
 
     if len(t) > GCV_SAMPLES:

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.stats import theilslopes
 
 from dettools import topics, vision
 from dettools.log import messages
@@ -112,6 +111,8 @@ def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.
     the block turns smoothly, so a reading off its neighbours' line by more than K_SIGMA of its
     own deviation (and 2 deg) is a misread. Only near neighbours: a line drawn across the
     hidden middle of an interval says nothing about a reading at its end."""
+    from scipy.stats import theilslopes  # here: a log with nothing to repair needs no scipy (baselines.py)
+
     have = ~np.isnan(angle)
     out = have & (np.abs(angle - line) > REJECT_DEG)
     obs = np.full(len(angle), np.nan) if valid is None else valid.astype(float).copy()

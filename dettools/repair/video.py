@@ -118,8 +118,13 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     r = p.reader
     n = r.count(topics.CAMERA_IMAGE)
     intervals = [(iv.start_frame, min(iv.end_frame, n)) for iv in r.intervals(topics.FDD_INTERVALS) if iv.start_frame < min(iv.end_frame, n)]
-    val = _validation(r, p.log, cfg, intervals) if val is None else val
-    track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=cfg.evidence != "none")
+    inside = cfg.evidence != "none"
+    if val is None and not intervals:  # no stretch to keep frames for: the scan first, whose read gives the validation its times and angles
+        track, yaw, kept, ids = _scan(p, intervals, mod.context, progress, inside=inside)
+        val = _validation(r, p.log, cfg, intervals)
+    else:
+        val = _validation(r, p.log, cfg, intervals) if val is None else val
+        track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=inside)
     fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
     readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
     written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
