@@ -112,3 +112,29 @@ def _messages(path) -> list:
 
     with LogReader(path) as r:
         return [(ch.topic, m.log_time, m.data) for _, ch, m in r.messages(log_time_order=True)]
+
+
+def test_the_workers_kept_strips_spare_the_backward_pass_its_decoding(sim_log, tmp_path, monkeypatch):
+    """The strips each span's worker kept (score.Kept) come back with its part, so the parent's
+    backward pass decodes fewer frames than with none kept; the scores are the same."""
+    import sys
+
+    from dettools import vision
+    from dettools.log import LogReader, messages
+
+    scoring = sys.modules["dettools.detect.score"]
+    monkeypatch.setattr(spans, "MIN_SPAN", 20)
+    raw = tmp_path / "raw.mcap"
+    inject.run(sim_log, raw, InjectConfig("occlusion", 60, 90))
+    real, got = messages.decode_image, {}
+    with LogReader(raw) as r:
+        dictionary, marker_id = vision.identify(r, detect.DEFAULT.image_topic, None, None)
+        for kept in (scoring.KEPT_BYTES, 0):  # the parent's budget: the workers keep theirs either way
+            decodes: list[int] = []
+            monkeypatch.setattr(scoring, "KEPT_BYTES", kept)
+            monkeypatch.setattr(messages, "decode_image", lambda d, scale=1, seen=decodes: seen.append(1) or real(d, scale))
+            _, sc, _ = detect.score(r, detect.DEFAULT, dictionary, marker_id, jobs=2)
+            got[kept] = sc.d_back.copy(), len(decodes)
+    (with_kept, n_with), (without, n_without) = got.values()
+    assert np.array_equal(with_kept, without) and with_kept.any()
+    assert n_with < n_without

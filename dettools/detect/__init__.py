@@ -36,7 +36,7 @@ from dettools import topics, vision
 from dettools.detect import quality
 from dettools.detect.config import DEFAULT, PAPER, PRESETS, FddConfig, with_options
 from dettools.detect.flags import REASONS, Flags, anomalous_runs, frozen_frames, gaps, intervals, roi_lost, to_intervals, two_way
-from dettools.detect.score import Progress, Scorer, Scores
+from dettools.detect.score import Kept, Progress, Scorer, Scores
 from dettools.detect.strips import band_strips, edge_mask
 from dettools.errors import LogError
 from dettools.log import messages, spans
@@ -85,9 +85,11 @@ def score(r: LogReader, cfg: FddConfig, dictionary: str, marker_id: int | None, 
         times = r.frame_times(cfg.image_topic)  # read by the forward pass
     else:
         total = 2 * n if cfg.baseline == "running" else n
+        scorer.kept_share = len(plan)  # the workers' kept strips together within the one pass's budget
         part = spans.run(_forward_span, (str(r.path.absolute()), scorer, dictionary, marker_id), plan, jobs, progress, total, ray)
         if len(part) != n:
             raise LogError(r.path, f"{cfg.image_topic} has {len(part)} frames in its messages against {n} in its summary")
+        scorer.kept, scorer.kept_share = Kept.of(part.rows.pop("kept")), 1
         sc, times = Scores.of_rows(part.rows), part.times
     if cfg.baseline == "running":
         scorer.backward(((i, m.data) for i, m in r.frame_messages(cfg.image_topic, reverse=True)), sc, progress)
@@ -118,7 +120,7 @@ def _forward_span(k: int, path: str, scorer: Scorer, dictionary: str, marker_id:
     """A worker's share of score(): the forward pass over one span (k: its number, given back)."""
     with LogReader(path) as r:
         sc, states, times = _forward(r, scorer, dictionary, marker_id, span=span)
-    return k, spans.Part(np.array(times, np.int64), sc.rows(), states)
+    return k, spans.Part(np.array(times, np.int64), {**sc.rows(), "kept": scorer.kept.per_frame(len(times))}, states)
 
 
 def _write(w: LogWriter, r: LogReader, scorer: Scorer, sc: Scores, anomalous: np.ndarray) -> None:

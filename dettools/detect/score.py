@@ -82,22 +82,40 @@ class Kept:
     forward pass flagged (in a run, or D over P), the frame after it (where a backward run
     opens) and the RECENT frames before it (a backward run compares the frames before an
     anomaly with its reference, the frame after it, until they match again; fewer where their
-    strips would take more than a quarter of KEPT_BYTES), up to KEPT_BYTES."""
+    strips would take more than a quarter of the budget), up to the budget (bytes; KEPT_BYTES, or
+    a share of it for each of a log's spans: dettools.log.spans)."""
 
-    def __init__(self):
+    def __init__(self, budget: int | None = None):
+        self.budget = KEPT_BYTES if budget is None else budget
         self.strips: dict[int, list[np.ndarray]] = {}
         self.recent: deque[tuple[int, list[np.ndarray]]] = deque()  # copies of the last frames not kept
         self.bytes, self.flagged = 0, -2  # the last flagged frame
 
+    @classmethod
+    def of(cls, per_frame) -> Kept:
+        """The strips span workers kept, per frame of the log (None: not kept), within KEPT_BYTES."""
+        kept = cls()
+        for i, cuts in enumerate(per_frame):
+            if cuts is not None:
+                kept._keep(i, cuts)
+        return kept
+
+    def per_frame(self, n: int) -> np.ndarray:
+        """(n,) object: each frame's kept strips or None (of()'s input, a row of a spans.Part)."""
+        out = np.empty(n, object)
+        for i, cuts in self.strips.items():
+            out[i] = cuts
+        return out
+
     def _keep(self, i: int, cuts: list[np.ndarray]) -> None:
         size = sum(c.nbytes for c in cuts)
-        if i not in self.strips and self.bytes + size <= KEPT_BYTES:
+        if i not in self.strips and self.bytes + size <= self.budget:
             self.strips[i] = cuts
             self.bytes += size
 
     def offer(self, i: int, cuts: list[np.ndarray], flagged: bool) -> None:
         """Frame i's strips (not copied: views into its frame), and whether i is flagged."""
-        if KEPT_BYTES <= 0:
+        if self.budget <= 0:
             return
         cuts = [c.copy() for c in cuts]
         if flagged or i == self.flagged + 1:
@@ -109,7 +127,7 @@ class Kept:
         else:  # at most RECENT frames, and a quarter of the budget (a large frame's strips)
             self.recent.append((i, cuts))
             size = sum(c.nbytes for c in cuts)
-            while len(self.recent) > max(1, min(RECENT, KEPT_BYTES // 4 // max(1, size))):
+            while len(self.recent) > max(1, min(RECENT, self.budget // 4 // max(1, size))):
                 self.recent.popleft()
 
     def take(self, i: int) -> list[np.ndarray] | None:
@@ -132,6 +150,7 @@ class Scorer:
         self.geo = st.geometry(*shape, cfg)
         self.diff = StripDiff([s.inner for s in self.geo.strips], cfg.threshold, self.geo.tol, cfg.own_block_jump)
         self.kept = Kept()  # the forward pass's strips for the backward one
+        self.kept_share = 1  # a span worker's scorer keeps 1 / kept_share of KEPT_BYTES (dettools.log.spans)
 
     def baseline(self) -> FirstBaseline | RunningBaseline:
         """A fresh baseline for one pass over the frames."""
@@ -167,8 +186,7 @@ class Scorer:
     def forward(self, scanned: Iterable, n: int, progress: Progress = None, states: list | None = None) -> Scores:
         """The forward pass over vision.scan's (i, message, BGR, grey, marker) for up to n
         frames (the arrays are cut to those given). states: given a list, the pass's state after
-        each frame is appended to it (dettools.log.spans; the running baseline only), and no
-        strips are kept for a backward pass here."""
+        each frame is appended to it (dettools.log.spans; the running baseline only)."""
         sc = Scores(np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, bool),
                     np.full((n, 4, 2), np.nan, np.float32), np.zeros(n, bool), np.zeros(n, bool), *(np.full(n, np.nan) for _ in range(5)))
         base = self.baseline()
@@ -178,7 +196,7 @@ class Scorer:
         step = max(1, 4 // self.scale)  # that grid on the frame as decoded
         sc.d_in = np.full(n, -1, np.int64)
         last = None  # the View of the last frame that was not noisy
-        self.kept = Kept()
+        self.kept = Kept(KEPT_BYTES // self.kept_share)
         m = 0
         for i, _, img, gray, marker in scanned:
             m = i + 1
@@ -200,8 +218,7 @@ class Scorer:
                 if last is not None:
                     sc.d_in[i] = self.diff(last, v)
                 last = v
-                if states is None:
-                    self.kept.offer(i, cuts, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
+                self.kept.offer(i, cuts, bool(sc.edge[i]) or sc.d[i] > self.geo.pixels)
             if states is not None:  # the baseline's, and the marker the scan searches round next
                 states.append(None if sc.noise[i] or base.state() is None else (base.state(), sc.corners[i].tobytes()))
             if progress:
