@@ -206,12 +206,13 @@ def _marker_scan_matches(reader, topic: str, dictionary: str, marker_id: int | N
     return (params.get("dictionary_used"), params.get("marker_id_used"), params.get("detector")) == (dictionary, marker_id, DETECTOR)
 
 
-def _decode_marker(data: bytes) -> tuple[int, tuple[np.ndarray | None, int]] | None:
+def _decode_marker(data: bytes) -> tuple[np.ndarray | None, int] | None:
+    """(corners or None, CRC-32 of the frame they were read on), or None for a damaged message."""
     try:
-        i, corners, crc = messages.decode_marker(data)
+        _, corners, crc = messages.decode_marker(data)
     except (ValueError, KeyError, TypeError):  # a damaged message: that frame is read again
         return None
-    return i, (corners, crc)
+    return corners, crc
 
 
 def scan_messages(reader, topic: str, detector: Detector, marker_id: int | None, span=None):
@@ -250,18 +251,22 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None, span=Non
     pass's scan read as it is (scan_messages: its marker channel, the frame's CRC-32; the corners
     None where it found no marker), else (frame index, message, None): the frames to decode. One
     pass over the log: the marker channel has each frame's marker at the frame's log time, so a
-    frame waits only until a later time comes. span: its frames only (not gathering the
-    angles and frame times: a worker's, dettools.log.spans)."""
+    frame waits only until a later time comes. A marker is matched to its frame by that time and
+    the frame's CRC-32, not by the frame index it names: a span's frames are numbered from its
+    own first. span: its frames only (not gathering the angles and frame times: a worker's,
+    dettools.log.spans)."""
     reader.require(topic, topics.SCHEMA_IMAGE)
     read = [topic] + ([topics.marker(topic)] if _marker_scan_matches(reader, topic, dictionary, marker_id) else [])
-    cache: dict[int, tuple[np.ndarray | None, int]] = {}  # frame -> detect's reading, until the frame is given
+    cache: dict[tuple[int, int], np.ndarray | None] = {}  # (log time, the frame's CRC-32) -> the corners read on it
     held: list[tuple[int, object]] = []  # frames of one log time, waiting for their markers
     n = 0
 
     def give():
         for i, msg in held:
-            hit = cache.pop(i, None)
-            yield i, msg, ((hit[0],) if hit is not None and hit[1] == crc32(msg.data) else None)
+            key = (msg.log_time, crc32(msg.data))
+            yield i, msg, ((cache.pop(key),) if key in cache else None)
+        for key in [k for k in cache if k[0] <= held[-1][1].log_time]:  # a marker whose frame is not in the log as it was read
+            del cache[key]
         held.clear()
 
     records = reader.read_through(read) if span is None else reader.messages(read, log_time_order=True, start_ns=span.read_from, end_ns=span.end_ns)
@@ -272,8 +277,9 @@ def _frames(reader, topic: str, dictionary: str, marker_id: int | None, span=Non
             held.append((n, msg))
             n += 1
         elif (got := _decode_marker(msg.data)) is not None:
-            cache[got[0]] = got[1]
-    yield from give()
+            cache[(msg.log_time, got[1])] = got[0]
+    if held:
+        yield from give()
 
 
 def scan(frames, detector: Detector, marker_id: int | None, luma: bool = False):

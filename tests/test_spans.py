@@ -138,3 +138,25 @@ def test_the_workers_kept_strips_spare_the_backward_pass_its_decoding(sim_log, t
     (with_kept, n_with), (without, n_without) = got.values()
     assert np.array_equal(with_kept, without) and with_kept.any()
     assert n_with < n_without
+
+
+def test_a_spans_scan_reuses_the_markers_det_detect_read(sim_log, tmp_path, monkeypatch):
+    """A worker's scan of a span (frames numbered from its own first) takes each frame's marker
+    from det detect's marker channel, matched by log time and CRC-32, as the whole log's scan
+    does: no frame decoded, the same corners."""
+    from dettools import vision
+    from dettools.log import LogReader, messages
+
+    fdd = tmp_path / "fdd.mcap"
+    detect.run(sim_log, fdd, detect.DEFAULT)  # 240 px frames: decoded whole, so their markers are written
+    with LogReader(fdd) as r:
+        dictionary, marker_id = vision.identify(r, "/camera/image")
+        det = vision.make_detector(dictionary)
+        whole = [c for _, _, c in vision.scan_messages(r, "/camera/image", det, marker_id)]
+        t = r.frame_times("/camera/image")
+        decodes: list[int] = []
+        real = messages.decode_gray
+        monkeypatch.setattr(messages, "decode_gray", lambda d: decodes.append(1) or real(d))
+        got = [c for _, _, c in vision.scan_messages(r, "/camera/image", det, marker_id, Span(int(t[40]), int(t[70]), int(t[40] - t[30])))]
+    assert not decodes and len(got) == 40
+    assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(got, whole[30:70]))
