@@ -204,4 +204,4 @@ class RepairModel(nn.Module):
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """v = D(z * latent_scale): (B, C, R/8, R/8) -> (B, 3, R, R) in [-1, 1]."""
-        return self.D(z * self.cfg.latent_scale)
+        return self.D((z * self.cfg.latent_scale).contiguous(memory_format=torch.channels_last))
