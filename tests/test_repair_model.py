@@ -45,6 +45,20 @@ def test_paste_clips_at_the_frame_edge():
     assert out.shape == frame.shape and out[5, 5, 0] > 150
 
 
+@pytest.mark.parametrize("centre", [(64.0, 50.0), (64.5, 50.5), (63.3, 49.7)])
+def test_a_crop_pasted_in_a_box_lands_where_it_does_in_the_whole_frame(centre):
+    # the self-validation composes its draws in the box ArUco reads (pipeline.around), the
+    # written frame on the whole frame: the same pixels, half-pixel placements (an even side
+    # at an integer centre) included, wherever the box starts
+    rng = np.random.default_rng(1)
+    frame = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    crop = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+    whole = crops.paste(frame, crop, centre, 40)
+    for x0, y0 in ((13, 7), (14, 8)):  # an odd and an even offset
+        box = crops.paste(frame[y0:110, x0:150], crop, (centre[0] - x0, centre[1] - y0), 40)
+        assert np.array_equal(box, whole[y0:110, x0:150])
+
+
 @pytest.mark.parametrize("turn", [-40.0, 25.0])
 def test_rotate_turns_a_marker_by_the_asked_yaw_about_its_centre(turn):
     import cv2

@@ -92,9 +92,11 @@ def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.n
     s = side_px(side)
     big = cv2.resize(crop, (s, s), interpolation=cv2.INTER_LINEAR).astype(np.float32)
     alpha = feather_mask(s)
-    # as getRectSubPix places a crop: its pixel j at centre - (s - 1) / 2 + j
-    x0 = int(round(centre[0] - (s - 1) / 2))
-    y0 = int(round(centre[1] - (s - 1) / 2))
+    # as getRectSubPix places a crop: its pixel j at centre - (s - 1) / 2 + j, a half pixel
+    # rounded up (not to even, as round() does), so a crop pasted in a box of the frame lands
+    # on the same pixels as in the whole frame
+    x0 = int(np.floor(centre[0] - (s - 1) / 2 + 0.5))
+    y0 = int(np.floor(centre[1] - (s - 1) / 2 + 0.5))
     # the part of the square inside the frame
     ax0, ay0, ax1, ay1 = max(0, -x0), max(0, -y0), min(s, w - x0), min(s, h - y0)
     out = background.copy()

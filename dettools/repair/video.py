@@ -203,7 +203,7 @@ def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: 
         frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
         observed = None if ev is None else {i: messages.decode_image(st.jpeg[i]) for i in range(a, b)
                                             if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in st.jpeg}
-        yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed)}
+        yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed, whole=False)}
         got = angles(yaw, yaw_s, fit, track.centres, tr.window.centre)
         truth = np.array([np.nan if ang[i] is None else ang[i][0] for i in range(a, b)])
         fill = np.array([np.nan if got[i] is None else got[i][0] for i in range(a, b)])

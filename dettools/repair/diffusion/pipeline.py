@@ -188,13 +188,15 @@ class FramePipeline:
         self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
         self.evidence = evidence
 
-    def __call__(self, frames: dict[int, np.ndarray], s: int, e: int,
-                 observed: dict[int, np.ndarray] | None = None) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    def __call__(self, frames: dict[int, np.ndarray], s: int, e: int, observed: dict[int, np.ndarray] | None = None,
+                 whole: bool = True) -> Iterator[tuple[int, np.ndarray | None, np.ndarray]]:
         """(frame i, repaired BGR frame (draw 0), yaws (N,) deg with NaN where ArUco read nothing)
         for each i in s..e-1. frames: the decoded frames of Clip_A's and Clip_B's context
         (Track.context) that the log has, and S-1 and E among them. observed: the restored
         anomalous frames whose evidence was accepted; in the box round the block each repaired
-        frame keeps their pixels wherever they show the scene (crops.keep_observed)."""
+        frame keeps their pixels wherever they show the scene (crops.keep_observed). whole
+        False: the yaws alone (None for the frame), every draw composed in the box ArUco reads
+        (the self-validation, which writes no frame)."""
         tr, win, R = self.track, self.track.window, self.model.cfg.resolution
         crop = {i: win.crop(img, i, R) for i, img in frames.items()}
         plates = {i: crops_.without_block(frames[i], tr.corners[i] if tr.ok[i] else None, win.side) for i in (s - 1, e) if i in frames}
@@ -205,12 +207,11 @@ class FramePipeline:
         bg_b = plates.get(e, bg_a)
         for j, i in enumerate(range(s, e)):
             w = (j + 1) / (e - s + 1)
-            bg = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
-            x0, y0, x1, y1 = around(win.centre[i], win.side, bg.shape)
-            # draw 0 on the whole frame, to write; ArUco reads each draw in the box round the
-            # pasted crop (the rest of the frame is the same for every draw)
-            full = crops_.paste(bg, out[0][j], win.centre[i], win.side)
-            box, at = bg[y0:y1, x0:x1], win.centre[i] - (x0, y0)
+            x0, y0, x1, y1 = around(win.centre[i], win.side, bg_a.shape)
+            # the background blended in the box ArUco reads, round the pasted crop (the rest of
+            # the frame is the same for every draw), and on the whole frame only to write it
+            box = cv2.addWeighted(bg_a[y0:y1, x0:x1], 1 - w, bg_b[y0:y1, x0:x1], w, 0)
+            at = win.centre[i] - (x0, y0)
             seen = observed.get(i) if observed else None
             seen = None if seen is None else seen[y0:y1, x0:x1]
             # what the block should show there: the warp prior at the fused angle, pasted in
@@ -219,9 +220,12 @@ class FramePipeline:
             def kept(b: np.ndarray, seen=seen, expected=expected) -> np.ndarray:
                 return b if seen is None else crops_.keep_observed(b, seen, expected)
 
-            full[y0:y1, x0:x1] = kept(full[y0:y1, x0:x1])
-            yaws = np.array([read_yaw(tr.detector, full[y0:y1, x0:x1], tr.marker_id)]
-                            + [read_yaw(tr.detector, kept(crops_.paste(box, out[k][j], at, win.side)), tr.marker_id) for k in range(1, len(out))])
+            draws = [kept(crops_.paste(box, out[k][j], at, win.side)) for k in range(len(out))]
+            yaws = np.array([read_yaw(tr.detector, d, tr.marker_id) for d in draws])
+            full = None
+            if whole:  # draw 0 on the whole frame, to write (paste places a crop the same in a box as in the frame)
+                full = cv2.addWeighted(bg_a, 1 - w, bg_b, w, 0)
+                full[y0:y1, x0:x1] = draws[0]
             yield i, full, yaws
 
     def warp_prior(self, crop: dict, frames: dict, s: int, e: int) -> WarpPrior | None:
