@@ -4,6 +4,7 @@ interval shows, and `det repair --method auto` on a log of known answer."""
 
 from __future__ import annotations
 
+import collections
 import json
 
 import numpy as np
@@ -255,3 +256,24 @@ def test_intervals_of_one_length_and_kind_share_their_stretches(tmp_path):
     for s, e in val.intervals:  # each interval's band calibrated on the log's own stretches
         inside = [m for m in msgs if s <= m.get("frame", -1) < e]
         assert len(inside) == e - s and all(m["band"] == "log" for m in inside)
+
+
+def test_each_degraded_frame_is_read_once(occluded, monkeypatch):
+    """ArUco reads a stretch's degraded frame once: its evidence takes that reading, rather
+    than decoding the frame's luma and searching it again."""
+    from dettools.log import messages
+
+    real, seen = messages.decode_gray, collections.Counter()
+
+    def counting(data):
+        seen[bytes(data)] += 1
+        return real(data)
+
+    monkeypatch.setattr(messages, "decode_gray", counting)
+    with LogReader(occluded) as r:
+        _, angle, valid = angles.tracked(r, occluded)
+        val = validate.prepare(r, angle, valid, 4, evidence=True)
+    degraded = {bytes(d) for st in val.stretches for i, d in st.jpeg.items() if st.span[0] <= i < st.span[1]}
+    assert len(degraded) >= 4 * 15 - 5  # the stretches' frames, degraded and encoded (a few may encode alike)
+    assert all(seen[d] == 1 for d in degraded)
+    assert any(not np.isnan(st.evidence.angle[st.span[0]:st.span[1]]).all() for st in val.stretches)  # and read

@@ -263,11 +263,18 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
         enc = messages.encode_image(int(times[i]), bad, quality)
         return i, enc, vision.detect(detector, messages.decode_gray(enc), fit.get("marker_id_used"))  # on its luma, as track reads
 
+    # the marker on each frame collect() compares: ArUco's on the degraded frames (read here
+    # once, not again by collect) and on the valid frames beside the stretch
+    corners = np.full((len(angle), 4, 2), np.nan, np.float32)  # as ArUco gives them
+    for i in jpeg:
+        m = vision.detect(detector, messages.decode_gray(jpeg[i]), fit.get("marker_id_used"))
+        corners[i] = np.nan if m is None else m.corners
     for i, enc, m in ahead_map(read, degraded(), workers):
         st.jpeg[i] = jpeg[i] = enc
         if m is not None:  # ... and the degraded ones as ArUco reads them
             raw[i] = float(evidence_.nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
-    st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png)
+            corners[i] = m.corners
+    st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png, corners)
     return st
 
 
