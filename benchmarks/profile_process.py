@@ -1,0 +1,73 @@
+"""What `det process` costs on a log, stage by stage: each stage's wall time and the CPU time it
+used (every thread of the process, from getrusage), beside a plain decode of the log's frames
+(full colour, luma, and the half-size colour detect reads) in the same run. Two cores give at
+most 2 s of CPU a second: a stage's CPU over two is the least wall time it could take on them
+at the same work (docs/scale.md, "What bounds each pass now").
+
+    .venv/bin/python benchmarks/profile_process.py LOG [--out OUT.mcap]
+
+e.g. on the 3-gap 60 s log of benchmarks/long_log.sh:
+
+    .venv/bin/python benchmarks/profile_process.py /tmp/dettools-long/i3.mcap
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import time
+
+from rich.console import Console
+from rich.table import Table
+
+from dettools import detect, process, repair, runtime, track
+from dettools.log import LogReader, messages
+
+
+def cpu() -> float:
+    """CPU seconds this process has used (user and system, all threads)."""
+    u = resource.getrusage(resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("log")
+    ap.add_argument("--out", default="/tmp/profile_process.mcap", help="where det process writes (overwritten)")
+    a = ap.parse_args()
+    runtime.configure()
+    rows = []
+    with LogReader(a.log) as r:
+        data = [m.data for _, _, m in r.messages(["/camera/image"], log_time_order=True)]
+    for name, decode in (("decode: full colour", messages.decode_image), ("decode: luma", messages.decode_gray),
+                         ("decode: half-size colour", lambda d: messages.decode_image(d, 2))):
+        w, c = time.perf_counter(), cpu()
+        for x in data:
+            decode(x)
+        rows.append((name, time.perf_counter() - w, cpu() - c))
+    n = len(data)
+    del data
+    for name, mod in (("detect", detect), ("track", track), ("repair", repair)):  # each stage's run, timed where det process calls it
+        real = mod.run
+
+        def timed(*args, _real=real, _name=name, **kw):
+            w, c = time.perf_counter(), cpu()
+            try:
+                return _real(*args, **kw)
+            finally:
+                rows.append((_name, time.perf_counter() - w, cpu() - c))
+
+        mod.run = timed
+    w, c = time.perf_counter(), cpu()
+    process.run(a.log, a.out, process.ProcessConfig(), force=True)
+    rows.append(("det process (all of it)", time.perf_counter() - w, cpu() - c))
+    t = Table(title=f"{a.log}: {n} frames")
+    for col in ("part", "wall s", "CPU s", "cores used", "CPU / 2 (its floor on 2 cores), s"):
+        t.add_column(col, justify="left" if col == "part" else "right")
+    for name, wall, used in rows:
+        t.add_row(name, f"{wall:.2f}", f"{used:.2f}", f"{used / wall:.2f}", f"{used / 2:.2f}")
+    Console().print(t)
+
+
+if __name__ == "__main__":  # det process's spans start worker processes by spawning
+    main()
