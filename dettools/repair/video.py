@@ -74,7 +74,7 @@ class _Model:
         from dettools.repair.diffusion.pipeline import Sampling
 
         if self._model is None:
-            self._model = load(self.path)[0]
+            self._model = load(self.path)[0].to_channels_last()
         c = self.cfg
         sampling = Sampling(samples=self.samples, steps=c.steps, strength=c.strength, prior=self.prior, residual=c.decode == "residual")
         return self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset)

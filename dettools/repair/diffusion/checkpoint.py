@@ -49,8 +49,6 @@ def _fields(path, meta: dict) -> tuple[dict, dict]:
 def load(path):
     """(RepairModel in eval mode, extra metadata, the other tensors) from a file written by save();
     a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
-    import torch
-
     from dettools.repair.diffusion.nets import ModelConfig, RepairModel
 
     meta, tensors = read_safetensors(path)
@@ -62,9 +60,5 @@ def load(path):
     model = RepairModel(cfg)
     load_weights(path, model, tensors)
     model.eval()
-    # E's and D's convolutions run on channels-last (NHWC) weights and activations: oneDNN's
-    # CPU kernels for them are faster than for NCHW; the values are the same to float rounding
-    model.E.to(memory_format=torch.channels_last)
-    model.D.to(memory_format=torch.channels_last)
     own = model.state_dict()
     return model, extra, {k: v for k, v in tensors.items() if k not in own}

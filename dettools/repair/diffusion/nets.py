@@ -202,6 +202,14 @@ class RepairModel(nn.Module):
         """z = E(v) / latent_scale: (B, 3, R, R) -> (B, C, R/8, R/8)."""
         return self.E(crops) / self.cfg.latent_scale
 
+    def to_channels_last(self) -> RepairModel:
+        """This model with E's and D's weights channels-last (NHWC), for inference: oneDNN's CPU
+        convolutions are faster on them, with channels-last inputs (pipeline.decode; to_tensor's
+        crops are so already); the values are the same to float rounding. Training keeps NCHW."""
+        self.E.to(memory_format=torch.channels_last)
+        self.D.to(memory_format=torch.channels_last)
+        return self
+
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """v = D(z * latent_scale): (B, C, R/8, R/8) -> (B, 3, R, R) in [-1, 1]."""
-        return self.D((z * self.cfg.latent_scale).contiguous(memory_format=torch.channels_last))
+        return self.D(z * self.cfg.latent_scale)

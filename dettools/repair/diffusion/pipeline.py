@@ -154,6 +154,7 @@ def decode(model, z: torch.Tensor) -> torch.Tensor:
     """D on (M, C, h, w) latents -> (M, 3, R, R), DECODE_BATCH at a time: D's full-resolution
     activations of a whole gap's draws at once run out of cache."""
     with torch.no_grad():
+        z = z.contiguous(memory_format=torch.channels_last)  # as RepairModel.to_channels_last's D runs fastest
         return torch.cat([model.decode(z[k : k + DECODE_BATCH]) for k in range(0, len(z), DECODE_BATCH)])
 
 
