@@ -20,7 +20,6 @@ from __future__ import annotations
 import ctypes
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from dettools.errors import ConfigError
 
@@ -86,8 +85,9 @@ def imap(fn: Callable, args: list[tuple], jobs: int = 1, ray: str | None = None)
     elif jobs == 1 or len(args) <= 1:
         for a in args:
             yield fn(*a)
-    else:
+    else:  # the pool imported here: it would cost every command's start-up (multiprocessing, socket, ...)
         import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         threads = max(1, (os.cpu_count() or 1) // jobs)
         with ProcessPoolExecutor(min(jobs, len(args)), mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:

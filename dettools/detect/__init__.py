@@ -102,10 +102,8 @@ def _forward(r: LogReader, scorer: Scorer, dictionary: str, marker_id: int | Non
     after each frame and the frames' times: a spans.Part's). The frames are read, decoded and
     their marker found in a thread of its own, a few frames ahead of the comparison; on the full
     frames ArUco reads each frame's luma, as det track does: their markers are kept."""
-    topic, states, times = scorer.cfg.image_topic, None, []
-    frames = r.frames(topic, scale=scorer.scale)
-    if span is not None:
-        states, frames = [], r.frames(topic, scale=scorer.scale, start_ns=span.read_from, end_ns=span.end_ns)
+    topic, states, times = scorer.cfg.image_topic, None if span is None else [], []
+    frames = r.frames(topic, scale=scorer.scale) if span is None else r.frames(topic, scale=scorer.scale, start_ns=span.read_from, end_ns=span.end_ns)
 
     def timed(frames):
         for i, m, img in frames:
