@@ -1,5 +1,5 @@
 """What `det process` costs on a log, stage by stage: each stage's wall time and the CPU time it
-used (every thread of the process, from getrusage), beside a plain decode of the log's frames
+used (every thread of the process, from getrusage), and the repair's parts, beside a plain decode of the log's frames
 (full colour, luma, and the half-size colour detect reads) in the same run. Two cores give at
 most 2 s of CPU a second: a stage's CPU over two is the least wall time it could take on them
 at the same work (docs/scale.md, "What bounds each pass now").
@@ -22,6 +22,8 @@ from rich.table import Table
 
 from dettools import detect, process, repair, runtime, track
 from dettools.log import LogReader, messages
+from dettools.log.passes import Pass
+from dettools.repair import angles, evidence, video
 
 
 def cpu() -> float:
@@ -47,8 +49,15 @@ def main():
         rows.append((name, time.perf_counter() - w, cpu() - c))
     n = len(data)
     del data
-    for name, mod in (("detect", detect), ("track", track), ("repair", repair)):  # each stage's run, timed where det process calls it
-        real = mod.run
+    # each stage's run, and the repair's parts, timed where their callers look them up (a part
+    # is listed as it ends: the repair's before the repair)
+    parts = [("detect", detect, "run"), ("track", track, "run"), ("repair", repair, "run"),
+             ("  repair: the gaps' evidence", evidence, "gather"), ("  repair: the stretches degraded, read, their evidence", angles, "validation"),
+             ("  repair: the scan of track's markers", video, "_scan"), ("  repair: the frame method on the gaps", video, "_repair"),
+             ("  repair: the frame method on the stretches", video, "_validate"), ("  repair: the angle methods", angles, "prepare"),
+             ("  repair: the copy with the new channels", Pass, "write")]
+    for name, owner, attr in parts:
+        real = getattr(owner, attr)
 
         def timed(*args, _real=real, _name=name, **kw):
             w, c = time.perf_counter(), cpu()
@@ -57,7 +66,7 @@ def main():
             finally:
                 rows.append((_name, time.perf_counter() - w, cpu() - c))
 
-        mod.run = timed
+        setattr(owner, attr, timed)
     w, c = time.perf_counter(), cpu()
     process.run(a.log, a.out, process.ProcessConfig(), force=True)
     rows.append(("det process (all of it)", time.perf_counter() - w, cpu() - c))
