@@ -4,4 +4,4 @@ The pipeline, one stage per module, each reading topics from a log and adding it
 record -> inject -> detect -> track -> repair -> replay -> report, over one log I/O layer (dettools.log).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -27,7 +27,7 @@ EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------
 KINDS = ("occlusion", "lighting", "noise", "out-of-frame")  # the DET paper's four (its experiments, the grids)
-# the anomalies real cameras and scenes have (issue 19, inject/real.py): a stalled stream, dropped
+# the anomalies real cameras and scenes have (inject/real.py): a stalled stream, dropped
 # frames, a partial shadow, glare, a hand with its shadow, a motion-blur burst, Gaussian noise, JPEG
 # blocking, shake
 REAL_KINDS = ("frozen", "dropped", "shadow", "glare", "hand", "blur", "gaussian", "blocking", "shake")
@@ -38,7 +38,7 @@ PRESETS = ("default", "paper")
 
 # --- the simulated operator's speeds (det record --speed): the paper's L1-L3, and L4 random -----
 SPEEDS = ("L1", "L2", "L3", "L4")  # the paper's (its experiments, the grids)
-HUMAN = "human"  # issue 19: minimum-jerk moves between waypoints, dwells, overshoot and correction, lifts
+HUMAN = "human"  # minimum-jerk moves between waypoints, dwells, overshoot and correction, lifts
 RECORD_SPEEDS = SPEEDS + (HUMAN,)
 
 # --- replay controllers (det replay --controller) ------------------------------------------------

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from dettools import __version__
 from dettools.cli import main
 from dettools.errors import ConfigError, OutputError
 from dettools.experiment import EXPERIMENTS, PAPER, ExperimentConfig, interval, plan, run
@@ -85,7 +86,10 @@ def test_small_run_writes_tables_figures_and_traceable_logs(small_run):
     # beside the paper's protocol, every log repaired with the evidence, each method both ways
     assert sorted(p.name for p in (out / "logs" / "durations" / "evidence").glob("*.mcap")) == [p.name for p in logs]
     assert all(g["diffusion+evidence"]["rmse"]["n"] == 1 and g["logs"] == 1 for g in groups)
+    # auto, chosen among the experiment's own methods, both ways
+    assert all(g[m]["rmse"]["n"] == 1 and g[m]["rmse"]["mean"] is not None for g in groups for m in ("auto", "auto+evidence"))
     md = (out / "report.md").read_text()
+    assert f"- dettools {__version__}, commit " in md and "- made " in md and " cores, " in md  # what, when and where
     assert f"({PAPER['durations'][1.0]['diffusion'][0]:.2f})" in md  # the paper's cell beside ours
     assert "Table I/II form: Human / Robot / GT-Robot by duration" in md
     assert all(p.name in md and data["provenance"][k]["sha256"][:12] in md for k, p in enumerate(logs))

@@ -157,7 +157,7 @@ def test_method_order_places_every_registry_method():
     from dettools import registry
     from dettools.report import METHOD_ORDER, method_order
 
-    assert sorted(METHOD_ORDER) == sorted([*registry.METHODS, "camera"]) and METHOD_ORDER[:3] == ["diffusion", "fft", "spline"]
+    assert sorted(METHOD_ORDER) == sorted([*registry.METHODS, registry.AUTO, "camera"]) and METHOD_ORDER[:3] == ["diffusion", "fft", "spline"]
     assert method_order({"robot/imu", "zz", "spline", "camera", "diffusion"}) == ["diffusion", "spline", "camera", "zz", "robot/imu"]
 
 

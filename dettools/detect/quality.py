@@ -1,4 +1,4 @@
-"""Image-quality rules (not in the paper; issue 19, docs/fdd.md step 7): the anomalies that
+"""Image-quality rules (not in the paper; docs/fdd.md step 7): the anomalies that
 leave the frame's border alone and the marker readable, or nearly, but the picture wrong: a
 motion-blur burst, Gaussian sensor noise, JPEG blocking, glare, camera shake.
 

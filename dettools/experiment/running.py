@@ -11,7 +11,7 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from dettools import report, topics
+from dettools import registry, report, topics
 from dettools.errors import DetError, OutputError
 from dettools.experiment.paper import paper_comparison
 from dettools.experiment.planning import EXPERIMENTS, ExperimentConfig, check_source, interval, plan
@@ -44,12 +44,18 @@ def _repair(src: Path, dest: Path, cfg: ExperimentConfig, seed: int, work: Path,
     from dettools.repair.config import RepairConfig
 
     opts = {"samples": cfg.samples, "steps": cfg.steps, "seed": seed, "evidence": evidence}
-    if cfg.model:
+    if cfg.model:  # auto chooses among the first pass's angle methods (a given model's diffusion is the second pass)
         others = work / f"others-{evidence}.mcap"
-        repair.run(src, others, RepairConfig(methods=tuple(m for m in cfg.methods if m != "diffusion"), **opts), force=True)
+        rest = tuple(m for m in cfg.methods if m != "diffusion")
+        repair.run(src, others, RepairConfig(methods=(*rest, registry.AUTO), candidates=_candidates(rest), **opts), force=True)
         repair.run(others, dest, RepairConfig(methods=("diffusion",), model=cfg.model, **opts), force=True)
     else:
-        repair.run(src, dest, RepairConfig(methods=tuple(cfg.methods), **opts), force=True)
+        repair.run(src, dest, RepairConfig(methods=(*cfg.methods, registry.AUTO), candidates=_candidates(cfg.methods), **opts), force=True)
+
+
+def _candidates(methods) -> tuple[str, ...]:
+    """auto's candidates among `methods` (registry.AUTO_CANDIDATES that the experiment runs)."""
+    return tuple(m for m in registry.AUTO_CANDIDATES if m in methods)
 
 
 def run_job(job: dict, cfg: ExperimentConfig, dest: Path) -> Path:

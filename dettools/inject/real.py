@@ -1,5 +1,5 @@
-"""The anomalies real cameras and scenes have, beside the paper's four (issue 19;
-docs/camera.md). Each is a callable (frame BGR, p in (0, 1) across the interval) -> frame, with
+"""The anomalies real cameras and scenes have, beside the paper's four (docs/camera.md).
+Each is a callable (frame BGR, p in (0, 1) across the interval) -> frame, with
 detail() for the record, seeded by the rng it is built with:
 
 - frozen: a stalled USB or network camera, the frame before the interval (S - 1) again;

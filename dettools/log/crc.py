@@ -1,5 +1,5 @@
 """CRC-32 for the log layer: zlib-ng's, the same CRC-32 as zlib's (the one MCAP specifies for
-its chunks, summary and data section), several times faster (docs/scale.md, "Session 13").
+its chunks, summary and data section), several times faster (docs/performance.md).
 Every log is checked chunk by chunk as it is read (LogReader validates CRCs) and summed as it
 is written, and the marker channel names each frame by its CRC-32 (messages.marker), so a pass
 over a 300 MB log computes several.

@@ -1,8 +1,7 @@
 """What an import needs to know of a JPEG without decoding it: that it is whole, its size, and
 the quality its quantisation table was made at, so `det import` can copy a source's own JPEG
-frames (an MJPG video's packets, a folder of .jpg files) into the log as they are (issue 20:
-decoding and re-encoding every frame cost more than the whole import should, and lost
-quality twice).
+frames (an MJPG video's packets, a folder of .jpg files) into the log as they are: decoding
+and re-encoding every frame would cost more than the whole import should, and lose quality twice.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ gamma = 0.01 at 30 FPS is 0.3 Hz); speeds L1-L3 are gamma = 0.002, 0.01, 0.03 an
 random trajectory ("path points are randomly generated"; docs/paper-notes.md says how we read it).
 
 Beside them (not in the paper), "human": what an operator's hand does when nobody shows it a
-target (issue 19): minimum-jerk moves between waypoints, each overshooting and corrected by a
+target: minimum-jerk moves between waypoints, each overshooting and corrected by a
 second, short move, then a dwell; the block now and then lifted off the table and put down
 (lift(): its apparent scale in the top-down view). The Human follower and its tremor act on it
 as on the others.

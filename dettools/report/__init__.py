@@ -32,7 +32,7 @@ from dettools.report.aggregate import (
     summarize,
     tables,
 )
-from dettools.report.provenance import code_version, log_provenance
+from dettools.report.provenance import code_version, log_provenance, made_here
 from dettools.report.render import METRIC_LABEL, fmt, group_label, markdown, markdown_table, print_tables, table_blocks, write
 from dettools.report.scoring import ROBOT, score_log, scored_topics
 from dettools.runtime import imap
@@ -69,7 +69,7 @@ def score(logs: list[Path], progress=None, jobs: int = 1, ray: str | None = None
         rows += a
         det += b
         prov.append(p)
-    return {"code": code_version(), "logs": [str(p) for p in logs], **summarize(rows, det), "skipped": skipped, "provenance": prov}
+    return {"code": made_here(), "logs": [str(p) for p in logs], **summarize(rows, det), "skipped": skipped, "provenance": prov}
 
 
 def report(logs: list[Path], out: Path | None = None, console=None, *, command: str | None = None, progress=None, jobs: int = 1,

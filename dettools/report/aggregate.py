@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dettools.registry import KINDS, METHODS
+from dettools.registry import AUTO, KINDS, METHODS
 from dettools.report.scoring import EVIDENCE, ROBOT
 
 # The paper's three entities (Table I): its Human is the reconstructed operator, i.e. the angle
@@ -25,7 +25,7 @@ ENTITIES = {"Human": "diffusion", "Robot": ROBOT + "diffusion", "GT-Robot": ROBO
 # the raw tracking. Every method of the registry has its place.
 TABLE_III_METHODS = ("diffusion", "fft", "spline")
 _WEAK_METHODS = ("linear", "fft-iterative")
-METHOD_ORDER = [*TABLE_III_METHODS, *(m for m in METHODS if m not in TABLE_III_METHODS + _WEAK_METHODS), *_WEAK_METHODS, "camera"]
+METHOD_ORDER = [*TABLE_III_METHODS, *(m for m in METHODS if m not in TABLE_III_METHODS + _WEAK_METHODS), AUTO, *_WEAK_METHODS, "camera"]
 METRICS = ("rmse", "ssi", "esi")
 DIMENSIONS = {"kind": "anomaly type", "speed": "speed", "duration": "duration (s)"}
 

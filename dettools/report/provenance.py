@@ -3,6 +3,9 @@ computed on (its sha256, session and chain of passes)."""
 
 from __future__ import annotations
 
+import datetime
+import os
+import platform
 import subprocess
 from pathlib import Path
 
@@ -29,6 +32,33 @@ def code_version() -> dict:
     except (OSError, subprocess.SubprocessError):
         pass
     return info
+
+
+def machine() -> str:
+    """The machine a figure was measured on, in words: its cores and CPU model (Linux's
+    /proc/cpuinfo; the platform's processor string elsewhere)."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"{cores} cores, {model}"
+
+
+def made_here() -> dict:
+    """code_version() with the date (UTC) and the machine: the header of every results file."""
+    return {**code_version(), "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d"), "machine": machine()}
+
+
+def header_lines(info: dict, command: str) -> list[str]:
+    """A results file's provenance as Markdown bullets: version, commit, date, command, machine.
+    The version line is `- dettools VERSION, commit HASH` (tests/test_results.py reads it)."""
+    commit = (info["commit"] or "not a git checkout") + (" (with uncommitted changes)" if info["dirty"] else "")
+    return [f"- dettools {info['dettools']}, commit {commit}", f"- made {info['date']} on {info['machine']}", f"- command: `{command}`"]
 
 
 def log_provenance(path: Path) -> dict:

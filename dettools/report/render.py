@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 from dettools.report.aggregate import DIMENSIONS, ENTITIES, METRICS
+from dettools.report.provenance import header_lines
 from dettools.report.scoring import ROBOT
 
 METRIC_LABEL = {"rmse": "RMSE (deg)", "ssi": "SSI", "esi": "ESI"}
@@ -89,11 +90,8 @@ def pass_label(p: dict) -> str:
 
 def _provenance_lines(result: dict) -> list[str]:
     """report.md's closing section: the code, the command, the parameters, every log."""
-    v = result["code"]
-    commit = (v["commit"] or "not a git checkout") + (" (with uncommitted changes)" if v["dirty"] else "")
-    lines = ["## Where these numbers come from", "", f"- dettools {v['dettools']}, commit {commit}"]
-    if result.get("command"):
-        lines.append(f"- command: `{result['command']}`")
+    v = {"date": "?", "machine": "?", **result["code"]}
+    lines = ["## Where these numbers come from", "", *header_lines(v, result.get("command") or "det report")]
     if result.get("parameters"):
         lines.append(f"- parameters: `{json.dumps(result['parameters'], sort_keys=True)}`")
     lines += ["- `det report` on the logs below reproduces every table (metrics.json `tables`); metrics.csv has every row, "
