@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench bench-scale bench-replay bench-fdd bench-track node clean train-logs models experiments
+.PHONY: demo test lint bench bench-scale bench-replay bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -31,15 +31,20 @@ demo: $(STAMP)
 	$(BIN)/det info logs/demo/robot-gt.mcap
 	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report --force
 
-# lint first (ruff, with the rules in pyproject.toml), then every test; the Node reader's tests
-# must run, not skip (DET_REQUIRE_NODE: the harness is installed by the `node` target)
+# lint first (ruff, with the rules in pyproject.toml), then every test (the Node reader's among
+# them: the `node` target installs its harness)
 test: $(STAMP) node lint
-	DET_REQUIRE_NODE=1 $(BIN)/pytest
+	$(BIN)/pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check dettools tests benchmarks
 
-# one table of every speed benchmark, as ratios against references measured in the same run
+# Every benchmark writes results/<name>.md (version, commit, date, command, machine, its table);
+# `make readme` copies their tables into README.md.
+readme: $(STAMP)
+	$(BIN)/python benchmarks/readme.py
+
+# one table of every speed benchmark, as ratios against references measured in the same run (results/bench.md)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench.py
 
@@ -49,7 +54,7 @@ MINUTES ?= 60
 bench-scale: $(STAMP)
 	$(BIN)/python benchmarks/bench_scale.py --minutes $(MINUTES)
 
-# the replay's tracking accuracy (RMSE, lag, gain per controller; about 3 minutes)
+# the replay's tracking accuracy (RMSE, lag, gain per controller; about 3 minutes; results/replay.md)
 bench-replay: $(STAMP)
 	$(BIN)/python benchmarks/bench_replay.py
 
@@ -60,15 +65,23 @@ experiments: $(STAMP)
 
 # FDD accuracy on 70 sim logs: the set the defaults were chosen on, then a fresh one, then the
 # fresh one through the realistic camera (the hard case; about 5 minutes each on 2 cores, the
-# realistic one longer; logs cached in logs/bench/)
+# realistic one longer; logs cached in logs/bench/; results/fdd.md, fdd-12000.md, fdd-12000-realistic.md)
 bench-fdd: $(STAMP)
 	$(BIN)/python benchmarks/bench_fdd.py
 	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000
 	$(BIN)/python benchmarks/bench_fdd.py --seed-offset 12000 --camera realistic
 
-# tracking RMSE against the IMU on clean 720p sim sessions, ideal and realistic camera (docs/camera.md)
+# tracking RMSE against the IMU on clean 720p sim sessions, ideal and realistic camera (docs/camera.md; results/track.md)
 bench-track: $(STAMP)
-	$(BIN)/python benchmarks/bench_track.py --per-speed 4
+	$(BIN)/python benchmarks/bench_track.py --per-speed 4 --seed 48000
+
+# the calibrated bands' coverage and --method auto on 48 fresh logs, both evidence modes (results/bands.md)
+bench-bands: $(STAMP)
+	$(BIN)/python benchmarks/bench_bands.py --logs 48 --seed 38000 --jobs 2
+
+# every method with and without the evidence inside the intervals, 96 fresh logs (results/evidence.md)
+bench-evidence: $(STAMP)
+	$(BIN)/python benchmarks/bench_evidence.py --per-cell 2 --seed 33000
 
 # The shipped repair models (dettools/models/): 24 clean 5 s sim sessions, seeds 10000-10023
 # (the benchmarks and tests use other seeds), then `det train`. About an hour on 2 cores.

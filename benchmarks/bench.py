@@ -31,7 +31,7 @@ reference measured in the same run, because these machines are noisy.
 Everything runs with glibc's allocator tuned as the det command tunes it (dettools/runtime.py),
 the reference decodes too: in a fresh process with the allocator as it comes, a decoded frame's
 pages are faulted in afresh for every frame, which made a plain decode 1.7-3x slower here
-(docs/scale.md, "The allocator").
+(docs/performance.md, "The allocator").
 
 Accuracy has its own benchmarks: bench_fdd.py, bench_track.py, bench_repair.py (ratios against
 the best baseline) and bench_replay.py.
@@ -46,6 +46,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import cv2
+import results  # this folder: results/<name>.md
 from mcap.writer import Writer
 from rich.console import Console
 from rich.table import Table
@@ -210,12 +211,21 @@ def main():
         assert res["done"] == 8, res
     rows.append(("batch: 8 logs through detect, --jobs 2", f"{times[2]:.1f} s", f"--jobs 1 ({times[1]:.1f} s)", f"{times[1] / times[2]:.2f}x"))
 
+    header = ["benchmark", "measured", "reference", "ratio"]
     table = Table(title=f"dettools benchmarks on {os.cpu_count()} cores (ratio > 1: faster than the reference)")
-    for c in ("benchmark", "measured", "reference", "ratio"):
+    for c in header:
         table.add_column(c)
     for r in rows:
         table.add_row(*r)
     Console(width=120).print(table)
+    ratio = {r[0].strip(): r[3] for r in rows}
+    results.write("bench", "Speed benchmarks (`make bench`)", header, [[c.replace("  ", "... ", 1) if c.startswith("  ") else c for c in r] for r in rows],
+                  notes=["Ratios against a reference measured in the same run (> 1: faster than it; \"slower\" rows: how many times the reference's time). "
+                         "Rows that start with ... qualify the row above."],
+                  headline=[("det detect, 720p, against a plain JPEG decode of the same frames", ratio["detect (default) 720p"]),
+                            ("det track after det detect, against the same decode", ratio["track 720p, after detect (every frame decoded)"]),
+                            ("det repair --method diffusion of a 1 s gap, whole pass with the bands (5 s log)", f"{t_dsv:.2f} s"),
+                            ("det replay on the hand, against real time", ratio["replay 5 s on the hand (policy; whole pass)"])])
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The calibrated bands and `--method auto` (issue 18) on fresh sim logs, both evidence modes.
+"""The calibrated bands and `--method auto` on fresh sim logs, both evidence modes.
 
     .venv/bin/python benchmarks/bench_bands.py [--logs 48] [--seed 36000] [--variant] [--camera realistic] [--jobs 2] [-o DIR]
 
@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import results  # this folder: results/<name>.md
 from bench_evidence import tracked_log  # the same sim logs as the evidence grid (this folder)
 from rich.console import Console
 from rich.table import Table
@@ -103,7 +104,8 @@ def coverage(rows, m, mode, keep=lambda r: True) -> tuple[float, float, int]:
 
 
 def report(rows: list[dict], out: Path) -> None:
-    con = Console()
+    con = Console(record=True)
+    tables, notes = [], []
     for mode in registry.EVIDENCE:
         t = Table(title=f"90% band, evidence {mode}: coverage (mean width deg) pooled, per kind, per speed")
         for c in ("method", "pooled", *registry.KINDS, *registry.SPEEDS, "banded frames"):
@@ -114,6 +116,7 @@ def report(rows: list[dict], out: Path) -> None:
             cells += [coverage(rows, m, mode, lambda r, s=s: r["speed"] == s) for s in registry.SPEEDS]
             t.add_row(m, *(f"{c:.2f} ({w:.2f})" for c, w, _ in cells), str(cells[0][2]))
         con.print(t)
+        tables.append(t)
         cands = registry.AUTO_CANDIDATES
         auto = [r[f"auto-{mode}"]["rmse"] for r in rows]
         oracle = [min(r[f"{c}-{mode}"]["rmse"] for c in cands) for r in rows]
@@ -130,6 +133,9 @@ def report(rows: list[dict], out: Path) -> None:
                       f"auto's rule (weights from the other stretches) {c['auto']:.3f}, the log's best single candidate "
                       f"with hindsight {c['single']:.3f}, auto's weights with hindsight {c['blend']:.3f}")
     _figure(rows, out / "coverage.png")
+    notes = [line for line in con.export_text().splitlines() if line.startswith(("evidence ", "  bands", "  on the logs"))]
+    results.write("bands", tables[0].title, *results.from_rich(tables[0]), notes=[f"- {n.strip()}" for n in notes],
+                  more=[(t.title, *results.from_rich(t)) for t in tables[1:]])
 
 
 def ceiling(rows: list[dict], mode: str) -> dict | None:

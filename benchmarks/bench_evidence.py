@@ -1,4 +1,4 @@
-"""The evidence grid (issue 17): every repair method with and without the evidence inside the
+"""The evidence grid: every repair method with and without the evidence inside the
 intervals (`det repair --evidence none|auto`), on fresh sim logs.
 
     .venv/bin/python benchmarks/bench_evidence.py [--per-cell 2] [--seed 33000] [--jobs 2] [--variant] [--camera realistic] [-o DIR]
@@ -9,7 +9,7 @@ Cells: the four anomaly kinds x L1-L4 x the paper's three intervals (0.5 s 68:83
 1.5 s 52:97), --per-cell logs each, seeds from --seed (the training logs are 10000-10023,
 the evidence variances 20000, the other benchmarks 7000, 8000, 9000, 12000 and 40000; 31000
 is the evidence's tuning set now, so report on 33000 and, with --variant, 34000; 46000 is the
-ideal-against-realistic grid of issue 19). --variant: sessions with the block wandering (90 px) and the room light drifting
+ideal-against-realistic grid of docs/camera.md). --variant: sessions with the block wandering (90 px) and the room light drifting
 (+30% over the session) instead of the still scene. Each log goes through detect, track and
 repair with every method both ways; the score is the RMSE over the whole injected interval
 against the IMU. Prints per (kind, speed) and per (kind, duration) the geometric means, then
@@ -25,6 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+import results  # this folder: results/<name>.md
 from rich.console import Console
 from rich.progress import track as progress
 from rich.table import Table
@@ -70,12 +71,12 @@ def one(job: dict) -> dict:
         rep = Path(f"{stem}-{mode}.mcap")
         # stretches 0: no self-validation, which only calibrates the bands (bench_bands.py scores
         # them) and leaves every method's fill as it is, at 3-6x the repair's cost (make bench)
-        results = repair.run(trk, rep, RepairConfig(methods=job["methods"], evidence=mode, stretches=0))
+        res = repair.run(trk, rep, RepairConfig(methods=job["methods"], evidence=mode, stretches=0))
         with LogReader(rep) as r:
             for m in job["methods"]:
                 t, a = r.angles(topics.angle(m))
                 row[f"{m}-{mode}"] = float(np.sqrt(np.mean((np.interp(times[s:e], t, a) - truth) ** 2)))
-        fr = next((x for x in results if x["method"] == FRAME), None)
+        fr = next((x for x in res if x["method"] == FRAME), None)
         if fr:
             row[f"{FRAME}-{mode}-read"] = [fr["marker_read"], fr["frames_repaired"]]
         rep.unlink()
@@ -174,11 +175,13 @@ def main() -> None:
 
 
 def show(rows: list[dict], variant: bool, path: Path) -> None:
-    """The tables and the issue's checks of `rows`."""
+    """The tables and the targets' checks of `rows`."""
     con = Console(width=200)
     what = "wandering block, drifting light" if variant else "still scene"
-    con.print(table(rows, "speed", f"RMSE over the interval (deg, geometric mean over durations and logs), {what}"))
-    con.print(table(rows, "duration", f"RMSE over the interval (deg, geometric mean over speeds and logs), {what}"))
+    by_speed = table(rows, "speed", f"RMSE over the interval (deg, geometric mean over durations and logs), {what}")
+    by_duration = table(rows, "duration", f"RMSE over the interval (deg, geometric mean over speeds and logs), {what}")
+    con.print(by_speed)
+    con.print(by_duration)
     kinds = Table(title=f"per anomaly kind: geometric mean of (with evidence / without), {what}")
     for c in ("anomaly", *METHODS):
         kinds.add_column(c, justify="right")
@@ -186,9 +189,13 @@ def show(rows: list[dict], variant: bool, path: Path) -> None:
         rs = [r for r in rows if r["kind"] == kind]
         kinds.add_row(kind, *(f"{gm([r[f'{m}-auto'] / r[f'{m}-none'] for r in rs]):.2f}" for m in METHODS))
     con.print(kinds)
+    notes = []
     for what_, held, fig in checks(rows):
         con.print(f"[{'green' if held else 'red'}]{'PASS' if held else 'FAIL'}[/] {what_}: {fig}")
+        notes.append(f"- {'met' if held else 'not met'}: {what_}: {fig}")
     print(f"rows: {path}")
+    results.write("evidence" + ("-variant" if variant else ""), by_speed.title, *results.from_rich(by_speed), notes=notes,
+                  more=[(t.title, *results.from_rich(t)) for t in (by_duration, kinds)])
 
 
 if __name__ == "__main__":

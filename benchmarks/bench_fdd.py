@@ -1,4 +1,4 @@
-"""FDD detection benchmark (issue 3): sim logs with one injected 1 s anomaly (10 of each
+"""FDD detection benchmark: sim logs with one injected 1 s anomaly (10 of each
 kind: the paper's four, intruders and lighting of varied contrast, and the real cameras' nine,
 registry.REAL_KINDS) and 20 clean logs (the hand wandering near the frame's edges, the light drifting), scored for the
 default settings and for --preset paper; --camera realistic: the same sessions through the
@@ -22,6 +22,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import results  # this folder: results/<name>.md
 from rich.console import Console
 from rich.progress import track
 from rich.table import Table
@@ -112,14 +113,14 @@ def main():
         paths = list(track(ex.map(_make, jobs, [a.out] * len(jobs)), total=len(jobs), description="make logs"))
         presets = a.preset or list(PRESETS)
         tasks = [(j, p, preset) for preset in presets for j, p in zip(jobs, paths)]
-        results = list(track(ex.map(_score, tasks), total=len(tasks), description="detect"))
-    (a.out / f"results-{'-'.join(presets)}.json").write_text(json.dumps(results, indent=1, default=str))
+        scored = list(track(ex.map(_score, tasks), total=len(tasks), description="detect"))
+    (a.out / f"results-{'-'.join(presets)}.json").write_text(json.dumps(scored, indent=1, default=str))
     table = Table(title=f"FDD on {len(jobs) - 20} anomalous (1 s, frames 60:90) and 20 clean 720p sim logs, {a.camera} camera")
     for c in ("preset", "kind", "logs", "one interval, IoU>=0.9", "mean IoU", "start err", "end err", "false intervals"):
         table.add_column(c, justify="left" if c in ("preset", "kind") else "right")
     for preset in presets:
         for kind in KINDS + ["clean"]:
-            rs = [r for r in results if r["preset"] == preset and r["kind"] == kind]
+            rs = [r for r in scored if r["preset"] == preset and r["kind"] == kind]
             if kind == "clean":
                 table.add_row(preset, kind, str(len(rs)), "", "", "", "", str(sum(len(r["found"]) for r in rs)))
                 continue
@@ -130,6 +131,18 @@ def main():
             table.add_row(preset, kind, str(len(rs)), f"{ok}/{len(rs)}", f"{np.mean(ious):.3f}",
                           f"{np.mean(se):+.1f}" if se else "-", f"{np.mean(ee):+.1f}" if ee else "-", str(sum(r["false"] for r in rs)))
     Console(width=130).print(table)
+    name = "fdd" + (f"-{a.seed_offset}" if a.seed_offset else "") + ("" if a.camera == "ideal" else f"-{a.camera}")
+    header, rows = results.from_rich(table)
+    cells = []
+    for preset in presets:
+        rs = [r for r in scored if r["preset"] == preset]
+        anom = [r for r in rs if r["kind"] != "clean"]
+        ok = sum(1 for r in anom if len(r["found"]) == 1 and r["match"][0]["iou"] >= 0.9)
+        cells.append(f"{preset} {ok}/{len(anom)}, {sum(len(r['found']) for r in rs if r['kind'] == 'clean')} false")
+    which = "the set the defaults were chosen on" if a.seed_offset == 0 else f"fresh set {a.seed_offset}"
+    headline = [(f"FDD, {which}, {a.camera} camera: anomalies found as one interval with IoU >= 0.9; false intervals on the 20 clean logs",
+                 "; ".join(cells))]
+    results.write(name, table.title, header, rows, headline=headline)
 
 
 if __name__ == "__main__":

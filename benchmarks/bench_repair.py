@@ -1,7 +1,7 @@
-"""Repair benchmark (issue 4): every method on held-out sim logs with one injected 1 s anomaly.
+"""Repair benchmark: every method on held-out sim logs with one injected 1 s anomaly.
 
     .venv/bin/python benchmarks/bench_repair.py [--per-kind 3] [--jobs 2] [--samples N] [--steps 10] [--seed-offset 8000]
-    .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # issue 4's grid: L1-L4 x 0.5/1/1.5 s occlusions
+    .venv/bin/python benchmarks/bench_repair.py --grid [--per-cell 5]   # the grid: L1-L4 x 0.5/1/1.5 s occlusions
     .venv/bin/python benchmarks/bench_repair.py --camera realistic       # the same through the realistic camera (the hard case)
     .venv/bin/python benchmarks/bench_repair.py --grid --per-cell 2 --model M.safetensors   # one diffusion model alone
 
@@ -29,6 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import results  # this folder: results/<name>.md
 import torch
 from rich.console import Console
 from rich.progress import track as progress_track
@@ -112,7 +113,7 @@ def _run(args) -> list[dict]:
 
 
 def ae_check(paths: list[Path]) -> dict:
-    """The autoencoder alone (issue 4: before trusting the diffusion model on its latents)."""
+    """The autoencoder alone: what its round trip loses, before the diffusion model is trusted on its latents."""
     model, _, _ = load(DEFAULT_MODELS["diffusion"])
     with tempfile.TemporaryDirectory(prefix="detcrops-") as store:
         return _ae_check(paths, model, Clips(paths, model.cfg.resolution, Path(store)))
@@ -162,10 +163,10 @@ def grid(a) -> None:
                              "inject": {"kind": "occlusion", "start_frame": s, "end_frame": e, "seed": seed}})
     with ProcessPoolExecutor(a.jobs) as ex:
         paths = list(progress_track(ex.map(_make, jobs, [out] * len(jobs)), total=len(jobs), description="make logs"))
-        results = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps, a.decode) for p in paths]), total=len(jobs), description="detect, track, repair"))
+        scored = list(progress_track(ex.map(_run, [(p, a.samples, a.model, a.steps, a.decode) for p in paths]), total=len(jobs), description="detect, track, repair"))
     cells, extra = {}, {}
     frames: dict = {}
-    for job, rows in zip(jobs, results):
+    for job, rows in zip(jobs, scored):
         speed, dur, _ = job["name"].split("-")
         for r in rows:
             if r["method"] == "diffusion:frames":
@@ -181,7 +182,7 @@ def grid(a) -> None:
                     e["band"].append(r["band_coverage"])
                     e["width"].append(r["band_width"])
     name = f"results-{Path(a.model).stem}-samples{a.samples or 'default'}-steps{a.steps}-{a.decode}.json" if a.model else "results.json"
-    (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": results, "model": a.model}, indent=1, default=str))
+    (out / name).write_text(json.dumps({"cells": {f"{k[0]} {k[1]}": v for k, v in cells.items()}, "rows": scored, "model": a.model}, indent=1, default=str))
     print_frame_quality(frames)
     if a.model:
         for (speed, dur), ms in sorted(cells.items()):
@@ -204,9 +205,12 @@ def grid(a) -> None:
     t.add_row("geo. mean of diffusion / method", *[f"{float(np.exp(np.mean(np.log(ratios[m])))):.2f}" if ratios[m] else "-" for m in CELL_METHODS], "")
     c = Console(width=180)
     c.print(t)
+    notes = []
     for m, e in extra.items():
         band = f"the truth inside its 5-95% band on {100 * np.mean(e['band']):.0f}% of them (nominal 90%), mean width {np.mean(e['width']):.2f} deg" if e["band"] else "no band"
-        c.print(f"{m}: an angle on {100 * e['covered'] / max(1, e['frames']):.1f}% of the gap frames; {band}")
+        notes.append(f"{m}: an angle on {100 * e['covered'] / max(1, e['frames']):.1f}% of the gap frames; {band}")
+        c.print(notes[-1])
+    results.write("repair-grid" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *results.from_rich(t), notes=[f"- {n}" for n in notes])
 
 
 def print_frame_quality(frames: dict) -> None:
@@ -233,7 +237,7 @@ def main():
     ap.add_argument("--steps", type=int, default=RepairConfig.steps, help="diffusion sampling steps (default: det repair's)")
     ap.add_argument("--decode", choices=DECODES, default=DECODES[0], help="the frame models' decode (default: det repair's)")
     ap.add_argument("--seed-offset", type=int, default=8000)
-    ap.add_argument("--grid", action="store_true", help="issue 4's grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
+    ap.add_argument("--grid", action="store_true", help="the grid instead: L1-L4 x 0.5/1/1.5 s occlusions")
     ap.add_argument("--per-cell", type=int, default=5)
     ap.add_argument("--model", default=None, help="--grid only: score this diffusion model alone (the logs are the grid's first --per-cell of each cell)")
     ap.add_argument("--camera", choices=["ideal", "realistic"], default="ideal", help="the sim's camera (docs/camera.md): realistic is the hard case")
@@ -270,8 +274,10 @@ def main():
                   f"{np.mean(es):.2f}" if es else "-", f"{mean_rmse[m] / mean_rmse[best]:.2f}")
     c = Console(width=120)
     c.print(t)
-    c.print(f"autoencoder round trip on {ae['crops']} crops of {len(clean)} clean held-out logs: ArUco reads {ae['read']}/{ae['crops']}, "
+    note = (f"autoencoder round trip on {ae['crops']} crops of {len(clean)} clean held-out logs: ArUco reads {ae['read']}/{ae['crops']}, "
             f"angle error mean {ae['err_mean']:.2f} deg, 95% {ae['err_p95']:.2f} deg" if ae["err_mean"] is not None else f"autoencoder: {ae}")
+    c.print(note)
+    results.write("repair" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *results.from_rich(t), notes=[note])
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
-"""Long logs (issue 8): detect, track, det process and train over a synthetic long 720p log,
+"""Long logs: detect, track, det process and train over a synthetic long 720p log,
 peak memory and frames/s, beside the same figures for a 5 s log, measured in the same run; with
---jobs, the long log's passes on that many processes too (its time spans: docs/scale.md, "One log
+--jobs, the long log's passes on that many processes too (its time spans: docs/performance.md, "One log
 on several cores"), each beside the single-process run.
 
     .venv/bin/python benchmarks/bench_scale.py [--minutes 60] [--passes detect track process train] [--jobs 1 2] [--keep DIR]
@@ -24,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import results  # this folder: results/<name>.md
 from rich.console import Console
 from rich.table import Table
 
@@ -129,6 +130,7 @@ def main():
                 table.add_row(label, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
                 Console(width=160).print(f"{label}: done ({l_secs:.0f} s on the long log)")
         Console(width=160).print(table)
+        results.write(f"scale-{a.minutes:g}min", table.title, *results.from_rich(table))
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)

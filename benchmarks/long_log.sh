@@ -1,5 +1,5 @@
 #!/bin/bash
-# The 60 s 1280x720 log of docs/scale.md: every pass timed whole (start-up included) against a
+# The 60 s 1280x720 log of docs/performance.md: every pass timed whole (start-up included) against a
 # plain decode of the same frames and a copy of the log, in one run.
 #   bash benchmarks/long_log.sh [DIR]     (DIR: where the logs go, about 5 GB; default /tmp/dettools-long)
 # The log: a sim session (L2, seed 5) with three 1 s occlusions at frames 300, 900 and 1500 (and

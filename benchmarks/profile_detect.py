@@ -1,7 +1,7 @@
 """Where det detect's time goes: each part of its per-frame work timed one frame after another
 on one thread, ms a frame, on the first --frames frames of LOG (the reading thread's decode,
 grey conversion and ArUco; the comparison thread's quality statistics, shift, strips and D),
-beside a plain full-size decode of the same frames (docs/scale.md, "Session 14").
+beside a plain full-size decode of the same frames (docs/performance.md).
 
     .venv/bin/python benchmarks/profile_detect.py LOG [--frames 600]
 """

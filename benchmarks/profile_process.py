@@ -2,7 +2,7 @@
 used (every thread of the process, from getrusage), and the repair's parts, beside a plain decode of the log's frames
 (full colour, luma, and the half-size colour detect reads) in the same run. Two cores give at
 most 2 s of CPU a second: a stage's CPU over two is the least wall time it could take on them
-at the same work (docs/scale.md, "What bounds each pass now").
+at the same work (docs/performance.md, "The profile of det process").
 
     .venv/bin/python benchmarks/profile_process.py LOG [--out OUT.mcap]
 

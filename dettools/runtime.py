@@ -10,7 +10,7 @@ glibc's malloc takes a block over its mmap threshold straight from the kernel an
 when it is freed, and it gives back the free memory at the top of its heap past its trim
 threshold. Both thresholds start low (128 kB) and move with what the process frees, so in a
 fresh process a decoded frame (2.7 MB at 1280x720) often comes fresh from the kernel, every page
-of it faulted in and zeroed, and is handed back a moment later (docs/scale.md, "The allocator",
+of it faulted in and zeroed, and is handed back a moment later (docs/performance.md, "The allocator",
 has what that costs). With the mmap threshold at MMAP_THRESHOLD and the trim threshold at
 TRIM_THRESHOLD a freed frame's memory is kept for the next one.
 """
@@ -69,7 +69,7 @@ def imap(fn: Callable, args: list[tuple], jobs: int = 1, ray: str | None = None)
     (jobs 1), in `jobs` spawned processes (the cores split between them), or as Ray tasks of one
     CPU each (ray: auto or an address). fn must be a top-level function, so it can be shipped.
     Every task reads and writes its files by path: on a cluster, the inputs and outputs must be
-    on storage every node sees (docs/scale.md)."""
+    on storage every node sees (docs/performance.md)."""
     if ray is not None:
         try:
             import ray as ray_

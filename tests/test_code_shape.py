@@ -1,4 +1,4 @@
-"""The layout rules of issue 16, read off the source with ast (fast: imports nothing it checks).
+"""The package's layout rules (docs/log-format.md), read off the source with ast (fast: imports nothing it checks).
 
 - no function in dettools/ over 60 lines (ruff checks arguments, branches and statements; it has
   no rule for length);

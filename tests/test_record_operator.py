@@ -1,4 +1,4 @@
-"""The human-like operator (record/operator.py, issue 19): minimum-jerk moves with overshoot,
+"""The human-like operator (record/operator.py): minimum-jerk moves with overshoot,
 correction and dwells, and the block lifted off the table, each against a known answer."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Camera-stream faults (issue 19): a frozen stream injected, found by FDD, and never trusted
+"""Camera-stream faults: a frozen stream injected, found by FDD, and never trusted
 by a later stage."""
 
 from __future__ import annotations

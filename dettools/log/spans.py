@@ -1,5 +1,5 @@
 """One log's frames in time spans, each read by a worker process, and the workers' results
-stitched into those of one pass over every frame (`--jobs N` on one log: docs/scale.md, "One
+stitched into those of one pass over every frame (`--jobs N` on one log: docs/performance.md, "One
 log on several cores").
 
 A pass that carries state from frame to frame (FDD's running baseline, the marker search round

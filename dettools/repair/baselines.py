@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 
 # scipy's modules are imported where they are used: a repair with nothing to fill needs none of
-# them (docs/scale.md, "A repair with nothing to repair", has what their import costs)
+# them (docs/performance.md, "Repair", has what their import costs)
 
 # The variance (deg^2) of a tracked angle on a valid frame: ArUco's reading of a clean frame, as
 # evidence.VARIANCE["raw"] (docs/repair.md). The noise models weigh a noisier observation (repair/evidence.py) against it.
@@ -234,7 +234,7 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None, return_std=False):
     from threadpoolctl import threadpool_limits
 
     # one BLAS thread: the fits' matrices are small (at most a few hundred samples), and on 2
-    # cores shared with torch's threads OpenBLAS's own spin for every Cholesky (docs/scale.md)
+    # cores shared with torch's threads OpenBLAS's own spin for every Cholesky (docs/performance.md)
     with threadpool_limits(1, user_api="blas"):
         return _gp(t, y, tq, restarts, seed, var, return_std)
 
