@@ -26,7 +26,7 @@ from rich.table import Table
 
 from dettools.models import shipped
 from dettools.record.sim import SimConfig, simulate
-from dettools.replay import palm_share, run
+from dettools.replay import drive, palm_share
 from dettools.replay.controllers import PI, FeedForward, Hold
 from dettools.replay.hand import Hand, HandConfig
 from dettools.replay.policy import PolicyController
@@ -79,7 +79,7 @@ def main():
             rm, lags, gains, shares, drops = [], [], [], [], 0
             for target in track(targets, description=f"{name}, {fam}", transient=True):
                 t0 = time.perf_counter()
-                res = run(ctrl, hands[in_hand], target)
+                res = drive(ctrl, hands[in_hand], target)
                 secs += time.perf_counter() - t0
                 steps += len(target)
                 rm.append(float(np.sqrt(np.mean((res["yaw"] - target) ** 2))))
