@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from dettools import registry
-from dettools.repair.calibrate import REFERENCE
+from dettools.repair.bands.calibrate import REFERENCE
 
 C = list(registry.AUTO_CANDIDATES)
 

@@ -220,8 +220,8 @@ def main():
     Console(width=120).print(table)
     ratio = {r[0].strip(): r[3] for r in rows}
     results.write("bench", "Speed benchmarks (`make bench`)", header, [[c.replace("  ", "... ", 1) if c.startswith("  ") else c for c in r] for r in rows],
-                  notes=["Ratios against a reference measured in the same run (> 1: faster than it; \"slower\" rows: how many times the reference's time). "
-                         "Rows that start with ... qualify the row above."],
+                  notes=["Each ratio is against a reference measured in the same run: the reference's time over the benchmark's (> 1: faster than it), "
+                         "except the rows against the repair itself, which give how many times its time they take. Rows that start with ... qualify the row above."],
                   headline=[("det detect, 720p, against a plain JPEG decode of the same frames", ratio["detect (default) 720p"]),
                             ("det track after det detect, against the same decode", ratio["track 720p, after detect (every frame decoded)"]),
                             ("det repair --method diffusion of a 1 s gap, whole pass with the bands (5 s log)", f"{t_dsv:.2f} s"),

@@ -30,7 +30,7 @@ from rich.table import Table
 
 from dettools import inject, registry, repair, topics
 from dettools.log import LogReader
-from dettools.repair import calibrate
+from dettools.repair.bands import calibrate
 from dettools.repair.config import RepairConfig
 
 DURATIONS = (0.5, 1.0, 1.5)
@@ -76,7 +76,7 @@ def _levels(val, cfg, truth, s: int, e: int, report: list) -> dict:
     import copy
     from dataclasses import replace
 
-    from dettools.repair import calibrate
+    from dettools.repair.bands import calibrate
 
     out = {}
     for m, parts in val.real.items():

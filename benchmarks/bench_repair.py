@@ -41,10 +41,10 @@ from bench_fdd import _make, plan  # noqa: E402
 from dettools import detect, registry, track, vision  # noqa: E402
 from dettools.log import LogReader  # noqa: E402
 from dettools.repair import DECODES, RepairConfig, run  # noqa: E402
-from dettools.repair.baselines import METHODS  # noqa: E402
-from dettools.repair.diffusion.checkpoint import load  # noqa: E402
-from dettools.repair.diffusion.data import Clips, to_bgr, to_tensor  # noqa: E402
-from dettools.repair.video import DEFAULT_MODELS  # noqa: E402
+from dettools.repair.frames.diffusion.checkpoint import load  # noqa: E402
+from dettools.repair.frames.diffusion.data import Clips, to_bgr, to_tensor  # noqa: E402
+from dettools.repair.frames.video import DEFAULT_MODELS  # noqa: E402
+from dettools.repair.series.baselines import METHODS  # noqa: E402
 from dettools.report import score_log  # noqa: E402
 from dettools.track import TrackConfig  # noqa: E402
 
@@ -60,7 +60,7 @@ def frame_quality(rep: Path, method: str = "diffusion") -> dict:
 
     from dettools import topics
     from dettools.log.messages import decode_angle, decode_image
-    from dettools.repair.crops import CROP_SIDES
+    from dettools.repair.frames.crops import CROP_SIDES
 
     with LogReader(rep) as r:
         (iv,) = r.intervals(topics.TRUTH_ANOMALY)

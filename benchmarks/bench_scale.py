@@ -42,7 +42,7 @@ PASS = {
     "process": "from dettools import process; t = time.perf_counter(); process.run(sys.argv[1], sys.argv[2], process.ProcessConfig(), force=True, jobs=int(sys.argv[3]))",
     # det train reads its logs as a stream into a crop store on disk (train.Clips); a few steps
     # of each phase, so the figure is the reading's (the steps cost the same on any data set)
-    "train": "from pathlib import Path; from dettools.repair.config import TrainConfig; from dettools.repair.diffusion.train import train; t = time.perf_counter(); "
+    "train": "from pathlib import Path; from dettools.repair.config import TrainConfig; from dettools.repair.frames.diffusion.train import train; t = time.perf_counter(); "
     "train([Path(sys.argv[1])], Path(sys.argv[2]), TrainConfig(ae_steps=10, steps=10, prior_pool=2), log=lambda *a: None)",
 }
 

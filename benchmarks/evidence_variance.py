@@ -1,4 +1,4 @@
-"""The evidence inside anomalous intervals (dettools/repair/evidence.py), measured on sim logs:
+"""The evidence inside anomalous intervals (dettools/repair/evidence/readings.py), measured on sim logs:
 per kind of reading (evidence.SOURCES), how many anomalous frames it reads and its RMS error
 against the IMU (its variance is the square: evidence.VARIANCE), and the RMSE over the whole
 interval of the angle methods with and without it (`det repair --evidence auto|none`).
@@ -25,9 +25,9 @@ from dettools import detect, inject, registry, repair, topics
 from dettools import track as track_stage
 from dettools.log import LogReader
 from dettools.record.sim import SimConfig, record_sim
-from dettools.repair.angles import tracked
 from dettools.repair.config import RepairConfig
-from dettools.repair.evidence import SOURCES, gather
+from dettools.repair.evidence.readings import SOURCES, gather
+from dettools.repair.series.angles import tracked
 
 METHODS = ("spline", "gp")
 

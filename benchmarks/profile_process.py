@@ -23,7 +23,9 @@ from rich.table import Table
 from dettools import detect, process, repair, runtime, track
 from dettools.log import LogReader, messages
 from dettools.log.passes import Pass
-from dettools.repair import angles, evidence, video
+from dettools.repair.evidence import readings as evidence
+from dettools.repair.frames import video
+from dettools.repair.series import angles
 
 
 def cpu() -> float:

@@ -81,11 +81,11 @@ def _train(paths, out, o: dict, init, keep_denoiser: bool, command: str, progres
     from dettools.repair.config import CsdiTrainConfig, TrainConfig
 
     if o["mode"] == "csdi":
-        from dettools.repair.csdi.train import train as train_csdi
+        from dettools.repair.series.csdi.train import train as train_csdi
 
         train_csdi(paths, out, CsdiTrainConfig(steps=o["steps"], seed=o["seed"]), command=command, progress=progress)
         return None
-    from dettools.repair.diffusion.train import train as run
+    from dettools.repair.frames.diffusion.train import train as run
 
     if keep_denoiser and not init:
         raise InputError(out, "--keep-denoiser needs --init")
@@ -140,7 +140,7 @@ def calibrate(pattern, sim, seed, seconds, jobs, out, force):
     """
     import glob
 
-    from dettools.repair.reference import build
+    from dettools.repair.bands.reference import build
 
     refuse_existing(out, force)
     paths = None

@@ -3,7 +3,7 @@ replay controllers. Light on purpose (no numpy, no stage): the CLI imports it fo
 and the stages, benchmarks and tests take their lists from here."""
 
 # --- repair methods (det repair --method): each writes /angle/<method> -------------------------
-# angle baselines: fills of the tracked angle series (repair/baselines.py)
+# angle baselines: fills of the tracked angle series (repair/series/baselines.py)
 ANGLE_METHODS = ("linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp")
 # learned frame repair: reconstructs the frames (also writes /camera/repaired/<method>)
 VIDEO_METHODS = ("diffusion", "regress")
@@ -11,7 +11,7 @@ VIDEO_METHODS = ("diffusion", "regress")
 LEARNED_ANGLE_METHODS = ("csdi",)
 LEARNED_METHODS = VIDEO_METHODS + LEARNED_ANGLE_METHODS
 METHODS = ANGLE_METHODS + LEARNED_METHODS  # every method, in the order the README lists them
-# per interval, the candidates combined by their self-validated errors (repair/calibrate.py): /angle/auto
+# per interval, the candidates combined by their self-validated errors (repair/bands/calibrate.py): /angle/auto
 AUTO = "auto"
 # auto's candidates by default: the angle baselines and the frame repair
 AUTO_CANDIDATES = ANGLE_METHODS + ("diffusion",)
@@ -22,7 +22,7 @@ DECODES = ("residual", "direct")
 TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
 # what the anomalous frames themselves contribute (det repair --evidence): nothing (the paper's
 # protocol: the interval is lost), or the readings on them, their restorations and partial views
-# (repair/evidence.py; the default, RepairConfig)
+# (repair/evidence/readings.py; the default, RepairConfig)
 EVIDENCE = ("none", "auto")
 
 # --- anomalies (det inject --kind) ---------------------------------------------------------------

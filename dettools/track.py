@@ -33,6 +33,7 @@ from dettools.lens import Lens
 from dettools.log import messages, spans
 from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
+from dettools.turns import nearest_turn
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class Alignment:
         mid = c - h * v
         d = self.lens.to_view(mid + h * u) - self.lens.to_view(mid - h * u)
         out = np.degrees(np.arctan2(-d[:, 1], d[:, 0])).reshape(yaw.shape)
-        return yaw + (out - yaw + 180.0) % 360.0 - 180.0
+        return nearest_turn(out, yaw)
 
     def angle(self, yaw, centre) -> np.ndarray:
         return self.sign * self.from_above(yaw, centre) + self.offset_deg

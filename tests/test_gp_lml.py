@@ -1,4 +1,4 @@
-"""repair/gp_lml.py: the objective equals scikit-learn's log marginal likelihood and gradient, and
+"""repair/series/gp_lml.py: the objective equals scikit-learn's log marginal likelihood and gradient, and
 the search on it finds scikit-learn's hyperparameters."""
 
 import warnings
@@ -8,7 +8,7 @@ import pytest
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, WhiteKernel
 
-from dettools.repair import baselines, gp_lml
+from dettools.repair.series import baselines, gp_lml
 
 
 def _series(n=120, seed=0):

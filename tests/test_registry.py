@@ -15,7 +15,7 @@ def test_every_name_is_listed_once():
 def test_the_stages_implement_exactly_the_registry_names():
     from dettools.detect import PRESETS
     from dettools.record.operator import SPEEDS
-    from dettools.repair.baselines import METHODS
+    from dettools.repair.series.baselines import METHODS
     from dettools.replay.controllers import CLASSICAL
 
     assert tuple(METHODS) == registry.ANGLE_METHODS  # an angle baseline per name, in order

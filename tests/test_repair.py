@@ -10,8 +10,9 @@ from dettools.detect import DEFAULT
 from dettools.errors import InputError
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
-from dettools.repair import RepairConfig, angles
-from dettools.repair.baselines import METHODS
+from dettools.repair import RepairConfig
+from dettools.repair.series import angles
+from dettools.repair.series.baselines import METHODS
 from dettools.track import TrackConfig
 
 T = np.arange(150) / 30
@@ -75,7 +76,7 @@ def test_the_gp_fits_a_long_window_on_thinned_samples_and_conditions_on_all(monk
     FIT_SAMPLES, so the hyperparameters come from every second one. The fill is as close to the
     truth as the whole fit's, and it conditions on every sample (it differs from a fill of the
     thinned samples alone); at FIT_SAMPLES samples or fewer nothing is thinned."""
-    from dettools.repair import baselines
+    from dettools.repair.series import baselines
 
     t = np.arange(300) / 30
     truth = 20 * np.sin(2 * np.pi * 0.9 * t)
@@ -149,7 +150,7 @@ def test_period_is_found_finer_than_the_fft_grid_and_the_gp_continues_a_turn_pas
     """L3 (gamma = 0.03 per frame: a 1.11 s period) with a 1.5 s gap, longer than the period.
     An FFT of the 5 s grid has 0.2 Hz bins (periods 1.0 or 1.25 s); the Lomb-Scargle peak is
     within 1%, and the GP started there carries the turn across the gap."""
-    from dettools.repair.baselines import period
+    from dettools.repair.series.baselines import period
 
     gap = (T >= 1.75) & (T < 3.25)
     truth = 20 * np.sin(2 * np.pi * 0.03 * np.arange(150))
@@ -163,7 +164,7 @@ def test_period_and_gp_take_repeated_and_unordered_times():
     """A sample spacing from the distinct times: repeated stamps are no zero step, and order
     does not matter (the fit is the same on the reversed samples). A 0.9 Hz sine over 3.3 s (three
     cycles, as the frequency grid resolves the peak to 1%): its period is 1/0.9 s."""
-    from dettools.repair.baselines import period
+    from dettools.repair.series.baselines import period
 
     t = np.concatenate([[0.0, 0.0, 0.0, 0.0], T[1:100]])
     y = 20 * np.sin(2 * np.pi * 0.9 * t)

@@ -1,4 +1,4 @@
-"""Calibrated bands and self-validation (dettools/repair/calibrate.py, validate.py): the conformal
+"""Calibrated bands and self-validation (dettools/repair/bands/calibrate.py, validate.py): the conformal
 band's coverage on synthetic series of known noise, the stretches a log yields, the kind an
 interval shows, and `det repair --method auto` on a log of known answer."""
 
@@ -12,8 +12,9 @@ import pytest
 
 from dettools import detect, inject, registry, repair, topics, track
 from dettools.log import LogReader
-from dettools.repair import angles, baselines, calibrate, validate
+from dettools.repair.bands import calibrate, validate
 from dettools.repair.config import RepairConfig
+from dettools.repair.series import angles, baselines
 
 
 def _errors(rng, m: int, growth: float = 0.2):

@@ -1,4 +1,4 @@
-"""Evidence inside the anomalous intervals (dettools/repair/evidence.py): restorations that make
+"""Evidence inside the anomalous intervals (dettools/repair/evidence/readings.py): restorations that make
 the marker readable again, the rejection of readings the trajectory contradicts, and the angle
 methods with `--evidence auto` against `none` on a log of known answer."""
 
@@ -13,10 +13,11 @@ import pytest
 from dettools import detect, inject, repair, topics, track, vision
 from dettools.log import LogReader
 from dettools.record.scene import DICTIONARIES
-from dettools.repair import partial
 from dettools.repair.config import RepairConfig
-from dettools.repair.crops import keep_observed
-from dettools.repair.evidence import VARIANCE, nearest_turn, read_restored, reject, restore_gain, restore_median
+from dettools.repair.evidence import partial
+from dettools.repair.evidence.readings import VARIANCE, read_restored, reject, restore_gain, restore_median
+from dettools.repair.frames.crops import keep_observed
+from dettools.turns import nearest_turn
 
 
 def _marker_frame(angle_deg: float, size: int = 240) -> np.ndarray:

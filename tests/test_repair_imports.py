@@ -22,8 +22,8 @@ def test_the_stage_and_its_config_import_no_torch():
 
 def test_inference_loads_no_training_module():
     code = "\n".join([
-        "import dettools.repair.video, dettools.repair.angles",
-        "import dettools.repair.diffusion.pipeline, dettools.repair.csdi.pipeline, dettools.repair.csdi.checkpoint",
+        "import dettools.repair.frames.video, dettools.repair.series.angles",
+        "import dettools.repair.frames.diffusion.pipeline, dettools.repair.series.csdi.pipeline, dettools.repair.series.csdi.checkpoint",
     ])
     mods = _modules_after(code)
     assert "torch" in mods  # the passes did load their models' code

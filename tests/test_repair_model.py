@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from dettools.errors import InputError
-from dettools.repair import crops
 from dettools.repair.config import CsdiTrainConfig, TrainConfig
-from dettools.repair.diffusion.checkpoint import load, save
-from dettools.repair.diffusion.nets import ModelConfig, RepairModel, blend_prior
-from dettools.repair.diffusion.pipeline import sample_latents
-from dettools.repair.diffusion.train import train
+from dettools.repair.frames import crops
+from dettools.repair.frames.diffusion.checkpoint import load, save
+from dettools.repair.frames.diffusion.nets import ModelConfig, RepairModel, blend_prior
+from dettools.repair.frames.diffusion.pipeline import sample_latents
+from dettools.repair.frames.diffusion.train import train
 
 
 def test_window_interpolates_the_centre_across_a_gap():
@@ -139,10 +139,10 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
 
 def test_csdi_trains_saves_loads_and_fills_only_the_gaps(sim_log, tmp_path):
     from dettools.log.writer import file_sha256
-    from dettools.repair.csdi.checkpoint import load_csdi
-    from dettools.repair.csdi.net import CsdiConfig
-    from dettools.repair.csdi.pipeline import fill
-    from dettools.repair.csdi.train import train as train_csdi
+    from dettools.repair.series.csdi.checkpoint import load_csdi
+    from dettools.repair.series.csdi.net import CsdiConfig
+    from dettools.repair.series.csdi.pipeline import fill
+    from dettools.repair.series.csdi.train import train as train_csdi
 
     p = tmp_path / "csdi.safetensors"
     train_csdi([sim_log], p, CsdiTrainConfig(steps=3, batch=4), net=CsdiConfig(width=16, blocks=2, context=8, max_gap=10, steps=10), command="det train ...")
@@ -152,9 +152,8 @@ def test_csdi_trains_saves_loads_and_fills_only_the_gaps(sim_log, tmp_path):
     angle = np.linspace(-20, 20, 60)
     valid = np.ones(60, bool)
     valid[25:35] = False
-    med, lo, hi = fill(model, np.where(valid, angle, np.nan), valid, samples=5, generator=torch.Generator().manual_seed(0), steps=4)
-    assert np.array_equal(med[valid], angle[valid]) and np.isnan(lo[valid]).all()
-    assert np.isfinite(med[~valid]).all() and np.all(lo[~valid] <= med[~valid]) and np.all(med[~valid] <= hi[~valid])
+    med = fill(model, np.where(valid, angle, np.nan), valid, samples=5, generator=torch.Generator().manual_seed(0), steps=4)
+    assert np.array_equal(med[valid], angle[valid]) and np.isfinite(med[~valid]).all()  # the gap filled, nothing else touched
     with pytest.raises(InputError, match="not a dettools csdi model"):
         save(RepairModel(ModelConfig(resolution=32, width=16, blocks=2, steps=10)), tmp_path / "frame.safetensors")
         load_csdi(tmp_path / "frame.safetensors")
@@ -201,7 +200,7 @@ def test_train_stops_at_its_wall_clock_budget(sim_log, tmp_path, monkeypatch):
     """With --minutes the autoencoder stops at ae_share of the budget and the denoiser at all of
     it, before their step counts; on a clock that reads 0.5 s later each time it is asked, so
     the stop does not depend on how fast this machine is."""
-    from dettools.repair.diffusion import train as train_mod
+    from dettools.repair.frames.diffusion import train as train_mod
 
     monkeypatch.setattr(train_mod, "time", _Clock(0.5))
     tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
@@ -218,8 +217,8 @@ def test_crop_store_gives_the_crops_of_the_scaled_frames(sim_log, tmp_path):
 
     from dettools import vision
     from dettools.log import LogReader
-    from dettools.repair import crops as crops_
-    from dettools.repair.diffusion.data import Clips
+    from dettools.repair.frames import crops as crops_
+    from dettools.repair.frames.diffusion.data import Clips
 
     clips = Clips([sim_log], 128, tmp_path / "store", jitter=0.1)
     assert (tmp_path / "store" / "0.u8").stat().st_size == clips.frames(0) * clips.P**2 * 3
@@ -262,7 +261,7 @@ def test_warp_prior_shows_the_marker_at_the_asked_yaw(sim_log, tmp_path):
 
     from dettools import vision
     from dettools.log import LogReader
-    from dettools.repair.diffusion.data import Clips
+    from dettools.repair.frames.diffusion.data import Clips
 
     clips = Clips([sim_log], 128, tmp_path / "store")
     with LogReader(sim_log) as r:
@@ -311,7 +310,7 @@ def test_decoder_steps_train_d_alone(sim_log, tmp_path):
 def test_the_shipped_models_load_without_the_newer_header_fields():
     """Models written before the header recorded the data's sha256 load as they are."""
     from dettools.models import shipped
-    from dettools.repair.csdi.checkpoint import load_csdi
+    from dettools.repair.series.csdi.checkpoint import load_csdi
 
     for mode in ("diffusion", "regress"):
         model, extra, _ = load(shipped(f"sim-{mode}"))

@@ -9,7 +9,7 @@ import math
 import pytest
 import torch
 
-from dettools.repair.diffusion.scheduler import Scheduler, ancestral
+from dettools.repair.frames.diffusion.scheduler import Scheduler, ancestral
 
 
 def abar(l: int, L: int, s: float = 0.008) -> float:

@@ -15,10 +15,10 @@ from dettools.errors import ConfigError, InputError
 from dettools.inject import InjectConfig
 from dettools.log import LogReader
 from dettools.repair import RepairConfig, run
-from dettools.repair.diffusion import pipeline
-from dettools.repair.diffusion.checkpoint import save
-from dettools.repair.diffusion.nets import ModelConfig, RepairModel
-from dettools.repair.diffusion.pipeline import Sampling, WarpPrior, fill
+from dettools.repair.frames.diffusion import pipeline
+from dettools.repair.frames.diffusion.checkpoint import save
+from dettools.repair.frames.diffusion.nets import ModelConfig, RepairModel
+from dettools.repair.frames.diffusion.pipeline import Sampling, WarpPrior, fill
 from dettools.track import TrackConfig
 
 
@@ -155,9 +155,9 @@ def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log)
     # the repair reads each draw in the box round its pasted crop (pipeline.around), not the
     # whole frame; on real frames the two readings must agree
     from dettools import vision
-    from dettools.repair import crops
-    from dettools.repair.diffusion.pipeline import around as _around
-    from dettools.repair.diffusion.pipeline import read_yaw as _yaw
+    from dettools.repair.frames import crops
+    from dettools.repair.frames.diffusion.pipeline import around as _around
+    from dettools.repair.frames.diffusion.pipeline import read_yaw as _yaw
 
     with LogReader(sim_log) as r:
         s = r.session()

@@ -12,8 +12,8 @@ from dettools.detect.flags import Flags, anomalous_runs, frozen_frames, reason
 from dettools.errors import DetError
 from dettools.log import LogReader, messages
 from dettools.record.sim import SimConfig, record_sim
-from dettools.repair import evidence
-from dettools.repair.angles import tracked
+from dettools.repair.evidence import readings as evidence
+from dettools.repair.series.angles import tracked
 from tests.conftest import SMALL
 
 

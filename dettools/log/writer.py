@@ -196,9 +196,6 @@ class LogWriter:
         self._channels[topic] = (cid, schema_name)
         return cid
 
-    def has_topic(self, topic: str) -> bool:
-        return topic in self._channels
-
     # --- writing our own messages ---------------------------------------------------------
     def declare(self, topic: str, schema_name: str, metadata: dict[str, str] | None = None) -> None:
         """Create `topic` now, even if no message follows: an empty /fdd/intervals says

@@ -1,6 +1,14 @@
-"""Stage 5, repair: fill the detected anomalous intervals, in angle space (baselines.py and the
-csdi imputer, one pass: angles.py) or in pixels (the learned frame repair, one pass per method:
-video.py over diffusion/'s networks, scheduler and pipeline).
+"""Stage 5, repair: fill the detected anomalous intervals, with a calibrated band on every
+filled frame. The package, by concern (each subpackage's docstring is its map):
+
+- series/: the 1-D methods on the tracked angle (the paper's spline and FFT, the stronger
+  baselines, csdi) and their pass, series/angles.py;
+- frames/: the frame methods (the learned diffusion repair and its regression twin): the
+  block's window, the marker state, the networks and pipeline, and their pass, frames/video.py;
+- evidence/: what the anomalous frames still show, read for every method (--evidence auto);
+- bands/: the self-validation, the split-conformal bands, auto, and `det calibrate`;
+- config.py: RepairConfig and the training configs; this module: run(), which gathers what
+  every pass shares once and runs a pass per frame method and one for the angle methods.
 
     from dettools.repair import RepairConfig, run
     run("tracked.mcap", "repaired.mcap", RepairConfig(methods=("spline", "gp", "diffusion")))
@@ -12,11 +20,22 @@ pass imports what it needs when it runs.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from dettools.repair.config import DECODES, DEFAULT_SAMPLES, DEFAULT_STEPS, RepairConfig
 
 __all__ = ["DECODES", "DEFAULT_SAMPLES", "DEFAULT_STEPS", "RepairConfig", "run"]
+
+
+@dataclass
+class Shared:
+    """What every pass of one `det repair` shares, gathered once: the evidence inside the
+    intervals (evidence.readings.Evidence, None with --evidence none) and the self-validation
+    (bands.validate.Validation); None where the log lacks what they need (a pass says why)."""
+
+    evidence: object = None
+    validation: object = None
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, keep: list | None = None) -> list[dict]:
@@ -35,7 +54,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
 
     from dettools.errors import OutputError
     from dettools.log.writer import scratch
-    from dettools.repair import angles, video
+    from dettools.repair.frames import video
+    from dettools.repair.series import angles
 
     dest, src = Path(dest), Path(src)
     if dest.exists() and not force:
@@ -48,7 +68,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     r = _open(src) if (frame and angle) or keep is not None else None
     results, temps, step_src = [], [], src
     try:
-        ev, val = _shared(r, src, cfg) if r is not None else (None, None)
+        shared = _shared(r, src, cfg) if r is not None else Shared()
+        ev, val = shared.evidence, shared.validation
         if keep is not None and val is not None:
             keep.append(val)
         angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
@@ -62,7 +83,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             step_src = step_dest
         if merge:  # the last frame method and the angle methods: two passes in one copy of the log
             log = r if step_src == src else step_src  # the reader that gathered what the passes share, where it reads this log
-            results += _merged(log, dest, replace(cfg, methods=(frame[-1],)), angle_cfg, progress, src, (ev, val))
+            results += _merged(log, dest, replace(cfg, methods=(frame[-1],)), angle_cfg, progress, src, shared)
         elif angle:
             results += angles.run(step_src, dest, angle_cfg, force=True, origin=src, evidence=ev, val=val)
     finally:
@@ -85,14 +106,15 @@ def _open(src: Path):
         return None
 
 
-def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progress, origin: Path, shared: tuple) -> list[dict]:
+def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progress, origin: Path, shared: Shared) -> list[dict]:
     """The pass of frame method `one` and the pass of the angle methods of angle_cfg, from `log`
-    (a path, or an open LogReader of it) to `dest` in one copy of it (Pass.write); shared: (the
-    evidence, the self-validation) _shared gathered."""
+    (a path, or an open LogReader of it) to `dest` in one copy of it (Pass.write), with what
+    _shared gathered."""
     from dettools.log.passes import Pass
-    from dettools.repair import angles, video
+    from dettools.repair.frames import video
+    from dettools.repair.series import angles
 
-    ev, val = shared
+    ev, val = shared.evidence, shared.validation
     v, a, mod = video.claims(one), angles.claims(angle_cfg), video.model(one)
     with Pass(log, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=origin) as p:
         plans = [video.prepare(p, one, mod, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
@@ -101,27 +123,27 @@ def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progres
     return [{"method": method, **plans[0].result}, *plans[1].result]
 
 
-def _shared(r, src: Path, cfg: RepairConfig):
-    """(the Evidence of the log `src` (read by `r`) or None with evidence off, its
-    self-validation stretches), gathered once for every pass of one command (each pass would
+def _shared(r, src: Path, cfg: RepairConfig) -> Shared:
+    """The Evidence of the log `src` (read by `r`; None with evidence off) and its
+    self-validation stretches, gathered once for every pass of one command (each pass would
     otherwise decode the intervals and read the partial views again, and score its methods on
-    other stretches than the others'); (None, None) for a log a pass will refuse with its own
+    other stretches than the others'); both None for a log a pass will refuse with its own
     message (no intervals, no tracked angle). A log whose intervals are all empty has no
-    evidence and no stretches to share: (None, no stretches), without the read of the whole log
+    evidence and no stretches to share: no evidence and an empty validation, without the read of the whole log
     the tracked angle takes (the passes' own reads give it them)."""
     from dettools import topics
     from dettools.errors import DetError
-    from dettools.repair import validate
-    from dettools.repair.angles import tracked, validation
-    from dettools.repair.evidence import gather
+    from dettools.repair.bands import validate
+    from dettools.repair.evidence.readings import gather
+    from dettools.repair.series.angles import tracked, validation
 
     try:
         if not {topics.FDD_INTERVALS, topics.ANGLE_CAMERA} <= set(r.channels()):
-            return None, None
+            return Shared()
         n = r.count(topics.CAMERA_IMAGE)
         if not any(iv.start_frame < min(iv.end_frame, n) for iv in r.intervals(topics.FDD_INTERVALS)):
-            return None, validate.Validation([], [], [], shared=[])
+            return Shared(None, validate.Validation([], [], [], shared=[]))
         _, angle, valid = tracked(r, src)
-        return (None if cfg.evidence == "none" else gather(r, angle, valid)), validation(r, src, cfg, angle, valid)
+        return Shared(None if cfg.evidence == "none" else gather(r, angle, valid), validation(r, src, cfg, angle, valid))
     except DetError:
-        return None, None
+        return Shared()

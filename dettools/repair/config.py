@@ -3,8 +3,8 @@ construction (dettools.errors.check). Light on purpose: no torch, no numpy, so t
 defaults from here and a batch worker pickles a config without loading a model.
 
 - RepairConfig: `det repair` (every method in one command; dettools.repair.run).
-- TrainConfig: `det train --mode diffusion|regress` (dettools.repair.diffusion.train).
-- CsdiTrainConfig: `det train --mode csdi` (dettools.repair.csdi.train).
+- TrainConfig: `det train --mode diffusion|regress` (dettools.repair.frames.diffusion.train).
+- CsdiTrainConfig: `det train --mode csdi` (dettools.repair.series.csdi.train).
 """
 
 from __future__ import annotations
@@ -39,13 +39,13 @@ class RepairConfig:
     strength: where the chain starts, 1 = pure noise, less = the noised prior (SDEdit).
     decode: how filled latents become pixels (DECODES; the first is the default).
     coverage: the calibrated band's nominal coverage (low_deg, high_deg on every anomalous frame;
-      repair/calibrate.py).
-    stretches: at most this many self-validation stretches per interval (repair/validate.py),
+      repair/bands/calibrate.py).
+    stretches: at most this many self-validation stretches per interval (repair/bands/validate.py),
       which calibrate the bands and choose auto's method; 0: none (every band from the shipped
       reference, and said so).
     candidates: the methods `auto` chooses from (each is run and written too).
     evidence: 'auto' (every method also takes what the anomalous frames still show: the
-      readings on them, their restorations and partial views, repair/evidence.py; the angle
+      readings on them, their restorations and partial views, repair/evidence/readings.py; the angle
       methods as observations, the frame methods as the angle they draw and the pixels they
       keep) or 'none' (every method fills the interval from the valid frames around it alone:
       the paper's protocol, kept for its tables).

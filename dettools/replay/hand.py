@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from dettools.errors import check
+from dettools.turns import wrap
 
 ASSET = Path(__file__).parent / "assets" / "hand" / "manipulate_block.xml"
 WRIST = "robot0:A_WRJ1"  # the wrist joint that turns the palm about the world vertical axis
@@ -46,10 +47,6 @@ def quat_yaw(q: np.ndarray) -> float:
     """Yaw (deg) about the world z axis of a MuJoCo quaternion (w, x, y, z)."""
     w, x, y, z = q
     return float(np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
-
-
-def _wrap(d: float) -> float:
-    return (d + 180.0) % 360.0 - 180.0
 
 
 class Hand:
@@ -130,8 +127,8 @@ class Hand:
         for _ in range(self.cfg.substeps):
             self._mj.mj_step(self.model, self.data)
         ry, rp = self._raw_yaw(), self._raw_palm()
-        self.yaw += _wrap(ry - self._last_raw[0])
-        self.palm_yaw += _wrap(rp - self._last_raw[1])
+        self.yaw += wrap(ry - self._last_raw[0])
+        self.palm_yaw += wrap(rp - self._last_raw[1])
         self._last_raw = (ry, rp)
         self.t += 1.0 / self.cfg.fps
 

@@ -9,7 +9,7 @@ from dataclasses import asdict
 
 from dettools.errors import InputError
 from dettools.models import load_weights, read_safetensors
-from dettools.repair.csdi.net import CsdiConfig, CsdiModel
+from dettools.repair.series.csdi.net import CsdiConfig, CsdiModel
 
 
 def save_csdi(model: CsdiModel, path, extra: dict | None = None) -> None:

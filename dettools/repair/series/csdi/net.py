@@ -14,7 +14,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from dettools.errors import check
-from dettools.repair.diffusion.nets import gap_position, timestep_embedding
+from dettools.repair.frames.diffusion.nets import gap_position, timestep_embedding
 
 SCALE_DEG = 20.0  # A: the normalised series is (angle - mean of the observed) / A
 

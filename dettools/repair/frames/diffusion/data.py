@@ -14,7 +14,7 @@ import torch
 from dettools import topics, vision
 from dettools.errors import InputError, OutputError
 from dettools.log.reader import LogReader
-from dettools.repair import crops as crops_
+from dettools.repair.frames import crops as crops_
 from dettools.track import TrackConfig, markers
 
 

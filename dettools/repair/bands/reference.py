@@ -74,7 +74,7 @@ def build(out: str | Path, *, logs: int = 12, seed: int = 35000, seconds: float 
     them, from `logs` simulated sessions; returns its summary {mode: {method: (scores, RMSE)}}."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from dettools.repair.calibrate import Calibration
+    from dettools.repair.bands.calibrate import Calibration
     from dettools.repair.config import RepairConfig
 
     cfg = RepairConfig(methods=registry.METHODS)  # every method, so every method's band has a reference

@@ -3,7 +3,7 @@ interval's repaired frames and ArUco's yaws on them out. No log I/O (video.py is
 reads and writes the log) and no training code.
 
 For one interval (S, E) of a log (FramePipeline):
-1. the block's window (crops.Window, in Track): the marker's centre on valid frames,
+1. the block's window (crops.Window, in MarkerState): the marker's centre on valid frames,
    interpolated across the interval; the crops v_t of Clip_A's last K frames and Clip_B's first
    K frames, K = the model's context;
 2. the prior of the gap: the blend of the gap's end latents (the paper's form), or the warp
@@ -15,7 +15,7 @@ For one interval (S, E) of a log (FramePipeline):
    prior (fill);
 4. each repaired crop is pasted back over a background made from frames S-1 and E with their
    blocks inpainted away (crops.py), and ArUco reads each draw's yaw in a box round the crop.
-Then `angles` (marker.py, with Track) turns every frame's yaws into the angle in the IMU's
+Then `draw_angles` (marker.py, with MarkerState) turns every frame's yaws into the angle in the IMU's
 convention, with a 5-95% band over the draws.
 
 An interval at the very start (no Clip_A) or end (no Clip_B) of the log takes the missing side's
@@ -34,13 +34,14 @@ import numpy as np
 import torch
 
 from dettools import vision
-from dettools.repair import crops as crops_
-from dettools.repair.baselines import METHODS
-from dettools.repair.baselines import fill as fill_with
-from dettools.repair.diffusion.data import to_bgr, to_tensor
-from dettools.repair.diffusion.marker import Track
-from dettools.repair.diffusion.nets import RepairModel, blend_prior
-from dettools.repair.diffusion.scheduler import Scheduler, ancestral
+from dettools.repair.frames import crops as crops_
+from dettools.repair.frames.diffusion.data import to_bgr, to_tensor
+from dettools.repair.frames.diffusion.nets import RepairModel, blend_prior
+from dettools.repair.frames.diffusion.scheduler import Scheduler, ancestral
+from dettools.repair.frames.marker import MarkerState
+from dettools.repair.series.baselines import METHODS
+from dettools.repair.series.baselines import fill as fill_with
+from dettools.turns import nearest_turn
 
 DECODE_BATCH = 8  # crops D decodes at once (decode); docs/repair.md, "Speed and the defaults"
 MIN_VALID = 5  # valid yaws a warp prior's angle fill needs (as the angle baselines do)
@@ -179,12 +180,12 @@ class FramePipeline:
     """The learned repair of one log's intervals, one interval per call, in order (the draws
     of every interval come from one generator, so the same seed gives the same frames).
 
-    evidence: None, or the readings inside the intervals (repair/evidence.py) as (yaw on screen
+    evidence: None, or the readings inside the intervals (repair/evidence/readings.py) as (yaw on screen
     (n,) deg, variance (n,) deg^2), NaN where there is none: the warp prior's angle baseline
     then fills the gap from the valid yaws and these together (baselines.fill), so the prior
     shows what the frames still showed."""
 
-    def __init__(self, model: RepairModel, track: Track, sampling: Sampling, generator: torch.Generator,
+    def __init__(self, model: RepairModel, track: MarkerState, sampling: Sampling, generator: torch.Generator,
                  evidence: tuple[np.ndarray, np.ndarray] | None = None):
         self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
         self.evidence = evidence
@@ -193,7 +194,7 @@ class FramePipeline:
                  whole: bool = True) -> Iterator[tuple[int, np.ndarray | None, np.ndarray]]:
         """(frame i, repaired BGR frame (draw 0), yaws (N,) deg with NaN where ArUco read nothing)
         for each i in s..e-1. frames: the decoded frames of Clip_A's and Clip_B's context
-        (Track.context) that the log has, and S-1 and E among them. observed: the restored
+        (MarkerState.context) that the log has, and S-1 and E among them. observed: the restored
         anomalous frames whose evidence was accepted; in the box round the block each repaired
         frame keeps their pixels wherever they show the scene (crops.keep_observed). whole
         False: the yaws alone (None for the frame), every draw composed in the box ArUco reads
@@ -263,7 +264,7 @@ class FramePipeline:
         if self.evidence is not None:
             got = s + np.flatnonzero(~np.isnan(self.evidence[0][s:e]))
             line = np.interp(tr.tsec[got], t, y)
-            t, y = np.concatenate([t, tr.tsec[got]]), np.concatenate([y, line + (self.evidence[0][got] - line + 180.0) % 360.0 - 180.0])
+            t, y = np.concatenate([t, tr.tsec[got]]), np.concatenate([y, nearest_turn(self.evidence[0][got], line)])
             v = np.concatenate([v, self.evidence[1][got]])
             order = np.argsort(t, kind="stable")
             t, y, v = t[order], y[order], v[order]

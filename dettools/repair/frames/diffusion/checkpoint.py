@@ -49,7 +49,7 @@ def _fields(path, meta: dict) -> tuple[dict, dict]:
 def load(path):
     """(RepairModel in eval mode, extra metadata, the other tensors) from a file written by save();
     a one-line InputError naming the file if it is not one, or its weights do not fit its config."""
-    from dettools.repair.diffusion.nets import ModelConfig, RepairModel
+    from dettools.repair.frames.diffusion.nets import ModelConfig, RepairModel
 
     meta, tensors = read_safetensors(path)
     fields, extra = _fields(path, meta)

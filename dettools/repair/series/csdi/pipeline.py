@@ -7,9 +7,9 @@ import numpy as np
 import torch
 
 from dettools.errors import InputError
-from dettools.repair.csdi.net import SCALE_DEG, CsdiModel
-from dettools.repair.diffusion.nets import blend_prior
-from dettools.repair.diffusion.scheduler import Scheduler, ancestral
+from dettools.repair.frames.diffusion.nets import blend_prior
+from dettools.repair.frames.diffusion.scheduler import Scheduler, ancestral
+from dettools.repair.series.csdi.net import SCALE_DEG, CsdiModel
 
 
 @torch.no_grad()
@@ -33,12 +33,13 @@ def _runs(valid: np.ndarray):
         yield s, i
 
 
-def fill(model: CsdiModel, angle: np.ndarray, valid: np.ndarray, samples: int, generator, steps: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(median, 5%, 95%) per frame, each (n,) deg: the valid angles kept (no band there), each
-    invalid run filled from up to `context` valid frames on each side (a run at the log's edge:
-    the one side it has, its nearest frame twice)."""
+def fill(model: CsdiModel, angle: np.ndarray, valid: np.ndarray, samples: int, generator, steps: int = 50) -> np.ndarray:
+    """(n,) deg: the valid angles kept, each invalid run filled with the median of `samples`
+    draws, each from up to `context` valid frames on each side (a run at the log's edge: the one
+    side it has, its nearest frame twice). The band comes from the self-validation (bands/), not
+    from the draws' spread."""
     n = len(angle)
-    med, lo, hi = angle.copy(), np.full(n, np.nan), np.full(n, np.nan)
+    med = angle.copy()
     K = model.cfg.context
     for s, e in _runs(valid):
         before = [j for j in range(max(0, s - K), s) if valid[j]]
@@ -55,6 +56,4 @@ def fill(model: CsdiModel, angle: np.ndarray, valid: np.ndarray, samples: int, g
         gap = torch.from_numpy(~obs)[None].repeat(samples, 1)
         out = sample(model, xt, gap, generator=generator, steps=steps).numpy()[:, ~obs] * SCALE_DEG + mu  # (N, e - s)
         med[s:e] = np.median(out, axis=0)
-        lo[s:e] = np.quantile(out, 0.05, axis=0)
-        hi[s:e] = np.quantile(out, 0.95, axis=0)
-    return med, lo, hi
+    return med

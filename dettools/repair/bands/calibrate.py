@@ -2,8 +2,9 @@
 
 A method's error on a filled frame i is scored as r_i = |fill_i - y_i| / s_i, where y_i is the
 log's own reading (a hidden valid frame of a self-validation stretch) and s_i the method's own
-spread there (the GP's and the Kalman smoother's posterior standard deviation, the spread of
-the frame repair's or csdi's draws), or 1 for a method without one. Scores are binned by how
+spread there (the GP's and the Kalman smoother's posterior standard deviation), or 1 for a
+method without one: the others, the frame repair and csdi among them (one draw by default, and
+the spread of several draws is too narrow to scale by: docs/bands.md). Scores are binned by how
 far the frame is from the nearest frame the method observed (BINS, in frames: 0 is a frame
 with an accepted evidence reading, which the method re-estimates), because a fill's error grows
 with that distance whatever the method. Per bin the band's half-width in units of s is the
@@ -37,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dettools.repair.baselines import TRACK_VARIANCE
+from dettools.models import shipped
+from dettools.repair.series.baselines import TRACK_VARIANCE
 
 # The tracked angle's own error against the truth (deg^2): ArUco on a clean frame against the
 # IMU (baselines.TRACK_VARIANCE). Self-validation scores a fill against the tracked angle, and a
@@ -47,7 +49,7 @@ TARGET_VARIANCE = TRACK_VARIANCE
 BINS = (0, 1, 3, 6, 12, 24)  # lower edges, frames to the nearest observation; the last is open
 MIN_BIN = 20  # scores a bin needs for its own quantile; a sparser bin joins its nearer neighbour
 MIN_STRETCHES = 3  # self-validation stretches an interval needs to calibrate on its own log
-REFERENCE = Path(__file__).resolve().parents[1] / "models" / "sim-calibration.json"
+REFERENCE = shipped("sim-calibration").with_suffix(".json")
 
 
 def distance(observed: np.ndarray) -> np.ndarray:

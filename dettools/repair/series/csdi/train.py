@@ -16,11 +16,11 @@ from dettools.errors import InputError
 from dettools.log.reader import LogReader
 from dettools.log.writer import file_sha256
 from dettools.repair.config import CsdiTrainConfig
-from dettools.repair.csdi.checkpoint import save_csdi
-from dettools.repair.csdi.net import SCALE_DEG, CsdiConfig, CsdiModel
-from dettools.repair.diffusion.data import require_windows
-from dettools.repair.diffusion.nets import blend_prior
-from dettools.repair.diffusion.scheduler import Scheduler
+from dettools.repair.frames.diffusion.data import require_windows
+from dettools.repair.frames.diffusion.nets import blend_prior
+from dettools.repair.frames.diffusion.scheduler import Scheduler
+from dettools.repair.series.csdi.checkpoint import save_csdi
+from dettools.repair.series.csdi.net import SCALE_DEG, CsdiConfig, CsdiModel
 from dettools.track import TrackConfig, marker_yaws
 
 

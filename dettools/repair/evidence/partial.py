@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from dettools import vision
-from dettools.repair import crops
+from dettools.repair.frames import crops
 
 MARKER_PX = 40.0  # the comparison runs at the scale where the marker is this many pixels a side (at most full size)
 SEARCH_DEG = 24.0  # candidate yaws: the expected yaw +- this

@@ -16,7 +16,7 @@ self-validation stretch (validate.py) and is scored there.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +26,11 @@ from dettools.errors import ConfigError, InputError
 from dettools.log import messages
 from dettools.log.passes import Pass, Plan
 from dettools.models import shipped
-from dettools.repair import calibrate
+from dettools.repair.bands import calibrate
 from dettools.repair.config import RepairConfig
-from dettools.repair.diffusion.checkpoint import header
-from dettools.repair.diffusion.marker import Track, angles
-from dettools.repair.evidence import track_fit
+from dettools.repair.evidence.readings import track_fit
+from dettools.repair.frames.diffusion.checkpoint import header
+from dettools.repair.frames.marker import MarkerState, draw_angles
 from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
@@ -42,6 +42,16 @@ DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
 # back into the repaired frame, which the fused angle the model draws from has averaged away
 # with the neighbouring readings (docs/repair.md has the measurement).
 TRUST_VARIANCE = 0.03
+
+
+@dataclass
+class Parts:
+    """What a FramePipeline draws with besides the marker: the network (RepairModel), its
+    Sampling settings and the torch.Generator of its noise."""
+
+    model: object
+    sampling: object
+    generator: object
 
 
 class _Model:
@@ -66,18 +76,18 @@ class _Model:
         self.samples = 1 if method == "regress" else cfg.draws(method)  # regress is deterministic: one prediction
         self.cfg, self._model = cfg, None
 
-    def parts(self, seed_offset: int = 0) -> tuple:
-        """(the model, its Sampling, a torch.Generator seeded cfg.seed + seed_offset)."""
+    def parts(self, seed_offset: int = 0) -> Parts:
+        """The model, its Sampling and a torch.Generator seeded cfg.seed + seed_offset."""
         import torch
 
-        from dettools.repair.diffusion.checkpoint import load
-        from dettools.repair.diffusion.pipeline import Sampling
+        from dettools.repair.frames.diffusion.checkpoint import load
+        from dettools.repair.frames.diffusion.pipeline import Sampling
 
         if self._model is None:
             self._model = load(self.path)[0].to_channels_last()
         c = self.cfg
         sampling = Sampling(samples=self.samples, steps=c.steps, strength=c.strength, prior=self.prior, residual=c.decode == "residual")
-        return self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset)
+        return Parts(self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset))
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
@@ -105,7 +115,7 @@ def claims(cfg: RepairConfig) -> dict:
     """What the pass of cfg's one frame method reads, needs and adds (Pass's arguments)."""
     (method,) = cfg.frame_methods
     needs = {topics.FDD_INTERVALS: "run `det detect` first"}
-    if cfg.evidence != "none":  # the evidence is read in det track's convention (repair/evidence.py)
+    if cfg.evidence != "none":  # the evidence is read in det track's convention (repair/evidence/readings.py)
         needs[topics.ANGLE_CAMERA] = "run `det track` first"
     return {"reads": {topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, "needs": needs, "adds": [topics.repaired_image(method), topics.angle(method)]}
 
@@ -128,16 +138,15 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
     readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
     written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
-    ang = angles(yaw, yaw_s, fit, track.centres, track.window.centre)
+    ang = draw_angles(yaw, yaw_s, fit, track.centres, track.window.centre)
     seen = track.valid if ev is None else track.valid | ev.accepted
     if val.stretches:
-        model, sampling, gen = mod.parts(seed_offset=1)
-        _validate(val, method, (model, track, sampling, gen), kept, yaw, fit, ang)
+        _validate(val, method, mod.parts(seed_offset=1), track, kept, yaw, fit, ang)
     kept.clear()
-    fill = np.array([np.nan if a is None else a[0] for a in ang])
+    fill = np.array([np.nan if a is None else a.angle for a in ang])
     val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
     lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
-    ang = [None if a is None else (a[0], None if np.isnan(lo[i]) else float(lo[i]), None if np.isnan(hi[i]) else float(hi[i]), a[3], band[i])
+    ang = [None if a is None else replace(a, low=None if np.isnan(lo[i]) else float(lo[i]), high=None if np.isnan(hi[i]) else float(hi[i]), band=band[i])
            for i, a in enumerate(ang)]
     params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
               "steps": cfg.steps, "prior": mod.prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
@@ -146,12 +155,12 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     if ev is not None:
         params.update({"evidence": cfg.evidence, "evidence_frames": int(ev.accepted.sum()), "evidence_rejected": int(ev.rejected.sum())})
     inside = [i for s, e in intervals for i in range(s, e)]
-    read = sum(1 for i in inside if ang[i] is not None and ang[i][3] != 0)
+    read = sum(1 for i in inside if ang[i] is not None and ang[i].count != 0)
     result = {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": mod.samples, **fit}
     return Plan(params, (img_topic, ang_topic), _writes((img_topic, ang_topic), written, ang, progress), result, models=(mod.path,), size_factor=2)
 
 
-def _repair(mod: _Model, intervals: list, track: Track, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:
+def _repair(mod: _Model, intervals: list, track: MarkerState, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:
     """({frame: its /camera/repaired/<method> message (draw 0)}, {frame: (N,) yaw deg, NaN where
     ArUco read nothing}): the pipeline over each interval in turn, on one generator; the model
     loaded only where there is an interval."""
@@ -159,10 +168,10 @@ def _repair(mod: _Model, intervals: list, track: Track, kept: dict, readings, ev
     yaw_s: dict[int, np.ndarray] = {}
     if not intervals:
         return written, yaw_s
-    from dettools.repair.diffusion.pipeline import FramePipeline
+    from dettools.repair.frames.diffusion.pipeline import FramePipeline
 
-    model, sampling, gen = mod.parts()
-    pipe = FramePipeline(model, track, sampling, gen, readings)
+    parts = mod.parts()
+    pipe = FramePipeline(parts.model, track, parts.sampling, parts.generator, readings)
     for s, e in intervals:
         before, after = track.context(s, e, mod.context)
         frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
@@ -175,58 +184,57 @@ def _repair(mod: _Model, intervals: list, track: Track, kept: dict, readings, ev
 def _validation(r, log, cfg: RepairConfig, intervals: list):
     """The log's self-validation stretches (validate.prepare), where the log has the tracked
     angle they are scored against; else none (every band from the reference)."""
-    from dettools.repair import validate
+    from dettools.repair.bands import validate
 
     if topics.ANGLE_CAMERA not in r.channels():
         return validate.Validation(intervals, ["" for _ in intervals], [])
-    from dettools.repair.angles import tracked, validation
+    from dettools.repair.series.angles import tracked, validation
 
     _, angle, valid = tracked(r, log)
     return validation(r, log, cfg, angle, valid)
 
 
-def _validate(val, method: str, parts: tuple, kept: dict, yaw: np.ndarray, fit: dict, ang: list) -> None:
+def _validate(val, method: str, parts: Parts, track: MarkerState, kept: dict, yaw: np.ndarray, fit: dict, ang: list) -> None:
     """Repair each self-validation stretch of `val` as a hidden interval (the stretch's
     evidence as the readings, its degraded frames as the observed ones) and record the error
     of its angle against the tracked angle there (ang: the pass's own angles, the tracked ones
-    on valid frames). parts: (model, Track, Sampling, generator)."""
-    from dettools.repair.diffusion.pipeline import FramePipeline
+    on valid frames). track: the log's marker; parts: what the pipeline draws with."""
+    from dettools.repair.frames.diffusion.pipeline import FramePipeline
 
-    model, track, sampling, gen = parts
-    K = model.cfg.context
+    K = parts.model.cfg.context
     for k, st in enumerate(val.stretches):
         a, b = st.span
-        tr = Track(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
+        tr = MarkerState(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
         ev = st.evidence
         readings = None if ev is None else (_screen_yaws(ev, fit, track), np.where(ev.accepted, ev.variance, np.nan))
         before, after = tr.context(a, b, K)
         frames = {i: messages.decode_image(kept[i]) for i in [*before, *after] if i in kept}
         observed = None if ev is None else {i: messages.decode_image(st.jpeg[i]) for i in range(a, b)
                                             if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in st.jpeg}
-        yaw_s = {i: yaws for i, _, yaws in FramePipeline(model, tr, sampling, gen, readings)(frames, a, b, observed, whole=False)}
-        got = angles(yaw, yaw_s, fit, track.centres, tr.window.centre)
-        truth = np.array([np.nan if ang[i] is None else ang[i][0] for i in range(a, b)])
-        fill = np.array([np.nan if got[i] is None else got[i][0] for i in range(a, b)])
+        yaw_s = {i: yaws for i, _, yaws in FramePipeline(parts.model, tr, parts.sampling, parts.generator, readings)(frames, a, b, observed, whole=False)}
+        got = draw_angles(yaw, yaw_s, fit, track.centres, tr.window.centre)
+        truth = np.array([np.nan if ang[i] is None else ang[i].angle for i in range(a, b)])
+        fill = np.array([np.nan if got[i] is None else got[i].angle for i in range(a, b)])
         seen = tr.valid if ev is None else tr.valid | ev.accepted
         val.record(method, k, fill - truth, np.ones(b - a), calibrate.distance(seen)[a:b])
 
 
-def _evidence(p: Pass, fit: dict, kept: dict, track: Track, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
+def _evidence(p: Pass, fit: dict, kept: dict, track: MarkerState, ev=None) -> tuple[tuple[np.ndarray, np.ndarray] | None, object]:
     """(the accepted readings as (yaw on screen (n,) deg, variance (n,) deg^2), NaN elsewhere,
     for the warp prior; the Evidence): `ev` as repair.run gathered it for every pass, or
     gathered here from the frames and markers the scan already holds."""
     if ev is None:
-        from dettools.repair.angles import tracked
-        from dettools.repair.evidence import gather
+        from dettools.repair.evidence.readings import gather
+        from dettools.repair.series.angles import tracked
 
         _, angle, valid = tracked(p.reader, p.log)
         ev = gather(p.reader, angle, valid, jpeg=kept, corners=track.corners)
     return (_screen_yaws(ev, fit, track), np.where(ev.accepted, ev.variance, np.nan)), ev
 
 
-def _screen_yaws(ev, fit: dict, track: Track) -> np.ndarray:
+def _screen_yaws(ev, fit: dict, track: MarkerState) -> np.ndarray:
     """(n,) the accepted readings as screen yaws (deg, NaN elsewhere) of the block at the
-    window's centre: where the repaired crop is pasted and its yaw is read back (angles()), so
+    window's centre: where the repaired crop is pasted and its yaw is read back (draw_angles()), so
     the warp prior turns the crops to the yaw the block shows there. Not at the place each
     reading was made: through a lens the same angle is another screen yaw elsewhere, and a block
     read as it slides out of the frame (out-of-frame) is far from the window."""
@@ -241,12 +249,12 @@ def _observed(ev, kept: dict, s: int, e: int) -> dict[int, np.ndarray] | None:
     return {i: messages.decode_image(kept[i]) for i in range(s, e) if ev.accepted[i] and ev.variance[i] <= TRUST_VARIANCE and i in kept}
 
 
-def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> tuple[Track, np.ndarray, dict, tuple]:
+def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> tuple[MarkerState, np.ndarray, dict, tuple]:
     """One decoding pass: the marker on every frame (the window, and the angle outside the
     intervals), and the JPEG bytes of the frames each interval needs (its context, its two
     plates; its own frames only with `inside`, for the evidence; without it the model ignores
     them): compressed, so memory grows by a JPEG a kept frame, not a decoded image. Returns
-    (Track, yaw (n,) deg, {frame: JPEG bytes}, (dictionary, marker id))."""
+    (MarkerState, yaw (n,) deg, {frame: JPEG bytes}, (dictionary, marker id))."""
     r = p.reader
     n = r.count(topics.CAMERA_IMAGE)
     need = set()
@@ -268,7 +276,7 @@ def _scan(p: Pass, intervals: list, K: int, progress, inside: bool = False) -> t
     follow = TrackConfig(dictionary=fit["dictionary_used"], marker_id=int(fit["marker_id_used"])) if known else TrackConfig()
     times, corners, dictionary, marker_id = markers(r, topics.CAMERA_IMAGE, follow, on_frame=keep)
     try:
-        track = Track(corners, valid_mask(r, n), times, vision.make_detector(dictionary), marker_id)
+        track = MarkerState(corners, valid_mask(r, n), times, vision.make_detector(dictionary), marker_id)
     except ValueError:
         raise InputError(p.log, "the marker is never found on a valid frame") from None
     return track, vision.yaw(corners), kept, (dictionary, marker_id)
@@ -288,7 +296,7 @@ def _writes(out_topics: tuple[str, str], written: dict, ang: list, progress):
             w.write(img_topic, topics.SCHEMA_IMAGE, msg.data, t, sequence=i)
         if ang[i] is not None:
             a = ang[i]
-            w.write_angle(ang_topic, messages.Angle(t, a[0], frame=i, low_deg=a[1], high_deg=a[2], samples=a[3], band=a[4]))
+            w.write_angle(ang_topic, messages.Angle(t, a.angle, frame=i, low_deg=a.low, high_deg=a.high, samples=a.count, band=a.band))
         if progress:
             progress(n + i + 1, 2 * n)
 

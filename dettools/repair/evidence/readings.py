@@ -43,14 +43,16 @@ import numpy as np
 from dettools import topics, vision
 from dettools.log import messages
 from dettools.log.reader import LogReader
-from dettools.repair import partial
+from dettools.repair.evidence import partial
+from dettools.repair.series.baselines import TRACK_VARIANCE
 from dettools.track import Alignment
+from dettools.turns import nearest_turn
 
 SOURCES = ("raw", "median", "gain", "partial", "edge", "median-partial")
 # Variance (deg^2) of a reading of each kind: the squared RMS error against the IMU of the
 # readings of that kind on the calibration logs (benchmarks/evidence_variance.py; docs/repair.md).
 # A raw reading in an interval FDD flagged for impulse noise is read through the noise: its own.
-VARIANCE = {"raw": 0.027, "median": 0.61, "gain": 0.061, "partial": 0.155, "edge": 0.47, "median-partial": 0.036}
+VARIANCE = {"raw": TRACK_VARIANCE, "median": 0.61, "gain": 0.061, "partial": 0.155, "edge": 0.47, "median-partial": 0.036}
 NOISY_RAW_VARIANCE = 1.37
 NOISY_REASON = "impulse-noise"  # the FDD reason (detect.REASONS) of such an interval
 FROZEN_REASON = "frozen"  # an interval of stale frames (the last good one repeated): it holds no evidence
@@ -95,11 +97,6 @@ def restore_gain(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
     m = float(img.mean())
     gain = float(ref.mean()) / m if m > 0 else 1.0
     return cv2.convertScaleAbs(img, alpha=gain)
-
-
-def nearest_turn(yaw: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """`yaw` (deg) moved by whole turns to the value nearest `ref`."""
-    return ref + (yaw - ref + 180.0) % 360.0 - 180.0
 
 
 def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
@@ -172,7 +169,7 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
 def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.ndarray, valid: np.ndarray, fit: dict, jpeg: dict[int, bytes],
             plate_png: bytes | None = None, corners: np.ndarray | None = None) -> Evidence:
     """The evidence of the frames of `spans` [(S, E)] (gather's work, on any frames: the log's
-    intervals, or a self-validation stretch degraded on purpose, repair/validate.py). noisy_spans:
+    intervals, or a self-validation stretch degraded on purpose, repair/bands/validate.py). noisy_spans:
     per span, whether it is read as impulse noise; angle: the angle `det track` read on each
     frame (n,) deg, NaN where none (its "raw" readings inside the spans); valid (n,) the frames
     the spans' readings are checked against; fit: det track's sign, offset and marker

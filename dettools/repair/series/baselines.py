@@ -15,7 +15,7 @@ import numpy as np
 # them (docs/performance.md, "Repair", has what their import costs)
 
 # The variance (deg^2) of a tracked angle on a valid frame: ArUco's reading of a clean frame, as
-# evidence.VARIANCE["raw"] (docs/repair.md). The noise models weigh a noisier observation (repair/evidence.py) against it.
+# evidence.VARIANCE["raw"] (docs/repair.md). The noise models weigh a noisier observation (repair/evidence/readings.py) against it.
 TRACK_VARIANCE = 0.027
 
 
@@ -293,7 +293,7 @@ def _gp_kernels(t, y, restarts: int, seed: int):
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
 
-    from dettools.repair import gp_lml
+    from dettools.repair.series import gp_lml
 
     best = None
     for kern in gp_kernels(t, y):  # the search on gp_lml's evaluation of the regressor's objective
@@ -309,7 +309,7 @@ def _gp_kernels(t, y, restarts: int, seed: int):
 
 # the baselines with a noise model: they take a per-sample variance (var=) for noisy observations
 # (the others take a sample as exact: of a noisy observation, only one of variance at most
-# KNOT_VARIANCE deg^2: the raw, gain, partial and median-partial readings of repair/evidence.py,
+# KNOT_VARIANCE deg^2: the raw, gain, partial and median-partial readings of repair/evidence/readings.py,
 # not the edge or median ones nor a reading through impulse noise)
 KNOT_VARIANCE = 0.2
 NOISE_MODELS = {"smoothing-spline": smoothing_spline, "kalman": kalman, "gp": gp}
@@ -348,5 +348,11 @@ def fill_spread(method: str, t, y, tq, var=None) -> tuple[np.ndarray, np.ndarray
         return METHODS[method](t, y, tq), None
     if method in NOISE_MODELS:
         return NOISE_MODELS[method](t, y, tq, var=var), None
-    knot = np.asarray(var) <= KNOT_VARIANCE
+    knot = knots(var)
     return METHODS[method](np.asarray(t)[knot], np.asarray(y)[knot], tq), None
+
+
+def knots(var) -> np.ndarray:
+    """(n,) bool: the observations a method with no noise model takes as exact (its knots), those
+    of variance (deg^2) at most KNOT_VARIANCE."""
+    return np.asarray(var) <= KNOT_VARIANCE

@@ -1,5 +1,5 @@
-"""What the frame repair knows of a log's marker (Track) and the angle its repaired frames read
-(angles): the pipeline's (pipeline.py) first and last steps, without torch, so a pass with
+"""What the frame repair knows of a log's marker (MarkerState) and the angle its repaired frames read
+(draw_angles): the pipeline's (pipeline.py) first and last steps, without torch, so a pass with
 nothing to repair (video.py) loads no model and imports no torch."""
 
 from __future__ import annotations
@@ -9,12 +9,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from dettools import vision
-from dettools.repair import crops as crops_
+from dettools.repair.frames import crops as crops_
 from dettools.track import Alignment
+from dettools.turns import nearest_turn
 
 
 @dataclass
-class Track:
+class MarkerState:
     """What the pipeline knows of a log's marker, frame by frame (n frames).
 
     corners (n, 4, 2) px, NaN where ArUco found no marker; valid (n,) bool, outside every
@@ -46,10 +47,25 @@ class Track:
         return range(max(0, s - K), s), range(e, min(len(self), e + K))
 
 
-def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted: np.ndarray) -> list:
-    """Per frame None or (angle, low, high, count) in the IMU's convention (fit: track.align's
+@dataclass
+class FrameAngle:
+    """One frame's angle on /angle/<frame method>: angle (deg, the IMU's convention); its band
+    low, high (deg, None where it has none) and where the band came from (band: "log" or
+    "reference"), set by the pass after the self-validation; count: the draws ArUco read on a
+    repaired frame (0: none, the angle interpolated; None on a frame of the log's own, or a
+    repair of one draw)."""
+
+    angle: float
+    count: int | None = None
+    low: float | None = None
+    high: float | None = None
+    band: str | None = None
+
+
+def draw_angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted: np.ndarray) -> list[FrameAngle | None]:
+    """Per frame None or its FrameAngle (no band yet) in the IMU's convention (fit: track.align's
     sign, offset_deg and lens, track.Alignment; centres (n, 2): the marker's centre on each of
-    the log's own frames, Track.centres; pasted (n, 2): where a repaired frame's crop is pasted,
+    the log's own frames, MarkerState.centres; pasted (n, 2): where a repaired frame's crop is pasted,
     the window's centre). yaw (n,): ArUco's yaw on the log's own frames; yaw_s {frame: (N,)}:
     each draw's yaw on the repaired frames. Each draw's yaw is unwrapped into the valid frames'
     series before the median over the draws is taken; a repaired frame where ArUco read no draw
@@ -61,7 +77,7 @@ def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted:
     ok = ~np.isnan(base)
     out: list = [None] * n
     for i, a in zip(np.flatnonzero(ok), al.angle(base[ok], centres[ok])):
-        out[i] = (float(a), None, None, None)
+        out[i] = FrameAngle(float(a))
     if not yaw_s:
         return out
     ref = np.interp(np.arange(n), np.flatnonzero(ok), base[ok]) if ok.any() else np.zeros(n)
@@ -69,16 +85,14 @@ def angles(yaw: np.ndarray, yaw_s: dict, fit: dict, centres: np.ndarray, pasted:
         got = ys[~np.isnan(ys)]
         if got.size == 0:
             continue
-        got = ref[i] + (got - ref[i] + 180.0) % 360.0 - 180.0  # the turn nearest the valid series
+        got = nearest_turn(got, ref[i])  # the turn nearest the valid series
         a = al.angle(got, pasted[i])
-        if got.size == 1 and len(ys) == 1:
-            out[i] = (float(a[0]), None, None, None)
-        else:
-            out[i] = (float(np.median(a)), float(np.quantile(a, 0.05)), float(np.quantile(a, 0.95)), int(got.size))
+        # the median over the draws; the band comes from the self-validation (bands/), not their spread
+        out[i] = FrameAngle(float(a[0])) if got.size == 1 and len(ys) == 1 else FrameAngle(float(np.median(a)), int(got.size))
     have = np.array([a is not None for a in out])
     if have.any():
-        vals = np.array([a[0] if a is not None else np.nan for a in out])
+        vals = np.array([a.angle if a is not None else np.nan for a in out])
         for i in yaw_s:
             if out[i] is None:
-                out[i] = (float(np.interp(i, np.flatnonzero(have), vals[have])), None, None, 0)
+                out[i] = FrameAngle(float(np.interp(i, np.flatnonzero(have), vals[have])), 0)
     return out

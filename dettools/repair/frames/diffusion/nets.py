@@ -2,7 +2,7 @@
 denoiser p_theta conditioned on the valid frames around a gap, small enough to train and run on
 2 CPU cores. No sampling here (pipeline.py, scheduler.py) and no training (train.py).
 
-Paper symbols: v_t a frame (here the block's crop, dettools.repair.crops), z_t = E(v_t) its
+Paper symbols: v_t a frame (here the block's crop, dettools.repair.frames.crops), z_t = E(v_t) its
 latent, z_t^l the latent after l of L forward-noising steps, p_theta the reverse process,
 v^_t = D(z^_t^0) the repaired crop.
 

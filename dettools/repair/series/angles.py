@@ -20,9 +20,10 @@ from dettools.errors import InputError
 from dettools.log import messages
 from dettools.log.passes import Pass, Plan
 from dettools.models import shipped
-from dettools.repair import calibrate, crops, validate
-from dettools.repair.baselines import KNOT_VARIANCE, NOISE_MODELS, fill_spread
+from dettools.repair.bands import calibrate, validate
 from dettools.repair.config import RepairConfig
+from dettools.repair.frames import crops
+from dettools.repair.series.baselines import NOISE_MODELS, fill_spread, knots
 from dettools.track import valid_mask
 
 DEFAULT_CSDI = shipped("sim-csdi")
@@ -101,12 +102,12 @@ def _baseline(log, m: str, times: np.ndarray, angle: np.ndarray, valid: np.ndarr
 def _observations(r, cfg: RepairConfig, angle: np.ndarray, valid: np.ndarray, ev=None):
     """(the series the methods fit, the frames they fit it on, each frame's variance beyond a
     valid frame's or None, the Evidence or None): with evidence 'auto', the accepted readings on
-    the anomalous frames join the valid frames as observations (repair/evidence.py), with their
+    the anomalous frames join the valid frames as observations (repair/evidence/readings.py), with their
     variance; with 'none', the valid frames alone. ev: the Evidence already gathered on this
     log's frames (repair.run, for every pass of one command), or None to gather it here."""
     if cfg.evidence == "none":
         return angle, valid, None, None
-    from dettools.repair.evidence import gather
+    from dettools.repair.evidence.readings import gather
 
     ev = gather(r, angle, valid) if ev is None else ev
     series = angle.copy()
@@ -126,15 +127,15 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var, only: tu
     baselines.KNOT_VARIANCE as knots. csdi's fill is the median of its draws. only: (a, b), an
     angle baseline fills only the runs that meet frames [a, b) (_baseline)."""
     if var is not None and m not in NOISE_MODELS:
-        observed = observed & (var <= KNOT_VARIANCE)
+        observed = observed & knots(var)
     if m in LEARNED_ANGLE:
         import torch
 
-        from dettools.repair.csdi.checkpoint import load_csdi
-        from dettools.repair.csdi.pipeline import fill
+        from dettools.repair.series.csdi.checkpoint import load_csdi
+        from dettools.repair.series.csdi.pipeline import fill
 
         net, _ = load_csdi(_csdi_path(cfg))
-        out, _, _ = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
+        out = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
         return out, np.ones(len(out)), observed
     out, scale = _baseline(src, m, times, series, observed, var, only)
     return out, scale, observed
@@ -163,7 +164,7 @@ def _at(log, m: str, times, series, observed, var, tq: np.ndarray) -> np.ndarray
     """(g,) deg: angle baseline m at times tq (ns) between frames, fitted as _fill fits it: each
     gap on the observations within SPAN frames of it."""
     if var is not None and m not in NOISE_MODELS:
-        observed = observed & (var <= KNOT_VARIANCE)
+        observed = observed & knots(var)
     ts = (times - times[0]) / 1e9
     noisy = var is not None and m in NOISE_MODELS
     pos = np.searchsorted(times, tq)  # (g,) the frame after each missing time

@@ -8,7 +8,7 @@ shorter where the log has no room for L). Each stretch is
 hidden and, with evidence on, degraded by the anomaly kind the interval shows (kind_of: the
 injector's kinds, inject.effect, seeded), so the methods see in it what they see in the real
 interval: the readings ArUco still makes on the degraded frames ("raw"), and the restorations
-and partial views of repair/evidence.py on them. Every method then fills the stretch as it fills
+and partial views of repair/evidence/readings.py on them. Every method then fills the stretch as it fills
 the real interval (every other observation of the log unchanged), and its error against the
 log's own tracked angle on the hidden frames is kept: per frame (error, the method's spread,
 the distance to its nearest observation). calibrate.py turns those into the bands; `auto`
@@ -30,9 +30,10 @@ from dettools import inject, topics, vision
 from dettools.log import messages
 from dettools.log.ahead import ahead_map
 from dettools.log.reader import LogReader
-from dettools.repair import evidence as evidence_
-from dettools.repair.calibrate import MIN_STRETCHES
+from dettools.repair.bands.calibrate import MIN_STRETCHES
+from dettools.repair.evidence import readings as evidence_
 from dettools.track import Alignment
+from dettools.turns import nearest_turn
 
 MIN_CONTEXT = 5  # valid frames a stretch needs on each side
 SHORTEST = 0.75  # where no stretch of an interval's length L fits, the longest down to this share of L
@@ -272,7 +273,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     for i, enc, m in ahead_map(read, degraded(), workers):
         st.jpeg[i] = jpeg[i] = enc
         if m is not None:  # ... and the degraded ones as ArUco reads them
-            raw[i] = float(evidence_.nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
+            raw[i] = float(nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
             corners[i] = m.corners
     st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png, corners)
     return st

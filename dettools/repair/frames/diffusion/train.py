@@ -30,12 +30,12 @@ import torch
 from torch.nn import functional as F
 
 from dettools.log.writer import file_sha256
-from dettools.repair.baselines import METHODS
 from dettools.repair.config import TrainConfig
-from dettools.repair.diffusion.checkpoint import load, save
-from dettools.repair.diffusion.data import Clips, require_windows, to_tensor
-from dettools.repair.diffusion.nets import ModelConfig, RepairModel, blend_prior
-from dettools.repair.diffusion.scheduler import Scheduler
+from dettools.repair.frames.diffusion.checkpoint import load, save
+from dettools.repair.frames.diffusion.data import Clips, require_windows, to_tensor
+from dettools.repair.frames.diffusion.nets import ModelConfig, RepairModel, blend_prior
+from dettools.repair.frames.diffusion.scheduler import Scheduler
+from dettools.repair.series.baselines import METHODS
 
 POOL_GAPS = (6, 10, 15, 22, 30, 38, 45)  # frames: around the 0.5, 1 and 1.5 s gaps at 30 fps, and shorter
 

@@ -7,5 +7,5 @@
 - data.py: the crop store of training and the tensor conversions both sides use;
 - checkpoint.py: a model's safetensors file (weights, config, the training command and data);
 - train.py: the training loop (every phase); never imported by inference;
-- the log pass, `det repair --method diffusion|regress`, is repair/video.py: the pipeline over a log.
+- the log pass, `det repair --method diffusion|regress`, is repair/frames/video.py: the pipeline over a log.
 """
