@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench bench-scale bench-replay bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
+.PHONY: demo test fuzz lint bench bench-scale bench-replay bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -35,6 +35,11 @@ demo: $(STAMP)
 # them: the `node` target installs its harness)
 test: $(STAMP) node lint
 	$(BIN)/pytest
+
+# the malformed-input tests at full size: 10,000 cases through info, detect, track and repair
+# (make test runs a small profile of them); .ci/run runs it after make test
+fuzz: $(STAMP)
+	DET_FUZZ=full $(BIN)/pytest tests/test_fuzz.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check dettools tests benchmarks

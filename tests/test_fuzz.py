@@ -7,12 +7,14 @@ A hang is not timed here: a case that never ends stops the suite, and a guard of
 case (far beyond what any case takes on a loaded machine) turns it into a failure that names
 the pass instead of a silent stall.
 
-Hypothesis draws the cases; derandomized, so CI runs the same ones each time. About 10,000
-cases in all (N_CASES per pass and strategy below)."""
+Hypothesis draws the cases; derandomized, so CI runs the same ones each time. `make fuzz`
+(DET_FUZZ=full) runs 10,000 cases in all (N_BYTES and N_CONTENT per pass below); `make test`
+runs a small profile of the same tests. Each test counts the cases that ran."""
 
 from __future__ import annotations
 
 import hashlib
+import os
 import signal
 from pathlib import Path
 
@@ -32,8 +34,9 @@ from dettools.record.sim import SimConfig, record_sim
 from dettools.repair.config import RepairConfig
 from dettools.track import TrackConfig
 
-N_BYTES = 1400  # byte-level cases per pass (flips and truncations)
-N_CONTENT = 1100  # well-formed files with broken content, per pass
+FULL = os.environ.get("DET_FUZZ") == "full"  # make fuzz
+N_BYTES = 1400 if FULL else 60  # byte-level cases per pass (flips and truncations)
+N_CONTENT = 1100 if FULL else 50  # well-formed files with broken content, per pass
 HANG_GUARD_S = 600  # a case still running after this is stuck, however busy the machine
 
 
@@ -121,15 +124,16 @@ def damaged(draw, data: bytes):
 @pytest.mark.parametrize("name", list(PASSES))
 def test_damaged_bytes(name, base, tmp_path):
     data = base[INPUT[name]]
-    outcomes = set()
+    outcomes = []
 
     @_case_settings(N_BYTES)
     @given(st.data())
     def case(d):
-        outcomes.add(run_case(name, d.draw(damaged(data)), tmp_path))
+        outcomes.append(run_case(name, d.draw(damaged(data)), tmp_path))
 
     case()
-    assert outcomes == {True, False}  # some damage is survived and some refused: the cases reach the pass
+    assert len(outcomes) == N_BYTES  # every case ran
+    assert set(outcomes) == {True, False}  # some damage is survived and some refused: the cases reach the pass
 
 
 # --- well-formed MCAP, broken content ------------------------------------------------------
@@ -141,7 +145,10 @@ ANGLES = st.one_of(st.floats(-1e3, 1e3), st.sampled_from([float("nan"), float("i
 def broken_content(draw, frames: list[bytes], repair_inputs: bool = False):
     """(mcap bytes): a log written by the official writer whose channels and payloads are wrong.
     repair_inputs: with /fdd/intervals and /angle/camera too (intervals out of range, reversed
-    or empty, angles non-finite or missing), so that repair gets past its input check."""
+    or empty, angles non-finite or missing), so that repair gets past its input check; one case
+    in four then has sound frames and angles (one camera channel, every JPEG whole, times
+    increasing, the tracked angles finite), so that its broken intervals and missing angles
+    reach the repair itself."""
     import io
 
     f = io.BytesIO()
@@ -153,20 +160,21 @@ def broken_content(draw, frames: list[bytes], repair_inputs: bool = False):
         sid = w.register_schema(spec.name, spec.encoding, spec.data)
         return w.register_channel(topic, spec.message_encoding, sid)
 
-    img_topic = draw(st.sampled_from([topics.CAMERA_IMAGE, topics.CAMERA_IMAGE, "/camera/other"]))
-    img_schema = draw(st.sampled_from([topics.SCHEMA_IMAGE, topics.SCHEMA_IMAGE, topics.SCHEMA_ANGLE]))
-    cams = [channel(img_topic, img_schema) for _ in range(draw(st.integers(0, 2)))]  # none, one, or a duplicate
-    imus = [channel(topics.IMU_ANGLE, draw(st.sampled_from([topics.SCHEMA_ANGLE, topics.SCHEMA_ANGLE, topics.SCHEMA_IMAGE])))
-            for _ in range(draw(st.integers(0, 2)))]
+    sound = repair_inputs and draw(st.sampled_from([True, False, False, False]))
+    img_topic = topics.CAMERA_IMAGE if sound else draw(st.sampled_from([topics.CAMERA_IMAGE, topics.CAMERA_IMAGE, "/camera/other"]))
+    img_schema = topics.SCHEMA_IMAGE if sound else draw(st.sampled_from([topics.SCHEMA_IMAGE, topics.SCHEMA_IMAGE, topics.SCHEMA_ANGLE]))
+    cams = [channel(img_topic, img_schema) for _ in range(1 if sound else draw(st.integers(0, 2)))]  # none, one, or a duplicate
+    imus = [channel(topics.IMU_ANGLE, topics.SCHEMA_ANGLE if sound else draw(st.sampled_from([topics.SCHEMA_ANGLE, topics.SCHEMA_ANGLE, topics.SCHEMA_IMAGE])))
+            for _ in range(draw(st.integers(0, 1 if sound else 2)))]
     angles = [channel(topics.ANGLE_CAMERA, topics.SCHEMA_ANGLE)] if repair_inputs else []
     intervals = [channel(topics.FDD_INTERVALS, topics.SCHEMA_INTERVAL)] if repair_inputs else []
-    n = draw(st.integers(0, len(frames)))
-    order = draw(st.sampled_from(["increasing", "repeated", "backwards", "random"]))
-    t0 = draw(TIMES)
+    n = draw(st.integers(len(frames) // 2 if sound else 0, len(frames)))
+    order = "increasing" if sound else draw(st.sampled_from(["increasing", "repeated", "backwards", "random"]))
+    t0 = draw(st.integers(0, 2**60)) if sound else draw(TIMES)
     for i in range(n):
         t = {"increasing": t0 + i * 33_333_333, "repeated": t0, "backwards": t0 - i * 33_333_333}.get(order) if order != "random" else draw(TIMES)
         t = int(t) % 2**64
-        kind = draw(st.sampled_from(["good", "good", "garbage", "empty", "truncated", "not-protobuf"]))
+        kind = "good" if sound else draw(st.sampled_from(["good", "good", "garbage", "empty", "truncated", "not-protobuf"]))
         if kind == "good":
             msg = frames[i]
         elif kind == "not-protobuf":
@@ -182,7 +190,10 @@ def broken_content(draw, frames: list[bytes], repair_inputs: bool = False):
                 w.add_message(c, log_time=(t + k) % 2**64, publish_time=t, data=body)
         for c in angles:
             if draw(st.integers(0, 4)):  # a frame without a tracked angle now and then
-                body = messages.Angle(t, draw(ANGLES), frame=i).encode() if draw(st.integers(0, 20)) else draw(st.binary(max_size=24))
+                if sound:  # finite angles: the intervals are what is broken
+                    body = messages.Angle(t, draw(st.floats(-1e3, 1e3)), frame=i).encode()
+                else:
+                    body = messages.Angle(t, draw(ANGLES), frame=i).encode() if draw(st.integers(0, 20)) else draw(st.binary(max_size=24))
                 w.add_message(c, log_time=t, publish_time=t, data=body)
     for c in intervals:
         for _ in range(draw(st.integers(0, 3))):
@@ -210,22 +221,19 @@ def frames(base, tmp_path_factory):
 
 @pytest.mark.parametrize("name", list(PASSES))
 def test_broken_content(name, frames, tmp_path):
-    outcomes = set()
+    outcomes = []
 
     @_case_settings(N_CONTENT)
     @given(st.data())
     def case(d):
-        outcomes.add(run_case(name, d.draw(broken_content(frames, repair_inputs=name == "repair")), tmp_path))
+        outcomes.append(run_case(name, d.draw(broken_content(frames, repair_inputs=name == "repair")), tmp_path))
 
     case()
-    # detect and track get through some of the broken logs (not only refuse them at the door);
-    # info describes anything well-formed; repair, which needs every input right, may refuse all
-    assert name == "repair" or True in outcomes
+    assert len(outcomes) == N_CONTENT  # every case ran
+    # every pass gets through some of the broken logs (not only refuses them at the door); info
+    # describes anything well-formed, the others refuse some
+    assert True in outcomes
     assert name == "info" or False in outcomes
-
-
-def test_the_case_count_is_at_least_ten_thousand():
-    assert len(PASSES) * (N_BYTES + N_CONTENT) >= 10_000
 
 
 def test_the_good_frames_decode_so_the_passes_are_reached(frames):

@@ -123,7 +123,7 @@ def test_repair_pass_fills_every_frame(sim_log, tmp_path):
     assert len(t) == 100 and np.isfinite(a).all()
     cam = dict(zip(tc.tolist(), ac.tolist()))
     outside = [i for i in range(100) if not 55 <= i < 95 and t[i] in cam]
-    assert all(a[i] == cam[t[i]] for i in outside)  # valid frames keep the tracked angle
+    assert len(outside) >= 50 and all(a[i] == cam[t[i]] for i in outside)  # valid frames keep the tracked angle
     x = np.interp(t, ti, ai)
     assert rmse(a[60:90], x[60:90]) < 3.0
     assert rmse(x[60:90].mean(), x[60:90]) > 3.0  # no constant fill of the gap passes
