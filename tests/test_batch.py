@@ -90,7 +90,7 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path, monk
         assert [sha256(p) for p in fdd] == [sha256(local / "fdd" / p.name) for p in fdd]  # Ray or not, the same bytes
         res = run_batch(track.run, fdd, tmp_path / "ray" / "trk", track.TrackConfig(), cfg)
         assert res["done"] == 3 and not res["failed"]
-        rcfg = RepairConfig(methods=("spline", "gp"), samples=2, steps=20)
+        rcfg = RepairConfig(methods=("spline", "gp"), stretches=0)  # no band under test here: no self-validation
         res = run_batch(repair.run, sorted((tmp_path / "ray" / "trk").glob("*.mcap")), tmp_path / "ray" / "rep", rcfg, cfg)
         assert res["done"] == 3 and not res["failed"] and len(list((tmp_path / "ray" / "rep").glob("*.mcap"))) == 3
         from dettools.report import score
@@ -100,8 +100,8 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path, monk
         from dettools.experiment import ExperimentConfig
         from dettools.experiment import run as run_experiment
 
-        exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, methods=("spline", "diffusion"), ray="auto"),
-                             tmp_path / "exp")
+        exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, steps=2, methods=("spline", "diffusion"),
+                                              evidence=False, ray="auto"), tmp_path / "exp")  # Ray's path, not the evidence's: one protocol
         assert exp["failed"] == [] and len(list((tmp_path / "exp" / "logs" / "durations").glob("*.mcap"))) == 3
         again = run_batch(detect.run, logs, tmp_path / "ray" / "fdd", detect.DEFAULT, cfg)
         assert again["skipped"] == 3 and again["done"] == 0

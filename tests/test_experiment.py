@@ -66,9 +66,9 @@ def test_config_says_what_it_expected():
 
 @pytest.fixture(scope="module")
 def small_run(sim_log, tmp_path_factory):
-    """durations on the 100-frame fixture log, three methods, two samples, two workers."""
+    """durations on the 100-frame fixture log, three methods, two samples of 2 steps, two workers."""
     out = tmp_path_factory.mktemp("exp") / "durations"
-    cfg = ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=2, methods=("spline", "fft", "diffusion"), jobs=2)
+    cfg = ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=2, steps=2, methods=("spline", "fft", "diffusion"), jobs=2)
     res = run(cfg, out)
     return out, res
 
