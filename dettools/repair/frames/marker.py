@@ -1,5 +1,5 @@
 """What the frame repair knows of a log's marker (MarkerState) and the angle its repaired frames read
-(draw_angles): the pipeline's (pipeline.py) first and last steps, without torch, so a pass with
+(draw_angles): the pipeline's (diffusion/pipeline.py) first and last steps, without torch, so a pass with
 nothing to repair (video.py) loads no model and imports no torch."""
 
 from __future__ import annotations
