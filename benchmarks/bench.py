@@ -46,7 +46,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import cv2
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from mcap.writer import Writer
 from rich.console import Console
 from rich.table import Table
@@ -219,7 +219,7 @@ def main():
         table.add_row(*r)
     Console(width=120).print(table)
     ratio = {r[0].strip(): r[3] for r in rows}
-    results.write("bench", "Speed benchmarks (`make bench`)", header, [[c.replace("  ", "... ", 1) if c.startswith("  ") else c for c in r] for r in rows],
+    publish.write("bench", "Speed benchmarks (`make bench`)", header, [[c.replace("  ", "... ", 1) if c.startswith("  ") else c for c in r] for r in rows],
                   notes=["Each ratio is against a reference measured in the same run: the reference's time over the benchmark's (> 1: faster than it), "
                          "except the rows against the repair itself, which give how many times its time they take. Rows that start with ... qualify the row above."],
                   headline=[("det detect, 720p, against a plain JPEG decode of the same frames", ratio["detect (default) 720p"]),

@@ -23,7 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from bench_evidence import tracked_log  # the same sim logs as the evidence grid (this folder)
 from rich.console import Console
 from rich.table import Table
@@ -134,8 +134,8 @@ def report(rows: list[dict], out: Path) -> None:
                       f"with hindsight {c['single']:.3f}, auto's weights with hindsight {c['blend']:.3f}")
     _figure(rows, out / "coverage.png")
     notes = [line for line in con.export_text().splitlines() if line.startswith(("evidence ", "  bands", "  on the logs"))]
-    results.write("bands", tables[0].title, *results.from_rich(tables[0]), notes=[f"- {n.strip()}" for n in notes],
-                  more=[(t.title, *results.from_rich(t)) for t in tables[1:]])
+    publish.write("bands", tables[0].title, *publish.from_rich(tables[0]), notes=[f"- {n.strip()}" for n in notes],
+                  more=[(t.title, *publish.from_rich(t)) for t in tables[1:]])
 
 
 def ceiling(rows: list[dict], mode: str) -> dict | None:

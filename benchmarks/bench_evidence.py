@@ -25,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from rich.console import Console
 from rich.progress import track as progress
 from rich.table import Table
@@ -194,8 +194,8 @@ def show(rows: list[dict], variant: bool, path: Path) -> None:
         con.print(f"[{'green' if held else 'red'}]{'PASS' if held else 'FAIL'}[/] {what_}: {fig}")
         notes.append(f"- {'met' if held else 'not met'}: {what_}: {fig}")
     print(f"rows: {path}")
-    results.write("evidence" + ("-variant" if variant else ""), by_speed.title, *results.from_rich(by_speed), notes=notes,
-                  more=[(t.title, *results.from_rich(t)) for t in (by_duration, kinds)])
+    publish.write("evidence" + ("-variant" if variant else ""), by_speed.title, *publish.from_rich(by_speed), notes=notes,
+                  more=[(t.title, *publish.from_rich(t)) for t in (by_duration, kinds)])
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from rich.console import Console
 from rich.progress import track
 from rich.table import Table
@@ -132,7 +132,7 @@ def main():
                           f"{np.mean(se):+.1f}" if se else "-", f"{np.mean(ee):+.1f}" if ee else "-", str(sum(r["false"] for r in rs)))
     Console(width=130).print(table)
     name = "fdd" + (f"-{a.seed_offset}" if a.seed_offset else "") + ("" if a.camera == "ideal" else f"-{a.camera}")
-    header, rows = results.from_rich(table)
+    header, rows = publish.from_rich(table)
     cells = []
     for preset in presets:
         rs = [r for r in scored if r["preset"] == preset]
@@ -142,7 +142,7 @@ def main():
     which = "the set the defaults were chosen on" if a.seed_offset == 0 else f"fresh set {a.seed_offset}"
     headline = [(f"FDD, {which}, {a.camera} camera: anomalies found as one interval with IoU >= 0.9; false intervals on the 20 clean logs",
                  "; ".join(cells))]
-    results.write(name, table.title, header, rows, headline=headline)
+    publish.write(name, table.title, header, rows, headline=headline)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 import torch
 from rich.console import Console
 from rich.progress import track as progress_track
@@ -210,7 +210,7 @@ def grid(a) -> None:
         band = f"the truth inside its 5-95% band on {100 * np.mean(e['band']):.0f}% of them (nominal 90%), mean width {np.mean(e['width']):.2f} deg" if e["band"] else "no band"
         notes.append(f"{m}: an angle on {100 * e['covered'] / max(1, e['frames']):.1f}% of the gap frames; {band}")
         c.print(notes[-1])
-    results.write("repair-grid" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *results.from_rich(t), notes=[f"- {n}" for n in notes])
+    publish.write("repair-grid" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *publish.from_rich(t), notes=[f"- {n}" for n in notes])
 
 
 def print_frame_quality(frames: dict) -> None:
@@ -277,7 +277,7 @@ def main():
     note = (f"autoencoder round trip on {ae['crops']} crops of {len(clean)} clean held-out logs: ArUco reads {ae['read']}/{ae['crops']}, "
             f"angle error mean {ae['err_mean']:.2f} deg, 95% {ae['err_p95']:.2f} deg" if ae["err_mean"] is not None else f"autoencoder: {ae}")
     c.print(note)
-    results.write("repair" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *results.from_rich(t), notes=[note])
+    publish.write("repair" + ("" if a.camera == "ideal" else f"-{a.camera}"), t.title, *publish.from_rich(t), notes=[note])
 
 
 if __name__ == "__main__":

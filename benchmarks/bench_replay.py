@@ -19,7 +19,7 @@ import os
 import time
 
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from rich.console import Console
 from rich.progress import track
 from rich.table import Table
@@ -94,9 +94,9 @@ def main():
     c.print(t)
     speed = f"replay speed: {steps / secs:.0f} control steps/s on one core = {steps / secs / 30.0:.1f}x real time (30 FPS), over every run above"
     c.print(speed)
-    header, rows = results.from_rich(t)
+    header, rows = publish.from_rich(t)
     policy = {r[1]: r[2] for r in rows if r[0] == "policy"}
-    results.write("replay", t.title, header, rows, notes=[speed], headline=[
+    publish.write("replay", t.title, header, rows, notes=[speed], headline=[
         (f"Replay, the shipped policy: RMSE of the block's yaw against the target, {a.logs} L2 sines / {a.logs} random trajectories",
          " / ".join(policy.get(f, "-") + " deg" for f in families)),
         ("Replay speed on one core, against real time", f"{steps / secs / 30.0:.1f}x")])

@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from rich.console import Console
 from rich.table import Table
 
@@ -130,7 +130,7 @@ def main():
                 table.add_row(label, f"{s_fps:.1f}", f"{s_mb:.0f}", f"{l_fps:.1f}", f"{l_mb:.0f}", f"{l_fps / s_fps:.2f}x", f"{l_mb / s_mb:.2f}x")
                 Console(width=160).print(f"{label}: done ({l_secs:.0f} s on the long log)")
         Console(width=160).print(table)
-        results.write(f"scale-{a.minutes:g}min", table.title, *results.from_rich(table))
+        publish.write(f"scale-{a.minutes:g}min", table.title, *publish.from_rich(table))
     finally:
         if a.keep is None:
             shutil.rmtree(tmp, ignore_errors=True)

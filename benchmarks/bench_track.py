@@ -17,7 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import results  # this folder: results/<name>.md
+import publish  # this folder: writes results/<name>.md
 from rich.console import Console
 from rich.progress import track as progress
 from rich.table import Table
@@ -70,9 +70,9 @@ def main():
             row.append(f"{rm.mean():.3f} ({rm.max():.3f}) / {min(r['found'] for r in got):.1%} / {sum(r['false'] for r in got)}")
         t.add_row(*row)
     Console(width=160).print(t)
-    header, rows = results.from_rich(t)
+    header, rows = publish.from_rich(t)
     every = {n: np.array([r["rmse"] for r in res if r["camera"] == n]) for n in names}
-    results.write("track", t.title, header, rows, headline=[
+    publish.write("track", t.title, header, rows, headline=[
         (f"Tracking on {len(every['ideal'])} clean sim sessions per camera: RMSE against the IMU, mean (worst), ideal / realistic camera",
          f"{every['ideal'].mean():.3f} ({every['ideal'].max():.3f}) / {every['realistic'].mean():.3f} ({every['realistic'].max():.3f}) deg")])
 
