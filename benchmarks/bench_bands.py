@@ -62,16 +62,16 @@ def one(job: dict) -> dict:
                                       "covered": int(np.sum(has & (truth >= lo_) & (truth <= hi_))), "width": float(np.nansum(hi_ - lo_))}
         row[f"levels-{mode}"] = _levels(keep[0], cfg, truth, s, e, row[f"validation-{mode}"]) if keep else {}
         # each method's errors on each stretch (against the tracked angle), for offline study of the choice rule
-        row[f"stretches-{mode}"] = {m: [np.round(e_[k][0], 4).tolist() for k in sorted(e_)] for m, e_ in keep[0].errors.items()} if keep else {}
+        row[f"stretches-{mode}"] = {m: [np.round(e_[k][0], 4).tolist() for k in sorted(e_)] for m, e_ in keep[0].validation.errors.items()} if keep else {}
         rep.unlink()
     for p in files:
         p.unlink()
     return row
 
 
-def _levels(val, cfg, truth, s: int, e: int, report: list) -> dict:
+def _levels(kept, cfg, truth, s: int, e: int, report: list) -> dict:
     """{method: [[covered, banded] per LEVELS]}: each method's band re-made at each nominal
-    coverage from what its pass made it of (calibrate.bands on val.real), scored on [s, e);
+    coverage from what its pass made it of (calibrate.bands on kept.fills; kept: repair.Kept), scored on [s, e);
     auto's by calibrate.auto as the pass made it (report: the pass's validation record)."""
     import copy
     from dataclasses import replace
@@ -79,13 +79,14 @@ def _levels(val, cfg, truth, s: int, e: int, report: list) -> dict:
     from dettools.repair.bands import calibrate
 
     out = {}
-    for m, parts in val.real.items():
-        got = [calibrate.bands(val, m, *parts, replace(cfg, coverage=c))[:2] for c in LEVELS]
+    val = kept.validation
+    for m, f in kept.fills.items():
+        got = [calibrate.bands(val, m, f, replace(cfg, coverage=c))[:2] for c in LEVELS]
         out[m] = [[int(np.sum((truth >= lo[s:e]) & (truth <= hi[s:e]))), int(np.sum(~np.isnan(lo[s:e])))] for lo, hi in got]
-    n = len(next(iter(val.real.values()))[0])
+    n = len(next(iter(kept.fills.values())).fill)
     out["auto"] = []
     for c in LEVELS:
-        _, (lo, hi, _), _ = calibrate.auto(val, copy.deepcopy(report), replace(cfg, coverage=c), n)
+        _, (lo, hi, _), _ = calibrate.auto(val, kept.fills, copy.deepcopy(report), replace(cfg, coverage=c), n)
         out["auto"].append([int(np.sum((truth >= lo[s:e]) & (truth <= hi[s:e]))), int(np.sum(~np.isnan(lo[s:e])))])
     return out
 

@@ -56,6 +56,8 @@ def report(logs, out, jobs, force, ray):
 @click.option("--per-cell", type=click.IntRange(1, 100), default=5, help="Sim sessions per cell (the paper's five).")
 @click.option("--seed", type=int, default=40000, help="Seed of the first sim session (the training logs use 10000-10023).")
 @click.option("--samples", type=click.IntRange(1, 64), default=8, help="Diffusion and csdi draws per gap.")
+@click.option("--stretches", type=click.IntRange(0, 100), default=6,
+              help="The repair's self-validation stretches per interval (0: bands and auto's choice from the shipped reference).")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="A diffusion model from `det train` (default: the shipped one).")
 @click.option("--policy", type=click.Path(dir_okay=False), default=None, help="A replay policy from `det train-policy` (default: the shipped one).")
 @click.option("--evidence/--no-evidence", default=True,

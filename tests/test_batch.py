@@ -100,8 +100,8 @@ def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path, monk
         from dettools.experiment import ExperimentConfig
         from dettools.experiment import run as run_experiment
 
-        exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, steps=2, methods=("spline", "diffusion"),
-                                              evidence=False, ray="auto"), tmp_path / "exp")  # Ray's path, not the evidence's: one protocol
+        exp = run_experiment(ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=1, steps=2, stretches=0,
+                                              methods=("spline", "diffusion"), evidence=False, ray="auto"), tmp_path / "exp")  # Ray's path, not the evidence's: one protocol
         assert exp["failed"] == [] and len(list((tmp_path / "exp" / "logs" / "durations").glob("*.mcap"))) == 3
         again = run_batch(detect.run, logs, tmp_path / "ray" / "fdd", detect.DEFAULT, cfg)
         assert again["skipped"] == 3 and again["done"] == 0

@@ -14,6 +14,7 @@ from dettools import __version__
 from dettools.cli import main
 from dettools.errors import ConfigError, OutputError
 from dettools.experiment import EXPERIMENTS, PAPER, ExperimentConfig, interval, plan, run
+from dettools.repair.config import RepairConfig
 
 
 def test_plan_crosses_each_experiments_cells_with_unique_seeds():
@@ -62,13 +63,18 @@ def test_config_says_what_it_expected():
         ExperimentConfig(names=("speed",))
     with pytest.raises(ConfigError, match="diffusion"):
         ExperimentConfig(methods=("spline",))
+    with pytest.raises(ConfigError, match=r"stretches.*in \[0, 100\]"):
+        ExperimentConfig(stretches=-1)
+    assert ExperimentConfig().stretches == RepairConfig().stretches  # the experiment repairs as `det repair` does by default
 
 
 @pytest.fixture(scope="module")
 def small_run(sim_log, tmp_path_factory):
-    """durations on the 100-frame fixture log, three methods, two samples of 2 steps, two workers."""
+    """durations on the 100-frame fixture log, three methods, two samples of 2 steps, two workers;
+    no self-validation (its bands are tested in test_repair_calibrate: here, the bands from the
+    shipped reference)."""
     out = tmp_path_factory.mktemp("exp") / "durations"
-    cfg = ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=2, steps=2, methods=("spline", "fft", "diffusion"), jobs=2)
+    cfg = ExperimentConfig(names=("durations",), logs=(str(sim_log),), samples=2, steps=2, stretches=0, methods=("spline", "fft", "diffusion"), jobs=2)
     res = run(cfg, out)
     return out, res
 

@@ -76,12 +76,19 @@ def test_the_flush_boundaries_are_a_flush_window_apart_in_log_time(full):
 def test_sigkill_at_random_moments_keeps_every_message_up_to_the_last_flush(full, tmp_path):
     """Killed anywhere, the recording gives back exactly the messages up to a flush boundary
     (in log time), never fewer than what was on disk just before the kill, in order, with
-    nothing changed. Half the kills wait until the file has grown past its first flush."""
+    nothing changed. Half the kills wait until the file has grown past its first flush. The
+    trials run four at a time (each mostly waits on the recorder's real-time pacing)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     _, ref, bounds = full
     rng = random.Random(7)
-    kept = 0
-    for trial in range(12):
-        out = tmp_path / f"k{trial}.mcap"
+    waits = [rng.uniform(0.0, 1.5) for _ in range(12)]
+
+    def trial(k: int) -> bool:
+        """One recording killed at waits[k]: whether it kept something."""
+        d = tmp_path / f"t{k}"
+        d.mkdir()
+        out = d / "k.mcap"
         part = partial_path(out)
         cmd = [sys.executable, "-m", "dettools", "record", "--source", "sim", "--realtime", "--seconds", str(REC["seconds"]), "--width", "96",
                "--height", "96", "--seed", str(REC["seed"]), "-o", str(out)]
@@ -89,23 +96,25 @@ def test_sigkill_at_random_moments_keeps_every_message_up_to_the_last_flush(full
         while not part.exists():
             assert proc.poll() is None, "the recorder ended before it opened its file"
             time.sleep(0.002)
-        if trial % 2:  # wait until the first flush is on disk
-            while proc.poll() is None and not _recovered(_snapshot(part, tmp_path), tmp_path / "snap.fixed.mcap"):
+        if k % 2:  # wait until the first flush is on disk
+            while proc.poll() is None and not _recovered(_snapshot(part, d), d / "snap.fixed.mcap"):
                 time.sleep(0.05)
-        time.sleep(rng.uniform(0.0, 1.5))
-        snap = _snapshot(part, tmp_path)  # what was on disk just before the kill
+        time.sleep(waits[k])
+        snap = _snapshot(part, d)  # what was on disk just before the kill
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         if out.exists():  # the recording finished before the kill
             assert _messages(out) == ref and not part.exists()
-            kept += 1
-            continue
-        before = _recovered(snap, tmp_path / "snap.fixed.mcap")
-        got = _recovered(part, tmp_path / f"r{trial}.mcap")
+            return True
+        before = _recovered(snap, d / "snap.fixed.mcap")
+        got = _recovered(part, d / "r.mcap")
         assert got == ref[: len(got)]  # a prefix of the real session: nothing changed, no holes
-        assert len(got) in bounds | {0}, (trial, len(got), sorted(bounds))  # it ends at a flush
-        assert len(got) >= len(before), (trial, len(got), len(before))  # nothing on disk was lost
-        kept += len(got) > 0
+        assert len(got) in bounds | {0}, (k, len(got), sorted(bounds))  # it ends at a flush
+        assert len(got) >= len(before), (k, len(got), len(before))  # nothing on disk was lost
+        return len(got) > 0
+
+    with ThreadPoolExecutor(4) as pool:
+        kept = sum(pool.map(trial, range(12)))
     assert kept >= 6  # every kill after the first flush (half of them) kept something
 
 

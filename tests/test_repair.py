@@ -24,7 +24,7 @@ def rmse(est, truth) -> float:
 
 
 def repair_angles(src, methods, out, force=False):
-    return angles.run(src, out, RepairConfig(methods=tuple(methods), evidence="none"), force=force)  # the interval lost: known fills
+    return angles.run(src, out, RepairConfig(methods=tuple(methods), evidence="none"), force=force)[0]  # the interval lost: known fills
 
 
 def test_the_baselines_are_the_registrys_angle_methods():
@@ -92,12 +92,24 @@ def test_the_gp_fits_a_long_window_on_thinned_samples_and_conditions_on_all(monk
 
 
 def test_paper_fft_is_one_pass_and_iterating_helps_on_l2():
-    """At gamma = 0.01 the single pass fills the 1 s gap near the mean (about 25 deg off, as the
-    paper's Table III has FFT at 22-25 deg); Gerchberg-Papoulis iterations recover the sine."""
+    """At gamma = 0.01 the single pass fills a 1 s gap near the mean (up to 25 deg off, as the
+    paper's Table III has FFT at 22-25 deg); Gerchberg-Papoulis iterations recover the sine. Over
+    14 gap positions across the sine (pooled RMSE): fft-iterative 3.65 deg, fft 16.1, the last
+    valid angle held 15.7, the gap's own mean (an oracle: it knows the hidden truth) 7.9. A
+    straight line across the gap does about as well as the iterations (4.1): the bound is not
+    set against it."""
     truth = 20 * np.sin(2 * np.pi * 0.01 * np.arange(150))
     y = truth + np.random.default_rng(0).normal(0, 0.5, 150)
-    err = {m: np.sqrt(np.mean((METHODS[m](T[~GAP], y[~GAP], T[GAP]) - truth[GAP]) ** 2)) for m in ("fft", "fft-iterative")}
-    assert err["fft"] > 15 and err["fft-iterative"] < 8
+    sq = {"fft": [], "fft-iterative": [], "held": [], "mean": []}
+    for s in range(30, 100, 5):
+        gap = (np.arange(150) >= s) & (np.arange(150) < s + 30)
+        for m in ("fft", "fft-iterative"):
+            sq[m].append((METHODS[m](T[~gap], y[~gap], T[gap]) - truth[gap]) ** 2)
+        sq["held"].append((y[s - 1] - truth[gap]) ** 2)
+        sq["mean"].append((truth[gap].mean() - truth[gap]) ** 2)
+    err = {m: float(np.sqrt(np.mean(np.concatenate(v)))) for m, v in sq.items()}
+    assert err["fft"] > 10, err  # the one pass falls to the mean
+    assert err["fft-iterative"] < 0.5 * min(err["fft"], err["held"], err["mean"]), err
 
 
 def test_stronger_baselines_beat_the_papers_on_a_faster_sine():

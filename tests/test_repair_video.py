@@ -77,7 +77,15 @@ def test_every_frame_written_and_valid_frames_untouched(tracked, tiny, tmp_path)
 
     got = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame in inside]
     assert {b.frame for b in got} == inside
-    assert all(b.low_deg <= b.angle_deg <= b.high_deg and b.band in ("log", "reference") for b in got)
+    assert all(b.band in ("log", "reference") for b in got)
+    # the band is centred on the angle (fill -+ h), and h is at least the tracked angle's own
+    # error at the coverage (calibrate.Calibration.band: the floor the self-validation cannot see)
+    from scipy.stats import norm
+
+    from dettools.repair.bands.calibrate import TARGET_VARIANCE
+
+    floor = norm.ppf(0.95) * np.sqrt(TARGET_VARIANCE)
+    assert all(abs((b.low_deg + b.high_deg) / 2 - b.angle_deg) < 1e-6 and (b.high_deg - b.low_deg) / 2 >= floor - 1e-9 for b in got)
     assert all(b.samples is not None for b in got)
     outside = [decode_angle(m.data) for m in msgs if decode_angle(m.data).frame not in inside]
     assert all(b.low_deg is None and b.band is None for b in outside)

@@ -3,9 +3,10 @@ session with a 1 s lighting anomaly at known frames, detected, tracked, repaired
 learned methods and replayed on the robot by the shipped policy.
 
 Each model must beat what a trivial answer scores on the same log: a repaired angle closer to
-the IMU inside the interval than the last valid angle held, and a replay closer to the IMU
-than a hand that stays still. The bounds sit between the two (the constant answers' RMSE is
-computed here and checked to fail them), so a model that drew nothing useful cannot pass."""
+the IMU inside the interval than a straight line across it, the last valid angle held, or the
+interval's own mean of the IMU, and a replay closer to the IMU than a hand that stays still.
+The bounds sit between the two (the trivial answers' RMSE is computed here and checked to fail
+them), so a model that drew nothing useful cannot pass."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ from dettools.log.reader import LogReader
 
 S, E = 40, 70  # the anomaly: frames 40..69 of a 120-frame session (1 s at 30 FPS)
 LEARNED = registry.LEARNED_METHODS
-REPAIR_BOUND_DEG = 8.0  # the learned methods; holding the last valid angle scores about 14 here
+# the learned methods (about 1.5-2.1 deg here); a straight line across the interval scores
+# about 2.6, its own mean of the IMU 7.7, the last valid angle held 14
+REPAIR_BOUND_DEG = 2.4
 REPLAY_BOUND_DEG = 3.0  # the shipped policy; a still hand scores about 12 here
 
 
@@ -72,11 +75,16 @@ def test_the_learned_repair_follows_the_imu_where_a_held_angle_does_not(pipeline
     assert len(t) == len(ft) and np.array_equal(t, ft)  # one angle per frame, the gap filled
     assert np.isfinite(a).all()
     inside = slice(S, E)
-    held = ac[tc < ft[S]][-1]  # the trivial fill: the last valid tracked angle, held
-    hold_rmse = _rmse(np.full(E - S, held), imu[inside])
+    before, after = tc < ft[S], tc >= ft[E - 1]
+    trivial = {  # the trivial fills, each of which must fail the bound
+        "held": np.full(E - S, ac[before][-1]),  # the last valid tracked angle, held
+        "linear": np.interp(ft[inside], [tc[before][-1], tc[after][0]], [ac[before][-1], ac[after][0]]),  # a line across the interval
+        "mean": np.full(E - S, imu[inside].mean()),  # the interval's own mean (an oracle)
+    }
+    scores = {k: _rmse(v, imu[inside]) for k, v in trivial.items()}
     got = _rmse(a[inside], imu[inside])
-    assert hold_rmse > REPAIR_BOUND_DEG, f"the log no longer tells a model from a constant ({hold_rmse:.2f} deg)"
-    assert got < REPAIR_BOUND_DEG, f"{method}: RMSE {got:.2f} deg against the IMU in {S}:{E} (a held angle: {hold_rmse:.2f})"
+    assert min(scores.values()) > REPAIR_BOUND_DEG, f"the log no longer tells a model from a trivial fill ({scores})"
+    assert got < REPAIR_BOUND_DEG, f"{method}: RMSE {got:.2f} deg against the IMU in {S}:{E} (the trivial fills: {scores})"
 
 
 @pytest.mark.parametrize("method", ("diffusion", "regress"))

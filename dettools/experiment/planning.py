@@ -17,6 +17,7 @@ from dettools import registry, topics
 from dettools.errors import ConfigError, InputError, check
 from dettools.inject import PAPER_INTERVALS
 from dettools.log.reader import LogReader
+from dettools.repair.config import RepairConfig
 
 DURATIONS = tuple(PAPER_INTERVALS)  # s: the paper's 0.5, 1 and 1.5
 # Each experiment (registry.EXPERIMENTS, in its order): the cells it crosses, the dimension its
@@ -36,7 +37,9 @@ class ExperimentConfig:
     names: the experiments (registry.EXPERIMENTS). per_cell: sim sessions per cell (the paper's
     five). seed: the first sim session's seed; sessions and anomalies are drawn from it, far from
     the training logs' 10000-10023 and the benchmarks' seeds. samples: diffusion and csdi draws
-    per gap (their median is the angle). steps: diffusion sampling steps.
+    per gap (their median is the angle). steps: diffusion sampling steps. stretches: the
+    repair's self-validation stretches per interval (0: every band and auto's choice from the
+    shipped reference).
     methods: the repair methods, diffusion among them (the Human and Robot columns follow it).
     model, policy: a diffusion model and a replay policy instead of the shipped ones. evidence:
     also repair every log with the evidence inside the intervals (`det repair --evidence
@@ -51,6 +54,7 @@ class ExperimentConfig:
     seed: int = 40000
     samples: int = 8
     steps: int = 20
+    stretches: int = RepairConfig.stretches
     methods: tuple[str, ...] = registry.METHODS
     model: str | None = None
     policy: str | None = None
@@ -65,6 +69,7 @@ class ExperimentConfig:
         check(self.seed >= 0, "seed", ">= 0", self.seed)
         check(1 <= self.samples <= 64, "samples", "in [1, 64]", self.samples)
         check(1 <= self.steps <= 1000, "steps", "in [1, 1000]", self.steps)
+        check(0 <= self.stretches <= 100, "stretches", "in [0, 100]", self.stretches)
         check(1 <= self.jobs <= 64, "jobs", "in [1, 64]", self.jobs)
         check("diffusion" in self.methods and set(self.methods) <= set(registry.METHODS), "methods",
               f"diffusion (the Human and Robot columns follow it) and any of {', '.join(registry.METHODS)}", self.methods)

@@ -43,7 +43,7 @@ def _repair(src: Path, dest: Path, cfg: ExperimentConfig, seed: int, work: Path,
     from dettools import repair
     from dettools.repair.config import RepairConfig
 
-    opts = {"samples": cfg.samples, "steps": cfg.steps, "seed": seed, "evidence": evidence}
+    opts = {"samples": cfg.samples, "steps": cfg.steps, "stretches": cfg.stretches, "seed": seed, "evidence": evidence}
     if cfg.model:  # auto chooses among the first pass's angle methods (a given model's diffusion is the second pass)
         others = work / f"others-{evidence}.mcap"
         rest = tuple(m for m in cfg.methods if m != "diffusion")

@@ -38,6 +38,16 @@ class Shared:
     validation: object = None
 
 
+@dataclass
+class Kept:
+    """What run() hands to `keep` (det calibrate, bench_bands): the self-validation
+    (bands.validate.Validation, every method's errors on its stretches) and {method:
+    bands.calibrate.Fill}, what each method's band on the log's own frames was made from."""
+
+    validation: object
+    fills: dict
+
+
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, keep: list | None = None) -> list[dict]:
     """Write `dest`: `src` plus /angle/<method> for every method of cfg (and
     /camera/repaired/<method> for the frame methods). Each frame method is one pass over the
@@ -48,8 +58,8 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
 
     Returns one dict per method, in cfg's order of passes: {"method", "topic", "filled",
     "valid"} for an angle method, {"method", "intervals", "frames_repaired", "marker_read",
-    "samples", and the alignment fit} for a frame method. keep: a list the self-validation
-    (validate.Validation, every method's errors on its stretches) is appended to (det calibrate)."""
+    "samples", and the alignment fit} for a frame method. keep: a list a Kept is appended to
+    (where the log has a self-validation)."""
     from dataclasses import replace
 
     from dettools.errors import OutputError
@@ -70,8 +80,7 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
     try:
         shared = _shared(r, src, cfg) if r is not None else Shared()
         ev, val = shared.evidence, shared.validation
-        if keep is not None and val is not None:
-            keep.append(val)
+        fills = {}  # {method: calibrate.Fill}, as each pass returns it
         angle_cfg = replace(cfg, methods=angle, model=None) if angle else None
         merge = bool(frame and angle) and val is not None  # val None: _shared found the log lacking, and a pass says what
         for m in frame[:-1] if merge else frame:  # each frame method a pass of its own, the last onto dest (or the merged pass's input)
@@ -79,13 +88,19 @@ def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = F
             if step_dest != dest:
                 temps.append(step_dest)
             with scratch(*temps):  # the logs between the passes are not fsynced (LogWriter)
-                results.append({"method": m, **video.run(step_src, step_dest, replace(cfg, methods=(m,)), force=True, progress=progress, origin=src, evidence=ev, val=val)})
+                got, fills[m] = video.run(step_src, step_dest, replace(cfg, methods=(m,)), force=True, progress=progress, origin=src, evidence=ev, val=val)
+                results.append({"method": m, **got})
             step_src = step_dest
         if merge:  # the last frame method and the angle methods: two passes in one copy of the log
             log = r if step_src == src else step_src  # the reader that gathered what the passes share, where it reads this log
-            results += _merged(log, dest, replace(cfg, methods=(frame[-1],)), angle_cfg, progress, src, shared)
+            got, more = _merged(log, dest, replace(cfg, methods=(frame[-1],)), angle_cfg, progress, src, shared, fills)
         elif angle:
-            results += angles.run(step_src, dest, angle_cfg, force=True, origin=src, evidence=ev, val=val)
+            got, more = angles.run(step_src, dest, angle_cfg, force=True, origin=src, evidence=ev, val=val, frames=fills)
+        if angle:
+            results += got
+            fills.update(more)
+        if keep is not None and val is not None:
+            keep.append(Kept(val, fills))
     finally:
         for t in temps:
             if t.exists():
@@ -106,10 +121,11 @@ def _open(src: Path):
         return None
 
 
-def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progress, origin: Path, shared: Shared) -> list[dict]:
+def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progress, origin: Path, shared: Shared, fills: dict) -> tuple[list[dict], dict]:
     """The pass of frame method `one` and the pass of the angle methods of angle_cfg, from `log`
     (a path, or an open LogReader of it) to `dest` in one copy of it (Pass.write), with what
-    _shared gathered."""
+    _shared gathered and the earlier frame methods' `fills`: (the results, {method:
+    calibrate.Fill} of method `one` and of the angle methods)."""
     from dettools.log.passes import Pass
     from dettools.repair.frames import video
     from dettools.repair.series import angles
@@ -117,10 +133,11 @@ def _merged(log, dest: Path, one: RepairConfig, angle_cfg: RepairConfig, progres
     ev, val = shared.evidence, shared.validation
     v, a, mod = video.claims(one), angles.claims(angle_cfg), video.model(one)
     with Pass(log, dest, "det repair", reads=v["reads"], needs=v["needs"] | a["needs"], adds=v["adds"] + a["adds"], force=True, origin=origin) as p:
-        plans = [video.prepare(p, one, mod, progress, ev, val), angles.prepare(p, angle_cfg, ev, val)]
-        p.write(plans)
-    (method,) = one.frame_methods
-    return [{"method": method, **plans[0].result}, *plans[1].result]
+        (method,) = one.frame_methods
+        frame_plan, fill = video.prepare(p, one, mod, progress, ev, val)
+        angle_plan, more = angles.prepare(p, angle_cfg, ev, val, {**fills, method: fill})
+        p.write([frame_plan, angle_plan])
+    return [{"method": method, **frame_plan.result}, *angle_plan.result], {method: fill, **more}
 
 
 def _shared(r, src: Path, cfg: RepairConfig) -> Shared:

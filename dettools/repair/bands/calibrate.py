@@ -52,6 +52,17 @@ MIN_STRETCHES = 3  # self-validation stretches an interval needs to calibrate on
 REFERENCE = shipped("sim-calibration").with_suffix(".json")
 
 
+@dataclass(frozen=True)
+class Fill:
+    """What a method's band on the log's own frames is made from, each (n,) over the log's
+    frames: its fill (deg, NaN where it has none), the scale s_i of its scores (1 for a method
+    without a spread) and the distance to its nearest observed frame (distance())."""
+
+    fill: np.ndarray
+    scale: np.ndarray
+    dist: np.ndarray
+
+
 def distance(observed: np.ndarray) -> np.ndarray:
     """(n,) frames from each frame to the nearest observed one (0 on one; n where none is)."""
     n = len(observed)
@@ -169,10 +180,11 @@ def calibration(val, method: str, j: int, evidence: str) -> Calibration | None:
     return reference(method, evidence)
 
 
-def bands(val, method: str, fill: np.ndarray, scale: np.ndarray, dist: np.ndarray, cfg) -> tuple[np.ndarray, np.ndarray, list]:
+def bands(val, method: str, f: Fill, cfg) -> tuple[np.ndarray, np.ndarray, list]:
     """(low (n,), high (n,) deg, the band's source per frame: "log", "reference" or None) of
-    `method` on every frame of val's intervals, at cfg.coverage; NaN and None elsewhere, and on
-    an interval where no calibration claims the coverage."""
+    `method`'s Fill `f` on every frame of val's intervals, at cfg.coverage; NaN and None
+    elsewhere, and on an interval where no calibration claims the coverage."""
+    fill, scale, dist = f.fill, f.scale, f.dist
     n = len(fill)
     lo, hi, src = np.full(n, np.nan), np.full(n, np.nan), [None] * n
     for j, (s, e) in enumerate(val.intervals):
@@ -231,13 +243,13 @@ def blend(val, j: int, cands: list[str]) -> tuple[dict, Calibration] | None:
     return _weights(errs, list(range(len(ks)))), cal
 
 
-def auto(val, report: list, cfg, n: int, bands_: dict | None = None):
+def auto(val, fills: dict[str, Fill], report: list, cfg, n: int, bands_: dict | None = None):
     """(auto's fill (n,), its band (low, high, source), the method per frame: BLEND or the
     candidate's name): on the frames nearest interval j, the combination of blend() where it has
     one (its weights added to report[j] as "weights", "chosen" BLEND), else the candidate
     report[j]["chosen"] names with its band (bands_: {method: bands()}, made here where not
-    given). Every candidate's (fill, scale, dist) is in val.real."""
-    cands = [c for c in cfg.candidates if c in val.real]
+    given). fills: {method: Fill} of every candidate this log has."""
+    cands = [c for c in cfg.candidates if c in fills]
     fill, lo, hi = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     src, pick = [None] * n, [None] * n
     if not val.intervals or not cands:
@@ -250,8 +262,8 @@ def auto(val, report: list, cfg, n: int, bands_: dict | None = None):
         if got is not None:
             w, cal = got
             report[j].update(chosen=BLEND, chosen_by="log", weights={c: round(v, 4) for c, v in w.items()})
-            fill[idx] = _mix({c: val.real[c][0][idx] for c in w}, w)
-            d = np.min([val.real[c][2][s:e] for c in w], axis=0)
+            fill[idx] = _mix({c: fills[c].fill[idx] for c in w}, w)
+            d = np.min([fills[c].dist[s:e] for c in w], axis=0)
             lo_j, hi_j = cal.band(fill[s:e], np.ones(e - s), d, cfg.coverage)
             if np.isfinite(lo_j).all():
                 lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, ["log"] * (e - s)
@@ -259,8 +271,8 @@ def auto(val, report: list, cfg, n: int, bands_: dict | None = None):
                 pick[i] = BLEND
             continue
         c = report[j]["chosen"] if report[j]["chosen"] in cands else cands[0]
-        b = bands_[c] if bands_ is not None and c in bands_ else bands(val, c, *val.real[c], cfg)
-        fill[idx] = val.real[c][0][idx]
+        b = bands_[c] if bands_ is not None and c in bands_ else bands(val, c, fills[c], cfg)
+        fill[idx] = fills[c].fill[idx]
         lo[s:e], hi[s:e], src[s:e] = b[0][s:e], b[1][s:e], b[2][s:e]
         for i in idx:
             pick[i] = c

@@ -63,7 +63,7 @@ def _errors(job: tuple) -> dict:
         keep: list = []
         repair.run(path, Path(tmp) / f"{Path(path).stem}-{mode}.mcap", replace(cfg, evidence=mode), force=True, keep=keep)
         Path(tmp, f"{Path(path).stem}-{mode}.mcap").unlink()
-        val = keep[0] if keep else None
+        val = keep[0].validation if keep else None
         out[mode] = {} if val is None else {m: [np.concatenate([e[k][x] for k in e]) for x in range(3)] for m, e in val.errors.items() if e}
     return out
 

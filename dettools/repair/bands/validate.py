@@ -136,9 +136,7 @@ class Stretch:
 class Validation:
     """The self-validation of one log: its intervals [(S, E)], the kind each shows, the
     stretches, and per method the errors scored on them: errors[method][k] = (err, scale, dist),
-    each (b - a,) for stretch k (NaN error where the log has no tracked angle); and per method
-    what its band on the log's own frames was made from, real[method] = (fill, scale, dist),
-    each (n,) (a benchmark re-bands them at other coverages). shared[j]: the interval whose
+    each (b - a,) for stretch k (NaN error where the log has no tracked angle). shared[j]: the interval whose
     stretches interval j takes (the first of the same length and kind: the same stretches, so
     they are degraded and filled once; None: each its own)."""
 
@@ -146,7 +144,6 @@ class Validation:
     kinds: list[str]
     stretches: list[Stretch]
     errors: dict[str, dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]] = field(default_factory=dict)
-    real: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     shared: list[int] | None = None
 
     def of(self, j: int) -> list[int]:

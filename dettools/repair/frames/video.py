@@ -91,18 +91,19 @@ class _Model:
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
-        evidence=None, val=None) -> dict:
+        evidence=None, val=None) -> tuple[dict, calibrate.Fill]:
     """Write `dest`: `src` plus /camera/repaired/<method> and /angle/<method> for cfg's one frame
     method, its angle on each anomalous frame with the calibrated band (calibrate.py: the
     method repairs each self-validation stretch of `val` too, and is scored there). origin: the
     log the provenance names, when `src` is an intermediate of repair.run; evidence, val: the
     Evidence and the validate.Validation repair.run gathered once for every pass (None:
-    gathered here). progress(done, total) over the two passes through the frames (read, write)."""
+    gathered here). progress(done, total) over the two passes through the frames (read, write).
+    Returns (what the pass reports, the method's calibrate.Fill: what `auto` combines)."""
     mod = model(cfg)  # a bad model is refused before the log is read
     with Pass(src, dest, "det repair", force=force, origin=origin, **claims(cfg)) as p:
-        plan = prepare(p, cfg, mod, progress, evidence, val)
+        plan, fill = prepare(p, cfg, mod, progress, evidence, val)
         p.write([plan])
-    return plan.result
+    return plan.result, fill
 
 
 def model(cfg: RepairConfig) -> _Model:
@@ -120,9 +121,10 @@ def claims(cfg: RepairConfig) -> dict:
     return {"reads": {topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, "needs": needs, "adds": [topics.repaired_image(method), topics.angle(method)]}
 
 
-def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=None, val=None) -> Plan:
+def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=None, val=None) -> tuple[Plan, calibrate.Fill]:
     """The repair of cfg's one frame method with its model `mod` (model()) on the log of the open
-    pass `p` (run's work before its copy): its Plan, writing the repaired frames and their angles."""
+    pass `p` (run's work before its copy): its Plan, writing the repaired frames and their
+    angles, and the Fill its bands were made from."""
     (method,) = cfg.frame_methods
     img_topic, ang_topic = topics.repaired_image(method), topics.angle(method)
     r = p.reader
@@ -143,9 +145,8 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     if val.stretches:
         _validate(val, method, mod.parts(seed_offset=1), track, kept, yaw, fit, ang)
     kept.clear()
-    fill = np.array([np.nan if a is None else a.angle for a in ang])
-    val.real[method] = (fill, np.ones(n), calibrate.distance(seen))
-    lo, hi, band = calibrate.bands(val, method, *val.real[method], cfg)
+    fill = calibrate.Fill(np.array([np.nan if a is None else a.angle for a in ang]), np.ones(n), calibrate.distance(seen))
+    lo, hi, band = calibrate.bands(val, method, fill, cfg)
     ang = [None if a is None else replace(a, low=None if np.isnan(lo[i]) else float(lo[i]), high=None if np.isnan(hi[i]) else float(hi[i]), band=band[i])
            for i, a in enumerate(ang)]
     params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
@@ -157,7 +158,7 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     inside = [i for s, e in intervals for i in range(s, e)]
     read = sum(1 for i in inside if ang[i] is not None and ang[i].count != 0)
     result = {"intervals": len(intervals), "frames_repaired": len(inside), "marker_read": read, "samples": mod.samples, **fit}
-    return Plan(params, (img_topic, ang_topic), _writes((img_topic, ang_topic), written, ang, progress), result, models=(mod.path,), size_factor=2)
+    return Plan(params, (img_topic, ang_topic), _writes((img_topic, ang_topic), written, ang, progress), result, models=(mod.path,), size_factor=2), fill
 
 
 def _repair(mod: _Model, intervals: list, track: MarkerState, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:

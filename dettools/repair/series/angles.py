@@ -186,21 +186,23 @@ def validation(r, log, cfg: RepairConfig, angle, valid) -> validate.Validation:
     return validate.prepare(r, angle, valid, cfg.stretches, cfg.evidence != "none", cfg.seed)
 
 
-def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,
-        evidence=None, val: validate.Validation | None = None) -> list[dict]:
+def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, origin: str | Path | None = None,
+        evidence=None, val: validate.Validation | None = None, frames: dict | None = None) -> tuple[list[dict], dict]:
     """Write `dest`: `src` plus /angle/<method> for each of cfg's angle methods, in one pass (and
     /repair/evidence with evidence 'auto'), each message on an anomalous frame with its
     calibrated band (calibrate.py, from the self-validation `val`: every angle method's errors
     are scored here, a frame method's were by its own pass). `auto` combines, per interval, the
-    candidates by their self-validated errors (calibrate.auto; a frame method's fill read from
-    `src`, where its pass wrote it). csdi takes cfg.csdi_model (default: the shipped one) and draws
-    cfg.draws("csdi") fills. origin: the log the provenance names, when `src` is an
-    intermediate of repair.run; evidence, val: what repair.run gathered once for every pass.
+    candidates by their self-validated errors (calibrate.auto; a frame method's fill as its
+    pass gave it in `frames`, {method: calibrate.Fill}, or else read from `src`). csdi takes
+    cfg.csdi_model (default: the shipped one) and draws cfg.draws("csdi") fills. origin: the log
+    the provenance names, when `src` is an intermediate of repair.run; evidence, val: what
+    repair.run gathered once for every pass. Returns (one dict per method, {method:
+    calibrate.Fill} of every method the bands were made for).
     """
     with Pass(src, dest, "det repair", force=force, origin=origin, **claims(cfg)) as p:
-        plan = prepare(p, cfg, evidence, val)
+        plan, fills = prepare(p, cfg, evidence, val, frames)
         p.write([plan])
-    return plan.result
+    return plan.result, fills
 
 
 def claims(cfg: RepairConfig) -> dict:
@@ -212,10 +214,11 @@ def claims(cfg: RepairConfig) -> dict:
     return {"needs": needs, "adds": [topics.angle(m) for m in outs] + ([topics.REPAIR_EVIDENCE] if cfg.evidence != "none" else [])}
 
 
-def prepare(p: Pass, cfg: RepairConfig, evidence=None, val: validate.Validation | None = None) -> Plan:
+def prepare(p: Pass, cfg: RepairConfig, evidence=None, val: validate.Validation | None = None, frames: dict | None = None) -> tuple[Plan, dict]:
     """cfg's angle methods on the log of the open pass `p` (run's work before its copy): its
-    Plan, writing each method's angles (and the evidence). A frame method that `auto` takes is
-    read from val.real, where its pass of this command put it, or else from the log."""
+    Plan, writing each method's angles (and the evidence), and {method: calibrate.Fill} of
+    every method banded. A frame method that `auto` takes is its Fill in `frames`, where its
+    pass of this command gave it, or else read from the log (with no self-validation)."""
     src = p.origin
     methods = [m for m in cfg.angle_methods if m != registry.AUTO]
     auto = registry.AUTO in cfg.methods
@@ -228,16 +231,17 @@ def prepare(p: Pass, cfg: RepairConfig, evidence=None, val: validate.Validation 
     for m in methods:
         filled[m], scale[m], took[m] = _fill(src, m, cfg, times, series, observed, var)
     _score(val, src, cfg, methods, times, angle, valid, (series, observed, var))
+    frames = frames or {}
     for m in (c for c in cfg.candidates if auto and c not in methods):  # a frame method, as its pass made it
-        if m in val.real:
-            filled[m], scale[m], took[m] = val.real[m][0], val.real[m][1], val.real[m][2] == 0
+        if m in frames:
+            filled[m], scale[m], took[m] = frames[m].fill, frames[m].scale, frames[m].dist == 0
         else:  # a pass of another command: its angle, read back (no self-validation: a reference band)
             filled[m], scale[m], took[m] = frame_fill(p.reader, m, len(times)), np.ones(len(times)), observed
-    val.real.update({m: (filled[m], scale[m], calibrate.distance(took[m])) for m in filled})
-    bands = {m: calibrate.bands(val, m, *val.real[m], cfg) for m in filled}
+    fills = {m: frames[m] if m in frames else calibrate.Fill(filled[m], scale[m], calibrate.distance(took[m])) for m in filled}
+    bands = {m: calibrate.bands(val, m, fills[m], cfg) for m in filled}
     report = calibrate.summary(val, bands, list(filled), cfg)
     if auto:
-        filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, report, cfg, len(times), bands)
+        filled[registry.AUTO], bands[registry.AUTO], chosen = calibrate.auto(val, fills, report, cfg, len(times), bands)
     gaps = _Gaps(p.reader, src, methods, times, (series, observed, var))
 
     def on_frame(w, i, msg):
@@ -257,7 +261,7 @@ def prepare(p: Pass, cfg: RepairConfig, evidence=None, val: validate.Validation 
                **({"evidence": int(ev.accepted.sum())} if ev is not None else {}),
                **({"chosen": [v["chosen"] for v in report], "bands": [[b] if (b := bands[m][2][s]) else [] for s, _ in val.intervals]} if m == registry.AUTO else {})}
               for m in outs]
-    return Plan(_params(cfg, outs, methods, valid, report, ev, gaps), claims(cfg)["adds"], on_frame, result)
+    return Plan(_params(cfg, outs, methods, valid, report, ev, gaps), claims(cfg)["adds"], on_frame, result), fills
 
 
 def _params(cfg: RepairConfig, outs: list[str], methods: list[str], valid, report: list, ev, gaps) -> dict:

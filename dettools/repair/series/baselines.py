@@ -140,39 +140,62 @@ def _choose_bins(vals, known, iterations, candidates=(2, 3, 4, 6, 8, 12, 16, 24)
     return best
 
 
+def _loglik(z: np.ndarray, extra: np.ndarray, dt: float, y0: float, grid: list[tuple[float, float]]) -> np.ndarray:
+    """(G,) the log-likelihood of the measurements z under _rts's filter at each (q, r) of
+    `grid`: the same predict and (Joseph-form) update as filterpy's KalmanFilter, run on all G
+    filters at once (state x (G, 3), covariance P (G, 3, 3)), so the search costs one pass."""
+    from filterpy.common import Q_discrete_white_noise
+
+    q, r = (np.array(v, float) for v in zip(*grid))
+    g = len(grid)
+    F = np.array([[1, dt, dt * dt / 2], [0, 1, dt], [0, 0, 1]])
+    Q = q[:, None, None] * Q_discrete_white_noise(3, dt, 1.0)[None]
+    x = np.tile([y0, 0.0, 0.0], (g, 1))
+    P = np.zeros((g, 3, 3))
+    P[:, 0, 0], P[:, 1, 1], P[:, 2, 2] = np.maximum(r, 1.0), 1e3, 1e5
+    ll = np.zeros(g)
+    for v, e in zip(z, extra):
+        x = x @ F.T
+        P = F @ P @ F.T + Q
+        if np.isnan(v):  # a gap: predict only
+            continue
+        R = r + e
+        S = P[:, 0, 0] + R
+        y = v - x[:, 0]
+        K = P[:, :, 0] / S[:, None]  # (G, 3)
+        x = x + K * y[:, None]
+        A = np.eye(3)[None] - K[:, :, None] * np.array([1.0, 0.0, 0.0])[None, None, :]  # I - K H
+        P = A @ P @ A.transpose(0, 2, 1) + R[:, None, None] * K[:, :, None] * K[:, None, :]
+        ll += -0.5 * (np.log(2 * np.pi * S) + y * y / S)
+    return ll
+
+
 def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> tuple[np.ndarray, np.ndarray]:
     """(the smoothed angle, its posterior variance) over a time grid of step dt: z the
     measurements (NaN: none), extra the variance each adds to r (0 for a valid frame). A
     constant-acceleration model whose process noise q and measurement noise r maximise the
-    likelihood of the measurements."""
+    likelihood of the measurements (_loglik over a grid), then filterpy's filter and
+    Rauch-Tung-Striebel smoother at those."""
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter
 
-    def run(q, r):
-        kf = KalmanFilter(dim_x=3, dim_z=1)  # state (theta, omega, alpha)
-        kf.F = np.array([[1, dt, dt * dt / 2], [0, 1, dt], [0, 0, 1]])
-        kf.H = np.array([[1.0, 0.0, 0.0]])
-        kf.Q = Q_discrete_white_noise(3, dt, q)
-        kf.R *= r
-        kf.x = np.array([y0, 0.0, 0.0])
-        kf.P = np.diag([max(r, 1.0), 1e3, 1e5])
-        mus, covs, ll = [], [], 0.0
-        for v, e in zip(z, extra):
-            kf.predict()
-            if not np.isnan(v):  # a gap: predict only
-                kf.update(v, R=None if e == 0 else np.array([[r + e]]))
-                # the measurement's Gaussian log-likelihood, scalar (filterpy's log_likelihood
-                # builds a scipy multivariate normal per step: the same value, 40x the time)
-                S, y = float(kf.S[0, 0]), float(kf.y[0])
-                ll += -0.5 * (np.log(2 * np.pi * S) + y * y / S)
-            mus.append(kf.x.copy())
-            covs.append(kf.P.copy())
-        return ll, kf, np.array(mus), np.array(covs)
-
     grid_qr = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
-    q, r = max(grid_qr, key=lambda qr: run(*qr)[0])
-    _, kf, mus, covs = run(q, r)
-    x, P = kf.rts_smoother(mus, covs)[:2]
+    q, r = grid_qr[int(np.argmax(_loglik(z, extra, dt, y0, grid_qr)))]
+    kf = KalmanFilter(dim_x=3, dim_z=1)  # state (theta, omega, alpha)
+    kf.F = np.array([[1, dt, dt * dt / 2], [0, 1, dt], [0, 0, 1]])
+    kf.H = np.array([[1.0, 0.0, 0.0]])
+    kf.Q = Q_discrete_white_noise(3, dt, q)
+    kf.R *= r
+    kf.x = np.array([y0, 0.0, 0.0])
+    kf.P = np.diag([max(r, 1.0), 1e3, 1e5])
+    mus, covs = [], []
+    for v, e in zip(z, extra):
+        kf.predict()
+        if not np.isnan(v):  # a gap: predict only
+            kf.update(v, R=None if e == 0 else np.array([[r + e]]))
+        mus.append(kf.x.copy())
+        covs.append(kf.P.copy())
+    x, P = kf.rts_smoother(np.array(mus), np.array(covs))[:2]
     return x[:, 0], P[:, 0, 0]
 
 
