@@ -337,9 +337,10 @@ def replay(logs, out, force, jobs, ray, **o):
 
 
 # the commands that make models and reports, in modules of their own
+from dettools.cli_live import live  # noqa: E402
 from dettools.cli_models import calibrate, train, train_policy  # noqa: E402
 from dettools.cli_process import process  # noqa: E402
 from dettools.cli_report import experiment, report  # noqa: E402
 
-for _command in (process, train, train_policy, calibrate, report, experiment):
+for _command in (process, live, train, train_policy, calibrate, report, experiment):
     main.add_command(_command)

@@ -124,9 +124,10 @@ def train_policy(timesteps, envs, in_hand, seed, out, force):
 @click.option("--seed", type=int, default=35000, show_default=True, help="The first simulated session's seed (none of the benchmarks' seeds).")
 @click.option("--seconds", type=click.FloatRange(3, 600), default=8.0, show_default=True, help="Length of each simulated session.")
 @click.option("--jobs", type=click.IntRange(1), default=1, show_default=True, help="Logs calibrated at once.")
+@click.option("--live", is_flag=True, help="The live angle's band instead (det live): --sim sessions played through the live chain.")
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The reference to write (.json).")
 @click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
-def calibrate(pattern, sim, seed, seconds, jobs, out, force):
+def calibrate(pattern, sim, seed, seconds, jobs, live, out, force):  # noqa: PLR0913 (click passes each option)
     """Make the reference calibration the bands fall back to where a log is too short to calibrate.
 
     Self-validation (docs/bands.md) pooled over many logs: every method's errors on
@@ -137,12 +138,20 @@ def calibrate(pattern, sim, seed, seconds, jobs, out, force):
     Examples:
       det calibrate --sim 12 --seconds 8 --seed 35000 --jobs 2 -o dettools/models/sim-calibration.json --force
       det calibrate --logs 'logs/rig/*-tracked.mcap' -o rig-calibration.json
+      det calibrate --live --sim 20 --seconds 5 --seed 36000 -o dettools/models/live-calibration.json --force
     """
     import glob
 
     from dettools.repair.bands.reference import build
 
     refuse_existing(out, force)
+    if live:
+        from dettools.live.calibration import build as build_live
+
+        with Progress("calibrating the live band") as bar:
+            doc = build_live(out, logs=sim, seed=seed, seconds=seconds, command=command_line(), progress=bar)
+        click.echo(f"wrote {out}: {doc['logs']} sessions; scores per lag: " + ", ".join(f"{k} {len(v)}" for k, v in doc["lags"].items()))
+        return
     paths = None
     if pattern is not None:
         paths = sorted(glob.glob(pattern))

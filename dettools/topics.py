@@ -15,6 +15,19 @@ FDD_ANNOTATIONS = "/fdd/annotations"  # foxglove.ImageAnnotations: edge mask and
 ANGLE_CAMERA = "/angle/camera"  # dettools.Angle tracked on the raw frames
 REPAIR_EVIDENCE = "/repair/evidence"  # dettools.Evidence: what each anomalous frame contributed (det repair --evidence auto)
 
+# --- written by det live, during the session (log_time: the frame's capture time; publish_time:
+# when the message was ready, on the same clock) ----------------------------------------------
+LIVE_ANGLE = "/live/angle"  # dettools.Angle: the tracked angle, the causal fill inside intervals (with its band)
+LIVE_FDD_SCORE = "/live/fdd/score"  # dettools.FddScore, per frame, decided when the frame came
+LIVE_FDD_INTERVALS = "/live/fdd/intervals"  # dettools.Interval, each written when it closed
+LIVE_STATS = "/live/stats"  # dettools.LiveStats, once a second
+LIVE_REPLAY = "live"  # the <target> of the live hand: /robot/live/angle, state, tf, scene
+
+
+def live_angle(lag: int) -> str:
+    """Topic of det live's angle at a lag of `lag` frames: /live/angle at 0, else /live/angle/lag<N>."""
+    return LIVE_ANGLE if lag == 0 else f"{LIVE_ANGLE}/lag{lag}"
+
 
 def marker(image_topic: str) -> str:
     """Topic of the marker as det detect's scan read it on each frame of `image_topic`
@@ -68,6 +81,7 @@ SCHEMA_ANNOTATIONS = "foxglove.ImageAnnotations"  # protobuf, from foxglove-sche
 SCHEMA_ROBOT_STATE = "dettools.RobotState"  # jsonschema, schemas/dettools.RobotState.json
 SCHEMA_EVIDENCE = "dettools.Evidence"  # jsonschema, schemas/dettools.Evidence.json
 SCHEMA_MARKER = "dettools.Marker"  # jsonschema, schemas/dettools.Marker.json
+SCHEMA_LIVE_STATS = "dettools.LiveStats"  # jsonschema, schemas/dettools.LiveStats.json
 SCHEMA_TRANSFORMS = "foxglove.FrameTransforms"  # protobuf, from foxglove-schemas-protobuf
 SCHEMA_SCENE_UPDATE = "foxglove.SceneUpdate"  # protobuf, from foxglove-schemas-protobuf
 

@@ -19,7 +19,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "dettools"
 MAX_LINES = 60
 # The pipeline in order; a module belongs to the first stage whose prefix it has.
 STAGES = ["dettools.record", "dettools.inject", "dettools.detect", "dettools.track", "dettools.repair", "dettools.replay",
-          "dettools.process", "dettools.report", "dettools.experiment"]
+          "dettools.process", "dettools.live", "dettools.report", "dettools.experiment"]
 # Above every stage: the command line and the batch runner's callers.
 TOP = ("dettools.cli", "dettools.__main__")
 

@@ -45,7 +45,7 @@ from dettools.log.passes import Pass
 from dettools.log.reader import LogReader
 from dettools.log.writer import LogWriter
 
-__all__ = ["DEFAULT", "PAPER", "PRESETS", "REASONS", "FddConfig", "Scores", "band_strips", "edge_mask", "intervals",
+__all__ = ["DEFAULT", "PAPER", "PRESETS", "REASONS", "FddConfig", "Scores", "band_strips", "decode_scale_for", "edge_mask", "intervals",
            "roi_lost", "run", "score", "two_way", "with_options"]
 
 RED, GREEN, YELLOW = (1.0, 0.2, 0.2, 1.0), (0.2, 1.0, 0.3, 1.0), (1.0, 1.0, 0.3, 0.6)  # RGBA
@@ -58,9 +58,14 @@ MIN_DECODED_SIDE = 360
 
 
 def decode_scale(r: LogReader, cfg: FddConfig) -> int:
-    """The scale FDD decodes cfg.image_topic's frames at: cfg.decode_scale, halved until the
-    decoded frame's short side is at least MIN_DECODED_SIDE px (or it is 1)."""
-    side, s = min(r.sample_frames(cfg.image_topic, count=1)[0].shape[:2]), cfg.decode_scale
+    """The scale FDD decodes cfg.image_topic's frames at (decode_scale_for their short side)."""
+    return decode_scale_for(min(r.sample_frames(cfg.image_topic, count=1)[0].shape[:2]), cfg.decode_scale)
+
+
+def decode_scale_for(side: int, scale: int) -> int:
+    """`scale`, halved until a frame of short side `side` px decoded at it keeps at least
+    MIN_DECODED_SIDE px (or it is 1)."""
+    s = scale
     while s > 1 and side / s < MIN_DECODED_SIDE:
         s //= 2
     return s

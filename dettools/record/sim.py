@@ -8,6 +8,7 @@ one numpy Generator seeded by `seed`.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -116,47 +117,53 @@ def _simulate(cfg: SimConfig):
     return scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta, lifted
 
 
-def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None, realtime: bool = False, flush_s: float = 1.0) -> dict:
-    """Write a simulated session to `out`. progress: optional callable(frames_done, frames_total).
-    realtime: pace the frames at the camera's rate, as a live camera would (for crash tests
-    and demos; the bytes are the same). flush_s: the crash-loss window (LogWriter). The log is
-    OUT.part until it is finished; the session record and the background plate go first, so a
-    log recovered after a crash has them."""
+@dataclass
+class Stream:
+    """A simulated session as it is recorded: its session record, its background plate (PNG
+    bytes), and `events`, an iterator over ("imu", t_ns, angle deg) and ("frame", i, t_ns, JPEG
+    bytes) in log-time order (each frame rendered when it is reached)."""
+
+    session: dict
+    plate_png: bytes
+    events: Iterator
+    frames: int
+    imu_samples: int
+
+
+def stream(cfg: SimConfig, realtime: bool = False) -> Stream:
+    """The session of cfg, drawn and ready to render (record_sim writes it; `det live` plays
+    it). realtime: each frame is given when it is due, tf[i] - tf[0] after the first."""
     scene, human, tf, theta_f, sway, flicker, ti, ai, t_sim, theta, lifted = _simulate(cfg)
     cam_cfg = cfg.camera_config
     quality = cam_cfg.jpeg_quality if cam_cfg.has("compression") else cfg.jpeg_quality
     shoot = _camera(cfg, cam_cfg, scene, (tf, theta_f, sway, flicker, t_sim, theta, lifted))
-    params = asdict(cfg)
     ns = lambda s: cfg.epoch_ns + int(round(s * 1e9))  # noqa: E731 (sim seconds -> log time)
-    with LogWriter(out, force=force, provenance=provenance("det record --source sim", params), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
-                   partial=True, flush_s=flush_s) as w:
-        op = cfg.operator
-        session = {
-            "source": "sim",
-            "speed": cfg.speed if cfg.gamma is None else "custom",
-            "trajectory": op.trajectory,
-            "gamma": op.gamma if op.trajectory == "sine" else "",
-            "amplitude_deg": cfg.amplitude_deg,
-            "seed": cfg.seed,
-            "width": cfg.width,
-            "height": cfg.height,
-            "fps": cfg.fps,
-            "frames": cfg.frames,
-            "seconds": cfg.seconds,
-            "imu_rate_hz": cfg.imu_rate_hz,
-            "imu_noise_deg": cfg.imu_noise_deg,
-            "jpeg_quality": quality,
-            **cam_cfg.describe(cfg.width),
-            "human.delay_s": round(human.delay_s, 4),
-            "human.tau_s": round(human.tau_s, 4),
-            "human.tremor_deg": round(human.tremor_deg, 4),
-            **scene.describe(),
-        }
-        w.add_metadata(topics.META_SESSION, session)
-        w.add_pass(w.provenance)
-        first = shoot(0)  # a realistic camera's plate takes its gains from its first frame
-        ok, png = cv2.imencode(".png", shoot.plate())
-        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", png.tobytes(), cfg.epoch_ns)
+    op = cfg.operator
+    session = {
+        "source": "sim",
+        "speed": cfg.speed if cfg.gamma is None else "custom",
+        "trajectory": op.trajectory,
+        "gamma": op.gamma if op.trajectory == "sine" else "",
+        "amplitude_deg": cfg.amplitude_deg,
+        "seed": cfg.seed,
+        "width": cfg.width,
+        "height": cfg.height,
+        "fps": cfg.fps,
+        "frames": cfg.frames,
+        "seconds": cfg.seconds,
+        "imu_rate_hz": cfg.imu_rate_hz,
+        "imu_noise_deg": cfg.imu_noise_deg,
+        "jpeg_quality": quality,
+        **cam_cfg.describe(cfg.width),
+        "human.delay_s": round(human.delay_s, 4),
+        "human.tau_s": round(human.tau_s, 4),
+        "human.tremor_deg": round(human.tremor_deg, 4),
+        **scene.describe(),
+    }
+    first = shoot(0)  # a realistic camera's plate takes its gains from its first frame
+    ok, png = cv2.imencode(".png", shoot.plate())
+
+    def events():
         start = time.monotonic()
         k = 0
         for i in range(cfg.frames):
@@ -164,15 +171,37 @@ def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=No
             if realtime:  # frame i is due tf[i] - tf[0] seconds after the start
                 time.sleep(max(0.0, start + (tf[i] - tf[0]) - time.monotonic()))
             while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
-                w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[k]), float(ai[k])))
+                yield "imu", ns(ti[k]), float(ai[k])
                 k += 1
             frame = first if i == 0 else shoot(i)
-            w.write_image(topics.CAMERA_IMAGE, t_ns, messages.encode_image(t_ns, frame, quality), frame=i)
+            yield "frame", i, t_ns, messages.encode_image(t_ns, frame, quality)
+        for j in range(k, len(ti)):  # the samples after the last frame
+            yield "imu", ns(ti[j]), float(ai[j])
+
+    return Stream(session, png.tobytes(), events(), cfg.frames, int(len(ti)))
+
+
+def record_sim(cfg: SimConfig, out: str | Path, force: bool = False, progress=None, realtime: bool = False, flush_s: float = 1.0) -> dict:
+    """Write a simulated session to `out`. progress: optional callable(frames_done, frames_total).
+    realtime: pace the frames at the camera's rate, as a live camera would (for crash tests
+    and demos; the bytes are the same). flush_s: the crash-loss window (LogWriter). The log is
+    OUT.part until it is finished; the session record and the background plate go first, so a
+    log recovered after a crash has them."""
+    with LogWriter(out, force=force, provenance=provenance("det record --source sim", asdict(cfg)), expected_bytes=cfg.frames * cfg.width * cfg.height // 8,
+                   partial=True, flush_s=flush_s) as w:
+        st = stream(cfg, realtime)
+        w.add_metadata(topics.META_SESSION, st.session)
+        w.add_pass(w.provenance)
+        w.add_attachment(topics.ATTACHMENT_BACKGROUND, "image/png", st.plate_png, cfg.epoch_ns)
+        for ev in st.events:
+            if ev[0] == "imu":
+                w.write_angle(topics.IMU_ANGLE, messages.Angle(ev[1], ev[2]))
+                continue
+            _, i, t_ns, data = ev
+            w.write_image(topics.CAMERA_IMAGE, t_ns, data, frame=i)
             if progress:
                 progress(i + 1, cfg.frames)
-        for j in range(k, len(ti)):  # the samples after the last frame
-            w.write_angle(topics.IMU_ANGLE, messages.Angle(ns(ti[j]), float(ai[j])))
-    return {"path": str(out), "frames": cfg.frames, "imu_samples": int(len(ti)), "seconds": cfg.seconds}
+    return {"path": str(out), "frames": cfg.frames, "imu_samples": st.imu_samples, "seconds": cfg.seconds}
 
 
 class _camera:

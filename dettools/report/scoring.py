@@ -20,12 +20,18 @@ from dettools import metrics, topics
 from dettools.log.reader import LogReader
 
 ROBOT = "robot/"  # method-name prefix of a robot replay's angle
+LIVE = "live"  # det live's angle, scored beside the offline methods
 EVIDENCE = "+evidence"  # method-name suffix of a repair that took the evidence inside the intervals
 
 
 def scored_topics(channels) -> dict[str, str]:
     """method name -> angle topic, for every topic a report scores."""
     out = {t[len("/angle/"):]: t for t in channels if t.startswith("/angle/")}
+    for t in channels:  # det live's: /live/angle -> live, /live/angle/lagN -> live+lagN
+        if t == topics.LIVE_ANGLE:
+            out[LIVE] = t
+        elif t.startswith(topics.LIVE_ANGLE + "/lag"):
+            out[f"{LIVE}+{t.rsplit('/', 1)[1]}"] = t
     for t in channels:
         parts = t.split("/")
         if len(parts) == 4 and parts[1] == "robot" and parts[3] == "angle":

@@ -140,7 +140,12 @@ def _choose_bins(vals, known, iterations, candidates=(2, 3, 4, 6, 8, 12, 16, 24)
     return best
 
 
-def _loglik(z: np.ndarray, extra: np.ndarray, dt: float, y0: float, grid: list[tuple[float, float]]) -> np.ndarray:
+# the (q, r) grid the Kalman smoother's noise levels are chosen on (process noise q, deg^2 s^-5;
+# measurement noise r, deg^2)
+GRID_QR = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
+
+
+def loglik(z: np.ndarray, extra: np.ndarray, dt: float, y0: float, grid: list[tuple[float, float]]) -> np.ndarray:
     """(G,) the log-likelihood of the measurements z under _rts's filter at each (q, r) of
     `grid`: the same predict and (Joseph-form) update as filterpy's KalmanFilter, run on all G
     filters at once (state x (G, 3), covariance P (G, 3, 3)), so the search costs one pass."""
@@ -174,13 +179,12 @@ def _rts(z: np.ndarray, extra: np.ndarray, dt: float, y0: float) -> tuple[np.nda
     """(the smoothed angle, its posterior variance) over a time grid of step dt: z the
     measurements (NaN: none), extra the variance each adds to r (0 for a valid frame). A
     constant-acceleration model whose process noise q and measurement noise r maximise the
-    likelihood of the measurements (_loglik over a grid), then filterpy's filter and
+    likelihood of the measurements (loglik over GRID_QR), then filterpy's filter and
     Rauch-Tung-Striebel smoother at those."""
     from filterpy.common import Q_discrete_white_noise
     from filterpy.kalman import KalmanFilter
 
-    grid_qr = [(q, r) for q in np.logspace(0, 6, 13) for r in (0.01, 0.05, 0.2, 0.5, 1.0, 2.0)]
-    q, r = grid_qr[int(np.argmax(_loglik(z, extra, dt, y0, grid_qr)))]
+    q, r = GRID_QR[int(np.argmax(loglik(z, extra, dt, y0, GRID_QR)))]
     kf = KalmanFilter(dim_x=3, dim_z=1)  # state (theta, omega, alpha)
     kf.F = np.array([[1, dt, dt * dt / 2], [0, 1, dt], [0, 0, 1]])
     kf.H = np.array([[1.0, 0.0, 0.0]])

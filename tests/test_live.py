@@ -1,0 +1,164 @@
+"""det live on small logs of known answer: a 100-frame 240 x 240 session with a 1 s occlusion at
+40:70, played as if live (log:FILE) unpaced for the accuracy and paced with viewers connected."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from dettools import inject, topics
+from dettools.errors import ConfigError, DetError
+from dettools.inject import InjectConfig
+from dettools.live import OnlineConfig, run
+from dettools.log.messages import decode_angle
+from dettools.log.reader import LogReader
+from dettools.report.scoring import scored_topics
+
+S, E = 40, 70
+
+
+@pytest.fixture(scope="module")
+def occluded(sim_log, tmp_path_factory):
+    out = tmp_path_factory.mktemp("live") / "occluded.mcap"
+    inject.run(sim_log, out, InjectConfig("occlusion", S, E, seed=1))
+    return out
+
+
+@pytest.fixture(scope="module")
+def unpaced(occluded, tmp_path_factory):
+    out = tmp_path_factory.mktemp("live") / "live.mcap"
+    res = run(OnlineConfig(source=f"log:{occluded}", lags=(15,), serve=None, pace=False), out)
+    return out, res
+
+
+def _angles(r: LogReader, topic: str) -> dict:
+    return {a.frame: a for a in (decode_angle(m.data) for _, _, m in r.messages([topic]))}
+
+
+def test_online_fdd_finds_the_occlusion_as_it_happens(unpaced):
+    out, res = unpaced
+    (iv,) = res["intervals"]
+    inter = min(iv.end_frame, E) - max(iv.start_frame, S)
+    assert inter / (max(iv.end_frame, E) - min(iv.start_frame, S)) >= 0.8, iv
+    with LogReader(out) as r:
+        scores = [json.loads(m.data) for _, _, m in r.messages([topics.LIVE_FDD_SCORE])]
+        assert len(scores) == 100 and r.count(topics.CAMERA_IMAGE) == 100
+        assert sum(s["anomalous"] for s in scores[S:E]) >= 25 and sum(s["anomalous"] for s in scores[:S]) == 0
+        assert [i.start_frame for i in r.intervals(topics.TRUTH_ANOMALY)] == [S]  # the played log's truth, for det report
+
+
+def test_the_live_angle_fills_the_interval_better_than_a_trivial_fill_and_waiting_buys_more(unpaced):
+    out, res = unpaced
+    assert res["processed"] == res["frames"] == 100 and res["dropped"] == 0 and res["alignment"]["aligned"]
+    with LogReader(out) as r:
+        ft = r.frame_times()
+        ti, ai = r.angles(topics.IMU_ANGLE)
+        imu = np.interp(ft, ti, ai)
+        live, lag = _angles(r, topics.LIVE_ANGLE), _angles(r, topics.live_angle(15))
+        for t in (topics.LIVE_ANGLE, topics.live_angle(15), topics.LIVE_FDD_SCORE):
+            assert all(m.publish_time >= m.log_time for _, _, m in r.messages([t]))  # ready after the frame was captured
+        assert all(m.log_time == ft[decode_angle(m.data).frame] for _, _, m in r.messages([topics.live_angle(15)]))  # about its frame
+    inside = range(S, E)
+    assert all(i in live and i in lag for i in inside)
+    err = {k: float(np.sqrt(np.mean([(d[i].angle_deg - imu[i]) ** 2 for i in inside]))) for k, d in (("live", live), ("lag15", lag))}
+    held = float(np.sqrt(np.mean((live[S - 1].angle_deg - imu[S:E]) ** 2)))
+    line = np.interp(np.arange(S, E), [S - 1, E], [live[S - 1].angle_deg, imu[E]])  # a line to the truth after the interval (an oracle's end)
+    linear = float(np.sqrt(np.mean((line - imu[S:E]) ** 2)))
+    assert err["live"] < held, (err, held)  # the causal fill, from the frames up to each one
+    assert err["lag15"] < min(linear, 0.5 * err["live"]), (err, linear)  # 15 frames of waiting
+    bands = [lag[i] for i in inside]
+    assert all(b.band == "filter" and b.low_deg < b.angle_deg < b.high_deg for b in bands)
+    covered = np.mean([b.low_deg <= imu[b.frame] <= b.high_deg for b in bands])
+    assert covered >= 0.5, covered  # the band is measured by bench_live; here it must hold the truth on most frames
+    assert all(live[i].low_deg is None for i in range(S - 10, S) if i in live)  # a clean frame: the tracked angle, no band
+
+
+def test_a_clean_session_has_no_interval(sim_log, tmp_path):
+    res = run(OnlineConfig(source=f"log:{sim_log}", serve=None, pace=False), tmp_path / "clean.mcap")
+    assert res["intervals"] == [] and res["processed"] == 100
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _viewer(port: int, got: dict, stop: threading.Event, reads: bool) -> None:
+    """A Foxglove client: subscribes to every channel; counts /live/angle messages (reads), or
+    subscribes and then never reads again (a stalled viewer)."""
+    from websockets.sync.client import connect
+
+    for _ in range(100):
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+            break
+        except OSError:
+            time.sleep(0.05)
+    else:
+        return
+    with ws:
+        ids, sub = {}, 0
+        while not stop.is_set():
+            try:
+                msg = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # the server closed at the session's end
+                return
+            if isinstance(msg, str):
+                m = json.loads(msg)
+                if m.get("op") == "advertise":
+                    for ch in m["channels"]:
+                        sub += 1
+                        ids[sub] = ch["topic"]
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+                continue
+            if not reads:
+                stop.wait()
+                return
+            if msg[0] == 1:
+                topic = ids.get(int.from_bytes(msg[1:5], "little"))
+                got[topic] = got.get(topic, 0) + 1
+
+
+def test_paced_with_the_hand_and_two_viewers_one_stalled(occluded, tmp_path):
+    port, got, stop = _free_port(), {}, threading.Event()
+    viewers = [threading.Thread(target=_viewer, args=(port, got, stop, reads), daemon=True) for reads in (True, False)]
+    for v in viewers:
+        v.start()
+    try:
+        res = run(OnlineConfig(source=f"log:{occluded}", replay=True, serve=f"127.0.0.1:{port}", seconds=2.0), tmp_path / "paced.mcap")
+    finally:
+        stop.set()
+    assert res["frames"] in (60, 61) and res["processed"] == res["frames"] and res["dropped"] == 0  # 2 s at 30 FPS (the clock's stamps), none left behind
+    assert got.get(topics.LIVE_ANGLE, 0) > 10 and got.get(topics.CAMERA_IMAGE, 0) > 10  # the reading viewer saw the session live
+    with LogReader(tmp_path / "paced.mcap") as r:
+        ch = r.channels()
+        assert {topics.robot_angle("live"), topics.robot_state("live"), topics.robot_tf("live"), topics.robot_scene("live")} <= set(ch)
+        lat = [(m.publish_time - m.log_time) / 1e6 for _, _, m in r.messages([topics.LIVE_ANGLE])]
+        stats = [json.loads(m.data) for _, _, m in r.messages([topics.LIVE_STATS])]
+    assert len(lat) > 20 and np.median(lat) < 500  # the bench measures the latency; here: live, not after the session
+    assert stats and stats[-1]["viewers"] >= 1 and stats[-1]["dropped"] == 0
+
+
+def test_report_scores_the_live_angles_beside_the_offline_ones():
+    names = scored_topics([topics.LIVE_ANGLE, topics.live_angle(15), "/angle/gp", topics.robot_angle("live")])
+    assert names == {"gp": "/angle/gp", "live": "/live/angle", "live+lag15": "/live/angle/lag15", "robot/live": "/robot/live/angle"}
+
+
+def test_config_and_sources_say_what_they_expected(tmp_path):
+    with pytest.raises(ConfigError, match="lags"):
+        OnlineConfig(lags=(0,))
+    with pytest.raises(ConfigError, match="source"):
+        OnlineConfig(source="webcam")
+    with pytest.raises(ConfigError, match="serve"):
+        OnlineConfig(serve="localhost:99999")
+    with pytest.raises(DetError, match="missing.mcap"):
+        run(OnlineConfig(source=f"log:{tmp_path / 'missing.mcap'}", serve=None), tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists() and not list(tmp_path.glob("*.part"))
