@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test fuzz lint bench bench-scale bench-replay bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
+.PHONY: demo test fuzz lint bench bench-scale bench-replay bench-live bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -62,6 +62,12 @@ bench-scale: $(STAMP)
 # the replay's tracking accuracy (RMSE, lag, gain per controller; about 3 minutes; results/replay.md)
 bench-replay: $(STAMP)
 	$(BIN)/python benchmarks/bench_replay.py
+
+# det live's accuracy by lag on 80 fresh sim sessions against the offline kalman repair, its
+# band's coverage and online FDD, and a paced 10-minute session for the latency (about 25
+# minutes; results/live.md, results/live-lag.png)
+bench-live: $(STAMP)
+	$(BIN)/python benchmarks/bench_live.py
 
 # The DET paper's three experiments (Tables I-III, Fig. 3) on 55 fresh sim sessions, 5 per cell:
 # reports/experiments/<name>/report.md with CSV, JSON and PNGs (about 10 minutes on 2 cores)

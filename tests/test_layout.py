@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
 SCHEMAS = ROOT / "schemas"
 
-ROBOTS = ["imu", *METHODS]  # replay targets: topics.replay_name of /imu/angle and of each /angle/<method>
+ROBOTS = ["imu", *METHODS, topics.LIVE_REPLAY]  # replay targets: topics.replay_name of /imu/angle and of each /angle/<method>
 PANEL_TYPES = {"Image", "Plot", "3D", "StateTransitions", "RawMessages", "Indicator", "Table", "Tab"}
 TIMESTAMP_METHODS = {"receiveTime", "publishTime", "headerStamp"}
 PLOTTABLE = {"number", "integer", "boolean"}  # what a Plot series can draw
@@ -38,7 +38,12 @@ JSON_TOPICS = {
     **{topics.angle(m): topics.SCHEMA_ANGLE for m in (*METHODS, AUTO)},
     **{topics.robot_angle(n): topics.SCHEMA_ANGLE for n in ROBOTS},
     **{topics.robot_state(n): topics.SCHEMA_ROBOT_STATE for n in ROBOTS},
+    topics.LIVE_ANGLE: topics.SCHEMA_ANGLE,
+    topics.LIVE_FDD_SCORE: topics.SCHEMA_FDD_SCORE,
+    topics.LIVE_FDD_INTERVALS: topics.SCHEMA_INTERVAL,
+    topics.LIVE_STATS: topics.SCHEMA_LIVE_STATS,
 }
+LIVE_LAYOUT = ROOT / "docs" / "foxglove-layout-live.json"
 
 
 @pytest.fixture(scope="module")
@@ -204,3 +209,15 @@ def test_3d(layout):
         for name in ("diffusion", "imu"):
             for t in (topics.robot_tf(name), topics.robot_scene(name)):
                 assert cfg["topics"].get(t, {}).get("visible") is True, f"{pid}: {t} not visible"
+
+
+def test_the_live_layout(schemas):
+    """docs/foxglove-layout-live.json (det live's view) by the same rules, and it shows the live topics."""
+    live = json.loads(LIVE_LAYOUT.read_text(encoding="utf-8"))
+    for check in (test_top_level, test_tree_and_configs_agree, test_plot_colors_and_labels):
+        check(live)
+    test_plot_series(live, schemas)
+    shown = {split_path(p["value"])[0] for _, p in series(live)}
+    assert {topics.IMU_ANGLE, topics.LIVE_ANGLE, topics.LIVE_FDD_SCORE, topics.LIVE_STATS, topics.robot_angle("live")} <= shown
+    (three,) = panels(live, "3D").values()
+    assert three["topics"][topics.robot_tf("live")]["visible"] and three["topics"][topics.robot_scene("live")]["visible"]

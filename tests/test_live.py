@@ -32,7 +32,7 @@ def occluded(sim_log, tmp_path_factory):
 @pytest.fixture(scope="module")
 def unpaced(occluded, tmp_path_factory):
     out = tmp_path_factory.mktemp("live") / "live.mcap"
-    res = run(OnlineConfig(source=f"log:{occluded}", lags=(15,), serve=None, pace=False), out)
+    res = run(OnlineConfig(source=f"log:{occluded}", lags=(15, 30), serve=None, pace=False), out)
     return out, res
 
 
@@ -59,19 +59,21 @@ def test_the_live_angle_fills_the_interval_better_than_a_trivial_fill_and_waitin
         ft = r.frame_times()
         ti, ai = r.angles(topics.IMU_ANGLE)
         imu = np.interp(ft, ti, ai)
-        live, lag = _angles(r, topics.LIVE_ANGLE), _angles(r, topics.live_angle(15))
-        for t in (topics.LIVE_ANGLE, topics.live_angle(15), topics.LIVE_FDD_SCORE):
+        got = {lag: _angles(r, topics.live_angle(lag)) for lag in (0, 15, 30)}
+        for t in (topics.LIVE_ANGLE, topics.live_angle(30), topics.LIVE_FDD_SCORE):
             assert all(m.publish_time >= m.log_time for _, _, m in r.messages([t]))  # ready after the frame was captured
-        assert all(m.log_time == ft[decode_angle(m.data).frame] for _, _, m in r.messages([topics.live_angle(15)]))  # about its frame
+        assert all(m.log_time == ft[decode_angle(m.data).frame] for _, _, m in r.messages([topics.live_angle(30)]))  # about its frame
     inside = range(S, E)
-    assert all(i in live and i in lag for i in inside)
-    err = {k: float(np.sqrt(np.mean([(d[i].angle_deg - imu[i]) ** 2 for i in inside]))) for k, d in (("live", live), ("lag15", lag))}
+    assert all(i in d for d in got.values() for i in inside)
+    err = {lag: float(np.sqrt(np.mean([(d[i].angle_deg - imu[i]) ** 2 for i in inside]))) for lag, d in got.items()}
+    live = got[0]
     held = float(np.sqrt(np.mean((live[S - 1].angle_deg - imu[S:E]) ** 2)))
     line = np.interp(np.arange(S, E), [S - 1, E], [live[S - 1].angle_deg, imu[E]])  # a line to the truth after the interval (an oracle's end)
     linear = float(np.sqrt(np.mean((line - imu[S:E]) ** 2)))
-    assert err["live"] < held, (err, held)  # the causal fill, from the frames up to each one
-    assert err["lag15"] < min(linear, 0.5 * err["live"]), (err, linear)  # 15 frames of waiting
-    bands = [lag[i] for i in inside]
+    assert err[0] < held, (err, held)  # the causal fill, from the frames up to each one
+    assert err[30] < err[15] < err[0], err  # waiting buys accuracy
+    assert err[30] < min(linear, 0.5 * err[0]), (err, linear)  # a lag as long as the interval: it is filled from both sides
+    bands = [got[30][i] for i in inside]
     assert all(b.band == "filter" and b.low_deg < b.angle_deg < b.high_deg for b in bands)
     covered = np.mean([b.low_deg <= imu[b.frame] <= b.high_deg for b in bands])
     assert covered >= 0.5, covered  # the band is measured by bench_live; here it must hold the truth on most frames
@@ -137,7 +139,7 @@ def test_paced_with_the_hand_and_two_viewers_one_stalled(occluded, tmp_path):
     finally:
         stop.set()
     assert res["frames"] in (60, 61) and res["processed"] == res["frames"] and res["dropped"] == 0  # 2 s at 30 FPS (the clock's stamps), none left behind
-    assert got.get(topics.LIVE_ANGLE, 0) > 10 and got.get(topics.CAMERA_IMAGE, 0) > 10  # the reading viewer saw the session live
+    assert min(got.get(t, 0) for t in (topics.LIVE_ANGLE, topics.CAMERA_IMAGE, topics.IMU_ANGLE)) > 10  # the reading viewer saw the session live
     with LogReader(tmp_path / "paced.mcap") as r:
         ch = r.channels()
         assert {topics.robot_angle("live"), topics.robot_state("live"), topics.robot_tf("live"), topics.robot_scene("live")} <= set(ch)
@@ -162,3 +164,40 @@ def test_config_and_sources_say_what_they_expected(tmp_path):
     with pytest.raises(DetError, match="missing.mcap"):
         run(OnlineConfig(source=f"log:{tmp_path / 'missing.mcap'}", serve=None), tmp_path / "out.mcap")
     assert not (tmp_path / "out.mcap").exists() and not list(tmp_path.glob("*.part"))
+
+
+def test_after_the_session_process_adds_the_offline_topics_and_report_scores_live_beside_them(unpaced, tmp_path):
+    from dettools import process
+    from dettools.repair import RepairConfig
+    from dettools.report import score
+
+    out, _ = unpaced
+    done = tmp_path / "processed.mcap"
+    process.run(out, done, process.ProcessConfig(repair=RepairConfig(methods=("kalman",), stretches=0)))
+    rows = score([done])["rows"]
+    got = {r["method"]: r["rmse"] for r in rows if r.get("rmse") is not None}
+    assert {"live", "live+lag15", "live+lag30", "kalman+evidence"} <= set(got), sorted(got)
+    assert got["live+lag30"] < got["live"]  # what waiting buys, as the report shows it
+
+
+def test_ctrl_c_ends_the_session_and_finishes_the_log(occluded, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "stopped.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "dettools", "live", "--source", f"log:{occluded}", "--no-serve", "-o", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    part = out.with_name(out.name + ".part")
+    for _ in range(400):  # until the session is under way
+        if part.exists() and part.stat().st_size > 100_000:
+            break
+        time.sleep(0.02)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    with LogReader(out) as r:  # finished: summary and index, the frames up to the stop
+        n = r.count(topics.CAMERA_IMAGE)
+        assert 5 < n < 100 and r.count(topics.LIVE_FDD_SCORE) == n
+    assert not part.exists()

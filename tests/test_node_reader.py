@@ -62,3 +62,16 @@ def test_injected_log_reads_in_mcap_core(sim_log, tmp_path):
     iv = d["decoded"][topics.TRUTH_ANOMALY]
     assert (iv["start_frame"], iv["end_frame"], iv["kind"]) == (60, 90, "occlusion")
     assert iv["timestamp"] == iv["start"]
+
+
+def test_a_live_log_reads_in_mcap_core(sim_log, tmp_path):
+    from dettools.live import OnlineConfig, run
+
+    out = tmp_path / "live.mcap"
+    run(OnlineConfig(source=f"log:{sim_log}", lags=(5,), serve=None, pace=False), out)
+    d = read_ts(out)
+    ch = {c["topic"]: c for c in d["channels"]}
+    for t in (topics.LIVE_ANGLE, topics.live_angle(5), topics.LIVE_FDD_SCORE, topics.CAMERA_IMAGE, topics.IMU_ANGLE):
+        assert ch[t]["messageCount"] == ch[t]["decodedCount"] > 0, t
+    assert ch[topics.LIVE_FDD_SCORE]["messageCount"] == 100
+    assert set(d["decoded"][topics.LIVE_ANGLE]) >= {"timestamp", "angle_deg", "frame"}

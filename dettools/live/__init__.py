@@ -33,6 +33,7 @@ from dettools.live import sources
 from dettools.live.calibration import quantiles
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
+from dettools.record.live import stop_on_signals
 
 MAX_BEHIND = 30  # frames waiting for the chain past which a frame is recorded but not processed (dropped)
 
@@ -79,7 +80,8 @@ class _Session:
     def __init__(self, w: LogWriter, viewer, clock):
         self.w, self.viewer, self.clock = w, viewer, clock
         self.frames_in = self.processed = self.dropped = 0
-        self.latency: list[float] = []  # ms, capture to /live/angle, every frame
+        self.latency: list[float] = []  # ms, capture to /live/angle, every frame from the alignment on
+        self.current = -1  # the frame the chain is on
         self.frame_times: list[int] = []  # capture times (ns), every frame
         self.second: list[float] = []
         self.next_stats = None
@@ -89,7 +91,7 @@ class _Session:
         self.w.write(topic, schema, data, log_time, sequence=sequence, publish_time=max(now, log_time))
         if self.viewer is not None:
             self.viewer.publish(topic, schema, data, log_time)
-        if topic == topics.LIVE_ANGLE:
+        if topic == topics.LIVE_ANGLE and sequence == self.current:  # this frame's own (not one the alignment held back)
             ms = (max(now, log_time) - log_time) / 1e6
             self.latency.append(ms)
             self.second.append(ms)
@@ -149,8 +151,9 @@ def run(cfg: OnlineConfig, out: str | Path, *, sim=None, force: bool = False, pr
     stop = threading.Event()
     params = {**asdict(cfg), "fdd": asdict(cfg.fdd), **({"sim": asdict(sim)} if sim is not None and cfg.source == "sim" else {})}
     thread = threading.Thread(target=_capture, args=(src, q, stop), daemon=True)
+    signals: list[str] = []  # Ctrl-C and SIGTERM end the session between two frames, and the log is finished
     try:
-        with LogWriter(out, force=force, provenance=provenance("det live", params), partial=True, flush_s=cfg.flush_s) as w:
+        with stop_on_signals(signals), LogWriter(out, force=force, provenance=provenance("det live", params), partial=True, flush_s=cfg.flush_s) as w:
             w.add_metadata(topics.META_SESSION, src.session)
             w.add_pass(w.provenance)
             if src.plate_png is not None:
@@ -160,7 +163,7 @@ def run(cfg: OnlineConfig, out: str | Path, *, sim=None, force: bool = False, pr
             if hand is not None:
                 w.declare(topics.robot_state(hand.name), topics.SCHEMA_ROBOT_STATE, {**w.provenance, **hand.state_metadata()})
             thread.start()
-            chain, intervals = _loop(cfg, src, q, s, progress, hand, Chain)
+            chain, intervals = _loop(cfg, src, q, s, progress, hand, Chain, signals)
             stop.set()
             _truth(w, src.truth, s.frame_times, src.fps)
             if chain is None:
@@ -179,19 +182,19 @@ def run(cfg: OnlineConfig, out: str | Path, *, sim=None, force: bool = False, pr
     return res
 
 
-def _loop(cfg: OnlineConfig, src, q: queue.Queue, s: _Session, progress, hand, chain_cls):
+def _loop(cfg: OnlineConfig, src, q: queue.Queue, s: _Session, progress, hand, chain_cls, signals: list):  # noqa: PLR0913
     """The chain's thread: each event written, each frame through the chain (recorded but not
     processed when more than MAX_BEHIND wait). Returns (the chain, the intervals)."""
     st = {"chain": None, "hand": hand, "early": [], "intervals": []}  # early: the IMU samples before the first frame
     i, t_first = 0, None
-    while True:
+    while not signals:
         ev = q.get()
         if isinstance(ev, Exception):
             raise ev
         if ev is None:
             break
         if ev[0] == "imu":
-            s.w.write_angle(topics.IMU_ANGLE, messages.Angle(ev[1], ev[2]))
+            s.write(topics.IMU_ANGLE, topics.SCHEMA_ANGLE, messages.Angle(ev[1], ev[2]).encode(), ev[1])
             if st["chain"] is not None:
                 st["chain"].imu_sample(ev[1], ev[2])
             else:
@@ -225,6 +228,7 @@ def _frame(cfg: OnlineConfig, src, s: _Session, st: dict, i: int, t_ns: int, dat
                                         st["hand"])
         for t, a in st["early"]:
             chain.imu_sample(t, a)
+    s.current = i
     skip = cfg.pace and waiting > MAX_BEHIND
     s.dropped += skip
     for o in st["chain"].skip(i, t_ns) if skip else st["chain"].frame(i, t_ns, data):

@@ -63,21 +63,60 @@ def open_source(spec: str, *, sim=None, imu: str | None = None, pace: bool = Tru
 
 def _sim(cfg, clock: Clock, pace: bool) -> Source:
     """The sim session on the live clock: every capture at its session time from the live
-    start (a frame stamped when it was due, as a camera stamps its exposure; rendered and given
-    then when paced)."""
+    start (a frame stamped when it was due, as a camera stamps its exposure). Paced, the frames
+    are rendered in a process of their own, as a camera works beside the computer that reads it
+    (on this one's threads the renderer would hold the interpreter the chain needs)."""
     from dettools.record.sim import stream
 
-    st = stream(cfg, realtime=pace)
+    if not pace:
+        st = stream(cfg)
+
+        def events():
+            live0 = clock.now_ns()
+            for ev in st.events:
+                yield ("imu", ev[1] - cfg.epoch_ns + live0, ev[2]) if ev[0] == "imu" else ("frame", ev[2] - cfg.epoch_ns + live0, ev[3])
+
+        return Source({**st.session, "source": "sim (live)"}, st.plate_png, events(), float(cfg.fps), True)
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    q, go = ctx.Queue(maxsize=64), ctx.Event()
+    proc = ctx.Process(target=_render, args=(cfg, q, go), daemon=True)
+    proc.start()
+    kind, session, plate = q.get()
+    if kind == "error":
+        raise session
 
     def events():
-        live0 = clock.now_ns()  # the session's t = 0: when the stream starts its pacing (its first item)
-        for ev in st.events:
-            if ev[0] == "imu":
-                yield "imu", ev[1] - cfg.epoch_ns + live0, ev[2]
-            else:
-                yield "frame", ev[2] - cfg.epoch_ns + live0, ev[3]
+        go.set()  # the session starts when its captures are first asked for
+        while (ev := q.get()) is not None:
+            yield ev
 
-    return Source({**st.session, "source": "sim (live)"}, st.plate_png, events(), float(cfg.fps), True)
+    def close():
+        proc.terminate()
+        proc.join(5)
+
+    return Source({**session, "source": "sim (live)"}, plate, events(), float(cfg.fps), True, close)
+
+
+def _render(cfg, q, go) -> None:
+    """The sim camera's process: its session and plate, then (once `go` is set) every capture
+    on the live clock, paced, then None."""
+    from dettools.record.sim import stream
+
+    try:
+        st = stream(cfg, realtime=True)
+    except Exception as e:  # the parent raises it
+        q.put(("error", e, None))
+        return
+    q.put(("session", st.session, st.plate_png))
+    go.wait()
+    clock = Clock()
+    live0 = None
+    for ev in st.events:
+        live0 = clock.now_ns() if live0 is None else live0  # the session's t = 0: when the pacing starts
+        q.put(("imu", ev[1] - cfg.epoch_ns + live0, ev[2]) if ev[0] == "imu" else ("frame", ev[2] - cfg.epoch_ns + live0, ev[3]))
+    q.put(None)
 
 
 def _log(path: Path, clock: Clock, pace: bool) -> Source:

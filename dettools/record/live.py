@@ -60,7 +60,7 @@ class LiveConfig:
 
 
 @contextmanager
-def _stop_on_signals(stop: list[str]):
+def stop_on_signals(stop: list[str]):
     """Turn the first Ctrl-C (SIGINT) and SIGTERM into a request to stop, appended to `stop`,
     so the loop ends between two writes and the log can be finished. An exception raised in
     the middle of a write could leave the MCAP writer half-way through a record. A second
@@ -175,7 +175,7 @@ def record_live(cfg: LiveConfig, out: str | Path, force: bool = False, progress=
     camera = CameraSource(cfg.source, clock, cfg.width, cfg.height, cfg.fps)
     imu = parse_imu(cfg.imu, clock) if cfg.imu else None
     stop: list[str] = []  # filled by the signal handler
-    with _stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg)),
+    with stop_on_signals(stop), LogWriter(out, force=force, provenance=provenance("det record --source camera", asdict(cfg)),
                                            partial=True, flush_s=cfg.flush_s) as w:
         rec = _Recording(cfg, w, camera, imu)
         with camera, imu or nullcontext():

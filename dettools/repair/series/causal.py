@@ -15,6 +15,18 @@ deviations: a misread through noise or an occluder's edge); none on the frames w
 q and r maximise the likelihood of the first `warmup` measurements (the offline kalman's grid,
 baselines.loglik); until then the grid's middle.
 
+Through an interval the constant-acceleration model alone extrapolates a turning hand into
+nonsense (a second of it is tens of degrees off; holding the last angle does better). So at an
+interval's first frame the offline `gp` baseline (Matern or quasi-periodic, by marginal
+likelihood) is fitted once on the last HISTORY clean measurements and predicts the next GP_AHEAD
+frames; inside the interval each frame's GP mean enters a second filter as a pseudo-measurement
+with the GP's predictive variance, before the frame's own reading (gated against it). An
+estimate whose window has not yet seen the interval's end (lag 0, or an interval longer than the
+lag) is that filter's; one whose window holds SEEN_END clean frames after it is the fixed-lag smoother's
+over the first filter (the GP's errors are correlated over the interval, and a smoother that
+took them as independent measurements would trust them over the real frames after it). Causal:
+the GP sees only frames before the interval.
+
 The band: the estimate -+ q sqrt(P_00 + TRACK_VARIANCE), the filter's own variance widened by the
 tracked angle's error against the truth as the offline bands are, q calibrated on simulated
 sessions (dettools/live/calibration.py); bench_live measures its coverage on fresh ones.
@@ -29,6 +41,10 @@ import numpy as np
 
 from dettools.repair.series.baselines import GRID_QR, TRACK_VARIANCE, loglik
 
+HISTORY = 90  # clean measurements the interval's GP is fitted on (3 s at 30 FPS)
+GP_AHEAD = 150  # frames the GP predicts from an interval's start (beyond: the filter alone)
+MIN_HISTORY = 10  # clean measurements a GP needs
+SEEN_END = 5  # clean frames after an estimate's frame in its window that let the smoother take it over from the GP
 GATE = 4.0  # standard deviations of the innovation a reading inside an interval may be off by
 WARMUP = 30  # measurements the noise levels are chosen on (1 s at 30 FPS)
 DEFAULT_QR = (1e3, 0.05)  # before the warm-up: the grid's middle
@@ -51,12 +67,19 @@ class CausalFill:
 
     def __init__(self, dt: float, lag: int = 0, warmup: int = WARMUP):
         self.dt, self.lag, self.warmup = dt, lag, warmup
-        self.kf = None
+        self.kf = self.kf_gp = None  # the filter on the measurements; the same with the GP's pseudo-measurements
         self.q, self.r = DEFAULT_QR
         self.history: list[tuple[float, float]] = []  # the warm-up's (z, extra var) per frame
-        self.window: deque = deque(maxlen=lag + 1)  # (i, filtered x (3,), P (3, 3), z, clean and taken) per frame
+        # per frame: (i, the filter's x (3,) and P (3, 3), the GP-aided filter's, z, clean and taken)
+        self.window: deque = deque(maxlen=lag + 1)
         self.n = 0
         self.measured = 0
+        self.clean: deque = deque(maxlen=HISTORY)  # (frame, z) of the last clean measurements
+        self.ahead: dict[int, tuple[float, float]] | None = None  # frame -> (GP mean, variance) inside the open interval
+        # the last interval: the clean (frame, z) before it, its readings (frame, z, var), the clean
+        # frames after it, and once SEEN_END of those have come, the GP on both sides: frame -> (mean, sd)
+        self.gap: dict | None = None
+        self.both: dict[int, tuple[float, float]] = {}
 
     def _filter(self, y0: float):
         from filterpy.common import Q_discrete_white_noise
@@ -72,10 +95,12 @@ class CausalFill:
         kf.P = np.diag([max(self.r, 1.0), 1e3, 1e5])
         return kf
 
-    def _step(self, z: float, extra: float, gated: bool) -> bool:
-        """One predict (and update): whether the measurement was taken."""
-        kf = self.kf
+    def _step(self, kf, z: float, extra: float, gated: bool, prior: tuple[float, float] | None = None) -> bool:
+        """One predict of `kf`, the GP's pseudo-measurement `prior` (mean, variance) where given,
+        then the update by z: whether z was taken."""
         kf.predict()
+        if prior is not None:
+            kf.update(prior[0], R=np.array([[prior[1]]]))
         if np.isnan(z):
             return False
         if gated:
@@ -91,11 +116,15 @@ class CausalFill:
         z = np.nan if z is None else float(z)
         i, self.n = self.n, self.n + 1
         if self.kf is None and np.isnan(z):
-            self.window.append((i, None, None, z, clean))
+            self.window.append((i, None, None, None, None, z, clean))
             return self._out()
         if self.kf is None:
-            self.kf = self._filter(z)
-        took = self._step(z, extra, gated=not clean)
+            self.kf, self.kf_gp = self._filter(z), self._filter(z)
+        took = self._step(self.kf, z, extra, gated=not clean)
+        self._step(self.kf_gp, z, extra, gated=not clean, prior=self._prior(i, clean))
+        self._track_gap(i, z, extra, clean, took)
+        if clean and took:
+            self.clean.append((i, z))
         if took and self.measured < self.warmup:
             self.history.append((z, extra))
             self.measured += 1
@@ -103,11 +132,51 @@ class CausalFill:
                 self._choose_noise()
         elif not took and self.measured < self.warmup:
             self.history.append((np.nan, 0.0))
-        self.window.append((i, self.kf.x.copy(), self.kf.P.copy(), z, clean and took))
+        k, g = self.kf, self.kf_gp
+        self.window.append((i, k.x.copy(), k.P.copy(), g.x.copy(), g.P.copy(), z, clean and took))
         return self._out()
 
+    def _prior(self, i: int, clean: bool) -> tuple[float, float] | None:
+        """The GP's (mean, variance) at frame i inside an interval (fitted at its first frame)."""
+        if clean:
+            self.ahead = None
+            return None
+        if self.ahead is None:
+            self.ahead = {}
+            if len(self.clean) >= MIN_HISTORY:
+                from dettools.repair.series.baselines import gp
+
+                f, z = (np.array(v, float) for v in zip(*self.clean))
+                tq = np.arange(i, i + GP_AHEAD, dtype=float)
+                mean, sd = gp(f * self.dt, z, tq * self.dt, return_std=True)
+                self.ahead = {int(k): (float(m), float(v) ** 2 + 1e-6) for k, m, v in zip(tq, mean, sd)}
+        return self.ahead.get(i)
+
+    def _track_gap(self, i: int, z: float, extra: float, clean: bool, took: bool) -> None:
+        """The last interval's frames and evidence, and its two-sided GP once SEEN_END clean
+        frames follow it (fitted once: the estimates still due inside it take it)."""
+        if not clean:
+            if self.gap is None or self.gap["after"]:
+                self.gap = {"before": list(self.clean), "inside": [], "frames": [], "after": []}
+            self.gap["frames"].append(i)
+            if took:
+                self.gap["inside"].append((i, z, extra))
+            return
+        g = self.gap
+        if g is None or not took or len(g["after"]) >= SEEN_END or self.lag < SEEN_END:
+            return
+        g["after"].append((i, z))
+        if len(g["after"]) == SEEN_END and len(g["before"]) >= MIN_HISTORY:
+            from dettools.repair.series.baselines import gp
+
+            pts = [(f, v, 0.0) for f, v in g["before"]] + list(g["inside"]) + [(f, v, 0.0) for f, v in g["after"]]
+            f, v, var = (np.array(c, float) for c in zip(*sorted(pts)))
+            tq = np.array(g["frames"], float)
+            mean, sd = gp(f * self.dt, v, tq * self.dt, var=var if var.any() else None, return_std=True)
+            self.both = {int(k): (float(m), float(d)) for k, m, d in zip(tq, mean, sd)}
+
     def _choose_noise(self) -> None:
-        """q, r of the warm-up's greatest likelihood; the filter re-run over the warm-up."""
+        """q, r of the warm-up's greatest likelihood; both filters re-run over the warm-up."""
         z = np.array([h[0] for h in self.history])
         extra = np.array([h[1] for h in self.history])
         first = z[~np.isnan(z)][0]
@@ -115,30 +184,38 @@ class CausalFill:
         self.kf = self._filter(first)
         states = []
         for v, e in zip(z, extra):
-            self._step(v, e, gated=False)
+            self._step(self.kf, v, e, gated=False)
             states.append((self.kf.x.copy(), self.kf.P.copy()))
+        self.kf_gp = self._filter(first)
+        self.kf_gp.x, self.kf_gp.P = self.kf.x.copy(), self.kf.P.copy()
         keep = list(self.window)
-        for k, (j, x, _, v, c) in enumerate(keep):  # the window's states are the re-run's last ones
+        for k, (j, x, _, _, _, v, c) in enumerate(keep):  # the window's states are the re-run's last ones
             back = len(keep) - k
             if x is not None and back <= len(states):
-                keep[k] = (j, *states[-back], v, c)
+                keep[k] = (j, *states[-back], *states[-back], v, c)
         self.window = deque(keep, maxlen=self.lag + 1)
 
     def _out(self) -> Estimate | None:
-        """The Estimate of the window's oldest frame, once the window is full."""
+        """The Estimate of the window's oldest frame, once the window is full: the fixed-lag
+        smoother's where a clean measurement after it is in the window (it has seen the
+        interval's end: SEEN_END clean frames), else the GP-aided filter's (the interval is still open)."""
         if len(self.window) < self.lag + 1:
             return None
-        i, x, P, z, clean = self.window[0]
+        i, x, P, xg, Pg, z, clean = self.window[0]
         if clean:
             return Estimate(i, z, 0.0, True)
         if x is None:
             return None
-        got = [(x_, P_) for _, x_, P_, _, _ in self.window if x_ is not None]
-        if self.lag and len(got) > 1:
-            xs, ps = np.array([g[0] for g in got]), np.array([g[1] for g in got])
-            xs, ps = self.kf.rts_smoother(xs, ps)[:2]
-            x, P = xs[0], ps[0]
-        return Estimate(i, float(x[0]), float(np.sqrt(max(P[0, 0], 0.0))), False)
+        if i in self.both:  # the interval's two-sided GP
+            m, sd = self.both.pop(i)
+            return Estimate(i, m, sd, False)
+        seen_end = sum(w[6] for w in list(self.window)[1:]) >= SEEN_END
+        if not seen_end:
+            return Estimate(i, float(xg[0]), float(np.sqrt(max(Pg[0, 0], 0.0))), False)
+        got = [(w[1], w[2]) for w in self.window if w[1] is not None]
+        xs, ps = np.array([g[0] for g in got]), np.array([g[1] for g in got])
+        xs, ps = self.kf.rts_smoother(xs, ps)[:2]
+        return Estimate(i, float(xs[0][0]), float(np.sqrt(max(ps[0][0, 0], 0.0))), False)
 
     @staticmethod
     def band(e: Estimate, q: float) -> tuple[float, float]:
