@@ -11,7 +11,7 @@ ones (IoU >= 0.5), its onset delay (frames from S to the first frame it flagged)
 intervals on the clean sessions.
 
 Latency (paced): one `det live --source sim --replay --serve` session of --minutes with a
-Foxglove viewer connected that reads every message, read off the log (publish_time -
+Foxglove viewer connected that reads every message (a process of its own, as the app is), read off the log (publish_time -
 log_time of /live/angle), with /live/stats' drops.
 
     .venv/bin/python benchmarks/bench_live.py                 # the grid and a 10-minute session (about 20 min)
@@ -24,7 +24,6 @@ import argparse
 import json
 import sys
 import tempfile
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -94,8 +93,42 @@ def grid(progress) -> list[dict]:
     return rows
 
 
+def _viewer(port: int, count, stop) -> None:
+    """A Foxglove client in a process of its own (as the app is): subscribes to every channel
+    and counts the messages it receives."""
+    import time
+
+    from websockets.sync.client import connect
+
+    for _ in range(400):
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+            break
+        except OSError:
+            time.sleep(0.05)
+    else:
+        return
+    with ws:
+        k = 0
+        while not stop.is_set():
+            try:
+                m = ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+            if isinstance(m, str) and json.loads(m).get("op") == "advertise":
+                for ch in json.loads(m)["channels"]:
+                    k += 1
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": ch["id"]}]}))
+            elif not isinstance(m, str):
+                with count.get_lock():
+                    count.value += 1
+
+
 def paced(minutes: float) -> dict:
     """A paced sim session with the hand and one reading viewer: its summary and its latencies."""
+    import multiprocessing as mp
     import socket
 
     from dettools import topics
@@ -106,47 +139,22 @@ def paced(minutes: float) -> dict:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    got, stop = {"n": 0}, threading.Event()
-
-    def viewer():
-        import time
-
-        from websockets.sync.client import connect
-
-        for _ in range(200):
-            try:
-                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
-                break
-            except OSError:
-                time.sleep(0.05)
-        else:
-            return
-        with ws:
-            k = 0
-            while not stop.is_set():
-                try:
-                    m = ws.recv(timeout=0.5)
-                except TimeoutError:
-                    continue
-                except Exception:
-                    return
-                if isinstance(m, str) and json.loads(m).get("op") == "advertise":
-                    for ch in json.loads(m)["channels"]:
-                        k += 1
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": ch["id"]}]}))
-                elif not isinstance(m, str):
-                    got["n"] += 1
-
-    th = threading.Thread(target=viewer, daemon=True)
-    th.start()
+    ctx = mp.get_context("spawn")
+    count, stop = ctx.Value("q", 0), ctx.Event()
+    proc = ctx.Process(target=_viewer, args=(port, count, stop), daemon=True)
+    proc.start()
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "paced.mcap"
         res = run(OnlineConfig(source="sim", replay=True, serve=f"127.0.0.1:{port}"), out, sim=SimConfig(speed="L2", seed=SEED + 999, seconds=60 * minutes))
         stop.set()
+        proc.join(10)
         with LogReader(out) as r:
-            lat = np.array([(m.publish_time - m.log_time) / 1e6 for _, _, m in r.messages([topics.LIVE_ANGLE])])
+            got = [(json.loads(m.data)["frame"], (m.publish_time - m.log_time) / 1e6) for _, _, m in r.messages([topics.LIVE_ANGLE])]
             stats = [json.loads(m.data) for _, _, m in r.messages([topics.LIVE_STATS])]
-    return {**res, "lat": lat, "viewer_messages": got["n"], "viewers_max": max((s.get("viewers", 0) for s in stats), default=0)}
+    # the frames before the alignment (the first valid second) wait for it and come late: apart
+    first = [ms for f, ms in got if f < 60]
+    lat = np.array([ms for f, ms in got if f >= 60])
+    return {**res, "lat": lat, "first_max": max(first, default=float("nan")), "viewer_messages": count.value, "viewers_max": max((s.get("viewers", 0) for s in stats), default=0)}
 
 
 def rmse(x) -> float:
@@ -185,8 +193,9 @@ def main():
              f"max {max(onsets)} ({len(onsets)} flagged inside the interval); {false} false intervals on 20 clean sessions.",
              f"Paced: a {args.minutes:g}-minute `det live --source sim --replay --serve` session with one viewer reading every message: "
              f"{run_['frames']} frames, {run_['processed']} processed, {run_['dropped']} dropped; latency capture to /live/angle "
-             f"p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms (a frame is {1000 / 30:.1f} ms); "
-             f"the viewer received {run_['viewer_messages']} messages; the hand's RMSE against /live/angle {run_.get('hand_rmse_deg', float('nan')):.2f} deg."]
+             f"p50 {np.percentile(lat, 50):.1f} ms, p99 {np.percentile(lat, 99):.1f} ms (a frame is {1000 / 30:.1f} ms) from the third second on "
+             f"(the first two seconds' frames wait for the alignment: up to {run_['first_max']:.0f} ms late); "
+             f"the viewer ({run_['viewers_max']} connected) received {run_['viewer_messages']} messages; the hand's RMSE against /live/angle {run_.get('hand_rmse_deg', float('nan')):.2f} deg."]
     publish.write("live", "det live: accuracy by lag, detection and latency", header, table, notes=notes, headline=[
         ("det live, latency p50 / p99 (capture to /live/angle, 720p 30 FPS, with the hand and a viewer)", f"{np.percentile(lat, 50):.1f} / {np.percentile(lat, 99):.1f} ms"),
         ("det live, RMSE on anomalous frames at lag 0 / 15 frames, against offline kalman", f"{table[0][2]} / {table[2][2]} deg, offline {off:.2f}")])
