@@ -121,6 +121,16 @@ def _truth(w: LogWriter, truth: list, times: list[int], fps: float) -> None:
         w.write_interval(topics.TRUTH_ANOMALY, replace(iv, start_ns=times[iv.start_frame], end_ns=end_ns))
 
 
+def _warm() -> None:
+    """Import and run once, before the first frame, what the chain first needs at an interval's
+    onset (the GP: scikit-learn's import alone is about a second, which would hold the chain
+    back 30 frames there)."""
+    from dettools.repair.series.baselines import gp
+
+    t = np.arange(12) / 30.0
+    gp(t, np.sin(t), t[-2:] + 0.1, return_std=True)
+
+
 def _capture(src: sources.Source, q: queue.Queue, stop: threading.Event) -> None:
     """The capture thread: every event of the source onto q, then None (or the error)."""
     try:
@@ -162,6 +172,7 @@ def run(cfg: OnlineConfig, out: str | Path, *, sim=None, force: bool = False, pr
             hand = LiveHand(src.fps) if cfg.replay else None  # loaded before the first frame (MuJoCo, the policy: a second)
             if hand is not None:
                 w.declare(topics.robot_state(hand.name), topics.SCHEMA_ROBOT_STATE, {**w.provenance, **hand.state_metadata()})
+            _warm()
             thread.start()
             chain, intervals = _loop(cfg, src, q, s, progress, hand, Chain, signals)
             stop.set()

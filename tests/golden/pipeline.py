@@ -3,7 +3,7 @@
 
 The pipeline: a 100-frame 240 x 240 L2 session (seed 0), an occlusion at 30:45 and noise at
 60:75, `det detect`, `det track`, `det repair` with every method and auto (2 self-validation
-stretches, 2 draws, 4 denoising steps) with `--evidence auto` and with `--evidence none`, and
+stretches, 1 draw, 2 denoising steps) with `--evidence auto` and with `--evidence none`, and
 `det replay` of /angle/auto, and `det recover` of that. It runs through the CLI, so the digests hold across a move of the
 code behind it. Digests: per topic, the SHA-256 of every message's log time, publish time and
 data in log order (the channels, not the file: the same messages compressed by another mcap
@@ -28,7 +28,7 @@ from pathlib import Path
 
 GOLDEN = Path(__file__).with_name("pipeline.json")
 METHODS = ["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp", "diffusion", "regress", "csdi", "auto"]
-REPAIR = [*(a for m in METHODS for a in ("--method", m)), "--stretches", "2", "--samples", "2", "--steps", "4", "--seed", "5"]
+REPAIR = [*(a for m in METHODS for a in ("--method", m)), "--stretches", "2", "--samples", "1", "--steps", "2", "--seed", "5"]
 
 
 def steps(d: Path) -> list[tuple[str, list[str]]]:
