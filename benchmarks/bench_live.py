@@ -38,38 +38,21 @@ SEED = 52000
 
 def one(cell, seed: int, tmp: Path) -> dict:
     """A session through the live chain (calibration.session) and the offline kalman repair of it."""
-    from dettools import detect, inject, repair, topics, track
-    from dettools.live import OnlineConfig, run
-    from dettools.log.messages import decode_angle
+    from dettools import detect, repair, topics, track
+    from dettools.live.calibration import session
     from dettools.log.reader import LogReader
-    from dettools.record.sim import SimConfig, record_sim
     from dettools.repair import RepairConfig
 
-    raw, inj, live, fdd, trk, rep = (tmp / f"{seed}-{x}.mcap" for x in ("raw", "inj", "live", "fdd", "trk", "rep"))
-    record_sim(SimConfig(speed=cell[1], seed=seed, seconds=5.0), raw, force=True)
-    src, span = raw, None
-    if cell[0] != "clean":
-        L = int(round(cell[2] * 30))
-        span = (75 - L // 2, 75 - L // 2 + L)
-        inject.run(raw, inj, inject.InjectConfig(kind=cell[0], start_frame=span[0], end_frame=span[1], seed=seed), force=True)
-        src = inj
-    res = run(OnlineConfig(source=f"log:{src}", lags=tuple(x for x in LAGS if x), serve=None, pace=False), live, force=True)
-    row = {"cell": list(cell), "seed": seed, "span": span, "intervals": [(iv.start_frame, iv.end_frame) for iv in res["intervals"]], "lags": {}}
-    with LogReader(live) as r:
-        ft = r.frame_times()
-        ti, ai = r.angles(topics.IMU_ANGLE)
-        imu = np.interp(ft, ti, ai)
-        flagged = [json.loads(m.data)["anomalous"] for _, _, m in r.messages([topics.LIVE_FDD_SCORE])]
-        if span:
-            on = [i for i in range(span[0], len(flagged)) if flagged[i]]
-            row["onset"] = on[0] - span[0] if on and on[0] < span[1] else None
-            for lag in LAGS:
-                got = {a.frame: a for a in (decode_angle(m.data) for _, _, m in r.messages([topics.live_angle(lag)]))}
-                fr = [i for i in range(*span) if i in got]
-                row["lags"][lag] = {"err": [got[i].angle_deg - imu[i] for i in fr],
-                                    "cov": [got[i].low_deg <= imu[i] <= got[i].high_deg for i in fr if got[i].low_deg is not None],
-                                    "width": [got[i].high_deg - got[i].low_deg for i in fr if got[i].low_deg is not None]}
-    if span:  # the offline reference on the same log: every frame known
+    row = session(cell, seed, 5.0, tmp, keep=True)
+    src, span = row.pop("log"), row["span"]
+    if span:
+        on = [i for i in range(span[0], len(row["flagged"])) if row["flagged"][i]]
+        row["onset"] = on[0] - span[0] if on and on[0] < span[1] else None
+        for v in row["lags"].values():
+            e, h = np.array(v["err"]), np.array(v["half"])
+            v["cov"], v["width"] = (np.abs(e) <= h)[np.isfinite(h)].tolist(), (2 * h[np.isfinite(h)]).tolist()
+        fdd, trk, rep = (tmp / f"{seed}-{x}.mcap" for x in ("fdd", "trk", "rep"))
+        # the offline reference on the same log: every frame known
         detect.run(src, fdd, detect.DEFAULT, force=True)
         track.run(fdd, trk, track.TrackConfig(), force=True)
         repair.run(trk, rep, RepairConfig(methods=("kalman",), stretches=0), force=True)
@@ -78,8 +61,9 @@ def one(cell, seed: int, tmp: Path) -> dict:
             t, a = r.angles(topics.angle("kalman"))
             ti, ai = r.angles(topics.IMU_ANGLE)
             row["offline"] = (np.interp(fo[span[0] : span[1]], t, a) - np.interp(fo[span[0] : span[1]], ti, ai)).tolist()
-    for p in (raw, inj, live, fdd, trk, rep):
-        p.unlink(missing_ok=True)
+        for p in (fdd, trk, rep):
+            p.unlink()
+    Path(src).unlink()
     return row
 
 
@@ -94,36 +78,14 @@ def grid(progress) -> list[dict]:
 
 
 def _viewer(port: int, count, stop) -> None:
-    """A Foxglove client in a process of its own (as the app is): subscribes to every channel
-    and counts the messages it receives."""
-    import time
+    """A Foxglove client in a process of its own (as the app is), counting what it receives."""
+    from dettools.live.serve import watch
 
-    from websockets.sync.client import connect
+    def on_message(_topic, _data):
+        with count.get_lock():
+            count.value += 1
 
-    for _ in range(400):
-        try:
-            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
-            break
-        except OSError:
-            time.sleep(0.05)
-    else:
-        return
-    with ws:
-        k = 0
-        while not stop.is_set():
-            try:
-                m = ws.recv(timeout=0.5)
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-            if isinstance(m, str) and json.loads(m).get("op") == "advertise":
-                for ch in json.loads(m)["channels"]:
-                    k += 1
-                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": ch["id"]}]}))
-            elif not isinstance(m, str):
-                with count.get_lock():
-                    count.value += 1
+    watch(port, on_message, stop)
 
 
 def paced(minutes: float) -> dict:

@@ -92,41 +92,16 @@ def _free_port() -> int:
 
 
 def _viewer(port: int, got: dict, stop: threading.Event, reads: bool) -> None:
-    """A Foxglove client: subscribes to every channel; counts /live/angle messages (reads), or
-    subscribes and then never reads again (a stalled viewer)."""
-    from websockets.sync.client import connect
+    """A Foxglove client (serve.watch): counts the messages of each topic (reads), or takes the
+    first and then never reads again (a stalled viewer)."""
+    from dettools.live.serve import watch
 
-    for _ in range(100):
-        try:
-            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
-            break
-        except OSError:
-            time.sleep(0.05)
-    else:
-        return
-    with ws:
-        ids, sub = {}, 0
-        while not stop.is_set():
-            try:
-                msg = ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
-            except Exception:  # the server closed at the session's end
-                return
-            if isinstance(msg, str):
-                m = json.loads(msg)
-                if m.get("op") == "advertise":
-                    for ch in m["channels"]:
-                        sub += 1
-                        ids[sub] = ch["topic"]
-                        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
-                continue
-            if not reads:
-                stop.wait()
-                return
-            if msg[0] == 1:
-                topic = ids.get(int.from_bytes(msg[1:5], "little"))
-                got[topic] = got.get(topic, 0) + 1
+    def on_message(topic, _data):
+        if not reads:
+            stop.wait()
+        got[topic] = got.get(topic, 0) + 1
+
+    watch(port, on_message, stop)
 
 
 def test_paced_with_the_hand_and_two_viewers_one_stalled(occluded, tmp_path):

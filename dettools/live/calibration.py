@@ -34,10 +34,13 @@ def cells(n: int) -> list[tuple[str, str, float]]:
     return [(KINDS[k % len(KINDS)], SPEEDS[(k // len(KINDS)) % len(SPEEDS)], DURATIONS[k % len(DURATIONS)]) for k in range(n)]
 
 
-def session(cell: tuple[str, str, float] | None, seed: int, seconds: float, tmp: Path, lags=LAGS, calibration: str | None = None) -> dict:
-    """One simulated session (cell None: clean) played through the live chain unpaced: its
-    anomaly [S, E) (None when clean), the intervals FDD closed, and per lag the anomalous frames'
-    (error deg, half-width deg) against the IMU, the band as `calibration` makes it."""
+def session(cell: tuple[str, str, float] | None, seed: int, seconds: float, tmp: Path, lags=LAGS, calibration: str | None = None,
+            keep: bool = False) -> dict:
+    """One simulated session (cell None or of kind "clean": no anomaly) played through the live
+    chain unpaced: its anomaly [S, E) (None when clean), the intervals FDD closed, each frame's
+    online FDD flag, and per lag the anomalous frames' (error deg, half-width deg; NaN where
+    none) against the IMU, the band as `calibration` makes it. keep: leave the played log
+    (its path in "log"; the caller removes it)."""
     from dettools import inject, topics
     from dettools.live import OnlineConfig, run
     from dettools.log.messages import decode_angle
@@ -45,28 +48,34 @@ def session(cell: tuple[str, str, float] | None, seed: int, seconds: float, tmp:
     from dettools.record.sim import SimConfig, record_sim
 
     raw, inj, live = (tmp / f"{seed}-{x}.mcap" for x in ("raw", "inj", "live"))
+    clean = cell is None or cell[0] == "clean"
     speed = cell[1] if cell else SPEEDS[seed % len(SPEEDS)]
     record_sim(SimConfig(speed=speed, seed=seed, seconds=seconds), raw, force=True)
     span = None
-    if cell is not None:
+    if not clean:
         n, L = int(round(seconds * 30)), int(round(cell[2] * 30))
         span = (n // 2 - L // 2, n // 2 - L // 2 + L)
         inject.run(raw, inj, inject.InjectConfig(kind=cell[0], start_frame=span[0], end_frame=span[1], seed=seed), force=True)
-    res = run(OnlineConfig(source=f"log:{inj if cell else raw}", lags=tuple(x for x in lags if x), serve=None, pace=False, calibration=calibration),
+    src = raw if clean else inj
+    res = run(OnlineConfig(source=f"log:{src}", lags=tuple(x for x in lags if x), serve=None, pace=False, calibration=calibration),
               live, force=True)
     out = {"cell": cell, "seed": seed, "span": span, "intervals": [(iv.start_frame, iv.end_frame) for iv in res["intervals"]], "lags": {}}
     with LogReader(live) as r:
         ft = r.frame_times()
         ti, ai = r.angles(topics.IMU_ANGLE)
         imu = np.interp(ft, ti, ai)
+        out["flagged"] = [json.loads(m.data)["anomalous"] for _, _, m in r.messages([topics.LIVE_FDD_SCORE])]
         for lag in lags:
             got = {a.frame: a for a in (decode_angle(m.data) for _, _, m in r.messages([topics.live_angle(lag)]))}
             frames = range(*span) if span else range(len(ft))
             err = [got[i].angle_deg - imu[i] if i in got else np.nan for i in frames]
             half = [np.nan if i not in got or got[i].low_deg is None else (got[i].high_deg - got[i].low_deg) / 2 for i in frames]
             out["lags"][lag] = {"err": err, "half": half}
+    if keep:
+        out["log"] = src
     for p in (raw, inj, live):
-        p.unlink(missing_ok=True)
+        if not (keep and p == src):
+            p.unlink(missing_ok=True)
     return out
 
 

@@ -102,7 +102,6 @@ class Chain:
             if found is None:
                 return None
             self.detector, self.marker_id = vision.make_detector(found[0]), found[1]
-            self.dictionary = found[0]
         return vision.detect(self.detector, gray, self.marker_id, self.last_corners)
 
     def frame(self, i: int, t_ns: int, data: bytes) -> list[Out]:

@@ -72,3 +72,40 @@ class Viewer:
         for ch in self._channels.values():
             ch.close()
         self.server.stop()
+
+
+def watch(port: int, on_message, stop, host: str = "127.0.0.1") -> None:
+    """A Foxglove WebSocket client for checks (tests, benchmarks): connect to a Viewer at
+    host:port (retrying while it starts), subscribe to every channel it advertises, and call
+    on_message(topic, payload) for each message, until `stop` (a threading or multiprocessing
+    Event) is set or the server closes. Needs `websockets` (the test extra)."""
+    import json
+    import time
+
+    from websockets.sync.client import connect
+
+    for _ in range(400):
+        try:
+            ws = connect(f"ws://{host}:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
+            break
+        except OSError:
+            time.sleep(0.05)
+    else:
+        return
+    with ws:
+        topics, sub = {}, 0
+        while not stop.is_set():
+            try:
+                msg = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # the server closed at the session's end
+                return
+            if isinstance(msg, str):
+                m = json.loads(msg)
+                for ch in m.get("channels", []) if m.get("op") == "advertise" else []:
+                    sub += 1
+                    topics[sub] = ch["topic"]
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub, "channelId": ch["id"]}]}))
+            elif msg[0] == 1:  # message data: opcode, subscription id (u32), log time (u64), payload
+                on_message(topics.get(int.from_bytes(msg[1:5], "little")), msg[13:])
