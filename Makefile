@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test fuzz lint bench bench-scale bench-replay bench-live bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
+.PHONY: demo test test-ray fuzz lint bench bench-scale bench-replay bench-live bench-live-frames bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -32,9 +32,14 @@ demo: $(STAMP)
 	$(BIN)/det report logs/demo/robot-gt.mcap -o logs/demo/report --force
 
 # lint first (ruff, with the rules in pyproject.toml), then every test (the Node reader's among
-# them: the `node` target installs its harness)
+# them: the `node` target installs its harness) but the Ray one (make test-ray)
 test: $(STAMP) node lint
-	$(BIN)/pytest
+	$(BIN)/pytest -m "not cluster"
+
+# the batch, the experiment and one log's spans on a local Ray instance (about 20 s of Ray's
+# start-up and workers); .ci/run runs it after make test
+test-ray: $(STAMP)
+	$(BIN)/pytest -m cluster
 
 # the malformed-input tests at full size: 10,000 cases through info, detect, track and repair
 # (make test runs a small profile of them); .ci/run runs it after make test
@@ -68,6 +73,12 @@ bench-replay: $(STAMP)
 # minutes; results/live.md, results/live-lag.png)
 bench-live: $(STAMP)
 	$(BIN)/python benchmarks/bench_live.py
+
+# det live --frames played live on a 90 s session with nine 1 s anomalies: the repaired frames'
+# rate, latency and ArUco's reads of them, and what the frame models would cost per frame
+# (about 4 minutes; results/live-frames.md, results/live-frames.png)
+bench-live-frames: $(STAMP)
+	$(BIN)/python benchmarks/bench_live_frames.py
 
 # The DET paper's three experiments (Tables I-III, Fig. 3) on 55 fresh sim sessions, 5 per cell:
 # reports/experiments/<name>/report.md with CSV, JSON and PNGs (about 10 minutes on 2 cores)

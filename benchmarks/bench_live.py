@@ -88,15 +88,11 @@ def _viewer(port: int, count, stop) -> None:
     watch(port, on_message, stop)
 
 
-def paced(minutes: float) -> dict:
-    """A paced sim session with the hand and one reading viewer: its summary and its latencies."""
+def with_viewer(go) -> dict:
+    """go(serve address) with a Foxglove viewer in a process of its own reading every message
+    (as the app is) at that address: go's summary, with "viewer_messages" (what it received)."""
     import multiprocessing as mp
     import socket
-
-    from dettools import topics
-    from dettools.live import OnlineConfig, run
-    from dettools.log.reader import LogReader
-    from dettools.record.sim import SimConfig
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -105,18 +101,32 @@ def paced(minutes: float) -> dict:
     count, stop = ctx.Value("q", 0), ctx.Event()
     proc = ctx.Process(target=_viewer, args=(port, count, stop), daemon=True)
     proc.start()
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "paced.mcap"
-        res = run(OnlineConfig(source="sim", replay=True, serve=f"127.0.0.1:{port}"), out, sim=SimConfig(speed="L2", seed=SEED + 999, seconds=60 * minutes))
+    try:
+        res = go(f"127.0.0.1:{port}")
+    finally:
         stop.set()
         proc.join(10)
+    return {**res, "viewer_messages": count.value}
+
+
+def paced(minutes: float) -> dict:
+    """A paced sim session with the hand and one reading viewer: its summary and its latencies."""
+    from dettools import topics
+    from dettools.live import OnlineConfig, run
+    from dettools.log.reader import LogReader
+    from dettools.record.sim import SimConfig
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "paced.mcap"
+        res = with_viewer(lambda serve: run(OnlineConfig(source="sim", replay=True, serve=serve), out,
+                                            sim=SimConfig(speed="L2", seed=SEED + 999, seconds=60 * minutes)))
         with LogReader(out) as r:
             got = [(json.loads(m.data)["frame"], (m.publish_time - m.log_time) / 1e6) for _, _, m in r.messages([topics.LIVE_ANGLE])]
             stats = [json.loads(m.data) for _, _, m in r.messages([topics.LIVE_STATS])]
     # the frames before the alignment (the first valid second) wait for it and come late: apart
     first = [ms for f, ms in got if f < 60]
     lat = np.array([ms for f, ms in got if f >= 60])
-    return {**res, "lat": lat, "first_max": max(first, default=float("nan")), "viewer_messages": count.value, "viewers_max": max((s.get("viewers", 0) for s in stats), default=0)}
+    return {**res, "lat": lat, "first_max": max(first, default=float("nan")), "viewers_max": max((s.get("viewers", 0) for s in stats), default=0)}
 
 
 def rmse(x) -> float:

@@ -18,6 +18,7 @@ SIM = "dettools.record.sim:SimConfig"
 @click.option("--lag", "lags", type=click.IntRange(1, 300), multiple=True,
               help="Also /live/angle/lagN: the angle of each frame from the frames up to N after it (fixed-lag smoothing; repeat for several).")
 @click.option("--replay", is_flag=True, help="The Shadow Hand follows /live/angle in real time (/robot/live/*).")
+@click.option("--frames", is_flag=True, help="Also /live/camera/repaired: each anomalous frame redrawn with the block at its live angle.")
 @click.option("--serve", default="127.0.0.1:8765", show_default=True, metavar="[HOST:]PORT", help="The Foxglove WebSocket server's address.")
 @click.option("--no-serve", is_flag=True, help="No live view.")
 @click.option("--coverage", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.9, show_default=True,
@@ -37,7 +38,7 @@ def live(source, lags, serve, no_serve, out, force, **o):
     Examples:
       det live --source sim --seconds 60 --replay -o logs/live.mcap
       det live --source camera:0 --imu serial:/dev/ttyUSB0 --replay -o logs/live-cam.mcap
-      det live --source log:logs/demo/occlusion.mcap --lag 15 --no-serve -o logs/demo/live.mcap
+      det live --source log:logs/demo/occlusion.mcap --lag 15 --frames --no-serve -o logs/demo/live.mcap
       det live --source sim --speed L4 --serve 0.0.0.0:8765 -o logs/shared.mcap
 
     While recording, the log is OUT.part; after a crash, `det recover OUT.part -o OUT`.
@@ -47,12 +48,15 @@ def live(source, lags, serve, no_serve, out, force, **o):
     from dettools.record.sim import SimConfig
 
     seconds, imu = o.pop("seconds"), o.pop("imu")
-    cfg = OnlineConfig(source=source, imu=imu, lags=tuple(lags), replay=o.pop("replay"), serve=None if no_serve else serve, coverage=o.pop("coverage"),
+    cfg = OnlineConfig(source=source, imu=imu, lags=tuple(lags), replay=o.pop("replay"), frames=o.pop("frames"), serve=None if no_serve else serve, coverage=o.pop("coverage"),
                        seconds=seconds if source != "sim" else None)
     sim_cfg = SimConfig(**given(o), seconds=seconds or 10.0) if source == "sim" else None
     with Progress("live (Ctrl-C stops)") as p:
         r = run(cfg, out, sim=sim_cfg, force=force, progress=lambda n: p(n, None))
     click.echo(f"wrote {out}: {r['frames']} frames, {r['processed']} through the live chain, {r['dropped']} dropped; "
                f"latency p50 {r['latency_p50_ms']:.1f} ms, p99 {r['latency_p99_ms']:.1f} ms; {len(r['intervals'])} intervals")
+    if "repaired_drawn" in r:
+        click.echo(f"repaired frames: {r['repaired_drawn']} drawn, ArUco read {r['repaired_read']} of them back; "
+                   f"latency p50 {r['repaired_latency_p50_ms']:.1f} ms, p99 {r['repaired_latency_p99_ms']:.1f} ms")
     if "hand_rmse_deg" in r:
         click.echo(f"hand: RMSE {r['hand_rmse_deg']:.2f} deg against /live/angle")

@@ -20,6 +20,7 @@ REPAIR_EVIDENCE = "/repair/evidence"  # dettools.Evidence: what each anomalous f
 LIVE_ANGLE = "/live/angle"  # dettools.Angle: the tracked angle, the causal fill inside intervals (with its band)
 LIVE_FDD_SCORE = "/live/fdd/score"  # dettools.FddScore, per frame, decided when the frame came
 LIVE_FDD_INTERVALS = "/live/fdd/intervals"  # dettools.Interval, each written when it closed
+LIVE_REPAIRED_IMAGE = "/live/camera/repaired"  # foxglove.CompressedImage (--frames): each anomalous frame redrawn at its /live/angle
 LIVE_STATS = "/live/stats"  # dettools.LiveStats, once a second
 LIVE_REPLAY = "live"  # the <target> of the live hand: /robot/live/angle, state, tf, scene
 

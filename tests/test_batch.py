@@ -77,6 +77,7 @@ def test_a_batch_refuses_its_inputs_folder_and_duplicate_names(logs, tmp_path):
     assert res.exit_code == 1 and "different file names" in res.stderr
 
 
+@pytest.mark.cluster
 def test_detect_and_repair_on_a_local_ray_instance(logs, sim_log, tmp_path, monkeypatch):
     import ray  # the 'cluster' extra, which `make test` installs: a broken install fails here
     local = tmp_path / "local"

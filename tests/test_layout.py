@@ -219,5 +219,7 @@ def test_the_live_layout(schemas):
     test_plot_series(live, schemas)
     shown = {split_path(p["value"])[0] for _, p in series(live)}
     assert {topics.IMU_ANGLE, topics.LIVE_ANGLE, topics.LIVE_FDD_SCORE, topics.LIVE_STATS, topics.robot_angle("live")} <= shown
+    images = {cfg["imageMode"]["imageTopic"] for cfg in panels(live, "Image").values()}
+    assert images == {topics.CAMERA_IMAGE, topics.LIVE_REPAIRED_IMAGE}
     (three,) = panels(live, "3D").values()
     assert three["topics"][topics.robot_tf("live")]["visible"] and three["topics"][topics.robot_scene("live")]["visible"]

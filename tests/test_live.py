@@ -8,13 +8,15 @@ import socket
 import threading
 import time
 
+import cv2
 import numpy as np
 import pytest
 
-from dettools import inject, topics
+from dettools import inject, topics, vision
 from dettools.errors import ConfigError, DetError
 from dettools.inject import InjectConfig
 from dettools.live import OnlineConfig, run
+from dettools.log import messages
 from dettools.log.messages import decode_angle
 from dettools.log.reader import LogReader
 from dettools.report.scoring import scored_topics
@@ -32,7 +34,7 @@ def occluded(sim_log, tmp_path_factory):
 @pytest.fixture(scope="module")
 def unpaced(occluded, tmp_path_factory):
     out = tmp_path_factory.mktemp("live") / "live.mcap"
-    res = run(OnlineConfig(source=f"log:{occluded}", lags=(15, 30), serve=None, pace=False), out)
+    res = run(OnlineConfig(source=f"log:{occluded}", lags=(15, 30), frames=True, serve=None, pace=False), out)
     return out, res
 
 
@@ -78,6 +80,31 @@ def test_the_live_angle_fills_the_interval_better_than_a_trivial_fill_and_waitin
     covered = np.mean([b.low_deg <= imu[b.frame] <= b.high_deg for b in bands])
     assert covered >= 0.5, covered  # the band is measured by bench_live; here it must hold the truth on most frames
     assert all(live[i].low_deg is None for i in range(S - 10, S) if i in live)  # a clean frame: the tracked angle, no band
+
+
+def test_the_repaired_frames_show_the_block_at_the_live_angle_and_the_clean_frames_as_captured(unpaced):
+    out, res = unpaced
+    with LogReader(out) as r:
+        cam = {m.sequence: m.data for _, _, m in r.messages([topics.CAMERA_IMAGE])}
+        rep = [(m.sequence, m) for _, _, m in r.messages([topics.LIVE_REPAIRED_IMAGE])]
+        anomalous = {s["frame"] for s in (json.loads(m.data) for _, _, m in r.messages([topics.LIVE_FDD_SCORE])) if s["anomalous"]}
+        live = _angles(r, topics.LIVE_ANGLE)
+        ft = r.frame_times()
+        fit = res["alignment"]
+    assert [i for i, _ in rep] == list(range(100)) and all(m.log_time == ft[i] and m.publish_time >= m.log_time for i, m in rep)
+    assert all(m.data == cam[i] for i, m in rep if i not in anomalous)  # a clean frame as captured
+    assert len(anomalous) >= 25 and res["repaired_drawn"] == len(anomalous) == res["repaired_read"]
+    gray = lambda data: cv2.cvtColor(messages.decode_image(data), cv2.COLOR_BGR2GRAY)  # noqa: E731
+    name, marker_id = vision.autodetect([gray(cam[0])])
+    det = vision.make_detector(name)
+    errs = []
+    for i, m in rep:
+        if i in anomalous:
+            assert m.data != cam[i]
+            got = vision.detect(det, gray(m.data), marker_id)
+            assert got is not None, i  # the occluded block drawn whole again
+            errs.append(fit["sign"] * got.angle_deg + fit["offset_deg"] - live[i].angle_deg)
+    assert np.abs(errs).max() < 1.0, errs  # at the live angle, in the IMU's convention
 
 
 def test_a_clean_session_has_no_interval(sim_log, tmp_path):

@@ -160,11 +160,11 @@ def test_repaired_log_reads_in_mcap_core(tracked, tiny, tmp_path):
 
 
 def test_aruco_reads_the_box_round_the_crop_as_it_reads_the_whole_frame(sim_log):
-    # the repair reads each draw in the box round its pasted crop (pipeline.around), not the
+    # the repair reads each draw in the box round its pasted crop (crops.around), not the
     # whole frame; on real frames the two readings must agree
     from dettools import vision
     from dettools.repair.frames import crops
-    from dettools.repair.frames.diffusion.pipeline import around as _around
+    from dettools.repair.frames.crops import around as _around
     from dettools.repair.frames.diffusion.pipeline import read_yaw as _yaw
 
     with LogReader(sim_log) as r:

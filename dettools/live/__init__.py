@@ -3,6 +3,7 @@
     sources.py  where the frames and the IMU come from: sim (paced), camera:N|FILE, log:FILE
     chain.py    per frame: online FDD, the marker followed, the aligned angle, the causal fill
     hand.py     the Shadow Hand following /live/angle (--replay)
+    frames.py   --frames: each anomalous frame redrawn at its live angle (/live/camera/repaired)
     serve.py    the Foxglove SDK's WebSocket server (--serve)
     here        OnlineConfig, run(): capture on a thread, the chain and the log on this one
 
@@ -31,7 +32,9 @@ from dettools.detect.config import DEFAULT, FddConfig
 from dettools.errors import InputError, check
 from dettools.live import sources
 from dettools.live.calibration import quantiles
+from dettools.live.frames import LiveFrames
 from dettools.log import messages
+from dettools.log.reader import DEFAULT_JPEG_QUALITY
 from dettools.log.writer import LogWriter, provenance
 from dettools.record.live import stop_on_signals
 
@@ -42,7 +45,8 @@ MAX_BEHIND = 30  # frames waiting for the chain past which a frame is recorded b
 class OnlineConfig:
     """source: sim, camera:INDEX|camera:FILE or log:FILE (live/sources.py); imu: a camera's IMU
     (serial:, udp:, csv:); lags: fixed lags (frames) of live angles besides /live/angle (lag
-    0), each /live/angle/lag<N>; replay: the hand follows /live/angle; serve: [HOST:]PORT of the Foxglove
+    0), each /live/angle/lag<N>; replay: the hand follows /live/angle; frames: the repaired
+    frames, /live/camera/repaired (live/frames.py); serve: [HOST:]PORT of the Foxglove
     server, None for none; coverage: the bands'; calibration: the bands' calibration file
     (live/calibration.py; None: the shipped one); pace: play a log at its own times (False: as
     fast as it is read, the benchmarks' accuracy runs); seconds: stop after this long (None:
@@ -52,6 +56,7 @@ class OnlineConfig:
     imu: str | None = None
     lags: tuple[int, ...] = ()
     replay: bool = False
+    frames: bool = False
     serve: str | None = "127.0.0.1:8765"
     coverage: float = 0.9
     calibration: str | None = None
@@ -81,6 +86,7 @@ class _Session:
         self.w, self.viewer, self.clock = w, viewer, clock
         self.frames_in = self.processed = self.dropped = 0
         self.latency: list[float] = []  # ms, capture to /live/angle, every frame from the alignment on
+        self.repaired_latency: list[float] = []  # ms, capture to /live/camera/repaired (--frames), the same frames
         self.current = -1  # the frame the chain is on
         self.frame_times: list[int] = []  # capture times (ns), every frame
         self.second: list[float] = []
@@ -91,12 +97,15 @@ class _Session:
         self.w.write(topic, schema, data, log_time, sequence=sequence, publish_time=max(now, log_time))
         if self.viewer is not None:
             self.viewer.publish(topic, schema, data, log_time)
-        if topic == topics.LIVE_ANGLE and sequence == self.current:  # this frame's own (not one the alignment held back)
+        if sequence == self.current and topic in (topics.LIVE_ANGLE, topics.LIVE_REPAIRED_IMAGE):  # this frame's own (not one the alignment held back)
             ms = (max(now, log_time) - log_time) / 1e6
-            self.latency.append(ms)
-            self.second.append(ms)
+            if topic == topics.LIVE_ANGLE:
+                self.latency.append(ms)
+                self.second.append(ms)
+            else:
+                self.repaired_latency.append(ms)
 
-    def stats(self, now_ns: int, waiting: int, open_since) -> None:
+    def stats(self, now_ns: int, waiting: int, chain) -> None:
         if self.next_stats is None:
             self.next_stats = now_ns + 1_000_000_000
         if now_ns < self.next_stats:
@@ -104,11 +113,19 @@ class _Session:
         self.next_stats += 1_000_000_000
         s = self.second
         msg = {"timestamp": messages.stamp(now_ns), "frames_in": self.frames_in, "processed": self.processed, "dropped": self.dropped,
-               "queue": waiting, "viewers": 0 if self.viewer is None else self.viewer.viewers, "interval_open": open_since is not None}
+               "queue": waiting, "viewers": 0 if self.viewer is None else self.viewer.viewers, "interval_open": chain.fdd.open_since is not None}
+        if chain.frames is not None:
+            msg |= {"repaired_drawn": chain.frames.drawn, "repaired_read": chain.frames.read}
         if s:
             msg |= {"latency_p50_ms": round(float(np.percentile(s, 50)), 3), "latency_p99_ms": round(float(np.percentile(s, 99)), 3)}
         self.second = []
         self.write(topics.LIVE_STATS, topics.SCHEMA_LIVE_STATS, json.dumps(msg, separators=(",", ":")).encode(), now_ns)
+
+
+def _percentiles(name: str, ms: list[float]) -> dict:
+    """{name_p50_ms, name_p99_ms} of `ms` (NaN for none)."""
+    a = np.array(ms) if ms else np.array([np.nan])
+    return {f"{name}_p50_ms": float(np.nanpercentile(a, 50)), f"{name}_p99_ms": float(np.nanpercentile(a, 99))}
 
 
 def _truth(w: LogWriter, truth: list, times: list[int], fps: float) -> None:
@@ -185,9 +202,10 @@ def run(cfg: OnlineConfig, out: str | Path, *, sim=None, force: bool = False, pr
             viewer.close()
         if callable(src.close):
             src.close()
-    lat = np.array(s.latency) if s.latency else np.array([np.nan])
     res = {"path": str(out), "frames": s.frames_in, "processed": s.processed, "dropped": s.dropped, "intervals": intervals,
-           "latency_p50_ms": float(np.nanpercentile(lat, 50)), "latency_p99_ms": float(np.nanpercentile(lat, 99)), "alignment": chain.align.info}
+           **_percentiles("latency", s.latency), "alignment": chain.align.info}
+    if chain.frames is not None:
+        res |= chain.frames.summary() | _percentiles("repaired_latency", s.repaired_latency)
     if hand is not None and hand.errors:
         res["hand_rmse_deg"] = float(np.sqrt(np.mean(np.square(hand.errors))))
     return res
@@ -216,7 +234,7 @@ def _loop(cfg: OnlineConfig, src, q: queue.Queue, s: _Session, progress, hand, c
         if cfg.seconds is not None and t_ns - t_first >= cfg.seconds * 1e9:
             break
         _frame(cfg, src, s, st, i, t_ns, data, q.qsize(), chain_cls)
-        s.stats(s.clock.now_ns(), q.qsize(), st["chain"].fdd.open_since)
+        s.stats(s.clock.now_ns(), q.qsize(), st["chain"])
         i += 1
         if progress:
             progress(i)
@@ -235,8 +253,9 @@ def _frame(cfg: OnlineConfig, src, s: _Session, st: dict, i: int, t_ns: int, dat
         img = messages.decode_image(data)
         if img is None:
             raise InputError(cfg.source, f"frame {i} does not decode")
+        frames = LiveFrames(int(src.session.get("jpeg_quality") or DEFAULT_JPEG_QUALITY)) if cfg.frames else None
         chain = st["chain"] = chain_cls(img.shape[:2], src.fps, (0, *cfg.lags), cfg.fdd, src.session, quantiles(cfg.calibration, cfg.coverage), src.has_imu,
-                                        st["hand"])
+                                        st["hand"], frames)
         for t, a in st["early"]:
             chain.imu_sample(t, a)
     s.current = i

@@ -1,7 +1,8 @@
 """The live chain, one frame at a time: online FDD (detect/online.py), the marker found once and
 followed (vision.detect round its last corners), the tracked angle aligned in the IMU's
 convention from the first valid second, the causal fill at each lag (repair/series/causal.py),
-and the hand (replay/) following /live/angle. Chain.frame() takes one captured frame and gives
+and the hand (replay/) following /live/angle, and with --frames the repaired frames (live/frames.py).
+Chain.frame() takes one captured frame and gives
 the messages it adds; the caller writes them (live/__init__.py)."""
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from dettools.track import Alignment, fit_sign_offset
 from dettools.turns import nearest_turn
 
 ALIGN_FRAMES = 30  # valid frames the sign and offset are fitted on (the first valid second)
+# --frames: decoded images held for the frames still waiting for their /live/angle (the
+# alignment's first second); past this many the oldest is written as captured when its angle comes
+PENDING_IMAGES = 90
+FULL_SEARCH_EVERY = 5  # frames inside an open interval between two searches of the whole frame for the marker
 
 
 @dataclass
@@ -70,10 +75,11 @@ class Chain:
     """The live chain of one session (module docstring). shape: the frames' (H, W); fps: the
     camera's rate; lags: the fixed lags (frames) of the live angles; fdd: the FDD settings;
     session: the session record (its lens); q: {lag: the band's quantile} (calibration.quantiles); has_imu: whether an IMU will come (the alignment
-    waits for it); hand: a live replay (live/hand.py) or None."""
+    waits for it); hand: a live replay (live/hand.py) or None; frames: the repaired frames
+    (live/frames.LiveFrames) or None."""
 
     def __init__(self, shape: tuple[int, int], fps: float, lags: tuple[int, ...], fdd: FddConfig, session: dict, q: dict,  # noqa: PLR0913
-                 has_imu: bool, hand=None):
+                 has_imu: bool, hand=None, frames=None):
         self.scale = decode_scale_for(min(shape), fdd.decode_scale)
         small = (-(-shape[0] // self.scale), -(-shape[1] // self.scale))  # the reduced decode's size (messages.decode_image)
         self.fdd = OnlineFdd(fdd, small, self.scale)
@@ -83,32 +89,46 @@ class Chain:
         self.align = _Align(Lens.of_session(session))
         self.detector, self.marker_id = None, fdd.marker_id
         self.last_corners, self.last_yaw = None, None
+        self.seen_corners = None  # the marker's corners where it was last found
         self.imu: tuple[list, list] = ([], [])
         self.has_imu = has_imu
         self.times: dict[int, int] = {}  # frame -> capture time, for the lagged estimates
         self.sides: list[float] = []
         self.waiting: list = []  # the frames since the start while the alignment is not fitted: ((yaw, centre) or None, anomalous, reason)
+        self.frames = frames
+        self.pending: dict[int, tuple] = {}  # --frames: frame -> (its message, image, corners or None, anomalous) until its /live/angle
 
     def imu_sample(self, t_ns: int, angle: float) -> None:
         if self.align.fit is None:  # the alignment's pairs need the IMU over the first valid second only
             self.imu[0].append(t_ns)
             self.imu[1].append(angle)
 
-    def _marker(self, gray: np.ndarray):
-        """The marker on this frame (found once: the first frame where a known dictionary
-        shows one; then followed round its last corners), or None."""
+    def _marker(self, i: int, gray: np.ndarray):
+        """The marker on frame i (found once: the first frame where a known dictionary shows
+        one; then followed round its last corners), or None. While an interval is open only
+        the square round the corners last seen is searched, the whole frame every
+        FULL_SEARCH_EVERY frames: an anomalous frame's reading is evidence only, and the whole
+        frame's two tries through impulse noise cost most of a frame period."""
         if self.detector is None:
             found = vision.autodetect([gray]) if self.cfg.dictionary is None else (self.cfg.dictionary, self.marker_id)
             if found is None:
                 return None
             self.detector, self.marker_id = vision.make_detector(found[0]), found[1]
-        return vision.detect(self.detector, gray, self.marker_id, self.last_corners)
+            if self.frames is not None:
+                self.frames.detector, self.frames.marker_id = self.detector, self.marker_id
+        if self.fdd.open_since is not None and self.seen_corners is not None and i % FULL_SEARCH_EVERY:
+            m = vision.detect_near(self.detector, gray, self.marker_id, self.seen_corners)
+        else:
+            m = vision.detect(self.detector, gray, self.marker_id, self.last_corners)
+        if m is not None:
+            self.seen_corners = m.corners
+        return m
 
     def frame(self, i: int, t_ns: int, data: bytes) -> list[Out]:
         """Frame i captured at t_ns (its JPEG in a serialized CompressedImage): the messages it adds."""
         img = messages.decode_image(data)
         gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        m = self._marker(gray)
+        m = self._marker(i, gray)
         self.last_corners = None if m is None else m.corners
         # FDD on the frame decoded at 1/scale of its side, as det detect reads it
         small = img if self.scale == 1 else messages.decode_image(data, self.scale)
@@ -118,6 +138,11 @@ class Chain:
         if dec.closed is not None:
             out.append(Out(topics.LIVE_FDD_INTERVALS, topics.SCHEMA_INTERVAL, dec.closed.encode(), dec.closed.start_ns))
         self.times[i] = t_ns
+        if self.frames is not None:
+            self.pending[i] = (data, img, None if m is None else m.corners, dec.anomalous)
+            if len(self.pending) > PENDING_IMAGES:  # the alignment still waits: the oldest keeps its message, not its image
+                k = next(k for k, v in self.pending.items() if v[1] is not None)
+                self.pending[k] = (self.pending[k][0], None, None, False)
         for z, extra, clean in self._measure(i, t_ns, m, dec):
             out += self._push(z, extra, clean)
         return out
@@ -134,10 +159,26 @@ class Chain:
             out.append(Out(topics.live_angle(lag), topics.SCHEMA_ANGLE, a.encode(), a.t_ns, e.i))
             if lag == 0 and self.hand is not None:
                 out += self.hand.step(e.i, self.times[e.i], e.angle)
+            if lag == 0 and self.frames is not None:
+                out += self._repaired(e.i, e.angle)
         if not self.waiting:  # the times every lag is done with
             for k in [k for k in self.times if k < min(f.n for f in self.fills.values()) - max(self.lags) - 1]:
                 del self.times[k]
         return out
+
+    def _repaired(self, i: int, angle: float) -> list[Out]:
+        """Frame i on /live/camera/repaired: as captured where it is clean (and the reference
+        from then on, with its marker), redrawn at its live angle where it is anomalous (as
+        captured while nothing can be drawn from); nothing for a frame not processed."""
+        got = self.pending.pop(i, None)
+        if got is None:
+            return []
+        data, img, corners, anomalous = got
+        t = self.times[i]
+        if not anomalous and corners is not None:
+            self.frames.clean(img, corners)
+        drawn = self.frames.draw(t, angle, self.align.fit) if anomalous else None
+        return [Out(topics.LIVE_REPAIRED_IMAGE, topics.SCHEMA_IMAGE, data if drawn is None else drawn, t, i)]
 
     def skip(self, i: int, t_ns: int) -> list[Out]:
         """Frame i recorded but not processed (the chain fell behind): the fills step on with no

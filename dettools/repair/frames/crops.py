@@ -108,6 +108,17 @@ def paste(background: np.ndarray, crop: np.ndarray, centre, side: float) -> np.n
     return out
 
 
+def around(centre, side: float, shape) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the box ArUco reads a repaired frame in, the pasted crop's square with
+    a quarter of its side to spare each way, within the frame. ArUco's thresholds are in pixels,
+    so it reads the marker there as it would in the whole frame, at a fraction of the cost."""
+    h, w = shape[:2]
+    r = 0.75 * side
+    x0, y0 = max(0, int(np.floor(centre[0] - r))), max(0, int(np.floor(centre[1] - r)))
+    x1, y1 = min(w, int(np.ceil(centre[0] + r)) + 1), min(h, int(np.ceil(centre[1] + r)) + 1)
+    return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
+
+
 def keep_observed(generated: np.ndarray, observed: np.ndarray, expected: np.ndarray | None = None) -> np.ndarray:
     """`generated` (h, w, 3) uint8 with the pixels of `observed` (the restored anomalous frame,
     the same box) wherever they show the scene: everywhere but the blobs where `observed`

@@ -159,17 +159,6 @@ def decode(model, z: torch.Tensor) -> torch.Tensor:
         return torch.cat([model.decode(z[k : k + DECODE_BATCH]) for k in range(0, len(z), DECODE_BATCH)])
 
 
-def around(centre, side: float, shape) -> tuple[int, int, int, int]:
-    """(x0, y0, x1, y1): the box ArUco reads a repaired frame in, the pasted crop's square with
-    a quarter of its side to spare each way, within the frame. ArUco's thresholds are in pixels,
-    so it reads the marker there as it would in the whole frame, at a fraction of the cost."""
-    h, w = shape[:2]
-    r = 0.75 * side
-    x0, y0 = max(0, int(np.floor(centre[0] - r))), max(0, int(np.floor(centre[1] - r)))
-    x1, y1 = min(w, int(np.ceil(centre[0] + r)) + 1), min(h, int(np.ceil(centre[1] + r)) + 1)
-    return x0, y0, max(x1, x0 + 1), max(y1, y0 + 1)
-
-
 def read_yaw(det, frame: np.ndarray, marker_id: int | None) -> float:
     """ArUco's yaw (deg) of the marker in a BGR image; NaN where it is not read."""
     m = vision.detect(det, cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), marker_id)
@@ -209,7 +198,7 @@ class FramePipeline:
         bg_b = plates.get(e, bg_a)
         for j, i in enumerate(range(s, e)):
             w = (j + 1) / (e - s + 1)
-            x0, y0, x1, y1 = around(win.centre[i], win.side, bg_a.shape)
+            x0, y0, x1, y1 = crops_.around(win.centre[i], win.side, bg_a.shape)
             # the background blended in the box ArUco reads, round the pasted crop (the rest of
             # the frame is the same for every draw), and on the whole frame only to write it
             box = cv2.addWeighted(bg_a[y0:y1, x0:x1], 1 - w, bg_b[y0:y1, x0:x1], w, 0)
