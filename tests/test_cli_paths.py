@@ -88,7 +88,7 @@ def test_train_diffusion_writes_a_model_that_repair_loads(logs, tmp_path):
     assert f"wrote {model}" in stdout and model.stat().st_size > 0
     assert not list(tmp_path.glob("*.ckpt")) and not list(tmp_path.glob("*.crops"))  # the training state is cleaned up
     out = tmp_path / "rep.mcap"
-    stdout = ok("repair", logs["trk"], "--method", "diffusion", "--model", model, "-o", out)
+    stdout = ok("repair", logs["trk"], "--method", "diffusion", "--model", model, "--stretches", "0", "--steps", "2", "-o", out)  # no band under test
     assert "diffusion: repaired 20 frames in 1 intervals" in stdout
     with LogReader(out) as r:
         assert r.count(topics.angle("diffusion")) == FRAMES and r.count(topics.repaired_image("diffusion")) == FRAMES
@@ -104,7 +104,7 @@ def test_train_csdi_writes_a_model_that_repair_loads(logs, tmp_path):
     stdout = ok("train", "--logs", logs["clean"], "--mode", "csdi", "--steps", "2", "-o", model)
     assert f"wrote {model}" in stdout and model.stat().st_size > 0
     out = tmp_path / "rep.mcap"
-    stdout = ok("repair", logs["trk"], "--method", "csdi", "--csdi-model", model, "--samples", "2", "--evidence", "none", "-o", out)
+    stdout = ok("repair", logs["trk"], "--method", "csdi", "--csdi-model", model, "--samples", "2", "--evidence", "none", "--stretches", "0", "-o", out)
     assert "csdi: filled 20 frames" in stdout
     with LogReader(out) as r:
         t, a = r.angles(topics.angle("csdi"))

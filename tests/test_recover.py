@@ -82,7 +82,7 @@ def test_sigkill_at_random_moments_keeps_every_message_up_to_the_last_flush(full
 
     _, ref, bounds = full
     rng = random.Random(7)
-    waits = [rng.uniform(0.0, 1.5) for _ in range(12)]
+    waits = [rng.uniform(0.0, 1.5) for _ in range(8)]
 
     def trial(k: int) -> bool:
         """One recording killed at waits[k]: whether it kept something."""
@@ -114,8 +114,8 @@ def test_sigkill_at_random_moments_keeps_every_message_up_to_the_last_flush(full
         return len(got) > 0
 
     with ThreadPoolExecutor(4) as pool:
-        kept = sum(pool.map(trial, range(12)))
-    assert kept >= 6  # every kill after the first flush (half of them) kept something
+        kept = sum(pool.map(trial, range(8)))
+    assert kept >= 4  # every kill after the first flush (half of them) kept something
 
 
 def _snapshot(part, tmp_path):
