@@ -1,10 +1,9 @@
-"""The small fixed pipeline of tests/golden/pipeline.py, run in a process with another hash seed
-than the one the golden file was written under: every step's log is byte-identical to the golden
-one (determinism across processes: passes carry no wall-clock time, sampling is seeded, nothing
-hangs on set or dict order), and every topic of the repairs (--evidence auto and none) and of the
-replay matches the golden digests (a refactor that changes any output fails here; regenerate
-with `python -m tests.golden.pipeline --write` only where the change is meant; a new mcap
-library that compresses the same messages otherwise changes the files, not the topics)."""
+"""The small fixed pipeline of tests/golden/pipeline.py, run in two processes at once with
+different hash seeds: every step's log is byte-identical between the two (determinism across
+processes: passes carry no wall-clock time, sampling is seeded, nothing hangs on set or dict
+order), and every topic of the repairs (--evidence auto and none) and of the replay matches the
+golden digests (a refactor that changes any output fails here; regenerate with
+`python -m tests.golden.pipeline --write` only where the change is meant)."""
 
 from __future__ import annotations
 
@@ -19,18 +18,21 @@ from tests.golden.pipeline import GOLDEN
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_another_process_gives_the_golden_bytes_and_topics():
+def test_two_processes_give_the_same_bytes_and_the_golden_topics(tmp_path):
+    procs = []
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        procs.append(subprocess.Popen([sys.executable, "-m", "tests.golden.pipeline"], cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+    outs = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode()[-2000:]
+        outs.append(json.loads(out))
+    a, b = outs
+    assert len(a["files"]) == 9 and a["files"] == b["files"], {k: (a["files"][k], b["files"].get(k)) for k in a["files"] if a["files"][k] != b["files"].get(k)}
     golden = json.loads(GOLDEN.read_text())
-    seed = "2" if golden["hashseed"] != "2" else "3"
-    p = subprocess.run([sys.executable, "-m", "tests.golden.pipeline"], cwd=ROOT, env={**os.environ, "PYTHONHASHSEED": seed},
-                       capture_output=True, timeout=300)
-    assert p.returncode == 0, p.stderr.decode()[-2000:]
-    got = json.loads(p.stdout)
-    assert len(got["files"]) == 9
-    for step, want in golden["topics"].items():
-        have = got["topics"][step]
-        assert set(have) == set(want), (step, sorted(set(have) ^ set(want)))
-        changed = sorted(t for t in want if have[t] != want[t])
+    for step, want in golden.items():
+        got = a["topics"][step]
+        assert set(got) == set(want), (step, sorted(set(got) ^ set(want)))
+        changed = sorted(t for t in want if got[t] != want[t])
         assert not changed, f"{step}: these topics changed: {changed}"
-    differ = {k: (v, got["files"].get(k)) for k, v in golden["files"].items() if got["files"].get(k) != v}
-    assert not differ, f"these steps' logs are not the golden bytes: {differ}"

@@ -168,13 +168,15 @@ def stream(cfg: SimConfig, realtime: bool = False) -> Stream:
         k = 0
         for i in range(cfg.frames):
             t_ns = ns(tf[i])
+            # rendered ahead, then given when due: an ideal camera, no readout delay of its own
+            # (the scene is known in advance; a real camera's frames are stamped on delivery)
+            data = messages.encode_image(t_ns, first if i == 0 else shoot(i), quality)
             if realtime:  # frame i is due tf[i] - tf[0] seconds after the start
                 time.sleep(max(0.0, start + (tf[i] - tf[0]) - time.monotonic()))
             while k < len(ti) and ns(ti[k]) < t_ns:  # interleave by time: the file is in log-time order
                 yield "imu", ns(ti[k]), float(ai[k])
                 k += 1
-            frame = first if i == 0 else shoot(i)
-            yield "frame", i, t_ns, messages.encode_image(t_ns, frame, quality)
+            yield "frame", i, t_ns, data
         for j in range(k, len(ti)):  # the samples after the last frame
             yield "imu", ns(ti[j]), float(ai[j])
 

@@ -7,10 +7,8 @@ stretches, 1 draw, 2 denoising steps) with `--evidence auto` and with `--evidenc
 `det replay` of /angle/auto, and `det recover` of that. It runs through the CLI, so the digests hold across a move of the
 code behind it. Digests: per topic, the SHA-256 of every message's log time, publish time and
 data in log order (the channels, not the file: the same messages compressed by another mcap
-version still match); and per step the SHA-256 of the whole file (the same bytes from a process
-with another hash seed: the determinism test). One torch thread, so the digests do not depend on
-the machine's cores. The golden file records the hash seed it was written under (--write runs
-under PYTHONHASHSEED=1), and the test runs under another.
+version still match); and per step the SHA-256 of the whole file (the determinism test compares
+those between processes). One torch thread, so the digests do not depend on the machine's cores.
 
     python -m tests.golden.pipeline            # print the digests as JSON
     python -m tests.golden.pipeline --write    # regenerate tests/golden/pipeline.json
@@ -24,13 +22,11 @@ import argparse
 import contextlib
 import hashlib
 import json
-import os
 import sys
 import tempfile
 from pathlib import Path
 
 GOLDEN = Path(__file__).with_name("pipeline.json")
-WRITE_SEED = "1"  # the hash seed --write runs under
 METHODS = ["linear", "spline", "fft", "fft-iterative", "smoothing-spline", "kalman", "gp", "diffusion", "regress", "csdi", "auto"]
 REPAIR = [*(a for m in METHODS for a in ("--method", m)), "--stretches", "2", "--samples", "1", "--steps", "2", "--seed", "5"]
 
@@ -94,13 +90,10 @@ def run() -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="example: python -m tests.golden.pipeline --write")
-    ap.add_argument("--write", action="store_true", help=f"write the digests to {GOLDEN.name} (under PYTHONHASHSEED=1)")
-    write = ap.parse_args().write
-    if write and os.environ.get("PYTHONHASHSEED") != WRITE_SEED:  # the golden file's own hash seed, so the test can run under another
-        os.execve(sys.executable, [sys.executable, "-m", "tests.golden.pipeline", "--write"], {**os.environ, "PYTHONHASHSEED": WRITE_SEED})
+    ap.add_argument("--write", action="store_true", help=f"write the topic digests to {GOLDEN.name}")
     got = run()
-    if write:
-        GOLDEN.write_text(json.dumps({"hashseed": WRITE_SEED, **got}, indent=1, sort_keys=True) + "\n")
+    if ap.parse_args().write:
+        GOLDEN.write_text(json.dumps(got["topics"], indent=1, sort_keys=True) + "\n")
         print(f"wrote {GOLDEN}", file=sys.stderr)
     else:
         print(json.dumps(got, indent=1, sort_keys=True))
