@@ -279,6 +279,8 @@ def track(logs, out, force, jobs, ray, **o):
               help="diffusion and regress with a warp prior: residual = the prior's pixels plus what the model changed, D(z) - D(E(prior)); direct = D(z) alone.")
 @click.option("--evidence", type=click.Choice(registry.EVIDENCE), cls=Default, config=REPAIR,
               help="auto: every method also uses what the anomalous frames still show (the marker read on them, their restorations, partial views; docs/repair.md); none: the paper's protocol, the interval lost.")
+@click.option("--device", type=click.Choice(runtime.DEVICES), cls=Default, config=REPAIR,
+              help="Where diffusion, regress and csdi run: auto takes a CUDA GPU where torch sees one. The CPU's output is the same whatever the setting.")
 @batch_options
 def repair(logs, methods, candidates, out, force, jobs, ray, **o):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.
@@ -292,6 +294,7 @@ def repair(logs, methods, candidates, out, force, jobs, ray, **o):
       det repair tracked.mcap --method gp --method diffusion --evidence none -o paper-protocol.mcap
       det repair 'logs/week12-tracked/*.mcap' --method gp --method diffusion -o logs/week12-repaired/ --jobs 2
       det repair tracked.mcap --method auto --candidates gp,kalman,diffusion --coverage 0.8 -o auto.mcap
+      det repair tracked.mcap --method diffusion --device cuda -o on-the-gpu.mcap
     """
     from dettools import repair as stage
     from dettools.repair.config import RepairConfig

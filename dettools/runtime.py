@@ -23,6 +23,25 @@ from collections.abc import Callable
 
 from dettools.errors import ConfigError
 
+DEVICES = ("auto", "cpu", "cuda")  # --device: where the learned models run
+
+
+def torch_device(spec: str) -> str:
+    """'cpu' or 'cuda' for a --device spec (DEVICES): auto takes CUDA where torch sees it.
+    ConfigError for cuda where torch sees none. Imports torch only where it must look."""
+    if spec not in DEVICES:
+        raise ConfigError("device", " or ".join(DEVICES), spec)
+    if spec == "cpu":
+        return "cpu"
+    import torch
+
+    if torch.cuda.is_available():
+        return "cuda"
+    if spec == "cuda":
+        raise ConfigError("device", "cuda where torch sees a CUDA GPU (torch.cuda.is_available() is False here)", spec)
+    return "cpu"
+
+
 # mallopt's parameter numbers (glibc's malloc.h)
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
 MMAP_THRESHOLD = 32 << 20  # bytes: blocks up to this come from the heap (glibc's own ceiling for its moving threshold)

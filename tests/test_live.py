@@ -107,6 +107,22 @@ def test_the_repaired_frames_show_the_block_at_the_live_angle_and_the_clean_fram
     assert np.abs(errs).max() < 1.0, errs  # at the live angle, in the IMU's convention
 
 
+def test_frames_the_camera_dropped_are_an_interval_of_no_frame_as_det_detect_writes(sim_log, tmp_path):
+    from dettools import detect
+
+    src = tmp_path / "dropped.mcap"
+    inject.run(sim_log, src, InjectConfig("dropped", 50, 62, seed=1))
+    res = run(OnlineConfig(source=f"log:{src}", serve=None, pace=False), tmp_path / "live.mcap")
+    detect.run(src, tmp_path / "fdd.mcap", detect.DEFAULT)
+    with LogReader(tmp_path / "fdd.mcap") as r:
+        (offline,) = [iv for iv in r.intervals(topics.FDD_INTERVALS) if iv.kind == "dropped"]
+    (live,) = [iv for iv in res["intervals"] if iv.kind == "dropped"]
+    assert (live.start_frame, live.end_frame) == (offline.start_frame, offline.end_frame) and live.start_frame == 50
+    assert live.detail["missing_frames"] == offline.detail["missing_frames"], (live, offline)
+    with LogReader(tmp_path / "live.mcap") as r:
+        assert r.count(topics.LIVE_ANGLE) == r.count(topics.CAMERA_IMAGE) == 88  # every frame the log has, once
+
+
 def test_a_clean_session_has_no_interval(sim_log, tmp_path):
     res = run(OnlineConfig(source=f"log:{sim_log}", serve=None, pace=False), tmp_path / "clean.mcap")
     assert res["intervals"] == [] and res["processed"] == 100

@@ -100,6 +100,21 @@ def test_same_seed_same_log_and_regress_is_one_sample(tracked, tiny, tmp_path):
     assert res["samples"] == 1
 
 
+def test_the_device_setting_leaves_the_cpus_bytes_and_cuda_without_a_gpu_is_refused(tracked, tiny, tmp_path):
+    from dettools.runtime import torch_device
+
+    outs = {d: tmp_path / f"{d}.mcap" for d in ("auto", "cpu")}
+    for d, out in outs.items():
+        repair(tracked, ["diffusion"], out, model=tiny["diffusion"], samples=2, steps=2, seed=7, device=d)
+    assert outs["auto"].read_bytes() == outs["cpu"].read_bytes()  # not in the log; the CPU's draws whatever the setting
+    with pytest.raises(ConfigError, match="device"):
+        RepairConfig(device="gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="torch sees a CUDA GPU"):
+            repair(tracked, ["diffusion"], tmp_path / "x.mcap", model=tiny["diffusion"], device="cuda")
+        assert not (tmp_path / "x.mcap").exists() and torch_device("auto") == "cpu"
+
+
 def test_learned_and_angle_methods_together_leave_one_file(tracked, tiny, tmp_path):
     out = tmp_path / "all.mcap"
     res = repair(tracked, ["regress", "spline"], out, model=tiny["regress"])
@@ -195,6 +210,7 @@ class _LossyModel:
         from types import SimpleNamespace
 
         self.shift, self.cfg = shift, SimpleNamespace(context=context, mode="diffusion")
+        self.device = torch.device("cpu")
 
     def encode(self, x):  # (T, 3, R, R) -> (T, 3, R/4, R/4)
         return torch.nn.functional.avg_pool2d(x, 4)

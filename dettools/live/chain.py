@@ -15,6 +15,7 @@ import numpy as np
 from dettools import topics, vision
 from dettools.detect import decode_scale_for
 from dettools.detect.config import FddConfig
+from dettools.detect.flags import DROPPED
 from dettools.detect.online import OnlineFdd
 from dettools.lens import Lens
 from dettools.log import messages
@@ -96,6 +97,7 @@ class Chain:
         self.sides: list[float] = []
         self.waiting: list = []  # the frames since the start while the alignment is not fitted: ((yaw, centre) or None, anomalous, reason)
         self.frames = frames
+        self.period_ns, self.prev_t = int(round(1e9 / fps)), None  # the camera's frame period; the last frame's capture time
         self.pending: dict[int, tuple] = {}  # --frames: frame -> (its message, image, corners or None, anomalous) until its /live/angle
 
     def imu_sample(self, t_ns: int, angle: float) -> None:
@@ -138,14 +140,35 @@ class Chain:
         if dec.closed is not None:
             out.append(Out(topics.LIVE_FDD_INTERVALS, topics.SCHEMA_INTERVAL, dec.closed.encode(), dec.closed.start_ns))
         self.times[i] = t_ns
+        out += self._dropped(i, t_ns)
         if self.frames is not None:
             self.pending[i] = (data, img, None if m is None else m.corners, dec.anomalous)
             if len(self.pending) > PENDING_IMAGES:  # the alignment still waits: the oldest keeps its message, not its image
                 k = next(k for k, v in self.pending.items() if v[1] is not None)
                 self.pending[k] = (self.pending[k][0], None, None, False)
-        for z, extra, clean in self._measure(i, t_ns, m, dec):
-            out += self._push(z, extra, clean)
+        for item in self._measure(i, t_ns, m, dec):
+            out += self._take(item)
         return out
+
+    def _dropped(self, i: int, t_ns: int) -> list[Out]:
+        """Frames the camera dropped before frame i (its capture more than gap_ratio periods after
+        the last one's): the interval of no frame that det detect writes for such a gap, and the
+        missing periods queued for the fills, so their clock stays the camera's."""
+        prev, self.prev_t = self.prev_t, t_ns
+        if prev is None or self.cfg.gap_ratio <= 0 or t_ns - prev <= self.cfg.gap_ratio * self.period_ns:
+            return []
+        missing = max(1, round((t_ns - prev) / self.period_ns) - 1)
+        self.waiting.append(("gap", missing))
+        iv = messages.Interval(i, i, prev + self.period_ns, t_ns, DROPPED, {"missing_frames": missing, "gap_ms": round((t_ns - prev) / 1e6, 2)})
+        return [Out(topics.LIVE_FDD_INTERVALS, topics.SCHEMA_INTERVAL, iv.encode(), iv.start_ns)]
+
+    def _take(self, item: tuple) -> list[Out]:
+        """One waiting item into the fills: a frame's (z, extra, clean), or ("gap", m) periods without one."""
+        if item[0] == "gap":
+            for fill in self.fills.values():
+                fill.skip(item[1])
+            return []
+        return self._push(*item)
 
     def _push(self, z: float | None, extra: float, clean: bool) -> list[Out]:
         """One frame's measurement into every fill: the live angles it gives (and the hand's step)."""
@@ -184,11 +207,11 @@ class Chain:
         """Frame i recorded but not processed (the chain fell behind): the fills step on with no
         measurement, so every later frame keeps its index; the live angles that gives."""
         self.times[i] = t_ns
+        out = self._dropped(i, t_ns)  # a gap before it first
         self.waiting.append(None)
-        out = []
         if self.align.fit is not None:
-            for z, extra, clean in self._flush():
-                out += self._push(z, extra, clean)
+            for item in self._flush():
+                out += self._take(item)
         return out
 
     def _measure(self, i: int, t_ns: int, m, dec) -> list[tuple[float | None, float, bool]]:
@@ -211,9 +234,9 @@ class Chain:
         self.waiting.append((reading, dec.anomalous, dec.reason))
         return self._flush() if self.align.fit is not None else []
 
-    def _flush(self) -> list[tuple[float | None, float, bool]]:
+    def _flush(self) -> list[tuple]:
         got, self.waiting = self.waiting, []
-        return [(None, 0.0, False) if w is None else self._z(*w) for w in got]
+        return [(None, 0.0, False) if w is None else w if w[0] == "gap" else self._z(*w) for w in got]
 
     def _z(self, reading, anomalous: bool, reason: str) -> tuple[float | None, float, bool]:
         if reading is None or (anomalous and reason == "frozen"):  # no marker, or the last frame's again (stale)

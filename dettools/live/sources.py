@@ -20,6 +20,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from dettools import topics
 from dettools.errors import ConfigError, InputError
 from dettools.log.reader import LogReader
@@ -129,7 +131,7 @@ def _log(path: Path, clock: Clock, pace: bool) -> Source:
         r.close()
         raise InputError(path, f"{topics.CAMERA_IMAGE} has {len(times)} frames: at least 2 are needed to play it")
     ti, ai = r.angles(topics.IMU_ANGLE) if topics.IMU_ANGLE in r.channels() else ([], [])
-    fps = LogReader.frame_rate(times)
+    fps = 1e9 / float(np.median(np.diff(times)))  # the camera's period: the median step, as det detect finds gaps by (not the mean, which a gap lengthens)
     truth = r.intervals(topics.TRUTH_ANOMALY) if topics.TRUTH_ANOMALY in r.channels() else []
 
     def events():

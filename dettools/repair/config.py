@@ -14,6 +14,7 @@ from pathlib import Path
 
 from dettools import registry
 from dettools.errors import check
+from dettools.runtime import DEVICES, torch_device
 
 # Draws per gap when RepairConfig.samples is None. The frame repair's draws barely differ once
 # the warp prior fixes the turn, and the 1-D csdi imputer's do (docs/repair.md, "Speed and the
@@ -49,6 +50,9 @@ class RepairConfig:
       methods as observations, the frame methods as the angle they draw and the pixels they
       keep) or 'none' (every method fills the interval from the valid frames around it alone:
       the paper's protocol, kept for its tables).
+    device: where the learned models run: 'auto' (CUDA where torch sees it, else the CPU),
+      'cpu' or 'cuda' (runtime.torch_device). Not in the log: the CPU's output is the same bytes
+      whatever the setting, and the noise is drawn on the CPU on every device.
     """
 
     methods: tuple[str, ...] = ("spline",)
@@ -64,11 +68,15 @@ class RepairConfig:
     coverage: float = 0.9
     stretches: int = 6
     candidates: tuple[str, ...] = registry.AUTO_CANDIDATES
+    device: str = "auto"
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
         object.__setattr__(self, "candidates", tuple(self.candidates))
         check(len(self.methods) > 0, "method", "at least one method", self.methods)
+        check(self.device in DEVICES, "device", " or ".join(DEVICES), self.device)
+        if self.device == "cuda":  # refused before any log is read where torch sees no GPU
+            torch_device(self.device)
         names = (*registry.METHODS, registry.AUTO)
         for m in self.methods:
             check(m in names, "method", f"one of {', '.join(names)}", m)

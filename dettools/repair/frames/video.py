@@ -31,6 +31,7 @@ from dettools.repair.config import RepairConfig
 from dettools.repair.evidence.readings import track_fit
 from dettools.repair.frames.diffusion.checkpoint import header
 from dettools.repair.frames.marker import MarkerState, draw_angles
+from dettools.runtime import torch_device
 from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
 
 LEARNED = registry.VIDEO_METHODS
@@ -84,10 +85,10 @@ class _Model:
         from dettools.repair.frames.diffusion.pipeline import Sampling
 
         if self._model is None:
-            self._model = load(self.path)[0].to_channels_last()
+            self._model = load(self.path)[0].to_channels_last().to(torch_device(self.cfg.device))
         c = self.cfg
         sampling = Sampling(samples=self.samples, steps=c.steps, strength=c.strength, prior=self.prior, residual=c.decode == "residual")
-        return Parts(self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset))
+        return Parts(self._model, sampling, torch.Generator().manual_seed(c.seed + seed_offset))  # a CPU generator on every device (scheduler.py)
 
 
 def run(src: str | Path, dest: str | Path, cfg: RepairConfig, *, force: bool = False, progress=None, origin: str | Path | None = None,

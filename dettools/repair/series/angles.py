@@ -133,8 +133,10 @@ def _fill(src, m: str, cfg: RepairConfig, times, series, observed, var, only: tu
 
         from dettools.repair.series.csdi.checkpoint import load_csdi
         from dettools.repair.series.csdi.pipeline import fill
+        from dettools.runtime import torch_device
 
         net, _ = load_csdi(_csdi_path(cfg))
+        net = net.to(torch_device(cfg.device))
         out = fill(net, series, observed, cfg.draws("csdi"), torch.Generator().manual_seed(cfg.seed))
         return out, np.ones(len(out)), observed
     out, scale = _baseline(src, m, times, series, observed, var, only)

@@ -63,16 +63,20 @@ class Estimate:
 
 class CausalFill:
     """Feed frame by frame with push(z, var, clean); each push gives the Estimate of the frame
-    `lag` frames back (None while fewer have come, or before the first measurement)."""
+    `lag` frames back (None while fewer have come, or before the first measurement). skip(m):
+    m frame periods went by with no frame (frames dropped before they reached the log): the
+    filters predict over them and the GPs' times count them, but no frame index is used up.
+    A frame's time is its tick (frame periods since the start), its index its place in the log."""
 
     def __init__(self, dt: float, lag: int = 0, warmup: int = WARMUP):
         self.dt, self.lag, self.warmup = dt, lag, warmup
         self.kf = self.kf_gp = None  # the filter on the measurements; the same with the GP's pseudo-measurements
         self.q, self.r = DEFAULT_QR
-        self.history: list[tuple[float, float]] = []  # the warm-up's (z, extra var) per frame
+        self.history: list[tuple[float, float]] = []  # the warm-up's (z, extra var) per tick from the first measurement
         # per frame: (i, the filter's x (3,) and P (3, 3), the GP-aided filter's, z, clean and taken)
         self.window: deque = deque(maxlen=lag + 1)
-        self.n = 0
+        self.n = 0  # frames pushed: the next frame's index
+        self.tick = 0  # frame periods since the start: the next frame's time, dropped frames counted
         self.measured = 0
         self.clean: deque = deque(maxlen=HISTORY)  # (frame, z) of the last clean measurements
         self.ahead: dict[int, tuple[float, float]] | None = None  # frame -> (GP mean, variance) inside the open interval
@@ -115,16 +119,17 @@ class CausalFill:
         frame is clean (its z the tracked angle, kept as the frame's angle)."""
         z = np.nan if z is None else float(z)
         i, self.n = self.n, self.n + 1
+        t, self.tick = self.tick, self.tick + 1
         if self.kf is None and np.isnan(z):
-            self.window.append((i, None, None, None, None, z, clean))
+            self.window.append((i, None, None, None, None, z, clean, t))
             return self._out()
         if self.kf is None:
             self.kf, self.kf_gp = self._filter(z), self._filter(z)
         took = self._step(self.kf, z, extra, gated=not clean)
-        self._step(self.kf_gp, z, extra, gated=not clean, prior=self._prior(i, clean))
-        self._track_gap(i, z, extra, clean, took)
+        self._step(self.kf_gp, z, extra, gated=not clean, prior=self._prior(t, clean))
+        self._track_gap(t, z, extra, clean, took)
         if clean and took:
-            self.clean.append((i, z))
+            self.clean.append((t, z))
         if took and self.measured < self.warmup:
             self.history.append((z, extra))
             self.measured += 1
@@ -133,11 +138,24 @@ class CausalFill:
         elif not took and self.measured < self.warmup:
             self.history.append((np.nan, 0.0))
         k, g = self.kf, self.kf_gp
-        self.window.append((i, k.x.copy(), k.P.copy(), g.x.copy(), g.P.copy(), z, clean and took))
+        self.window.append((i, k.x.copy(), k.P.copy(), g.x.copy(), g.P.copy(), z, clean and took, t))
         return self._out()
 
+    def skip(self, m: int) -> None:
+        """m frame periods with no frame (class docstring): each filter predicts m times (the
+        GP-aided one with its pseudo-measurements inside an interval), the warm-up counts them as
+        steps without a measurement. The fixed-lag smoother's window holds frames only, so a
+        window across a gap smooths as if it were not there."""
+        for _ in range(m):
+            t, self.tick = self.tick, self.tick + 1
+            if self.kf is None:
+                continue
+            self.kf.predict()
+            self._step(self.kf_gp, np.nan, 0.0, gated=False, prior=None if self.ahead is None else self.ahead.get(t))
+            if self.measured < self.warmup:
+                self.history.append((np.nan, 0.0))
     def _prior(self, i: int, clean: bool) -> tuple[float, float] | None:
-        """The GP's (mean, variance) at frame i inside an interval (fitted at its first frame)."""
+        """The GP's (mean, variance) at tick i inside an interval (fitted at its first frame)."""
         if clean:
             self.ahead = None
             return None
@@ -189,10 +207,11 @@ class CausalFill:
         self.kf_gp = self._filter(first)
         self.kf_gp.x, self.kf_gp.P = self.kf.x.copy(), self.kf.P.copy()
         keep = list(self.window)
-        for k, (j, x, _, _, _, v, c) in enumerate(keep):  # the window's states are the re-run's last ones
-            back = len(keep) - k
-            if x is not None and back <= len(states):
-                keep[k] = (j, *states[-back], *states[-back], v, c)
+        t_end = self.tick - 1  # the re-run's last state is this push's frame (its window entry is not in yet)
+        for k, (j, x, _, _, _, v, c, t) in enumerate(keep):  # the window's states are the re-run's, tick by tick
+            back = t_end - t + 1
+            if x is not None and 1 <= back <= len(states):
+                keep[k] = (j, *states[-back], *states[-back], v, c, t)
         self.window = deque(keep, maxlen=self.lag + 1)
 
     def _out(self) -> Estimate | None:
@@ -201,13 +220,13 @@ class CausalFill:
         interval's end: SEEN_END clean frames), else the GP-aided filter's (the interval is still open)."""
         if len(self.window) < self.lag + 1:
             return None
-        i, x, P, xg, Pg, z, clean = self.window[0]
+        i, x, P, xg, Pg, z, clean, t = self.window[0]
         if clean:
             return Estimate(i, z, 0.0, True)
         if x is None:
             return None
-        if i in self.both:  # the interval's two-sided GP
-            m, sd = self.both.pop(i)
+        if t in self.both:  # the interval's two-sided GP
+            m, sd = self.both.pop(t)
             return Estimate(i, m, sd, False)
         seen_end = sum(w[6] for w in list(self.window)[1:]) >= SEEN_END
         if not seen_end:

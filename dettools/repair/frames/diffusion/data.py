@@ -44,7 +44,7 @@ def to_tensor(bgr: np.ndarray) -> torch.Tensor:
 
 def to_bgr(x: torch.Tensor) -> np.ndarray:
     """(N, 3, R, R) in [-1, 1] -> (N, R, R, 3) uint8 BGR."""
-    return ((x.clamp(-1, 1) + 1) * 127.5).round().byte().permute(0, 2, 3, 1).numpy()
+    return ((x.clamp(-1, 1) + 1) * 127.5).round().byte().permute(0, 2, 3, 1).cpu().numpy()
 
 
 class DiskArray:

@@ -95,7 +95,7 @@ class Decoder(nn.Module):
 def timestep_embedding(l: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding of the noise step l (B,) -> (B, dim)."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=l.device) / half)
     a = l.float()[:, None] * freqs[None]
     return torch.cat([a.sin(), a.cos()], dim=1)
 
@@ -182,7 +182,7 @@ def blend_prior(z: torch.Tensor, gap: torch.Tensor) -> torch.Tensor:
             continue
         s, e = int(idx[0]), int(idx[-1]) + 1
         a, c = z[b, max(s - 1, 0)], z[b, min(e, z.shape[1] - 1)]
-        w = (torch.arange(1, e - s + 1, dtype=z.dtype) / (e - s + 1)).view(-1, *([1] * (z.dim() - 2)))
+        w = (torch.arange(1, e - s + 1, dtype=z.dtype, device=z.device) / (e - s + 1)).view(-1, *([1] * (z.dim() - 2)))
         out[b, s:e] = a[None] * (1 - w) + c[None] * w
     return out
 
@@ -197,6 +197,11 @@ class RepairModel(nn.Module):
         self.E = Encoder(cfg)
         self.D = Decoder(cfg)
         self.denoiser = Denoiser(cfg)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the weights are (cpu or cuda): what the pipeline puts its tensors on."""
+        return next(self.parameters()).device
 
     def encode(self, crops: torch.Tensor) -> torch.Tensor:
         """z = E(v) / latent_scale: (B, 3, R, R) -> (B, C, R/8, R/8)."""

@@ -80,7 +80,7 @@ def sample_latents(model: RepairModel, z: torch.Tensor, gap: torch.Tensor, gener
     B = z.shape[0]
     if model.cfg.mode == "regress":
         x = torch.where(g, torch.zeros_like(z), z)
-        return torch.where(g, model.denoiser(x, prior, gap, torch.full((B,), model.cfg.steps)), z)
+        return torch.where(g, model.denoiser(x, prior, gap, torch.full((B,), model.cfg.steps, device=z.device)), z)
     return ancestral(lambda x, l: model.denoiser(x, prior, gap, l), z, g, Scheduler(model.cfg.steps), steps, generator,
                      start=prior, strength=strength)
 
@@ -106,20 +106,21 @@ def fill(model, clip_a: list[np.ndarray], clip_b: list[np.ndarray], g: int, samp
     crops are P x P: warp.full plus the change resized to P, so the prior's marker is not
     resampled to R and back before ArUco reads it. docs/repair.md."""
     K, N = model.cfg.context, sampling.samples
+    device = model.device
     # a missing side (both cannot be: the window found a valid frame): the other side's nearest frame, repeated
     clip_a = clip_a or [clip_b[0]] * K
     clip_b = clip_b or [clip_a[-1]] * K
     with torch.no_grad():  # the gap frames' own latents are ignored (sample_latents): zeros, not E of the anomaly
-        zc = model.encode(to_tensor(np.stack(clip_a + clip_b)))  # (2K, C, h, w)
+        zc = model.encode(to_tensor(np.stack(clip_a + clip_b)).to(device))  # (2K, C, h, w)
         z = torch.cat([zc[: len(clip_a)], zc.new_zeros(g, *zc.shape[1:]), zc[len(clip_a) :]])  # (T, C, h, w)
-    gap = torch.zeros(len(z), dtype=torch.bool)
+    gap = torch.zeros(len(z), dtype=torch.bool, device=device)
     gap[len(clip_a) : len(clip_a) + g] = True
     zb = z[None].expand(N, *z.shape).clone()
     gb = gap[None].expand(N, -1).clone()
     prior = None
     if warp is not None:
         with torch.no_grad():
-            zw = model.encode(to_tensor(warp.crops))  # (g, C, h, w): E(warp)
+            zw = model.encode(to_tensor(warp.crops).to(device))  # (g, C, h, w): E(warp)
             prior = z.clone()
             prior[gap] = zw
         prior = prior[None].expand(N, *z.shape)
@@ -127,7 +128,7 @@ def fill(model, clip_a: list[np.ndarray], clip_b: list[np.ndarray], g: int, samp
     x = decode(model, filled[:, gap].reshape(-1, *z.shape[1:]))  # (N g, 3, R, R), draw-major
     if warp is not None and sampling.residual:
         change = (x - decode(model, zw).repeat(N, 1, 1, 1)) * 127.5  # D(z) - D(E(warp)), (N g, 3, R, R), grey levels
-        change = change.permute(0, 2, 3, 1).numpy()  # (N g, R, R, 3)
+        change = change.permute(0, 2, 3, 1).cpu().numpy()  # (N g, R, R, 3)
         base = warp.crops if warp.full is None else warp.full
         return [Composite(base, change[k * g : (k + 1) * g]) for k in range(N)]
     return [to_bgr(x[k * g : (k + 1) * g]) for k in range(N)]

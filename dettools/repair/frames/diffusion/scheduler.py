@@ -40,6 +40,11 @@ class Scheduler:
         self.timesteps: torch.Tensor | None = None  # (S,) long, from set_timesteps
         self._next = 0  # index into timesteps of the step expected next
 
+    def to(self, device) -> Scheduler:
+        """beta and abar on `device` (the model's), in place."""
+        self.beta, self.abar = self.beta.to(device), self.abar.to(device)
+        return self
+
     def add_noise(self, z0: torch.Tensor, l: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """z^l = sqrt(abar_l) z^0 + sqrt(1 - abar_l) eps; z0 (B, ...), l (B,) in 1..L."""
         a = self.abar[l - 1].view(-1, *([1] * (z0.dim() - 1)))
@@ -79,7 +84,7 @@ class Scheduler:
         eps = (x - a_t.sqrt() * z0) / (1 - a_t).sqrt()
         sigma = ((1 - a_s) / (1 - a_t) * (1 - a_t / a_s)).clamp(min=0).sqrt()  # eta = 1
         if noise is None:
-            noise = torch.randn(x.shape, generator=generator)
+            noise = torch.randn(x.shape, generator=generator).to(x.device)  # drawn on the generator's CPU: the same draws on any device
         prev = a_s.sqrt() * z0 + (1 - a_s - sigma**2).clamp(min=0).sqrt() * eps + sigma * noise
         return StepOutput(prev, z0)
 
@@ -92,12 +97,13 @@ def ancestral(denoise, known: torch.Tensor, gap: torch.Tensor, scheduler: Schedu
        scheduler's step to the next timestep (the last gives z^0);
     3. the known values outside the gap, the sample inside.
     denoise(x, l (B,)) -> predicted z^0 of x's shape; gap broadcasts against known."""
+    scheduler.to(known.device)
     scheduler.set_timesteps(steps, strength)
     l0 = scheduler.start_step(strength)
-    x = torch.randn(known.shape, generator=generator)
+    x = torch.randn(known.shape, generator=generator).to(known.device)  # drawn on the CPU generator (step())
     if start is not None and l0 < scheduler.L:
-        x = scheduler.add_noise(start, torch.full((known.shape[0],), l0), x)
+        x = scheduler.add_noise(start, torch.full((known.shape[0],), l0, device=known.device), x)
     for l in scheduler.timesteps:
-        z0 = denoise(torch.where(gap, x, known), l.repeat(known.shape[0]))
+        z0 = denoise(torch.where(gap, x, known), l.repeat(known.shape[0]).to(known.device))
         x = scheduler.step(z0, l, x, generator).prev_sample
     return torch.where(gap, x, known)

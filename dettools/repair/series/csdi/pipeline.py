@@ -52,8 +52,9 @@ def fill(model: CsdiModel, angle: np.ndarray, valid: np.ndarray, samples: int, g
         x = np.array([angle[j] if j not in range(s, e) else 0.0 for j in order])
         obs = np.array([j not in range(s, e) for j in order])
         mu = x[obs].mean()
-        xt = torch.tensor((x - mu) / SCALE_DEG, dtype=torch.float32)[None].repeat(samples, 1)  # (N, T)
-        gap = torch.from_numpy(~obs)[None].repeat(samples, 1)
-        out = sample(model, xt, gap, generator=generator, steps=steps).numpy()[:, ~obs] * SCALE_DEG + mu  # (N, e - s)
+        device = next(model.parameters()).device
+        xt = torch.tensor((x - mu) / SCALE_DEG, dtype=torch.float32, device=device)[None].repeat(samples, 1)  # (N, T)
+        gap = torch.from_numpy(~obs).to(device)[None].repeat(samples, 1)
+        out = sample(model, xt, gap, generator=generator, steps=steps).cpu().numpy()[:, ~obs] * SCALE_DEG + mu  # (N, e - s)
         med[s:e] = np.median(out, axis=0)
     return med
