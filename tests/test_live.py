@@ -153,12 +153,12 @@ def test_paced_with_the_hand_and_two_viewers_one_stalled(occluded, tmp_path):
     for v in viewers:
         v.start()
     try:
-        res = run(OnlineConfig(source=f"log:{occluded}", replay=True, serve=f"127.0.0.1:{port}", seconds=2.0), tmp_path / "paced.mcap")
+        res = run(OnlineConfig(source=f"log:{occluded}", replay=True, serve=f"127.0.0.1:{port}", seconds=3.0), tmp_path / "paced.mcap")
     finally:
         stop.set()
-    # 2 s at 30 FPS (the clock's stamps): every frame recorded whatever the viewers do; the
+    # 3 s at 30 FPS (the clock's stamps; the occluded log has 100 frames): every frame recorded whatever the viewers do; the
     # chain keeps up (bench_live measures the drops over 10 minutes; here a loaded machine may stall it a moment)
-    assert res["frames"] in (60, 61) and res["processed"] + res["dropped"] == res["frames"] and res["dropped"] <= 5
+    assert res["frames"] in (90, 91) and res["processed"] + res["dropped"] == res["frames"] and res["dropped"] <= 5
     assert min(got.get(t, 0) for t in (topics.LIVE_ANGLE, topics.CAMERA_IMAGE, topics.IMU_ANGLE)) > 10  # the reading viewer saw the session live
     with LogReader(tmp_path / "paced.mcap") as r:
         ch = r.channels()
