@@ -159,7 +159,7 @@ def test_paced_with_the_hand_and_two_viewers_one_stalled(occluded, tmp_path):
     # 3 s at 30 FPS (the clock's stamps; the occluded log has 100 frames): every frame recorded whatever the viewers do; the
     # chain keeps up (bench_live measures the drops over 10 minutes; here a loaded machine may stall it a moment)
     assert res["frames"] in (90, 91) and res["processed"] + res["dropped"] == res["frames"] and res["dropped"] <= 5
-    assert min(got.get(t, 0) for t in (topics.LIVE_ANGLE, topics.CAMERA_IMAGE, topics.IMU_ANGLE)) > 10  # the reading viewer saw the session live
+    assert min(got.get(t, 0) for t in (topics.LIVE_ANGLE, topics.CAMERA_IMAGE, topics.IMU_ANGLE)) > 10, got  # the reading viewer saw the session live
     with LogReader(tmp_path / "paced.mcap") as r:
         ch = r.channels()
         assert {topics.robot_angle("live"), topics.robot_state("live"), topics.robot_tf("live"), topics.robot_scene("live")} <= set(ch)

@@ -88,7 +88,7 @@ def watch(port: int, on_message, stop, host: str = "127.0.0.1") -> None:
         try:
             ws = connect(f"ws://{host}:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=2)
             break
-        except OSError:
+        except Exception:  # refused while the server starts, or a handshake it cut short (websockets' InvalidHandshake): again
             time.sleep(0.05)
     else:
         return
