@@ -197,3 +197,14 @@ def test_an_image_that_cannot_be_opened_is_named(tmp_path):
     with pytest.raises(InputError, match=r"f1.jpg: cannot be opened"):
         import_recording(ImportConfig(d, fps=10), tmp_path / "o.mcap")
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_the_import_does_not_load_the_simulation():
+    """`det import` needs no SciPy (the simulation's operator imports scipy.signal and
+    scipy.interpolate: a second of the command's start-up)."""
+    import subprocess
+    import sys
+
+    code = "import sys, dettools.record.importer; print(sorted(m for m in sys.modules if m.startswith(('scipy', 'dettools.record.sim'))))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out

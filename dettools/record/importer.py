@@ -32,8 +32,7 @@ from dettools import topics
 from dettools.errors import InputError, check
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
-from dettools.record import jpeg
-from dettools.record.sim import SESSION_EPOCH_NS
+from dettools.record import SESSION_EPOCH_NS, jpeg
 
 IMAGE_EXTS = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 

@@ -19,11 +19,10 @@ from dettools import topics
 from dettools.errors import check
 from dettools.log import messages
 from dettools.log.writer import LogWriter, provenance
+from dettools.record import SESSION_EPOCH_NS
 from dettools.record.camera import MODELS, Camera, CameraConfig
 from dettools.record.operator import SPEEDS, Human, ImuModel, OperatorConfig, block_angle, lift
 from dettools.record.scene import Scene
-
-SESSION_EPOCH_NS = 1_767_225_600 * 1_000_000_000  # 2026-01-01T00:00:00Z: t = 0 of a sim session
 
 
 @dataclass(frozen=True)
