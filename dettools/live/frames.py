@@ -26,6 +26,7 @@ import numpy as np
 from dettools import vision
 from dettools.log import messages
 from dettools.repair.frames import crops as crops_
+from dettools.turns import wrap
 
 
 @dataclass
@@ -94,9 +95,4 @@ class LiveFrames:
         m = vision.detect(self.detector, cv2.cvtColor(full[y0:y1, x0:x1], cv2.COLOR_BGR2GRAY), self.marker_id)
         if m is not None:
             self.read += 1
-            self.errors.append(_wrap(m.angle_deg - target))
-
-
-def _wrap(deg: float) -> float:
-    """deg on [-180, 180)."""
-    return float((deg + 180.0) % 360.0 - 180.0)
+            self.errors.append(float(wrap(m.angle_deg - target)))

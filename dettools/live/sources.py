@@ -76,7 +76,7 @@ def _sim(cfg, clock: Clock, pace: bool) -> Source:
         def events():
             live0 = clock.now_ns()
             for ev in st.events:
-                yield ("imu", ev[1] - cfg.epoch_ns + live0, ev[2]) if ev[0] == "imu" else ("frame", ev[2] - cfg.epoch_ns + live0, ev[3])
+                yield _on_clock(ev, cfg.epoch_ns, live0)
 
         return Source({**st.session, "source": "sim (live)"}, st.plate_png, events(), float(cfg.fps), True)
     import multiprocessing as mp
@@ -117,8 +117,14 @@ def _render(cfg, q, go) -> None:
     live0 = None
     for ev in st.events:
         live0 = clock.now_ns() if live0 is None else live0  # the session's t = 0: when the pacing starts
-        q.put(("imu", ev[1] - cfg.epoch_ns + live0, ev[2]) if ev[0] == "imu" else ("frame", ev[2] - cfg.epoch_ns + live0, ev[3]))
+        q.put(_on_clock(ev, cfg.epoch_ns, live0))
     q.put(None)
+
+
+def _on_clock(ev: tuple, epoch_ns: int, live0: int) -> tuple:
+    """A sim stream's event (record/sim.stream) as a Source's capture: its session time moved
+    from the session's epoch to the live clock's start live0."""
+    return ("imu", ev[1] - epoch_ns + live0, ev[2]) if ev[0] == "imu" else ("frame", ev[2] - epoch_ns + live0, ev[3])
 
 
 def _log(path: Path, clock: Clock, pace: bool) -> Source:

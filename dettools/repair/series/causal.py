@@ -73,15 +73,15 @@ class CausalFill:
         self.kf = self.kf_gp = None  # the filter on the measurements; the same with the GP's pseudo-measurements
         self.q, self.r = DEFAULT_QR
         self.history: list[tuple[float, float]] = []  # the warm-up's (z, extra var) per tick from the first measurement
-        # per frame: (i, the filter's x (3,) and P (3, 3), the GP-aided filter's, z, clean and taken)
+        # per frame: (i, the filter's x (3,) and P (3, 3), the GP-aided filter's, z, clean and taken, its tick)
         self.window: deque = deque(maxlen=lag + 1)
         self.n = 0  # frames pushed: the next frame's index
         self.tick = 0  # frame periods since the start: the next frame's time, dropped frames counted
         self.measured = 0
-        self.clean: deque = deque(maxlen=HISTORY)  # (frame, z) of the last clean measurements
-        self.ahead: dict[int, tuple[float, float]] | None = None  # frame -> (GP mean, variance) inside the open interval
-        # the last interval: the clean (frame, z) before it, its readings (frame, z, var), the clean
-        # frames after it, and once SEEN_END of those have come, the GP on both sides: frame -> (mean, sd)
+        self.clean: deque = deque(maxlen=HISTORY)  # (tick, z) of the last clean measurements
+        self.ahead: dict[int, tuple[float, float]] | None = None  # tick -> (GP mean, variance) inside the open interval
+        # the last interval: the clean (tick, z) before it, its readings (tick, z, var), the clean
+        # frames after it, and once SEEN_END of those have come, the GP on both sides: tick -> (mean, sd)
         self.gap: dict | None = None
         self.both: dict[int, tuple[float, float]] = {}
 
@@ -150,12 +150,12 @@ class CausalFill:
             t, self.tick = self.tick, self.tick + 1
             if self.kf is None:
                 continue
-            self.kf.predict()
+            self._step(self.kf, np.nan, 0.0, gated=False)
             self._step(self.kf_gp, np.nan, 0.0, gated=False, prior=None if self.ahead is None else self.ahead.get(t))
             if self.measured < self.warmup:
                 self.history.append((np.nan, 0.0))
-    def _prior(self, i: int, clean: bool) -> tuple[float, float] | None:
-        """The GP's (mean, variance) at tick i inside an interval (fitted at its first frame)."""
+    def _prior(self, t: int, clean: bool) -> tuple[float, float] | None:
+        """The GP's (mean, variance) at tick t inside an interval (fitted at its first frame)."""
         if clean:
             self.ahead = None
             return None
@@ -165,25 +165,25 @@ class CausalFill:
                 from dettools.repair.series.baselines import gp
 
                 f, z = (np.array(v, float) for v in zip(*self.clean))
-                tq = np.arange(i, i + GP_AHEAD, dtype=float)
+                tq = np.arange(t, t + GP_AHEAD, dtype=float)
                 mean, sd = gp(f * self.dt, z, tq * self.dt, return_std=True)
                 self.ahead = {int(k): (float(m), float(v) ** 2 + 1e-6) for k, m, v in zip(tq, mean, sd)}
-        return self.ahead.get(i)
+        return self.ahead.get(t)
 
-    def _track_gap(self, i: int, z: float, extra: float, clean: bool, took: bool) -> None:
-        """The last interval's frames and evidence, and its two-sided GP once SEEN_END clean
+    def _track_gap(self, t: int, z: float, extra: float, clean: bool, took: bool) -> None:
+        """The last interval's frames (by tick t) and evidence, and its two-sided GP once SEEN_END clean
         frames follow it (fitted once: the estimates still due inside it take it)."""
         if not clean:
             if self.gap is None or self.gap["after"]:
                 self.gap = {"before": list(self.clean), "inside": [], "frames": [], "after": []}
-            self.gap["frames"].append(i)
+            self.gap["frames"].append(t)
             if took:
-                self.gap["inside"].append((i, z, extra))
+                self.gap["inside"].append((t, z, extra))
             return
         g = self.gap
         if g is None or not took or len(g["after"]) >= SEEN_END or self.lag < SEEN_END:
             return
-        g["after"].append((i, z))
+        g["after"].append((t, z))
         if len(g["after"]) == SEEN_END and len(g["before"]) >= MIN_HISTORY:
             from dettools.repair.series.baselines import gp
 
