@@ -6,12 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-ray fuzz lint bench bench-scale bench-replay bench-live bench-live-frames bench-fdd bench-track bench-bands bench-evidence readme node clean train-logs models experiments
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	# torch first, pinned to the CPU wheel on this machine's disk (never a CUDA build)
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,cluster,bench]'
+	$(BIN)/pip install -q -c constraints.txt -e '.[test,cluster,bench]'
 	touch $(STAMP)
 
 tests/ts/node_modules/.installed: tests/ts/package-lock.json

@@ -268,8 +268,7 @@ def track(logs, out, force, jobs, ray, **o):
 @click.option("--stretches", type=click.IntRange(0, 100), cls=Default, config=REPAIR, help="Self-validation stretches per interval at most (hidden, degraded like it, filled by every method); 0: bands from the shipped reference.")
 @click.option("--model", type=click.Path(dir_okay=False), default=None, help="diffusion or regress: a model from `det train` (default: the shipped sim model).")
 @click.option("--csdi-model", type=click.Path(dir_okay=False), default=None, help="csdi: a model from `det train --mode csdi` (default: the shipped one).")
-@click.option("--samples", type=click.IntRange(1, 64), default=None,
-              help="diffusion and csdi: draws per gap; with 2 or more the angle is their median. Default: 1 for diffusion, 8 for csdi (docs/repair.md).")
+@click.option("--samples", type=click.IntRange(1, 64), default=None, help="diffusion and csdi: draws per gap; with 2 or more the angle is their median. Default: 1 for diffusion, 8 for csdi (docs/repair.md).")
 @click.option("--seed", type=int, cls=Default, config=REPAIR, help="Diffusion: seeds the sampling noise (same seed, same output).")
 @click.option("--steps", type=click.IntRange(1, 1000), cls=Default, config=REPAIR, help="Diffusion: denoising steps (of the 100 of a full chain).")
 @click.option("--prior", type=click.Choice(registry.PRIORS), default=None,
@@ -281,6 +280,7 @@ def track(logs, out, force, jobs, ray, **o):
               help="auto: every method also uses what the anomalous frames still show (the marker read on them, their restorations, partial views; docs/repair.md); none: the paper's protocol, the interval lost.")
 @click.option("--device", type=click.Choice(runtime.DEVICES), cls=Default, config=REPAIR,
               help="Where diffusion, regress and csdi run: auto takes a CUDA GPU where torch sees one. The CPU's output is the same whatever the setting.")
+@click.option("--frame-bands", type=click.Choice(registry.FRAME_BANDS), cls=Default, config=REPAIR, help="diffusion and regress: score the stretches by the warp prior's fill, the band widened by each frame's departure from its prior (prior), or by the model's repair of each (model; docs/bands.md).")
 @batch_options
 def repair(logs, methods, candidates, out, force, jobs, ray, **o):
     """Fill the detected anomalous intervals: the angle baselines, and the learned frame repair.

@@ -17,6 +17,7 @@ from dettools.runtime import DEVICES
 @click.option("--evidence", type=click.Choice(registry.EVIDENCE), default=None, help="As `det repair --evidence` (default: auto).")
 @click.option("--stretches", type=click.IntRange(0, 100), default=None, help="As `det repair --stretches` (default: its own).")
 @click.option("--device", type=click.Choice(DEVICES), default=None, help="As `det repair --device` (default: auto).")
+@click.option("--frame-bands", type=click.Choice(registry.FRAME_BANDS), default=None, help="As `det repair --frame-bands` (default: prior).")
 @click.option("--replay", "target", default=None, help="Also replay this angle topic on the hand, as `det replay --target` (e.g. /angle/diffusion).")
 @batch_options
 def process(logs, methods, preset, target, out, force, jobs, ray, **o):
@@ -41,7 +42,7 @@ def process(logs, methods, preset, target, out, force, jobs, ray, **o):
     from dettools.replay import ReplayConfig
 
     rep = RepairConfig(methods=tuple(methods) or DEFAULT_METHODS)
-    rep = replace(rep, **{k: v for k, v in o.items() if v is not None})  # --evidence, --stretches, --device: as det repair's
+    rep = replace(rep, **{k: v for k, v in o.items() if v is not None})  # --evidence, --stretches, --device, --frame-bands: as det repair's
     cfg = ProcessConfig(detect=PRESETS[preset], repair=rep, replay=None if target is None else ReplayConfig(target=target))
     r = each(run, logs, out, cfg, force=force, jobs=jobs, ray=ray)
     if r is not None:

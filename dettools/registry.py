@@ -19,6 +19,7 @@ AUTO_CANDIDATES = ANGLE_METHODS + ("diffusion",)
 PRIORS = ("blend", *ANGLE_METHODS)
 # how a frame model turns its filled latents into pixels, the default first (repair/diffusion)
 DECODES = ("residual", "direct")
+FRAME_BANDS = ("prior", "model")  # how a frame method's stretches are scored (RepairConfig.frame_bands)
 TRAIN_MODES = ("diffusion", "regress", "csdi")  # det train --mode
 # what the anomalous frames themselves contribute (det repair --evidence): nothing (the paper's
 # protocol: the interval is lost), or the readings on them, their restorations and partial views

@@ -56,12 +56,13 @@ class Detector:
             setattr(p, k, v)
         return cv2.aruco.ArucoDetector(dictionary(self.name), p)
 
-    def region(self, side: int, frame_side: int):
-        """The first try's detector for a square region of `side` px of a frame whose longer
-        side is `frame_side` px: the frame's limits, in pixels."""
-        key = (side, frame_side)
+    def region(self, side: int, frame_side: int, second: bool = False):
+        """The first try's detector (second: the second's) for a square region of `side` px of
+        a frame whose longer side is `frame_side` px: the frame's limits, in pixels."""
+        key = (side, frame_side, second)
         if key not in self._regions:
-            self._regions[key] = self._make(frame_side / side)
+            more = {"adaptiveThreshWinSizeMin": 43, "adaptiveThreshWinSizeMax": 43} if second else {}
+            self._regions[key] = self._make(frame_side / side, **more)
         return self._regions[key]
 
 
@@ -135,23 +136,35 @@ def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, n
     return None
 
 
-def detect_near(detector: Detector, gray: np.ndarray, marker_id: int, near: np.ndarray) -> Marker | None:
-    """The marker `marker_id` in the square round corners `near` (REGION_SIDES, REGION_MARGIN),
-    read by the first try with the frame's limits in pixels, or None. Its corners are the whole
-    frame's: ArUco's thresholds, contours and corner refinement are local to the marker, and the
-    square holds all they see (tests/test_vision.py compares the two on every frame of logs)."""
-    H, W = gray.shape[:2]
+def region(near: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int] | None:
+    """(x0, y0, R): the square of R px round corners `near` (4, 2) that detect_near searches
+    (REGION_SIDES, REGION_MARGIN; moved inside the frame of `shape`), or None where it is not
+    smaller than the frame."""
+    H, W = shape[:2]
     centre, s = near.mean(axis=0), float(side(near))
     R = int(64 * np.ceil((REGION_SIDES * s + 2 * REGION_MARGIN) / 64))
     if R >= min(H, W):
         return None
-    x0 = int(np.clip(round(centre[0] - R / 2), 0, W - R))
-    y0 = int(np.clip(round(centre[1] - R / 2), 0, H - R))
-    corners, ids, _ = detector.region(R, max(H, W)).detectMarkers(gray[y0 : y0 + R, x0 : x0 + R])
-    if ids is None or len(ids) == 0:
+    return int(np.clip(round(centre[0] - R / 2), 0, W - R)), int(np.clip(round(centre[1] - R / 2), 0, H - R)), R
+
+
+def detect_near(detector: Detector, gray: np.ndarray, marker_id: int, near: np.ndarray, second: bool = False) -> Marker | None:
+    """The marker `marker_id` in the square round corners `near` (region()), read by the first
+    try (and where it finds nothing and `second`, the second) with the frame's limits in pixels,
+    or None. Its corners are the whole frame's: ArUco's thresholds, contours and corner
+    refinement are local to the marker, and the square holds all they see (tests/test_vision.py
+    compares the two on every frame of logs)."""
+    sq = region(near, gray.shape)
+    if sq is None:
         return None
-    found = [c.reshape(4, 2) + np.float32([x0, y0]) for i, c in zip(ids.ravel(), corners) if int(i) == marker_id]
-    return Marker(marker_id, max(found, key=cv2.contourArea)) if found else None
+    x0, y0, R = sq
+    H, W = gray.shape[:2]
+    for k in (False, True) if second else (False,):
+        corners, ids, _ = detector.region(R, max(H, W), k).detectMarkers(gray[y0 : y0 + R, x0 : x0 + R])
+        found = [] if ids is None else [c.reshape(4, 2) + np.float32([x0, y0]) for i, c in zip(ids.ravel(), corners) if int(i) == marker_id]
+        if found:
+            return Marker(marker_id, max(found, key=cv2.contourArea))
+    return None
 
 
 def autodetect(grays: list[np.ndarray], names: list[str] = AUTODETECT) -> tuple[str, int] | None:

@@ -68,38 +68,58 @@ class Occlusion:
         return cv2.addWeighted(layer, self.opacity, img, 1 - self.opacity, 0) if self.opacity < 1 else layer
 
 
+def boxed(img: np.ndarray, box: tuple[int, int, int, int] | None) -> np.ndarray:
+    """The view of `img` inside box (x0, y0, x1, y1) px, or all of it where box is None: where a
+    random effect draws (the self-validation draws only round the block, where its readers look:
+    repair/bands/validate.py; det inject the whole frame)."""
+    if box is None:
+        return img
+    x0, y0, x1, y1 = box
+    return img[y0:y1, x0:x1]
+
+
 class Lighting:
     """Under-exposure: the frame scaled by `level`, plus the sensor's read noise (which does not
-    get darker with the scene) and re-quantised."""
+    get darker with the scene) and re-quantised. box: where the read noise is drawn (boxed)."""
 
     def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator):
         self.level = cfg.level
         self.rng = rng
+        self.box = None
 
     def detail(self) -> dict:
         return {"brightness": self.level, "read_noise_sigma": 2.0}
 
     def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
-        out = img.astype(np.float32) * self.level + self.rng.normal(0, 2.0, img.shape).astype(np.float32)
-        return np.clip(np.round(out), 0, 255).astype(np.uint8)
+        if self.box is None:
+            out = img.astype(np.float32) * self.level + self.rng.normal(0, 2.0, img.shape).astype(np.float32)
+            return np.clip(np.round(out), 0, 255).astype(np.uint8)
+        out = cv2.convertScaleAbs(img, alpha=self.level)  # outside the box, no noise: scaled and rounded at once
+        x0, y0, x1, y1 = self.box
+        sub = img[y0:y1, x0:x1].astype(np.float32) * self.level + 2.0 * self.rng.standard_normal((y1 - y0, x1 - x0, img.shape[2]), np.float32)
+        out[y0:y1, x0:x1] = np.clip(np.round(sub), 0, 255)
+        return out
 
 
 class Noise:
-    """Salt-and-pepper noise whose density rises linearly from 20% to 100% of `level`."""
+    """Salt-and-pepper noise whose density rises linearly from 20% to 100% of `level`. box:
+    where it is drawn (boxed)."""
 
     def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator):
         self.level = cfg.level
         self.rng = rng
+        self.box = None
 
     def detail(self) -> dict:
         return {"density_start": round(0.2 * self.level, 4), "density_end": self.level}
 
     def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
         density = self.level * (0.2 + 0.8 * p)
-        u = self.rng.random(img.shape[:2])
         out = img.copy()
-        out[u < density / 2] = 0
-        out[(u >= density / 2) & (u < density)] = 255
+        sub = boxed(out, self.box)
+        u = self.rng.random(sub.shape[:2])
+        sub[u < density / 2] = 0
+        sub[(u >= density / 2) & (u < density)] = 255
         return out
 
 

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from dettools.inject.paper import envelope
+from dettools.inject.paper import boxed, envelope
 
 if TYPE_CHECKING:
     from dettools.inject import InjectConfig
@@ -214,18 +214,21 @@ class Blur:
 
 class Gaussian:
     """Gaussian sensor noise of sigma SIGMA x level grey levels on every pixel and channel,
-    for the whole interval (a gain change is abrupt)."""
+    for the whole interval (a gain change is abrupt). box: where it is drawn (paper.boxed)."""
 
     SIGMA = 40.0
 
     def __init__(self, cfg: InjectConfig, shape, rng: np.random.Generator):
         self.sigma, self.rng = self.SIGMA * cfg.level, rng
+        self.box = None
 
     def detail(self) -> dict:
         return {"sigma": round(self.sigma, 2)}
 
     def __call__(self, img: np.ndarray, p: float) -> np.ndarray:
-        out = img.astype(np.float32) + self.rng.normal(0, self.sigma, img.shape).astype(np.float32)
+        out = img.astype(np.float32)
+        sub = boxed(out, self.box)
+        sub += self.rng.normal(0, self.sigma, sub.shape).astype(np.float32)
         return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 

@@ -22,6 +22,7 @@ from dettools.runtime import DEVICES, torch_device
 DEFAULT_SAMPLES = {"diffusion": 1, "regress": 1, "csdi": 8}
 DEFAULT_STEPS = 2  # diffusion sampling steps (of the L = 100 of a full chain), chosen on the tuning grid (docs/repair.md, "The sampler's steps")
 DECODES = registry.DECODES  # residual = warp + D(z) - D(E(warp)); direct = D(z) alone
+FRAME_BANDS = registry.FRAME_BANDS
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,10 @@ class RepairConfig:
     device: where the learned models run: 'auto' (CUDA where torch sees it, else the CPU),
       'cpu' or 'cuda' (runtime.torch_device). Not in the log: the CPU's output is the same bytes
       whatever the setting, and the noise is drawn on the CPU on every device.
+    frame_bands: how a frame method's stretches are scored: 'prior' (its warp prior's fill of
+      each stretch, the band widened by the repaired frames' departure from their prior; a
+      model trained on the blend prior has none and is scored as with 'model') or 'model' (the
+      model repairs every stretch). docs/bands.md.
     """
 
     methods: tuple[str, ...] = ("spline",)
@@ -69,12 +74,14 @@ class RepairConfig:
     stretches: int = 6
     candidates: tuple[str, ...] = registry.AUTO_CANDIDATES
     device: str = "auto"
+    frame_bands: str = FRAME_BANDS[0]
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(self.methods))
         object.__setattr__(self, "candidates", tuple(self.candidates))
         check(len(self.methods) > 0, "method", "at least one method", self.methods)
         check(self.device in DEVICES, "device", " or ".join(DEVICES), self.device)
+        check(self.frame_bands in FRAME_BANDS, "frame_bands", " or ".join(FRAME_BANDS), self.frame_bands)
         if self.device == "cuda":  # refused before any log is read where torch sees no GPU
             torch_device(self.device)
         names = (*registry.METHODS, registry.AUTO)

@@ -56,11 +56,15 @@ REFERENCE = shipped("sim-calibration").with_suffix(".json")
 class Fill:
     """What a method's band on the log's own frames is made from, each (n,) over the log's
     frames: its fill (deg, NaN where it has none), the scale s_i of its scores (1 for a method
-    without a spread) and the distance to its nearest observed frame (distance())."""
+    without a spread), the distance to its nearest observed frame (distance()) and widen, deg
+    added to each side of the band beyond what the scores give (None: nothing): a frame method
+    scored by its warp prior's fill, whose angle departs from that prior by this much
+    (frames/video.py)."""
 
     fill: np.ndarray
     scale: np.ndarray
     dist: np.ndarray
+    widen: np.ndarray | None = None
 
 
 def distance(observed: np.ndarray) -> np.ndarray:
@@ -192,6 +196,8 @@ def bands(val, method: str, f: Fill, cfg) -> tuple[np.ndarray, np.ndarray, list]
             if cal is None:
                 continue
             lo_j, hi_j = cal.band(fill[s:e], scale[s:e], dist[s:e], cfg.coverage)
+            if f.widen is not None:
+                lo_j, hi_j = lo_j - f.widen[s:e], hi_j + f.widen[s:e]
             if np.isfinite(lo_j).all():
                 lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, [cal.source] * (e - s)
                 break
@@ -265,6 +271,9 @@ def auto(val, fills: dict[str, Fill], report: list, cfg, n: int, bands_: dict | 
             fill[idx] = _mix({c: fills[c].fill[idx] for c in w}, w)
             d = np.min([fills[c].dist[s:e] for c in w], axis=0)
             lo_j, hi_j = cal.band(fill[s:e], np.ones(e - s), d, cfg.coverage)
+            # a candidate scored by its prior departs from it: its share of the mix, on each side
+            extra = _mix({c: np.where(np.isfinite(fills[c].fill[s:e]), 0.0 if fills[c].widen is None else fills[c].widen[s:e], np.nan) for c in w}, w)
+            lo_j, hi_j = lo_j - np.nan_to_num(extra), hi_j + np.nan_to_num(extra)
             if np.isfinite(lo_j).all():
                 lo[s:e], hi[s:e], src[s:e] = lo_j, hi_j, ["log"] * (e - s)
             for i in idx:

@@ -43,6 +43,14 @@ GAIN_MATCH = 0.6  # share of pixels a global gain must explain for an interval t
 # frozen rule's, and the image-quality rules' (grain: Gaussian noise; smoothed: blocking, the nearest of what each sees)
 REASON_KIND = {"frozen": "frozen", "glare": "glare", "blur": "blur", "grain": "gaussian", "smoothed": "blocking", "shake": "shake"}
 FG_DIFF = 30  # a pixel this far from the brightness-matched plate is foreground (as partial.PLATE_DIFF)
+# kinds whose damage can move the block on the frame: a stretch of them is searched whole frame;
+# the others leave it where the frame beside the stretch shows it, and are searched round it
+MOVING = ("out-of-frame", "shake")
+# the box round the block where a stretch's random damage is drawn: the square ArUco searches
+# (vision.region: 2 marker sides and 48 px each way), which holds the partial view's disc and
+# shifts (2 x (1.5 sides + 8 px)) and the frame repair's window (3 sides), and BOX_MARGIN px
+# more each way for the block's motion over a stretch
+BOX_MARGIN = 32
 
 
 def stretches(inside: np.ndarray, ok: np.ndarray, length: int, count: int) -> list[tuple[int, int]]:
@@ -256,24 +264,47 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
         for i, img in ahead_map(lambda i: (i, first if i == a else messages.decode_image(data[i])), [i for i in range(a, b) if i in data], workers):
             yield i, fx(img, (i - a + 0.5) / (b - a))
 
-    def read(item):
-        i, bad = item
-        enc = messages.encode_image(int(times[i]), bad, quality)
-        return i, enc, vision.detect(detector, messages.decode_gray(enc), fit.get("marker_id_used"))  # on its luma, as track reads
-
-    # the marker on each frame collect() compares: ArUco's on the degraded frames (read here
-    # once, not again by collect) and on the valid frames beside the stretch
+    # the marker on each frame collect() compares: ArUco's on the valid frames beside the
+    # stretch and on the degraded frames (read here once, not again by collect)
     corners = np.full((len(angle), 4, 2), np.nan, np.float32)  # as ArUco gives them
     for i in jpeg:
         m = vision.detect(detector, messages.decode_gray(jpeg[i]), fit.get("marker_id_used"))
         corners[i] = np.nan if m is None else m.corners
+    # each degraded frame searched round the marker beside the stretch, as det track searches
+    # round the frame before (vision.detect); the whole frame too only where the damage may
+    # have moved the block (MOVING). A random effect draws only in the box round the block
+    # (inject.paper.boxed), which holds every square the readers look in.
+    near = next((corners[i] for i in (a - 1, b) if i in jpeg and not np.isnan(corners[i, 0, 0])), None)
+    local = near is not None and st.kind not in MOVING and fit.get("marker_id_used") is not None
+    if local and hasattr(fx, "box"):
+        fx.box = _box(near, first.shape)
+
+    def read(item):
+        i, bad = item
+        enc = messages.encode_image(int(times[i]), bad, quality)
+        gray = messages.decode_gray(enc)  # its luma, as track reads
+        m = vision.detect_near(detector, gray, int(fit["marker_id_used"]), near, second=True) if local else vision.detect(detector, gray, fit.get("marker_id_used"), near)
+        return i, enc, m
     for i, enc, m in ahead_map(read, degraded(), workers):
         st.jpeg[i] = jpeg[i] = enc
         if m is not None:  # ... and the degraded ones as ArUco reads them
             raw[i] = float(nearest_turn(al.angle(m.angle_deg, m.center), line[i]))
             corners[i] = m.corners
-    st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png, corners)
+    st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png, corners, local)
     return st
+
+
+def _box(near: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) px: the square ArUco searches round the marker `near` (4, 2) and
+    BOX_MARGIN px more each way, out to multiples of 16 px (the JPEG's blocks), inside the
+    frame (the whole frame where the square is not smaller than it)."""
+    H, W = shape[:2]
+    sq = vision.region(near, shape)
+    if sq is None:
+        return 0, 0, W, H
+    x0, y0, R = sq
+    x0, y0, x1, y1 = x0 - BOX_MARGIN, y0 - BOX_MARGIN, x0 + R + BOX_MARGIN, y0 + R + BOX_MARGIN
+    return max(0, x0 // 16 * 16), max(0, y0 // 16 * 16), min(W, -(-x1 // 16) * 16), min(H, -(-y1 // 16) * 16)
 
 
 def observations(st: Stretch, series: np.ndarray, observed: np.ndarray, var: np.ndarray | None, valid: np.ndarray):

@@ -133,16 +133,24 @@ def track_fit(r: LogReader) -> dict:
 
 
 def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, noisy: bool,
-                  median: np.ndarray | None = None) -> tuple[float, str, np.ndarray] | None:
+                  median: np.ndarray | None = None, near: np.ndarray | None = None, local: bool = False) -> tuple[float, str, np.ndarray] | None:
     """The first restoration that applies on which ArUco reads the marker: (yaw on screen, its
     kind, the marker's centre (2,) px). The median only in an interval FDD flagged for impulse noise, the gain only on a
     frame whose brightness is off the reference's by more than MIN_GAIN either way: elsewhere
-    neither has anything to undo. median: the frame's median restoration, if already made."""
+    neither has anything to undo. median: the frame's median restoration, if already made;
+    near: the marker's corners (4, 2) on the nearest frame it was read on, searched round first
+    as det track searches round the frame before (vision.detect): a gain amplifies the sensor's
+    noise into contours that make a whole-frame search ten times slower. local: only there
+    (vision.detect_near, both tries), on frames whose damage leaves the block where it was."""
     candidates = [("median", lambda: restore_median(img) if median is None else median)] if noisy else []
     if ref is not None and abs(np.log(max(float(ref.mean()), 1e-3) / max(float(img.mean()), 1e-3))) > np.log(MIN_GAIN):
         candidates.append(("gain", lambda: restore_gain(img, ref)))
     for name, make in candidates:
-        m = vision.detect(detector, cv2.cvtColor(make(), cv2.COLOR_BGR2GRAY), marker_id)
+        gray = cv2.cvtColor(make(), cv2.COLOR_BGR2GRAY)
+        if local and near is not None and marker_id is not None:
+            m = vision.detect_near(detector, gray, marker_id, near, second=True)
+        else:
+            m = vision.detect(detector, gray, marker_id, near)
         if m is not None:
             return m.angle_deg, name, m.center
     return None
@@ -167,14 +175,16 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
 
 
 def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.ndarray, valid: np.ndarray, fit: dict, jpeg: dict[int, bytes],
-            plate_png: bytes | None = None, corners: np.ndarray | None = None) -> Evidence:
+            plate_png: bytes | None = None, corners: np.ndarray | None = None, local: bool = False) -> Evidence:
     """The evidence of the frames of `spans` [(S, E)] (gather's work, on any frames: the log's
     intervals, or a self-validation stretch degraded on purpose, repair/bands/validate.py). noisy_spans:
     per span, whether it is read as impulse noise; angle: the angle `det track` read on each
     frame (n,) deg, NaN where none (its "raw" readings inside the spans); valid (n,) the frames
     the spans' readings are checked against; fit: det track's sign, offset and marker
     (track_fit); jpeg: the spans' frames and the frames beside them; plate_png: the empty-scene
-    plate or None; corners: as gather's."""
+    plate or None; corners: as gather's; local: the restored frames' marker searched for only
+    round where it was last read (read_restored: a self-validation stretch whose damage leaves
+    the block in place)."""
     n = len(angle)
     inside, noisy, reference = np.zeros(n, bool), np.zeros(n, bool), np.full(n, -1)
     for (s, e), z in zip(spans, noisy_spans):
@@ -192,7 +202,7 @@ def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.nda
     todo = inside & (~raw | noisy)  # a raw reading through impulse noise is read again, restored
     if fit.get("dictionary_used") is not None and todo.any():
         detector = vision.make_detector(fit["dictionary_used"])
-        frames = _Frames(jpeg, detector, fit.get("marker_id_used"), corners, plate_png)
+        frames = _Frames(jpeg, detector, fit.get("marker_id_used"), corners, plate_png, local)
         for s, e in spans:
             if todo[s:e].any():
                 _interval(ev, todo, frames, fit, line, (s, e))
@@ -205,8 +215,8 @@ class _Frames:
     decodable), the marker on each: found by the caller's scan (corners) or by ArUco here, and
     the log's empty-scene plate (None where it has none), decoded when first asked for."""
 
-    def __init__(self, jpeg: dict, detector, marker_id, corners: np.ndarray | None, plate_png: bytes | None):
-        self.jpeg, self.detector, self.marker_id, self.corners = jpeg, detector, marker_id, corners
+    def __init__(self, jpeg: dict, detector, marker_id, corners: np.ndarray | None, plate_png: bytes | None, local: bool = False):
+        self.jpeg, self.detector, self.marker_id, self.corners, self.local = jpeg, detector, marker_id, corners, local
         self.cache: dict[int, np.ndarray | None] = {}
         self.plate_png, self._plate = plate_png, None
 
@@ -246,10 +256,13 @@ def _interval(ev: Evidence, todo: np.ndarray, frames: _Frames, fit: dict, line: 
         img = frames.image(i)
         if img is None:
             return None
+        near = seen[min(seen, key=lambda j: abs(j - i))].corners if seen else None  # where the marker was last read
         if ev.noisy[i]:  # the impulses removed, the whole block compared first: the best reading through noise
             med = restore_median(img)
-            return _partial(top.image(med), i, centres, templates, top, line[i], "median-partial") or _angle(al, read_restored(frames.detector, frames.marker_id, img, None, True, med))
-        return _angle(al, read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False)) or _partial(top.image(img), i, centres, templates, top, line[i])
+            return (_partial(top.image(med), i, centres, templates, top, line[i], "median-partial")
+                    or _angle(al, read_restored(frames.detector, frames.marker_id, img, None, True, med, near, frames.local)))
+        return (_angle(al, read_restored(frames.detector, frames.marker_id, img, frames.image(int(ev.reference[i])), False, near=near, local=frames.local))
+                or _partial(top.image(img), i, centres, templates, top, line[i]))
 
     # each frame's reading depends on nothing another frame's gives (OpenCV and numpy let go of
     # the GIL): read them on OpenCV's threads (every core; cores / jobs in a batch), in order

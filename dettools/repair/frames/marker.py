@@ -10,8 +10,11 @@ import numpy as np
 
 from dettools import vision
 from dettools.repair.frames import crops as crops_
+from dettools.repair.series.baselines import fill as fill_with
 from dettools.track import Alignment
 from dettools.turns import nearest_turn
+
+MIN_VALID = 5  # valid yaws a warp prior's angle fill needs (as the angle baselines do)
 
 
 @dataclass
@@ -45,6 +48,30 @@ class MarkerState:
     def context(self, s: int, e: int, K: int) -> tuple[range, range]:
         """The frames of Clip_A (up to K before s) and of Clip_B (up to K from e)."""
         return range(max(0, s - K), s), range(e, min(len(self), e + K))
+
+
+def prior_yaw(tr: MarkerState, evidence: tuple[np.ndarray, np.ndarray] | None, method: str, s: int, e: int, K: int) -> np.ndarray | None:
+    """(e - s,) deg: the screen yaw the warp prior turns gap s..e-1's crops to (the pipeline's
+    warp_prior): the angle baseline `method` (baselines.METHODS) filled from the valid yaws within
+    crops.PRIOR_SPAN frames of the gap and the readings `evidence` inside it ((yaw on screen (n,)
+    deg, variance (n,) deg^2), NaN where none; each on the turn nearest the straight line between
+    the valid yaws). None where the pipeline has no warp prior: no valid frame with the marker
+    in the K frames of context on either side, or fewer than MIN_VALID valid yaws near the gap."""
+    ctx = [i for i in [*range(max(0, s - K), s), *range(e, min(len(tr), e + K))] if tr.okv[i]]
+    near = tr.okv.copy()  # the valid yaws within PRIOR_SPAN frames of the gap
+    near[: max(0, s - crops_.PRIOR_SPAN)] = False
+    near[e + crops_.PRIOR_SPAN :] = False
+    if not ctx or tr.okv.sum() < MIN_VALID or near.sum() < MIN_VALID:
+        return None
+    t, y, v = tr.tsec[near], tr.yaw_valid[near], np.zeros(int(near.sum()))
+    if evidence is not None:
+        got = s + np.flatnonzero(~np.isnan(evidence[0][s:e]))
+        line = np.interp(tr.tsec[got], t, y)
+        t, y = np.concatenate([t, tr.tsec[got]]), np.concatenate([y, nearest_turn(evidence[0][got], line)])
+        v = np.concatenate([v, evidence[1][got]])
+        order = np.argsort(t, kind="stable")
+        t, y, v = t[order], y[order], v[order]
+    return fill_with(method, t, y, tr.tsec[s:e], v)
 
 
 @dataclass

@@ -30,9 +30,10 @@ from dettools.repair.bands import calibrate
 from dettools.repair.config import RepairConfig
 from dettools.repair.evidence.readings import track_fit
 from dettools.repair.frames.diffusion.checkpoint import header
-from dettools.repair.frames.marker import MarkerState, draw_angles
+from dettools.repair.frames.marker import MarkerState, draw_angles, prior_yaw
 from dettools.runtime import torch_device
 from dettools.track import Alignment, TrackConfig, align, markers, valid_mask
+from dettools.turns import wrap
 
 LEARNED = registry.VIDEO_METHODS
 DEFAULT_MODELS = {m: shipped(f"sim-{m}") for m in LEARNED}
@@ -140,18 +141,27 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
         track, yaw, kept, ids = _scan(p, intervals + [st.span for st in val.stretches], mod.context, progress, inside=inside)
     fit = align(r, track.times, vision.unwrap(yaw), track.corners)  # one turn, as det track fits it
     readings, ev = _evidence(p, fit, kept, track, evidence) if cfg.evidence != "none" else (None, None)
-    written, yaw_s = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
+    written, yaw_s, priors = _repair(mod, intervals, track, kept, readings, ev, r.jpeg_quality())
     ang = draw_angles(yaw, yaw_s, fit, track.centres, track.window.centre)
     seen = track.valid if ev is None else track.valid | ev.accepted
-    if val.stretches:
-        _validate(val, method, mod.parts(seed_offset=1), track, kept, yaw, fit, ang)
+    values = np.array([np.nan if a is None else a.angle for a in ang])
+    # the bands: from the warp prior's fill of each stretch, widened by how far the repaired
+    # frames read from their prior (by_prior), where every interval and stretch has a warp
+    # prior; else the model repairs every stretch and is scored there (_validate)
+    by = cfg.frame_bands
+    widen = _departure(values, priors, intervals, fit, track) if by == "prior" and val.stretches else None
+    if widen is None or not _validate_by_prior(val, method, mod, track, fit, ang):
+        by, widen = "model", None
+        if val.stretches:
+            _validate(val, method, mod.parts(seed_offset=1), track, kept, yaw, fit, ang)
     kept.clear()
-    fill = calibrate.Fill(np.array([np.nan if a is None else a.angle for a in ang]), np.ones(n), calibrate.distance(seen))
+    fill = calibrate.Fill(values, np.ones(n), calibrate.distance(seen), widen)
     lo, hi, band = calibrate.bands(val, method, fill, cfg)
     ang = [None if a is None else replace(a, low=None if np.isnan(lo[i]) else float(lo[i]), high=None if np.isnan(hi[i]) else float(hi[i]), band=band[i])
            for i, a in enumerate(ang)]
     params = {"method": method, "model": str(mod.path), "model_command": mod.meta.get("command", ""), "samples": mod.samples, "seed": cfg.seed,
               "steps": cfg.steps, "prior": mod.prior, "strength": cfg.strength, "decode": cfg.decode, "window_side_px": round(track.window.side, 1),
+              "bands_by": by if val.stretches else None,
               "dictionary_used": ids[0], "marker_id_used": ids[1], "coverage": cfg.coverage,
               "validation": calibrate.summary(val, {method: (lo, hi, band)}, [method], replace(cfg, candidates=(method,))), **fit}
     if ev is not None:
@@ -162,14 +172,15 @@ def prepare(p: Pass, cfg: RepairConfig, mod: _Model, progress=None, evidence=Non
     return Plan(params, (img_topic, ang_topic), _writes((img_topic, ang_topic), written, ang, progress), result, models=(mod.path,), size_factor=2), fill
 
 
-def _repair(mod: _Model, intervals: list, track: MarkerState, kept: dict, readings, ev, quality: int) -> tuple[dict, dict]:
+def _repair(mod: _Model, intervals: list, track: MarkerState, kept: dict, readings, ev, quality: int) -> tuple[dict, dict, dict]:
     """({frame: its /camera/repaired/<method> message (draw 0)}, {frame: (N,) yaw deg, NaN where
-    ArUco read nothing}): the pipeline over each interval in turn, on one generator; the model
-    loaded only where there is an interval."""
+    ArUco read nothing}, {S: the warp prior's yaw (E - S,) deg on each interval drawn from one}):
+    the pipeline over each interval in turn, on one generator; the model loaded only where there
+    is an interval."""
     written: dict[int, bytes] = {}
     yaw_s: dict[int, np.ndarray] = {}
     if not intervals:
-        return written, yaw_s
+        return written, yaw_s, {}
     from dettools.repair.frames.diffusion.pipeline import FramePipeline
 
     parts = mod.parts()
@@ -180,7 +191,7 @@ def _repair(mod: _Model, intervals: list, track: MarkerState, kept: dict, readin
         for i, full, yaws in pipe(frames, s, e, _observed(ev, kept, s, e)):
             written[i] = messages.encode_image(int(track.times[i]), full, quality)
             yaw_s[i] = yaws
-    return written, yaw_s
+    return written, yaw_s, pipe.priors
 
 
 def _validation(r, log, cfg: RepairConfig, intervals: list):
@@ -194,6 +205,43 @@ def _validation(r, log, cfg: RepairConfig, intervals: list):
 
     _, angle, valid = tracked(r, log)
     return validation(r, log, cfg, angle, valid)
+
+
+def _departure(values: np.ndarray, priors: dict, intervals: list, fit: dict, track: MarkerState) -> np.ndarray | None:
+    """(n,) deg: on each interval's frames, how far the repaired frames' angle (values (n,))
+    reads from the angle of the warp prior it was drawn from (priors: _repair's), 0 elsewhere;
+    None where an interval had no warp prior (the blend: nothing to derive the band from)."""
+    if any(s not in priors for s, _ in intervals):
+        return None
+    al, out = Alignment.of(fit), np.zeros(len(values))
+    for s, e in intervals:
+        d = values[s:e] - al.angle(priors[s], track.window.centre[s:e])
+        out[s:e] = np.abs(wrap(np.nan_to_num(d)))
+    return out
+
+
+def _validate_by_prior(val, method: str, mod: _Model, track: MarkerState, fit: dict, ang: list) -> bool:
+    """Score each self-validation stretch of `val` by the warp prior's fill of it (marker.prior_yaw,
+    from the stretch's evidence as the readings), in the IMU's convention at the window's centre,
+    against the tracked angle there; recorded as `method`'s errors. The frame method's angle is
+    ArUco's read of its prior's marker turned to that yaw, so its error is the prior's plus the
+    read's departure from it, which the pass measures on the real frames (_departure) and adds to
+    the band (docs/bands.md). False, recording nothing, where a stretch has no warp prior."""
+    al, K, got = Alignment.of(fit), mod.context, []
+    for st in val.stretches:
+        a, b = st.span
+        tr = MarkerState(track.corners, st.observed(track.valid), track.times, track.detector, track.marker_id)
+        ev = st.evidence
+        readings = None if ev is None else (_screen_yaws(ev, fit, track), np.where(ev.accepted, ev.variance, np.nan))
+        y = prior_yaw(tr, readings, mod.prior, a, b, K)
+        if y is None:
+            return False
+        truth = np.array([np.nan if ang[i] is None else ang[i].angle for i in range(a, b)])
+        seen = tr.valid if ev is None else tr.valid | ev.accepted
+        got.append((al.angle(y, tr.window.centre[a:b]) - truth, np.ones(b - a), calibrate.distance(seen)[a:b]))
+    for k, g in enumerate(got):
+        val.record(method, k, *g)
+    return True
 
 
 def _validate(val, method: str, parts: Parts, track: MarkerState, kept: dict, yaw: np.ndarray, fit: dict, ang: list) -> None:

@@ -38,13 +38,10 @@ from dettools.repair.frames import crops as crops_
 from dettools.repair.frames.diffusion.data import to_bgr, to_tensor
 from dettools.repair.frames.diffusion.nets import RepairModel, blend_prior
 from dettools.repair.frames.diffusion.scheduler import Scheduler, ancestral
-from dettools.repair.frames.marker import MarkerState
+from dettools.repair.frames.marker import MarkerState, prior_yaw
 from dettools.repair.series.baselines import METHODS
-from dettools.repair.series.baselines import fill as fill_with
-from dettools.turns import nearest_turn
 
 DECODE_BATCH = 8  # crops D decodes at once (decode); docs/repair.md, "Speed and the defaults"
-MIN_VALID = 5  # valid yaws a warp prior's angle fill needs (as the angle baselines do)
 
 
 @dataclass(frozen=True)
@@ -179,6 +176,7 @@ class FramePipeline:
                  evidence: tuple[np.ndarray, np.ndarray] | None = None):
         self.model, self.track, self.sampling, self.generator = model, track, sampling, generator
         self.evidence = evidence
+        self.priors: dict[int, np.ndarray] = {}  # S -> the warp prior's yaw (e - s,) deg on each gap it drew from one
 
     def __call__(self, frames: dict[int, np.ndarray], s: int, e: int, observed: dict[int, np.ndarray] | None = None,
                  whole: bool = True) -> Iterator[tuple[int, np.ndarray | None, np.ndarray]]:
@@ -223,39 +221,18 @@ class FramePipeline:
     def warp_prior(self, crop: dict, frames: dict, s: int, e: int) -> WarpPrior | None:
         """The warp prior of gap s..e-1: for each gap frame, the nearest valid crops before and
         after the gap (within the context) turned about their marker to the yaw that the
-        sampling's angle baseline fills in from the valid frames within crops.PRIOR_SPAN of the
-        gap, blended by the frame's place in the gap. None where there is no basis (fewer than
-        MIN_VALID valid yaws there, or no valid crop near the gap)."""
+        sampling's angle baseline fills in (marker.prior_yaw, kept in self.priors[s]), blended
+        by the frame's place in the gap. None where there is no basis (prior_yaw)."""
         tr, win, K, R = self.track, self.track.window, self.model.cfg.context, self.model.cfg.resolution
+        target = prior_yaw(tr, self.evidence, self.sampling.prior, s, e, K)  # (e - s,) deg, the prior's yaw
+        if target is None:
+            return None
+        self.priors[s] = target
         src = [i for i in range(s - 1, max(-1, s - K - 1), -1) if i in crop and tr.okv[i]][:1]
         src += [i for i in range(e, e + K) if i in crop and tr.okv[i]][:1]
-        if not src or tr.okv.sum() < MIN_VALID:
-            return None
-        near = tr.okv.copy()  # the valid yaws within PRIOR_SPAN frames of the gap
-        near[: max(0, s - crops_.PRIOR_SPAN)] = False
-        near[e + crops_.PRIOR_SPAN :] = False
-        if near.sum() < MIN_VALID:
-            return None
-        target = self._target(near, s, e)  # (e - s,) deg, the prior's yaw
         P = crops_.side_px(win.side)
 
         def turned(size: int, crop_of) -> np.ndarray:
             return crops_.warp([(crop_of(i), crops_.in_crop(tr.corners[i].mean(axis=0), win.centre[i], win.side, size), tr.yaw_valid[i]) for i in src], target)
 
         return WarpPrior(turned(R, crop.get), turned(P, lambda i: win.crop(frames[i], i, P)))
-
-
-    def _target(self, near: np.ndarray, s: int, e: int) -> np.ndarray:
-        """(e - s,) deg: the yaw the sampling's angle baseline fills in for gap s..e-1 from the
-        valid yaws `near` (n,) bool and the readings of self.evidence inside the gap (each on
-        the turn nearest the straight line between the valid yaws)."""
-        tr = self.track
-        t, y, v = tr.tsec[near], tr.yaw_valid[near], np.zeros(int(near.sum()))
-        if self.evidence is not None:
-            got = s + np.flatnonzero(~np.isnan(self.evidence[0][s:e]))
-            line = np.interp(tr.tsec[got], t, y)
-            t, y = np.concatenate([t, tr.tsec[got]]), np.concatenate([y, nearest_turn(self.evidence[0][got], line)])
-            v = np.concatenate([v, self.evidence[1][got]])
-            order = np.argsort(t, kind="stable")
-            t, y, v = t[order], y[order], v[order]
-        return fill_with(self.sampling.prior, t, y, tr.tsec[s:e], v)
