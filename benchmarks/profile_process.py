@@ -56,7 +56,8 @@ def main():
     parts = [("detect", detect, "run"), ("track", track, "run"), ("repair", repair, "run"),
              ("  repair: the gaps' evidence", evidence, "gather"), ("  repair: the stretches degraded, read, their evidence", angles, "validation"),
              ("  repair: the scan of track's markers", video, "_scan"), ("  repair: the frame method on the gaps", video, "_repair"),
-             ("  repair: the frame method on the stretches", video, "_validate"), ("  repair: the angle methods", angles, "prepare"),
+             ("  repair: the frame method on the stretches (--frame-bands model)", video, "_validate"),
+             ("  repair: the frame method's stretches scored by its prior", video, "_validate_by_prior"), ("  repair: the angle methods", angles, "prepare"),
              ("  repair: the copy with the new channels", Pass, "write")]
     for name, owner, attr in parts:
         real = getattr(owner, attr)

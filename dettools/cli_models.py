@@ -9,6 +9,7 @@ import click
 
 from dettools import registry
 from dettools.cli_util import Default, Progress, command_line, refuse_existing
+from dettools.runtime import DEVICES
 
 TRAIN = "dettools.repair.config:TrainConfig"
 
@@ -30,6 +31,8 @@ TRAIN = "dettools.repair.config:TrainConfig"
 @click.option("--decoder-steps", type=click.IntRange(0), cls=Default, config=TRAIN,
               help="Then D alone on E's frozen latents (a sharper decoder; the denoiser stays valid), e.g. with --init M --keep-denoiser --steps 0.")
 @click.option("--seed", type=int, cls=Default, config=TRAIN)
+@click.option("--device", type=click.Choice(DEVICES), cls=Default, config=TRAIN,
+              help="Where it trains: auto takes a CUDA GPU where torch sees one. Not in the model's header: the CPU's weights are the same whatever the setting.")
 @click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False), help="The model to write (.safetensors).")
 @click.option("--force", is_flag=True, help="Overwrite OUT if it exists.")
 def train(pattern, init, keep_denoiser, out, force, **o):
@@ -44,6 +47,7 @@ def train(pattern, init, keep_denoiser, out, force, **o):
       det train --logs 'logs/train/*.mcap' -o models/mine.safetensors
       det train --logs 'logs/train/*.mcap' --minutes 30 --ae-steps 5000 --steps 5000 -o models/mine.safetensors
       det train --logs 'logs/train/*.mcap' --mode regress --init models/mine.safetensors -o models/mine-regress.safetensors
+      det train --logs 'logs/train/*.mcap' --device cuda -o models/on-the-gpu.safetensors
     """
     import glob
 
@@ -63,7 +67,7 @@ def train(pattern, init, keep_denoiser, out, force, **o):
         bars[phase](done, total)
 
     try:
-        meta = _train(paths, Path(out), o, init, keep_denoiser, command_line(skip="--force"), progress)
+        meta = _train(paths, Path(out), o, init, keep_denoiser, command_line(skip="--force", skip_valued=("--device",)), progress)
     finally:
         for b in bars.values():
             b.__exit__()
@@ -83,7 +87,7 @@ def _train(paths, out, o: dict, init, keep_denoiser: bool, command: str, progres
     if o["mode"] == "csdi":
         from dettools.repair.series.csdi.train import train as train_csdi
 
-        train_csdi(paths, out, CsdiTrainConfig(steps=o["steps"], seed=o["seed"]), command=command, progress=progress)
+        train_csdi(paths, out, CsdiTrainConfig(steps=o["steps"], seed=o["seed"], device=o["device"]), command=command, progress=progress)
         return None
     from dettools.repair.frames.diffusion.train import train as run
 
@@ -112,7 +116,7 @@ def train_policy(timesteps, envs, in_hand, seed, out, force):
 
     refuse_existing(out, force)
     with Progress("PPO") as p:
-        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command_line(skip="--force"), progress=p)
+        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command_line(skip="--force", skip_valued=("--device",)), progress=p)
     click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
 
 

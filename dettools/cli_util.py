@@ -152,11 +152,22 @@ def refuse_existing(out: str, force: bool) -> None:
         raise OutputError(out, "already exists (use --force to overwrite)")
 
 
-def command_line(skip: str | None = None) -> str:
-    """The command as typed (`det ...`), for provenance; `skip`: an option left out of it."""
+def command_line(skip: str | None = None, skip_valued: tuple[str, ...] = ()) -> str:
+    """The command as typed (`det ...`), for provenance; `skip`: a flag left out of it;
+    skip_valued: options left out with their value (`--device cuda`, `--device=cuda`)."""
     import shlex
 
-    return "det " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != skip)
+    args, out = sys.argv[1:], []
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a in skip_valued:
+            i += 2
+            continue
+        if a != skip and not any(a.startswith(f"{o}=") for o in skip_valued):
+            out.append(shlex.quote(a))
+        i += 1
+    return "det " + " ".join(out)
 
 
 def parse_time(value: str | None) -> int | None:

@@ -148,3 +148,25 @@ def test_out_of_frame_moves_through_the_lens():
     assert np.linalg.norm(off) > 15  # a real move, not the dot standing still
     assert np.linalg.norm(seen - want) < 0.5
     assert np.linalg.norm(seen - (q + off)) > 10 * np.linalg.norm(seen - want)
+
+
+@pytest.mark.parametrize("kind", ["lighting", "noise", "gaussian"])
+def test_a_boxed_effect_draws_inside_its_box_alone(kind):
+    """The self-validation draws a random effect only round the block (inject.paper.boxed):
+    inside the box the frame is damaged as without one; outside, lighting is the frame scaled
+    and rounded with no read noise, and noise and gaussian leave the frame as it was."""
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    cfg = inject.InjectConfig(kind=kind, start_frame=0, end_frame=10, seed=0)
+    fx = inject.effect(cfg, img.shape[:2], np.random.default_rng(0))
+    fx.box = (32, 16, 96, 80)
+    out = fx(img, 0.5)
+    outside = np.ones(img.shape[:2], bool)
+    outside[16:80, 32:96] = False
+    clean = np.clip(np.round(img.astype(np.float32) * cfg.level), 0, 255).astype(np.uint8) if kind == "lighting" else img
+    assert np.abs(out[outside].astype(int) - clean[outside]).max() <= (1 if kind == "lighting" else 0)  # cv2's rounding of .5
+    inside = out[16:80, 32:96].astype(int) - clean[16:80, 32:96]
+    assert np.abs(inside).mean() > (0.5 if kind == "lighting" else 5.0)
+    fx.box = None
+    whole = fx(img, 0.5).astype(int) - clean
+    assert np.abs(whole[outside]).mean() > (0.5 if kind == "lighting" else 5.0)

@@ -278,3 +278,41 @@ def test_each_degraded_frame_is_read_once(occluded, monkeypatch):
     assert len(degraded) >= 4 * 15 - 5  # the stretches' frames, degraded and encoded (a few may encode alike)
     assert all(seen[d] == 1 for d in degraded)
     assert any(not np.isnan(st.evidence.angle[st.span[0]:st.span[1]]).all() for st in val.stretches)  # and read
+
+
+def test_the_frame_repair_scored_by_its_prior_errs_as_its_prior_and_widens_by_its_departure(occluded, tmp_path):
+    """--frame-bands prior (the default): the shipped diffusion model (its warp prior the GP) is
+    scored on each stretch by its prior's fill, not repaired there, and the band on the interval
+    is widened on each side by each repaired frame's departure from its prior (measured there:
+    not zero inside, zero outside). The premise, checked against the model's own repair of the
+    stretches (--frame-bands model): its departure from the prior there is of the size the pass
+    measures on the interval."""
+    got = {}
+    for by in ("prior", "model"):
+        keep: list = []
+        out = tmp_path / f"{by}.mcap"
+        repair.run(occluded, out, RepairConfig(methods=("diffusion",), stretches=4, frame_bands=by), keep=keep)
+        with LogReader(out) as r:
+            par = next(p for p in reversed(r.passes()) if p.get(topics.PROV_TOOL) == "det repair")[topics.PROV_PARAMETERS]
+            msgs = [json.loads(m.data) for _, _, m in r.messages([topics.angle("diffusion")])]
+        assert par["bands_by"] == by
+        got[by] = (keep[0], msgs)
+    kept_p, kept_m = got["prior"][0], got["model"][0]
+    assert set(kept_p.validation.errors["diffusion"]) == set(kept_m.validation.errors["diffusion"])
+    diff = np.concatenate([kept_p.validation.errors["diffusion"][k][0] - kept_m.validation.errors["diffusion"][k][0]
+                           for k in kept_m.validation.errors["diffusion"]])
+    diff = np.abs(diff[np.isfinite(diff)])
+    widen = kept_p.fills["diffusion"].widen
+    with LogReader(occluded) as r:
+        (iv,) = r.intervals(topics.FDD_INTERVALS)
+    inside = np.zeros(len(widen), bool)
+    inside[iv.start_frame : iv.end_frame] = True
+    assert (widen[~inside] == 0).all() and (widen[inside] > 0).any()
+    # the departure the pass measures on the interval is of the size the model's repair departs
+    # from its prior on the stretches (here 0.46 and 0.41 deg median on 30 px markers)
+    assert diff.size >= 40 and 0.5 < np.median(diff) / np.median(widen[inside]) < 2.0
+    banded = [m for m in got["prior"][1] if "low_deg" in m]
+    assert len(banded) == inside.sum()
+    for m in banded:  # centred on the angle, at least the departure wider on each side than the band without it
+        h = (m["high_deg"] - m["low_deg"]) / 2
+        assert abs((m["high_deg"] + m["low_deg"]) / 2 - m["angle_deg"]) < 1e-6 and h >= widen[m["frame"]]

@@ -324,3 +324,32 @@ def test_keep_denoiser_needs_init():
 
     with pytest.raises(ConfigError, match="`keep_denoiser` must be with init"):
         TrainConfig(keep_denoiser=True)
+
+
+def test_the_device_setting_is_not_in_the_model_and_leaves_the_cpus_weights(sim_log, tmp_path):
+    """det train --device: auto and cpu train the same weights on a machine without a GPU (the
+    noise and timesteps drawn on the CPU's generator whatever the device; the header differs in
+    its timings alone), the header records no device, and cuda where torch sees none is refused
+    before anything is read."""
+    from dettools.errors import ConfigError
+
+    tiny = ModelConfig(resolution=32, width=16, blocks=2, steps=10, context=4, max_gap=6)
+    files = []
+    for device in ("cpu", "auto"):
+        out = tmp_path / f"{device}.safetensors"
+        train([sim_log], out, TrainConfig(ae_steps=2, steps=2, ae_batch=2, batch=1, prior="blend", device=device), model=tiny, command="det train x")
+        files.append(out)
+    (a, meta, _), (b, _, _) = load(files[0]), load(files[1])
+    assert all(torch.equal(v, b.state_dict()[k]) for k, v in a.state_dict().items())
+    assert "device" not in meta["train"] and meta["train"]["prior"] == "blend"
+    if not torch.cuda.is_available():
+        for make in (TrainConfig, CsdiTrainConfig):
+            with pytest.raises(ConfigError, match="cuda"):
+                make(device="cuda")
+
+
+def test_the_recorded_command_leaves_out_the_device_and_its_value(monkeypatch):
+    from dettools.cli_util import command_line
+
+    monkeypatch.setattr("sys.argv", ["det", "train", "--logs", "a b", "--device", "cuda", "--device=cpu", "--force", "-o", "m"])
+    assert command_line(skip="--force", skip_valued=("--device",)) == "det train --logs 'a b' -o m"

@@ -28,6 +28,29 @@ def test_big_marker_found_where_the_first_try_misses():
     assert both == 20
 
 
+def test_the_square_s_second_try_reads_what_the_frame_s_second_try_reads():
+    """detect_near(second=True), the self-validation's search (repair/bands/validate.py): on the
+    frames of the fixture above, where the whole frame's first try loses the big marker on
+    some, the square (first try, else second) reads every frame the whole frame reads, its
+    corners within 0.1 px (0.04 deg of yaw on this 157 px marker: the square's first try reads
+    some frames the frame's loses, and the two then come from different tries)."""
+    cfg = SimConfig(speed="L2", seed=501, wander_px=110.0, light_drift=0.199)
+    scene, _, _, theta, sway, flicker, _, _ = simulate(cfg)
+    det = vision.make_detector("DICT_5X5_50")
+    last, lost = None, 0
+    for i in range(128, 150):
+        frame = scene.render(float(theta[i]), sway[i], float(flicker[i]), noise=i)
+        gray = cv2.cvtColor(messages.decode_image(messages.encode_image(0, frame, cfg.jpeg_quality)), cv2.COLOR_BGR2GRAY)
+        full = vision.detect(det, gray, 20)
+        if last is not None:
+            _, ids, _ = det.tries[0].detectMarkers(gray)
+            lost += ids is None or 20 not in np.ravel(ids)
+            m = vision.detect_near(det, gray, 20, last, second=True)
+            assert m is not None and np.abs(m.corners - full.corners).max() < 0.1
+        last = full.corners
+    assert lost > 0, "fixture no longer exercises the second try"
+
+
 def test_the_square_round_the_last_marker_reads_what_the_whole_frame_reads():
     """detect(near=...) searches the square round the marker of the frame before first: on a
     sim session at 1280x720 it finds the marker on the frames the whole frame does, with its

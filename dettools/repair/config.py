@@ -80,10 +80,8 @@ class RepairConfig:
         object.__setattr__(self, "methods", tuple(self.methods))
         object.__setattr__(self, "candidates", tuple(self.candidates))
         check(len(self.methods) > 0, "method", "at least one method", self.methods)
-        check(self.device in DEVICES, "device", " or ".join(DEVICES), self.device)
+        _check_device(self.device)
         check(self.frame_bands in FRAME_BANDS, "frame_bands", " or ".join(FRAME_BANDS), self.frame_bands)
-        if self.device == "cuda":  # refused before any log is read where torch sees no GPU
-            torch_device(self.device)
         names = (*registry.METHODS, registry.AUTO)
         for m in self.methods:
             check(m in names, "method", f"one of {', '.join(names)}", m)
@@ -134,6 +132,8 @@ class TrainConfig:
       ae_share of it, the denoiser at all of it, whichever comes first, the step counts or the clock.
     init: a model whose E and D are reused (phase 1 skipped); keep_denoiser: its denoiser too,
       as the starting point (its design then wins over the model config given to train()).
+    device: where it trains, as RepairConfig's; not in the model's header (the noise and the
+      timesteps are drawn on the CPU's generator on every device, so a seed draws the same).
     """
 
     mode: str = "diffusion"
@@ -144,6 +144,7 @@ class TrainConfig:
     lr: float = 1e-3
     seed: int = 0
     threads: int = 2
+    device: str = "auto"
     checkpoint_every: int = 250
     jitter: float = 0.1
     prior: str = "gp"
@@ -157,6 +158,7 @@ class TrainConfig:
 
     def __post_init__(self):
         check(self.mode in registry.VIDEO_METHODS, "mode", "'diffusion' or 'regress'", self.mode)
+        _check_device(self.device)
         check(self.ae_steps >= 0 and self.steps >= 0 and self.decoder_steps >= 0, "ae_steps/steps/decoder_steps", ">= 0", (self.ae_steps, self.steps, self.decoder_steps))
         check(self.ae_batch >= 1 and self.batch >= 1, "ae_batch/batch", ">= 1", (self.ae_batch, self.batch))
         check(self.lr > 0, "lr", "> 0", self.lr)
@@ -171,14 +173,23 @@ class TrainConfig:
 @dataclass(frozen=True)
 class CsdiTrainConfig:
     """What `det train --mode csdi` does: steps batches of batch windows cut from clean logs'
-    ArUco angles, Adam at lr, seeded by seed."""
+    ArUco angles, Adam at lr, seeded by seed, on device (as TrainConfig's)."""
 
     steps: int = 3000
     batch: int = 64
     lr: float = 1e-3
     seed: int = 0
+    device: str = "auto"
 
     def __post_init__(self):
         check(self.steps >= 0, "steps", ">= 0", self.steps)
+        _check_device(self.device)
         check(self.batch >= 1, "batch", ">= 1", self.batch)
         check(self.lr > 0, "lr", "> 0", self.lr)
+
+
+def _check_device(device: str) -> None:
+    """A device setting (runtime.DEVICES); 'cuda' refused at once where torch sees no GPU."""
+    check(device in DEVICES, "device", " or ".join(DEVICES), device)
+    if device == "cuda":  # refused before any log is read
+        torch_device(device)

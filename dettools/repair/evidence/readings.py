@@ -174,7 +174,7 @@ def gather(r: LogReader, angle: np.ndarray, valid: np.ndarray, jpeg: dict[int, b
     return collect(spans, noisy, angle, valid, fit, jpeg or {}, r.attachment(topics.ATTACHMENT_BACKGROUND), corners)
 
 
-def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.ndarray, valid: np.ndarray, fit: dict, jpeg: dict[int, bytes],
+def collect(spans: list[tuple[int, int]], noisy_spans: list[bool], angle: np.ndarray, valid: np.ndarray, fit: dict, jpeg: dict[int, bytes],  # noqa: PLR0913 (a stretch's too)
             plate_png: bytes | None = None, corners: np.ndarray | None = None, local: bool = False) -> Evidence:
     """The evidence of the frames of `spans` [(S, E)] (gather's work, on any frames: the log's
     intervals, or a self-validation stretch degraded on purpose, repair/bands/validate.py). noisy_spans:

@@ -21,8 +21,8 @@ def save(model, path, extra: dict | None = None, tensors: dict | None = None) ->
     from safetensors.torch import save_file
 
     meta = {"dettools.model": json.dumps(asdict(model.cfg)), "dettools.extra": json.dumps(extra or {})}
-    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    state.update(tensors or {})
+    state = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}  # a model trained on a GPU is written from the CPU
+    state.update({k: v.detach().cpu().contiguous() for k, v in (tensors or {}).items()})
     save_file(state, str(path), metadata=meta)
 
 

@@ -36,6 +36,7 @@ from dettools.repair.frames.diffusion.data import Clips, require_windows, to_ten
 from dettools.repair.frames.diffusion.nets import ModelConfig, RepairModel, blend_prior
 from dettools.repair.frames.diffusion.scheduler import Scheduler
 from dettools.repair.series.baselines import METHODS
+from dettools.runtime import torch_device
 
 POOL_GAPS = (6, 10, 15, 22, 30, 38, 45)  # frames: around the 0.5, 1 and 1.5 s gaps at 30 fps, and shorter
 
@@ -126,6 +127,7 @@ def train(logs: list[Path], out: Path, cfg: TrainConfig, *, model: ModelConfig |
     torch.set_num_threads(cfg.threads)
     ckpt = _checkpoint_path(out)
     net, state, opt_tensors = _start(cfg, model, ckpt, log)
+    net.to(torch_device(cfg.device))  # the batches follow the weights (RepairModel.device); Adam's resumed state too
     # the clock carries over a resume: state["seconds"] is the time spent before this run
     run = _Run(cfg, net, state, opt_tensors, time.time() - state.get("seconds", 0.0), ckpt, command, progress)
     cache = _cache_path(out)
@@ -149,7 +151,8 @@ def _train(run: _Run, logs: list[Path], out: Path, cache: Path) -> dict:
     if cfg.decoder_steps:
         stats.update(_decoder(run))
     stats["total_seconds"] = round(time.time() - run.t_start, 1)
-    meta = {"command": run.command, "data_sha256": [file_sha256(p) for p in logs], "train": {**asdict(cfg), "init": str(cfg.init) if cfg.init else None},
+    train = {k: v for k, v in asdict(cfg).items() if k != "device"}  # not in the file: the CPU's weights are the same whatever the setting
+    meta = {"command": run.command, "data_sha256": [file_sha256(p) for p in logs], "train": {**train, "init": str(cfg.init) if cfg.init else None},
             "logs": [str(p) for p in logs], **stats}
     tmp = out.with_name(out.name + ".tmp")
     save(run.model, tmp, extra=meta)
@@ -164,7 +167,7 @@ def _autoencoder(run: _Run) -> dict:
     cfg, model, t0 = run.cfg, run.model, time.time()
 
     def loss():
-        x = run.clips.random_crops(run.rng, cfg.ae_batch, cfg.jitter)  # (B, 3, R, R)
+        x = run.clips.random_crops(run.rng, cfg.ae_batch, cfg.jitter).to(model.device)  # (B, 3, R, R)
         y = model.D(model.E(x))
         return F.l1_loss(y, x) + F.mse_loss(y, x)
 
@@ -172,7 +175,7 @@ def _autoencoder(run: _Run) -> dict:
     _loop(run, "autoencoder", list(model.E.parameters()) + list(model.D.parameters()), cfg.lr, cfg.ae_steps, cfg.ae_share, loss)
     # latent scale: the latents' std on training crops, so the noise schedule sees unit variance
     with torch.no_grad():
-        z = torch.cat([model.E(run.clips.random_crops(run.rng, 64, cfg.jitter)) for _ in range(4)])
+        z = torch.cat([model.E(run.clips.random_crops(run.rng, 64, cfg.jitter).to(model.device)) for _ in range(4)])
     model.cfg = replace(model.cfg, latent_scale=float(z.std()))
     stats = {"ae_steps": run.state["step"]}
     run.next_phase("denoiser")
@@ -186,12 +189,12 @@ def _denoiser(run: _Run) -> dict:
     for p in list(model.E.parameters()) + list(model.D.parameters()):
         p.requires_grad_(False)
     model.eval()
-    Z = run.clips.latents(model.encode) if run.state["step"] < cfg.steps else []  # once: E is frozen from here on
+    Z = run.clips.latents(lambda x: model.encode(x.to(model.device)).cpu()) if run.state["step"] < cfg.steps else []  # once: E is frozen from here on
     pool = _prior_pool(run.clips, Z, model, cfg, run.rng, run.progress) if Z and cfg.prior != "blend" else {}
-    scheduler = Scheduler(model.cfg.steps)
+    scheduler = Scheduler(model.cfg.steps).to(model.device)
     t1 = time.time()
     _loop(run, model.cfg.mode, model.denoiser.parameters(), cfg.lr * 0.5, cfg.steps, 1.0,
-          lambda: _denoiser_loss(model, scheduler, *_clip_batch(run, Z, pool)))
+          lambda: _denoiser_loss(model, scheduler, *(x.to(model.device) for x in _clip_batch(run, Z, pool))))
     stats = {"denoiser_seconds": round(time.time() - t1, 1), "denoiser_steps": run.state["step"]}
     run.next_phase("decoder")
     return stats
@@ -222,12 +225,14 @@ def _denoiser_loss(model: RepairModel, scheduler: Scheduler, z0: torch.Tensor, g
     a random l (diffusion), or from an empty gap at l = L (regress)."""
     B, mcfg = z0.shape[0], model.cfg
     g5 = gap[:, :, None, None, None]
+    # l and the noise drawn on the CPU's generator and moved (as the pipeline draws: scheduler.py),
+    # so a seed trains on the same draws on every device
     if mcfg.mode == "regress":
-        l = torch.full((B,), mcfg.steps)
+        l = torch.full((B,), mcfg.steps, device=z0.device)
         x = torch.where(g5, torch.zeros_like(z0), z0)
     else:
-        l = torch.randint(1, mcfg.steps + 1, (B,))
-        x = torch.where(g5, scheduler.add_noise(z0, l, torch.randn_like(z0)), z0)
+        l = torch.randint(1, mcfg.steps + 1, (B,)).to(z0.device)
+        x = torch.where(g5, scheduler.add_noise(z0, l, torch.randn(z0.shape, dtype=z0.dtype).to(z0.device)), z0)
     pred = model.denoiser(x, prior, gap, l)
     return ((pred - z0) ** 2 * g5).sum() / (g5.sum() * z0[0, 0].numel())
 
@@ -239,7 +244,7 @@ def _decoder(run: _Run) -> dict:
         p.requires_grad_(True)
 
     def loss():
-        x = run.clips.random_crops(run.rng, cfg.ae_batch, cfg.jitter)
+        x = run.clips.random_crops(run.rng, cfg.ae_batch, cfg.jitter).to(model.device)
         with torch.no_grad():
             z = model.E(x)
         y = model.D(z)
@@ -267,8 +272,8 @@ def _prior_pool(clips: Clips, Z: list, model: RepairModel, cfg: TrainConfig, rng
                 continue
             z, gap, (k, a) = c
             s, e = a + K, a + K + g
-            with torch.no_grad():
-                zp = model.encode(to_tensor(clips.warp_prior(k, s, e, fill)))
+            with torch.no_grad():  # the pool on the CPU, each batch moved as it is drawn
+                zp = model.encode(to_tensor(clips.warp_prior(k, s, e, fill)).to(model.device)).cpu()
             prior = z.clone()
             prior[gap] = zp
             got.append((z, gap, prior))

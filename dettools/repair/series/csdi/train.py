@@ -21,6 +21,7 @@ from dettools.repair.frames.diffusion.nets import blend_prior
 from dettools.repair.frames.diffusion.scheduler import Scheduler
 from dettools.repair.series.csdi.checkpoint import save_csdi
 from dettools.repair.series.csdi.net import SCALE_DEG, CsdiConfig, CsdiModel
+from dettools.runtime import torch_device
 from dettools.track import TrackConfig, marker_yaws
 
 
@@ -73,13 +74,15 @@ def train(logs: list[Path], out: Path, cfg: CsdiTrainConfig | None = None, *, ne
             progress("read logs", k + 1, len(logs), None)
     if cfg.steps:
         require_windows(logs, data, 2 * net.context + net.max_gap)
-    model = CsdiModel(net)
-    scheduler = Scheduler(net.steps)
+    dev = torch_device(cfg.device)
+    model = CsdiModel(net).to(dev)
+    scheduler = Scheduler(net.steps).to(dev)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     for step in range(cfg.steps):
-        x, gap = _batch(data, rng, net, cfg.batch)
-        l = torch.randint(1, net.steps + 1, (cfg.batch,))
-        noisy = scheduler.add_noise(x, l, torch.randn_like(x))
+        x, gap = (v.to(dev) for v in _batch(data, rng, net, cfg.batch))
+        # l and the noise drawn on the CPU's generator and moved: a seed trains on the same draws on every device
+        l = torch.randint(1, net.steps + 1, (cfg.batch,)).to(dev)
+        noisy = scheduler.add_noise(x, l, torch.randn(x.shape).to(dev))
         pred = model(torch.where(gap, noisy, x), blend_prior(x, gap), gap, l)
         loss = ((pred - x) ** 2)[gap].mean()
         opt.zero_grad()
@@ -87,8 +90,9 @@ def train(logs: list[Path], out: Path, cfg: CsdiTrainConfig | None = None, *, ne
         opt.step()
         if progress:
             progress("csdi", step + 1, cfg.steps, float(loss.detach()))
-    meta = {"command": command, "data_sha256": [file_sha256(p) for p in logs], **asdict(cfg), "logs": [str(p) for p in logs]}
+    run = {k: v for k, v in asdict(cfg).items() if k != "device"}  # not in the file: the CPU's weights are the same whatever the setting
+    meta = {"command": command, "data_sha256": [file_sha256(p) for p in logs], **run, "logs": [str(p) for p in logs]}
     tmp = out.with_name(out.name + ".tmp")
-    save_csdi(model, tmp, meta)
+    save_csdi(model.cpu(), tmp, meta)
     tmp.replace(out)
     return meta
