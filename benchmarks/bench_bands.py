@@ -105,8 +105,13 @@ def coverage(rows, m, mode, keep=lambda r: True) -> tuple[float, float, int]:
 
 
 def report(rows: list[dict], out: Path) -> None:
-    con = Console(record=True)
+    con = Console()
     tables, notes = [], []
+
+    def note(line: str) -> None:  # printed, and kept whole for results/bands.md (not as the console wraps it)
+        con.print(line)
+        notes.append(line)
+
     for mode in registry.EVIDENCE:
         t = Table(title=f"90% band, evidence {mode}: coverage (mean width deg) pooled, per kind, per speed")
         for c in ("method", "pooled", *registry.KINDS, *registry.SPEEDS, "banded frames"):
@@ -123,18 +128,17 @@ def report(rows: list[dict], out: Path) -> None:
         oracle = [min(r[f"{c}-{mode}"]["rmse"] for c in cands) for r in rows]
         gp = [r[f"gp-{mode}"]["rmse"] for r in rows]
         best_single = min(cands, key=lambda c: gm([r[f"{c}-{mode}"]["rmse"] for r in rows]))
-        con.print(f"evidence {mode}: geometric-mean RMSE auto {gm(auto):.3f}, oracle {gm(oracle):.3f} (auto/oracle {gm(auto) / gm(oracle):.3f}), "
+        note(f"evidence {mode}: geometric-mean RMSE auto {gm(auto):.3f}, oracle {gm(oracle):.3f} (auto/oracle {gm(auto) / gm(oracle):.3f}), "
                   f"gp {gm(gp):.3f} (auto/gp {gm(auto) / gm(gp):.3f}); best single method {best_single} "
                   f"{gm([r[f'{best_single}-{mode}']['rmse'] for r in rows]):.3f}")
         src = [v["band"].get("gp") for r in rows for v in (r[f"validation-{mode}"] or [])]
-        con.print(f"  bands from the log {src.count('log')}, from the reference {src.count('reference')} of {len(src)} intervals")
+        note(f"  bands from the log {src.count('log')}, from the reference {src.count('reference')} of {len(src)} intervals")
         c = ceiling(rows, mode)
         if c:
-            con.print(f"  on the logs' own {c['stretches']} stretches, against the best candidate per stretch with hindsight: "
+            note(f"  on the logs' own {c['stretches']} stretches, against the best candidate per stretch with hindsight: "
                       f"auto's rule (weights from the other stretches) {c['auto']:.3f}, the log's best single candidate "
                       f"with hindsight {c['single']:.3f}, auto's weights with hindsight {c['blend']:.3f}")
     _figure(rows, out / "coverage.png")
-    notes = [line for line in con.export_text().splitlines() if line.startswith(("evidence ", "  bands", "  on the logs"))]
     publish.write("bands", tables[0].title, *publish.from_rich(tables[0]), notes=[f"- {n.strip()}" for n in notes],
                   more=[(t.title, *publish.from_rich(t)) for t in tables[1:]])
 
