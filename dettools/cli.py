@@ -335,8 +335,8 @@ def replay(logs, out, force, jobs, ray, **o):
     r = each(stage.run, logs, out, cfg, models=[cfg.policy], force=force, jobs=jobs, ray=ray)
     if r is not None:
         drop = "never dropped" if r["dropped_at"] is None else f"DROPPED at frame {r['dropped_at']}"
-        click.echo(f"wrote {out}: {r['controller']} followed {r['target']} over {r['frames']} frames, RMSE {r['rmse_deg']:.2f} deg, "
-                   f"palm share {r['palm_share']:.2f}, block {drop}")
+        click.echo(f"wrote {out}: {r['controller']} followed {r['target']} over {r['frames']} frames, RMSE {r['rmse_deg']:.2f} deg "
+                   f"({r['first_second_rmse_deg']:.2f} in the first second), palm share {r['palm_share']:.2f}, block {drop}")
 
 
 # the commands that make models and reports, in modules of their own

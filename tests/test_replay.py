@@ -12,7 +12,7 @@ import torch
 from dettools import topics
 from dettools.errors import InputError
 from dettools.log import LogReader, messages
-from dettools.replay import ReplayConfig, drive, palm_share, run
+from dettools.replay import ReplayConfig, convention, drive, mount_share, palm_share, run
 from dettools.replay.controllers import PI, FeedForward, Hold
 from dettools.replay.hand import Hand, HandConfig, quat_yaw
 from dettools.replay.policy import Actor, PolicyConfig, PolicyController, save_actor
@@ -39,23 +39,53 @@ def test_reset_settles_the_block_in_the_hand(hand):
     assert hand.model.opt.timestep == pytest.approx(1 / (30 * 17))  # one control step per frame
 
 
-def test_controllers_turn_the_block_toward_a_held_target(hand):
-    target = np.full(60, 8.0)  # 2 s at +8 deg
-    hold = drive(Hold(), hand, target)["yaw"]
-    ff = drive(FeedForward(), hand, target)["yaw"]
-    pi = drive(PI(), hand, target)
+def test_controllers_turn_the_block_toward_a_held_target():
+    bare = Hand(HandConfig(mount=False))  # the controllers alone, the wrist their only joint
+    target = np.r_[np.zeros(10), np.full(50, 8.0)]  # then 1.7 s at +8 deg
+    hold = drive(Hold(), bare, target)["yaw"]
+    ff = drive(FeedForward(), bare, target)["yaw"]
+    pi = drive(PI(), bare, target)
     assert abs(hold[-1]) < 1.0
     assert abs(ff[-1] - 8.0) < 3.0
     assert abs(pi["yaw"][-1] - 8.0) < 1.0 and pi["dropped_at"] is None  # the loop removes the offset
     assert palm_share(pi["yaw"], pi["palm"]) > 0.5  # the wrist did the turning
 
 
-def test_in_hand_mode_holds_the_wrist(hand):
-    target = np.full(30, 15.0)
-    free = drive(FeedForward(), hand, target)
-    held = drive(FeedForward(), Hand(HandConfig(in_hand=True)), target)
+def test_the_mount_turns_the_block_past_the_wrists_reach(hand):
+    """The wrist alone turns the block to about +17 deg at most; on the mount (replay.follow:
+    the mount takes mount_share of the target) the same controller reaches 35 deg, the block
+    riding the palm, and the mount's turn is most of it."""
+    target = np.r_[np.zeros(10), np.linspace(0, 35, 40), np.full(40, 35.0)]
+    bare = drive(PI(), Hand(HandConfig(mount=False)), target)
+    mounted = drive(PI(), hand, target)
+    assert bare["yaw"][-1] < 20.0
+    assert abs(mounted["yaw"][-1] - 35.0) < 1.0 and mounted["dropped_at"] is None
+    assert hand.mount_yaw == pytest.approx(mount_share(35.0), abs=1.0) and mount_share(35.0) > 25.0
+    assert mount_share(0.0) == 0.0 and abs(mount_share(3.0)) < 0.5  # a small target: the wrist's alone
+
+
+def test_the_replay_starts_where_the_target_starts(hand):
+    """start_at: mount and wrist brought to the first target before the first step, so the
+    first frame is on it (not at the settled pose, 20 deg off)."""
+    target = 20.0 + 5.0 * np.sin(np.linspace(0, 3, 60))
+    res = drive(PI(), hand, target)
+    assert abs(res["yaw"][0] - target[0]) < 1.5 and np.sqrt(np.mean((res["yaw"][:30] - target[:30]) ** 2)) < 1.5
+
+
+def test_the_convention_is_the_first_seconds_median():
+    times = np.arange(90) * 33_333_333
+    target = np.r_[np.full(31, 4.0), np.full(59, 30.0)]  # the whole stream's median would be 30
+    assert convention(times, target) == 4.0
+
+
+def test_in_hand_mode_holds_the_wrist_and_the_mount(hand):
+    target = np.r_[np.zeros(5), np.full(30, 15.0)]
+    free = drive(FeedForward(), Hand(HandConfig(mount=False)), target)
+    held_hand = Hand(HandConfig(in_hand=True))
+    held = drive(FeedForward(), held_hand, target)
     assert abs(free["palm"]).max() > 10.0 and abs(free["yaw"][-1] - 15.0) < 3.0  # the same command turns a free wrist
     assert abs(held["palm"]).max() < 0.5 and abs(held["yaw"][-1]) < 5.0  # the held one stays, and the block with it
+    assert abs(held_hand.mount_yaw) < 0.1
 
 
 def test_palm_share_known_answer():
@@ -87,7 +117,8 @@ def test_replay_writes_one_state_per_frame_at_the_frame_times(sim_log, tmp_path)
     assert np.array_equal(t, times) and len(states) == len(tfs) == 100
     assert len(joints) == len(states[0].joint_positions) == 24
     target = np.interp(times, ti, ai)
-    assert json.loads(meta["parameters"])["offset_deg"] == pytest.approx(np.median(target), abs=1e-3)  # settled pose = the median
+    first = times <= times[0] + 1e9
+    assert json.loads(meta["parameters"])["offset_deg"] == pytest.approx(np.median(target[first]), abs=1e-3)  # settled pose = the first second's median
     assert np.sqrt(np.mean((a - target) ** 2)) == pytest.approx(res["rmse_deg"])
     assert res["rmse_deg"] < np.sqrt(np.mean((target - np.median(target)) ** 2)) / 2  # it follows: a still hand scores twice this
     from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms

@@ -2,11 +2,11 @@
 replay/hand.py under the shipped policy (or a controller of replay/controllers.py), one control
 step per frame, writing /robot/live/angle, state, tf and scene in the offline replay's schemas.
 
-The offline replay turns the target's median into the hand's settled pose, which only a
-finished log knows; live, the offset is the running median of the targets so far, from the
-first OFFSET_FRAMES frames on (the first second; until then the hand holds its settled pose):
-the first second's median alone leaves the hand off-centre for the whole session when the
-operator starts at one end of the range, and the wrist's reach does not cover that."""
+Each step is the offline replay's (replay.follow: the mount turns by its share of the target,
+the controller acts in the hand's frame). The offset is the running median of the targets so
+far, from the first OFFSET_FRAMES frames on (the first second; until then the hand holds its
+settled pose), where the offline replay takes the first second's median (replay.convention): a
+live session has no first angle to start the hand at before its first frame."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import numpy as np
 from dettools import topics
 from dettools.live.chain import Out
 from dettools.log import messages
-from dettools.replay import ReplayConfig, make_controller
+from dettools.replay import ReplayConfig, follow, make_controller
 
 OFFSET_FRAMES = 30
 
@@ -53,16 +53,16 @@ class LiveHand:
         if len(self.first) >= OFFSET_FRAMES:
             self.offset = float(np.median(self.first))
         rel = 0.0 if self.offset is None else target - self.offset
-        h.step(self.controller.act(h, rel))
-        block = h.yaw + (self.offset if self.offset is not None else float(np.median(self.first)))
+        follow(self.controller, h, rel)
+        block = h.world_yaw + (self.offset if self.offset is not None else float(np.median(self.first)))
         if self.offset is not None:
-            self.errors.append(h.yaw - rel)
+            self.errors.append(h.world_yaw - rel)
         out = []
         if self.steps == 0:
             out.append(Out(topics.robot_scene(name), topics.SCHEMA_SCENE_UPDATE, messages.encode_scene(t_ns, self.shapes), t_ns))
         self.steps += 1
         out.append(Out(topics.robot_angle(name), topics.SCHEMA_ANGLE, messages.Angle(t_ns, block, frame=i).encode(), t_ns, i))
-        state = messages.RobotState(t_ns, i, target, block, h.palm_yaw, h.dropped, tuple(h.joint_positions()))
+        state = messages.RobotState(t_ns, i, target, block, h.world_palm_yaw, h.dropped, tuple(h.joint_positions()))
         out.append(Out(topics.robot_state(name), topics.SCHEMA_ROBOT_STATE, state.encode(), t_ns, i))
         tf = messages.encode_transforms(t_ns, topics.WORLD_FRAME_ID, [(self.frame_id(b), pos, q) for b, pos, q in h.poses()])
         out.append(Out(topics.robot_tf(name), topics.SCHEMA_TRANSFORMS, tf, t_ns, i))

@@ -4,9 +4,12 @@ the log (the IMU, or any /angle/<method>), driven by a controller: the learned p
 
 One control step per camera frame, at the frame's log time (hand.py sets the physics step so).
 The target at a frame is the angle topic interpolated at its time (an IMU at 100 Hz, a method's
-angle at the frame times). The block's settled pose stands for the target's median over the
-log: the wrist's reach is narrower than an operator's turns, so the target is centred on the
-reach rather than started from the clip's first angle (docs/replay.md has the reach).
+angle at the frame times). The block's settled pose stands for the target's median over its
+first second (OFFSET_S: causal, so a live replay reads it the same way), and the hand starts at
+the target's first angle (start_at), so there is no catching up. Each step (follow) turns the
+mount by its share of the target (mount_share: the wrist keeps the first few degrees, the mount
+turns the rest) and the controller closes its loop in the hand's frame on what the mount has
+not turned (docs/replay.md).
 
 Writes, for the target <name> (topics.replay_name):
 - /robot/<name>/angle  dettools.Angle, the block's yaw in the target's convention;
@@ -33,6 +36,41 @@ from dettools.models import shipped
 from dettools.registry import CONTROLLERS
 
 DEFAULT_POLICY = shipped("sim-policy")
+OFFSET_S = 1.0  # the target's convention: its median over this first stretch of the replay
+WRIST_SHARE_DEG = 8.0  # the wrist's share of a target: W tanh(target / W) (its reach is about -11 to +17 deg)
+START_S, HOLD_S = 1.0, 0.5  # before the first step: the hand ramped to the first target, then held there
+
+
+def mount_share(target: float) -> float:
+    """The mount's share of a target (deg): target - W tanh(target / W), W = WRIST_SHARE_DEG, so
+    the wrist turns a small target alone and the mount takes what is beyond its reach, smoothly."""
+    return float(target - WRIST_SHARE_DEG * np.tanh(target / WRIST_SHARE_DEG))
+
+
+def follow(controller, hand, target: float) -> None:
+    """One control step towards `target` (deg, the block's yaw in the world relative to its
+    settled pose): the mount turned by mount_share, and `controller` acting in the hand's frame on
+    what the mount has not yet turned (the target less the mount's actual turn), so the wrist and
+    fingers also take up the mount's lag. In-hand (or without a mount): the controller alone."""
+    m = mount_share(target) if hand.cfg.mount and not hand.cfg.in_hand else 0.0
+    hand.step(controller.act(hand, target - hand.mount_yaw), m)
+
+
+def start_at(hand, target: float) -> None:
+    """The hand brought to `target` before a replay's first step: the mount and the wrist (the
+    feed-forward controller) ramped there over START_S and held HOLD_S, the block settling in
+    the palm as it turns."""
+    from dettools.replay.controllers import FeedForward
+
+    ff, n = FeedForward(), max(1, int(round(START_S * hand.cfg.fps)))
+    for k in range(n + int(round(HOLD_S * hand.cfg.fps))):
+        follow(ff, hand, min(1.0, (k + 1) / n) * target)
+
+
+def convention(times: np.ndarray, target: np.ndarray) -> float:
+    """The target's value at the hand's settled pose: its median over the first OFFSET_S of the replay."""
+    first = times <= times[0] + OFFSET_S * 1e9
+    return float(np.median(target[first]))
 
 
 @dataclass(frozen=True)
@@ -65,16 +103,17 @@ class Stepper:
 
     def __init__(self, controller, hand, targets: np.ndarray):
         hand.reset()
+        start_at(hand, float(targets[0]))
         controller.reset(hand)
         self.controller, self.hand, self.targets = controller, hand, targets
         n = len(targets)
-        self.yaw, self.palm = np.empty(n), np.empty(n)  # (n,) deg, relative to the settled pose
+        self.yaw, self.palm = np.empty(n), np.empty(n)  # (n,) deg in the world, relative to the settled pose
         self.dropped_at = None
 
     def step(self, k: int) -> None:
         h = self.hand
-        h.step(self.controller.act(h, float(self.targets[k])))
-        self.yaw[k], self.palm[k] = h.yaw, h.palm_yaw
+        follow(self.controller, h, float(self.targets[k]))
+        self.yaw[k], self.palm[k] = h.world_yaw, h.world_palm_yaw
         if self.dropped_at is None and h.dropped:
             self.dropped_at = k
 
@@ -83,7 +122,8 @@ class Stepper:
 
 
 def drive(controller, hand, targets: np.ndarray, on_step=None) -> dict:
-    """Drive `hand` along `targets` (n,) deg relative to the start; per-step arrays of the run."""
+    """Drive `hand` along `targets` (n,) deg relative to its settled pose, from the first
+    (start_at); per-step arrays of the run."""
     sim = Stepper(controller, hand, targets)
     for k in range(len(targets)):
         sim.step(k)
@@ -125,7 +165,7 @@ def run(src: str | Path, dest: str | Path, cfg: ReplayConfig = ReplayConfig(), *
     with Pass(src, dest, "det replay", adds=adds, reads={topics.CAMERA_IMAGE: topics.SCHEMA_IMAGE}, force=force) as p:
         times, target_abs = _targets(p.reader, cfg.target)
         fps = LogReader.frame_rate(times)
-        offset = float(np.median(target_abs))  # the settled pose stands for the target's median
+        offset = convention(times, target_abs)  # the settled pose stands for the target's first second
         hand = Hand(HandConfig(fps=float(fps), in_hand=cfg.in_hand))
         sim = Stepper(controller, hand, target_abs - offset)  # stepped as each frame is copied: nothing kept per frame but 2 floats
 
@@ -134,7 +174,8 @@ def run(src: str | Path, dest: str | Path, cfg: ReplayConfig = ReplayConfig(), *
 
         shapes = [(frame(b), s) for b, s in body_shapes(hand.model, hand.bodies)]
         params = {"target": cfg.target, "controller": cfg.controller, "policy": getattr(controller, "path", None), "in_hand": cfg.in_hand,
-                  "fps": round(fps, 3), "substeps": hand.cfg.substeps, "offset_deg": round(offset, 4), "asset": "gymnasium-robotics hand/manipulate_block.xml"}
+                  "fps": round(fps, 3), "substeps": hand.cfg.substeps, "offset_deg": round(offset, 4), "offset_s": OFFSET_S,
+                  "mount": hand.cfg.mount, "wrist_share_deg": WRIST_SHARE_DEG, "asset": "gymnasium-robotics hand/manipulate_block.xml, on a turning mount"}
         models = [controller.path] if hasattr(controller, "path") else []
         with p.writer(params, models=models, extra_bytes=4000 * len(times)) as w:
             def on_frame(i, msg):
@@ -155,5 +196,7 @@ def run(src: str | Path, dest: str | Path, cfg: ReplayConfig = ReplayConfig(), *
             w.copy_forward(p.reader, on_frame, frame_topic=topics.CAMERA_IMAGE)
     res = sim.result()
     err = res["yaw"] - (target_abs - offset)
+    first = times <= times[0] + 1e9  # the replay's first second, where a late start would show
     return {"target": cfg.target, "name": name, "controller": cfg.controller, "frames": len(times), "rmse_deg": float(np.sqrt(np.mean(err**2))),
-            "dropped_at": res["dropped_at"], "palm_share": palm_share(res["yaw"], res["palm"]), "fps": fps}
+            "first_second_rmse_deg": float(np.sqrt(np.mean(err[first] ** 2))), "dropped_at": res["dropped_at"],
+            "palm_share": palm_share(res["yaw"], res["palm"]), "fps": fps}

@@ -16,7 +16,9 @@ The task (TrackEnv, a gymnasium environment on hand.Hand):
 - targets: the DET paper trains on discrete targets: piecewise constant, jumping at random
   (every 0.5-2 s, to levels in [-range, range] deg). Half the episodes are that; the other half
   are smooth random turns (a sum of sines, 0.1-0.8 Hz), since the replays follow smooth human
-  motion. Episodes start anywhere in the range, as a replay centred on the target's median does.
+  motion. Episodes start with the hand at their first target and turn the mount by its share
+  of each target (replay.start_at, replay.follow), as a replay does; the policy acts in the
+  hand's frame and is rewarded on the block's yaw in the world.
 
 Only the deterministic actor (the mean action) is shipped, as safetensors with its config and
 the command that made it; SB3 is needed to train, not to replay.
@@ -88,6 +90,8 @@ def random_targets(rng: np.random.Generator, n: int, fps: float, cfg: PolicyConf
 def make_env(cfg: PolicyConfig, seed: int = 0):
     import gymnasium as gym
 
+    from dettools.replay import mount_share, start_at
+
     class TrackEnv(gym.Env):
         def __init__(self):
             self.hand = Hand(HandConfig(in_hand=cfg.in_hand))
@@ -102,22 +106,32 @@ def make_env(cfg: PolicyConfig, seed: int = 0):
                 self.rng = np.random.default_rng(seed)
             self.hand.reset()
             self.targets = random_targets(self.rng, self.n + 1, self.hand.cfg.fps, cfg)
+            start_at(self.hand, float(self.targets[0]))  # as a replay starts
             self.k = 0
             self.last = np.zeros(self.hand.n_actions)
-            return observe(self.hand, self.targets[0], 0.0, self.last), {}
+            self.seen = self._local(0)
+            return observe(self.hand, self.seen, 0.0, self.last), {}
+
+        def _local(self, k: int) -> float:
+            """Target k in the hand's frame, as the replay's follow() hands it to the controller."""
+            return float(self.targets[k]) - self.hand.mount_yaw
 
         def step(self, action):
             a = np.clip(np.asarray(action, np.float64), -1, 1)
-            target = self.targets[self.k]
-            self.hand.step(to_ctrl(self.hand, target, a, cfg.action_scale))
-            err = abs(target - self.hand.yaw)
+            target = float(self.targets[self.k])
+            # the replay's step (follow): the mount by its share, the action in the hand's frame
+            m = mount_share(target) if self.hand.cfg.mount and not self.hand.cfg.in_hand else 0.0
+            self.hand.step(to_ctrl(self.hand, self.seen, a, cfg.action_scale), m)
+            err = abs(target - self.hand.world_yaw)
             reward = -err / 10.0 - 0.1 * float(np.sum((a - self.last) ** 2)) / 20.0
             self.last = a
             self.k += 1
             dropped = self.hand.dropped
             if dropped:
                 reward -= 10.0
-            obs = observe(self.hand, self.targets[self.k], self.targets[self.k] - self.targets[self.k - 1], self.last)
+            seen = self._local(self.k)
+            obs = observe(self.hand, seen, seen - self.seen, self.last)
+            self.seen = seen
             return obs, reward, dropped, self.k >= self.n, {"error_deg": err}
 
     return TrackEnv()
