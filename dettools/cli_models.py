@@ -116,7 +116,7 @@ def train_policy(timesteps, envs, in_hand, seed, out, force):
 
     refuse_existing(out, force)
     with Progress("PPO") as p:
-        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command_line(skip="--force", skip_valued=("--device",)), progress=p)
+        meta = run(Path(out), PolicyConfig(in_hand=in_hand), timesteps, seed=seed, envs=envs, command=command_line(skip="--force"), progress=p)
     click.echo(f"wrote {out} ({meta['timesteps']} steps in {meta['seconds']} s)")
 
 

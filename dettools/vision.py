@@ -29,6 +29,9 @@ def dictionary(name: str):
     return cv2.aruco.getPredefinedDictionary(code)
 
 
+SECOND_TRY = {"adaptiveThreshWinSizeMin": 43, "adaptiveThreshWinSizeMax": 43}  # Detector's second try: a 43 px threshold window
+
+
 class Detector:
     """cv2.aruco.ArucoDetector, with a second try for big markers.
 
@@ -41,7 +44,7 @@ class Detector:
 
     def __init__(self, name: str):
         self.name = name
-        self.tries = [self._make(), self._make(adaptiveThreshWinSizeMin=43, adaptiveThreshWinSizeMax=43)]
+        self.tries = [self._make(), self._make(**SECOND_TRY)]
         self._regions: dict[tuple[int, int], cv2.aruco.ArucoDetector] = {}
 
     def _make(self, scale: float = 1.0, **params):
@@ -61,8 +64,7 @@ class Detector:
         a frame whose longer side is `frame_side` px: the frame's limits, in pixels."""
         key = (side, frame_side, second)
         if key not in self._regions:
-            more = {"adaptiveThreshWinSizeMin": 43, "adaptiveThreshWinSizeMax": 43} if second else {}
-            self._regions[key] = self._make(frame_side / side, **more)
+            self._regions[key] = self._make(frame_side / side, **(SECOND_TRY if second else {}))
         return self._regions[key]
 
 

@@ -47,13 +47,17 @@ def mount_share(target: float) -> float:
     return float(target - WRIST_SHARE_DEG * np.tanh(target / WRIST_SHARE_DEG))
 
 
+def mount_command(hand, target: float) -> float:
+    """The mount's command (deg) for `target`: mount_share, or 0 in-hand and without a mount."""
+    return mount_share(target) if hand.cfg.mount and not hand.cfg.in_hand else 0.0
+
+
 def follow(controller, hand, target: float) -> None:
     """One control step towards `target` (deg, the block's yaw in the world relative to its
-    settled pose): the mount turned by mount_share, and `controller` acting in the hand's frame on
-    what the mount has not yet turned (the target less the mount's actual turn), so the wrist and
-    fingers also take up the mount's lag. In-hand (or without a mount): the controller alone."""
-    m = mount_share(target) if hand.cfg.mount and not hand.cfg.in_hand else 0.0
-    hand.step(controller.act(hand, target - hand.mount_yaw), m)
+    settled pose): the mount turned by mount_command, and `controller` acting in the hand's frame
+    on what the mount has not yet turned (the target less the mount's actual turn), so the wrist
+    and fingers also take up the mount's lag. In-hand (or without a mount): the controller alone."""
+    hand.step(controller.act(hand, target - hand.mount_yaw), mount_command(hand, target))
 
 
 def start_at(hand, target: float) -> None:

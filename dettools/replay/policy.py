@@ -90,7 +90,7 @@ def random_targets(rng: np.random.Generator, n: int, fps: float, cfg: PolicyConf
 def make_env(cfg: PolicyConfig, seed: int = 0):
     import gymnasium as gym
 
-    from dettools.replay import mount_share, start_at
+    from dettools.replay import mount_command, start_at
 
     class TrackEnv(gym.Env):
         def __init__(self):
@@ -120,8 +120,7 @@ def make_env(cfg: PolicyConfig, seed: int = 0):
             a = np.clip(np.asarray(action, np.float64), -1, 1)
             target = float(self.targets[self.k])
             # the replay's step (follow): the mount by its share, the action in the hand's frame
-            m = mount_share(target) if self.hand.cfg.mount and not self.hand.cfg.in_hand else 0.0
-            self.hand.step(to_ctrl(self.hand, self.seen, a, cfg.action_scale), m)
+            self.hand.step(to_ctrl(self.hand, self.seen, a, cfg.action_scale), mount_command(self.hand, target))
             err = abs(target - self.hand.world_yaw)
             reward = -err / 10.0 - 0.1 * float(np.sum((a - self.last) ** 2)) / 20.0
             self.last = a

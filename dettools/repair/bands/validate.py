@@ -9,7 +9,8 @@ hidden and, with evidence on, degraded by the anomaly kind the interval shows (k
 injector's kinds, inject.effect, seeded), so the methods see in it what they see in the real
 interval: the readings ArUco still makes on the degraded frames ("raw"), and the restorations
 and partial views of repair/evidence/readings.py on them. Every method then fills the stretch as it fills
-the real interval (every other observation of the log unchanged), and its error against the
+the real interval (every other observation of the log unchanged; a frame method with a warp
+prior is scored by its prior's fill, frames/video.py), and its error against the
 log's own tracked angle on the hidden frames is kept: per frame (error, the method's spread,
 the distance to its nearest observation). calibrate.py turns those into the bands; `auto`
 picks per interval the method with the least RMSE over its stretches.
