@@ -85,6 +85,23 @@ def test_impulse_count_counts_salt_in_the_mask_only():
     assert st.impulse_count(gray, sts, 255) == 0  # nothing stands out by more than 255
 
 
+def test_impulse_count_reads_the_median_of_the_mask_and_its_rim_as_over_the_whole_frame():
+    """The 3x3 median taken over M's part and the pixel round it (Strip.near) gives M's pixels
+    the median of the whole frame, the frame's edge replicated as there."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        gray = rng.integers(0, 256, (60, 80), dtype=np.uint8)
+        gray[rng.random(gray.shape) < 0.1] = 255
+        sts = st.strips(60, 80, 7, 4)
+        whole = np.zeros(gray.shape, bool)
+        for s in sts:
+            whole[s.outer][s.inner] = True
+        expected = np.count_nonzero((cv2.absdiff(gray, cv2.medianBlur(gray, 3)) > 60) & whole)
+        assert st.impulse_count(gray, sts, 60) == expected > 0
+
+
 def test_own_block_mask_is_a_disc_around_the_marker():
     sts = st.strips(40, 40, 5, 0)  # top, bottom, left (rows 5..34, columns 0..4), right
     block = st.block_of(np.array([[0, 18], [4, 18], [4, 22], [0, 22]], np.float32))

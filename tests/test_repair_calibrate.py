@@ -7,10 +7,11 @@ from __future__ import annotations
 import collections
 import json
 
+import cv2
 import numpy as np
 import pytest
 
-from dettools import detect, inject, registry, repair, topics, track
+from dettools import detect, inject, registry, repair, topics, track, vision
 from dettools.log import LogReader
 from dettools.repair.bands import calibrate, validate
 from dettools.repair.config import RepairConfig
@@ -316,3 +317,57 @@ def test_the_frame_repair_scored_by_its_prior_errs_as_its_prior_and_widens_by_it
     for m in banded:  # centred on the angle, at least the departure wider on each side than the band without it
         h = (m["high_deg"] - m["low_deg"]) / 2
         assert abs((m["high_deg"] + m["low_deg"]) / 2 - m["angle_deg"]) < 1e-6 and h >= widen[m["frame"]]
+
+
+def test_intervals_of_other_kinds_share_their_spans_frames_decoded_once(tmp_path, monkeypatch):
+    """An occlusion and an impulse-noise interval of one length have the same stretch spans,
+    degraded each by its own kind: each span's frames are decoded once for both, and every
+    stretch's degraded frames and evidence are those of a stretch degraded on its own."""
+    from dettools.log import messages
+    from dettools.record.sim import SimConfig, record_sim
+
+    raw, a, b, fdd, trk = (tmp_path / f"{x}.mcap" for x in ("raw", "a", "b", "fdd", "trk"))
+    record_sim(SimConfig(speed="L2", seed=7, seconds=240 / 30, width=240, height=240), raw)
+    inject.run(raw, a, inject.InjectConfig("occlusion", 60, 75, seed=1))
+    inject.run(a, b, inject.InjectConfig("noise", 170, 185, seed=2))
+    detect.run(b, fdd, detect.DEFAULT)
+    track.run(fdd, trk, track.TrackConfig())
+    real, decoded = messages.decode_image, collections.Counter()
+
+    def counting(data, scale=1):
+        decoded[bytes(data)] += 1
+        return real(data, scale)
+
+    with LogReader(trk) as r:
+        _, angle, valid = angles.tracked(r, trk)
+        monkeypatch.setattr(messages, "decode_image", counting)
+        val = validate.prepare(r, angle, valid, 4, evidence=True)
+        monkeypatch.setattr(messages, "decode_image", real)
+        assert val.kinds == ["occlusion", "noise"] and val.of(0) and val.of(1)
+        assert sorted(val.stretches[k].span for k in val.of(0)) == sorted(val.stretches[k].span for k in val.of(1))
+        data = r.frame_data({i for st in val.stretches for i in range(*st.span)})
+        assert all(decoded[bytes(data[i])] == 1 for i in data)  # the source frames of both kinds' stretches, once
+        png, fit = r.attachment(topics.ATTACHMENT_BACKGROUND), validate.evidence_.track_fit(r)
+        plate = None if png is None else cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        beside = r.frame_data({i for st in val.stretches for i in (st.span[0] - 1, st.span[1])})
+        scene = validate._Scene({**data, **beside}, fit, vision.make_detector(fit["dictionary_used"]), plate, png, r.frame_times(), r.jpeg_quality())
+    for k, st in enumerate(val.stretches):  # seed + k, as prepare() gives stretch k
+        alone = validate._degrade(validate.Stretch(st.interval, st.span, st.kind), scene, angle, valid, k)
+        assert alone.jpeg == st.jpeg
+        assert np.array_equal(alone.evidence.angle, st.evidence.angle, equal_nan=True)
+
+
+def test_a_gp_fit_is_made_once_for_the_same_samples(monkeypatch):
+    """baselines._gp_fit keeps its last fits by their samples: the same samples again take the
+    same regressor, without fitting; other samples are fitted."""
+    made = []
+    real = baselines._gp_kernels
+    monkeypatch.setattr(baselines, "_gp_kernels", lambda *a: made.append(1) or real(*a))
+    monkeypatch.setattr(baselines, "FITS", collections.OrderedDict())
+    t = np.arange(60) / 30.0
+    y = 10 * np.sin(2 * np.pi * 0.4 * t)
+    first = baselines.fill("gp", t, y, t[:5] + 0.01)
+    again = baselines.fill("gp", t.copy(), y.copy(), t[:5] + 0.01)
+    assert np.array_equal(first, again) and len(made) == 1
+    baselines.fill("gp", t, y + 1.0, t[:5] + 0.01)
+    assert len(made) == 2

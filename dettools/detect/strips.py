@@ -26,6 +26,8 @@ class Strip(NamedTuple):
     inner: Region  # M's part, inside `outer`
     ys: np.ndarray  # (h_i, 1) float32 frame rows of M's part
     xs: np.ndarray  # (1, w_i) float32 frame columns of M's part
+    near: Region  # M's part and one pixel round it (inside `outer`): all a 3x3 median of M's pixels reads
+    inner_near: Region  # M's part, inside `near`
 
 
 class Geometry(NamedTuple):
@@ -87,7 +89,10 @@ def strips(h: int, w: int, B: int, pad: int) -> tuple[Strip, ...]:
     for outer, inner in band_strips(h, w, B, pad):
         ys = np.arange(outer[0].start, outer[0].stop)[inner[0]]
         xs = np.arange(outer[1].start, outer[1].stop)[inner[1]]
-        out.append(Strip(outer, inner, ys[:, None].astype(np.float32), xs[None, :].astype(np.float32)))
+        size = (outer[0].stop - outer[0].start, outer[1].stop - outer[1].start)
+        near = tuple(slice(max(0, sl.start - 1), min(n, sl.stop + 1)) for sl, n in zip(inner, size))
+        inner_near = tuple(slice(sl.start - nr.start, sl.stop - nr.start) for sl, nr in zip(inner, near))
+        out.append(Strip(outer, inner, ys[:, None].astype(np.float32), xs[None, :].astype(np.float32), near, inner_near))
     return tuple(out)
 
 
@@ -117,11 +122,13 @@ def blur(cuts: list[np.ndarray], sigma: float) -> list[np.ndarray]:
 
 def impulse_count(gray: np.ndarray, strips_: tuple[Strip, ...], level: int) -> int:
     """M's pixels standing out of their 3x3 median by more than `level` grey levels
-    (salt-and-pepper noise, which the blur would average away)."""
+    (salt-and-pepper noise, which the blur would average away). The median is taken over M's
+    part and the pixel round it (Strip.near), all a 3x3 median there reads: where M meets the
+    frame's edge, that edge is replicated as over the whole strip."""
     n = 0
     for s in strips_:
-        g = gray[s.outer]
-        n += int(np.count_nonzero((cv2.absdiff(g, cv2.medianBlur(g, 3)) > level)[s.inner]))
+        g = np.ascontiguousarray(gray[s.outer][s.near])
+        n += int(np.count_nonzero((cv2.absdiff(g, cv2.medianBlur(g, 3)) > level)[s.inner_near]))
     return n
 
 

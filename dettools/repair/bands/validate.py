@@ -212,7 +212,14 @@ def prepare(r: LogReader, angle: np.ndarray, valid: np.ndarray, count: int, evid
     scene = _Scene(data, fit, vision.make_detector(fit["dictionary_used"]), plate, png, r.frame_times(), r.jpeg_quality())
     shared = _shared(spans, kinds)
     plan = [(j, st) for j, st in plan if shared[j] == j]
-    out = [_degrade(Stretch(j, (a, b), kinds[j]), scene, angle, valid, seed + k) for k, (j, (a, b)) in enumerate(plan)]
+    # the stretches of one span together (intervals of one length but of other kinds share their
+    # spans: stretches()), so its frames are decoded once for all of them; stretch k keeps seed + k
+    out: list = [None] * len(plan)
+    decoded: dict[int, np.ndarray] = {}
+    for k in sorted(range(len(plan)), key=lambda k: (plan[k][1], k)):
+        j, (a, b) = plan[k]
+        decoded = {i: f for i, f in decoded.items() if a <= i < b}
+        out[k] = _degrade(Stretch(j, (a, b), kinds[j]), scene, angle, valid, seed + k, decoded)
     return Validation(spans, kinds, out, shared=shared)
 
 
@@ -237,15 +244,27 @@ class _Scene(NamedTuple):
     quality: int
 
 
-def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, seed: int) -> Stretch:
+def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, seed: int, decoded: dict | None = None) -> Stretch:
     """Stretch st degraded by its kind (inject.effect at the injector's default strength), ArUco's
-    readings on the degraded frames in det track's convention, and its evidence."""
+    readings on the degraded frames in det track's convention, and its evidence. decoded: the
+    stretch's frames decoded by an earlier stretch of the same span, filled here (read-only:
+    an effect draws on a copy)."""
     data, fit, detector, plate, png, times, quality = scene
     a, b = st.span
     if st.kind == "frozen":  # stale frames hold no evidence, as the real interval's hold none
         st.evidence = evidence_.collect([], [], angle, st.observed(valid), fit, {}, png)
         return st
-    first = messages.decode_image(data[a]) if a in data else None
+    decoded = {} if decoded is None else decoded
+
+    def decode(i: int) -> np.ndarray | None:
+        if i not in decoded:
+            img = messages.decode_image(data[i]) if i in data else None
+            if img is not None:
+                img.flags.writeable = False
+            decoded[i] = img
+        return decoded[i]
+
+    first = decode(a)
     if first is None:
         return st
     al = Alignment.of(fit)
@@ -262,7 +281,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     workers = max(1, cv2.getNumThreads())
 
     def degraded():
-        for i, img in ahead_map(lambda i: (i, first if i == a else messages.decode_image(data[i])), [i for i in range(a, b) if i in data], workers):
+        for i, img in ahead_map(lambda i: (i, decode(i)), [i for i in range(a, b) if i in data], workers):
             yield i, fx(img, (i - a + 0.5) / (b - a))
 
     # the marker on each frame collect() compares: ArUco's on the valid frames beside the

@@ -8,6 +8,7 @@ reviewer asks for, each tuned on the log's own valid samples (never on the truth
 from __future__ import annotations
 
 import warnings
+from collections import OrderedDict
 
 import numpy as np
 
@@ -291,14 +292,31 @@ def _gp(t, y, tq, restarts: int, seed: int, var, return_std: bool):
 FIT_SAMPLES = 150
 
 
+# the last fits _gp_fit made, by their samples, within FITS_BYTES (a fit conditioned on n
+# samples holds an n x n Cholesky factor): a log's intervals of one length share their
+# self-validation stretches (bands/validate.py), so the interval of each kind fits the same
+# valid samples round each stretch again, and a fit is a deterministic function of its samples
+FITS: OrderedDict[tuple, tuple[object, int]] = OrderedDict()
+FITS_BYTES = 64 << 20
+
+
 def _gp_fit(t, y, restarts: int, seed: int):
     """The better (log marginal likelihood) of gp's two kernels, fitted on (t, y) thinned to at
-    most FIT_SAMPLES samples, conditioned on all of (t, y)."""
+    most FIT_SAMPLES samples, conditioned on all of (t, y); the same regressor again for the
+    same samples (FITS; callers only predict from it)."""
     from sklearn.gaussian_process import GaussianProcessRegressor
 
+    key = tuple((a.dtype.str, a.shape, np.ascontiguousarray(a).tobytes()) for a in (np.asarray(t), np.asarray(y))) + (restarts, seed)
+    if key in FITS:
+        FITS.move_to_end(key)
+        return FITS[key][0]
     k = -(-len(t) // FIT_SAMPLES)
     g = _gp_kernels(t[::k], y[::k], restarts, seed)
-    return g if k == 1 else GaussianProcessRegressor(g.kernel_, normalize_y=True, optimizer=None).fit(t[:, None], y)
+    g = g if k == 1 else GaussianProcessRegressor(g.kernel_, normalize_y=True, optimizer=None).fit(t[:, None], y)
+    FITS[key] = (g, 8 * len(t) ** 2)
+    while sum(b for _, b in FITS.values()) > FITS_BYTES:
+        FITS.popitem(last=False)
+    return g
 
 
 def gp_kernels(t, y) -> list:
