@@ -96,8 +96,12 @@ class Lighting:
             return np.clip(np.round(out), 0, 255).astype(np.uint8)
         out = cv2.convertScaleAbs(img, alpha=self.level)  # outside the box, no noise: scaled and rounded at once
         x0, y0, x1, y1 = self.box
-        sub = img[y0:y1, x0:x1].astype(np.float32) * self.level + 2.0 * self.rng.standard_normal((y1 - y0, x1 - x0, img.shape[2]), np.float32)
-        out[y0:y1, x0:x1] = np.clip(np.round(sub), 0, 255)
+        noise = self.rng.standard_normal((y1 - y0, x1 - x0, img.shape[2]), np.float32)
+        noise *= 2.0
+        sub = img[y0:y1, x0:x1].astype(np.float32)
+        sub *= self.level
+        sub += noise  # in place, the same float32 sums as img * level + 2 noise
+        out[y0:y1, x0:x1] = np.clip(np.round(sub, out=sub), 0, 255, out=sub)
         return out
 
 
