@@ -338,3 +338,22 @@ def test_mcaps_crcs_are_zlib_ngs_and_the_same_as_zlibs(tmp_path):
     assert chunks and all(zlib.crc32(zstandard.decompress(c.data, c.uncompressed_size)) == c.uncompressed_crc != 0 for c in chunks)
     with LogReader(path) as r:  # and our reader, which checks every chunk, reads it
         assert len(list(r.messages(["/a"]))) == 50
+
+
+def test_a_files_hash_is_read_once_while_it_is_unchanged(tmp_path, monkeypatch):
+    """writer.file_sha256: the same unchanged file is hashed once a process (det process's steps
+    each name the input log); a changed file is hashed again."""
+    import hashlib
+    import os
+
+    from dettools.log import writer
+
+    f = tmp_path / "a.bin"
+    f.write_bytes(b"x" * 5000)
+    made = []
+    real = hashlib.sha256
+    monkeypatch.setattr(writer.hashlib, "sha256", lambda *a: made.append(1) or real(*a))
+    assert writer.file_sha256(f) == writer.file_sha256(str(f)) == real(b"x" * 5000).hexdigest() and len(made) == 1
+    f.write_bytes(b"y" * 5000)
+    os.utime(f, ns=(1, 2))
+    assert writer.file_sha256(f) == real(b"y" * 5000).hexdigest() and len(made) == 2

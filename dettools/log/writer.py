@@ -92,12 +92,21 @@ def partial_path(path: str | Path) -> Path:
     return path.with_name(path.name + ".part")
 
 
+_HASHED: dict[tuple, str] = {}  # file_sha256's answers, by the file's path, inode, size and modification time
+
+
 def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            h.update(block)
-    return h.hexdigest()
+    """The SHA-256 of a file, read once a process while it is unchanged: the steps of `det
+    process` each name the same input log in their provenance."""
+    st = os.stat(path)
+    key = (str(Path(path).resolve()), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _HASHED:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            while block := f.read(1 << 20):
+                h.update(block)
+        _HASHED[key] = h.hexdigest()
+    return _HASHED[key]
 
 
 def provenance(tool: str, parameters: dict, inputs: list[str | Path] = (), sha256=file_sha256) -> dict[str, str]:

@@ -254,16 +254,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
     if st.kind == "frozen":  # stale frames hold no evidence, as the real interval's hold none
         st.evidence = evidence_.collect([], [], angle, st.observed(valid), fit, {}, png)
         return st
-    decoded = {} if decoded is None else decoded
-
-    def decode(i: int) -> np.ndarray | None:
-        if i not in decoded:
-            img = messages.decode_image(data[i]) if i in data else None
-            if img is not None:
-                img.flags.writeable = False
-            decoded[i] = img
-        return decoded[i]
-
+    decode = _decoder(data, {} if decoded is None else decoded)
     first = decode(a)
     if first is None:
         return st
@@ -312,6 +303,21 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
             corners[i] = m.corners
     st.evidence = evidence_.collect([st.span], [st.kind == "noise"], raw, st.observed(valid), fit, jpeg, png, corners, local)
     return st
+
+
+def _decoder(data: dict, decoded: dict):
+    """decode(i): frame i of `data` decoded (None: not there), kept in `decoded` read-only, so
+    the stretches of one span decode it once and none draws on it."""
+
+    def decode(i: int) -> np.ndarray | None:
+        if i not in decoded:
+            img = messages.decode_image(data[i]) if i in data else None
+            if img is not None:
+                img.flags.writeable = False
+            decoded[i] = img
+        return decoded[i]
+
+    return decode
 
 
 def _box(near: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int, int]:
