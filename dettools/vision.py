@@ -123,12 +123,14 @@ class Marker:
         return self.corners.mean(axis=0)
 
 
-def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, near: np.ndarray | None = None) -> Marker | None:
+def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, near: np.ndarray | None = None,
+           sides: float = NEXT_SIDES) -> Marker | None:
     """The marker `marker_id` (or the largest one found) in a grayscale image, or None. near:
     the marker's corners (4, 2) on the frame before (None or NaN: none): with a marker_id, the
-    square round them is searched first (detect_near), the whole frame only where it holds none."""
+    square of `sides` marker sides round them is searched first (detect_near; REGION_SIDES for
+    a marker seen longer ago), the whole frame only where it holds none."""
     if near is not None and marker_id is not None and not np.isnan(near[0, 0]):
-        m = detect_near(detector, gray, marker_id, near, sides=NEXT_SIDES)
+        m = detect_near(detector, gray, marker_id, near, sides=sides)
         if m is not None:
             return m
     for det in detector.tries:  # the second try only where the first found nothing
