@@ -72,15 +72,10 @@ class Detector:
 # pass's scan read (scan_messages) only where this is the same, so it changes with Detector.
 DETECTOR = (f"OpenCV {cv2.__version__} ArucoDetector on the JPEG's luma (IMREAD_GRAYSCALE): CORNER_REFINE_SUBPIX; first in a square "
             "round the last marker, then the frame; where nothing is found, again with a 43 px threshold window")
-# The square searched first round a marker seen before: REGION_SIDES times its side plus
-# REGION_MARGIN px each way (past the 23 px threshold windows and the corner refinement's),
+# The square searched first round the marker of the frame before: REGION_SIDES times its side
+# plus REGION_MARGIN px each way (past the 23 px threshold windows and the corner refinement's),
 # rounded up to 64 px so few sizes occur; moved inside the frame rather than cut by its edge.
-# Round the marker of the frame before (detect's near), NEXT_SIDES: the block moves a few px a
-# frame, and where it has left the square the whole frame is searched; ArUco's time grows with
-# the square (1.73 against 0.84 ms a 720p frame, docs/performance.md). Round a marker seen
-# longer ago (detect_near's callers: a self-validation stretch, a restoration, the live chain
-# inside an interval), REGION_SIDES.
-REGION_SIDES, NEXT_SIDES, REGION_MARGIN = 2.0, 1.0, 48
+REGION_SIDES, REGION_MARGIN = 2.0, 48
 
 
 def make_detector(name: str) -> Detector:
@@ -123,14 +118,12 @@ class Marker:
         return self.corners.mean(axis=0)
 
 
-def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, near: np.ndarray | None = None,
-           sides: float = NEXT_SIDES) -> Marker | None:
+def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, near: np.ndarray | None = None) -> Marker | None:
     """The marker `marker_id` (or the largest one found) in a grayscale image, or None. near:
     the marker's corners (4, 2) on the frame before (None or NaN: none): with a marker_id, the
-    square of `sides` marker sides round them is searched first (detect_near; REGION_SIDES for
-    a marker seen longer ago), the whole frame only where it holds none."""
+    square round them is searched first (detect_near), the whole frame only where it holds none."""
     if near is not None and marker_id is not None and not np.isnan(near[0, 0]):
-        m = detect_near(detector, gray, marker_id, near, sides=sides)
+        m = detect_near(detector, gray, marker_id, near)
         if m is not None:
             return m
     for det in detector.tries:  # the second try only where the first found nothing
@@ -145,26 +138,25 @@ def detect(detector: Detector, gray: np.ndarray, marker_id: int | None = None, n
     return None
 
 
-def region(near: np.ndarray, shape: tuple[int, ...], sides: float = REGION_SIDES) -> tuple[int, int, int] | None:
+def region(near: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int] | None:
     """(x0, y0, R): the square of R px round corners `near` (4, 2) that detect_near searches
-    (`sides` marker sides and REGION_MARGIN px each way; moved inside the frame of `shape`), or
-    None where it is not smaller than the frame."""
+    (REGION_SIDES, REGION_MARGIN; moved inside the frame of `shape`), or None where it is not
+    smaller than the frame."""
     H, W = shape[:2]
     centre, s = near.mean(axis=0), float(side(near))
-    R = int(64 * np.ceil((sides * s + 2 * REGION_MARGIN) / 64))
+    R = int(64 * np.ceil((REGION_SIDES * s + 2 * REGION_MARGIN) / 64))
     if R >= min(H, W):
         return None
     return int(np.clip(round(centre[0] - R / 2), 0, W - R)), int(np.clip(round(centre[1] - R / 2), 0, H - R)), R
 
 
-def detect_near(detector: Detector, gray: np.ndarray, marker_id: int, near: np.ndarray, second: bool = False,
-                sides: float = REGION_SIDES) -> Marker | None:
-    """The marker `marker_id` in the square of `sides` marker sides round corners `near`
-    (region()), read by the first try (and where it finds nothing and `second`, the second)
-    with the frame's limits in pixels, or None. Its corners are the whole frame's: ArUco's
-    thresholds, contours and corner refinement are local to the marker, and the square holds
-    all they see (tests/test_vision.py compares the two on every frame of logs)."""
-    sq = region(near, gray.shape, sides)
+def detect_near(detector: Detector, gray: np.ndarray, marker_id: int, near: np.ndarray, second: bool = False) -> Marker | None:
+    """The marker `marker_id` in the square round corners `near` (region()), read by the first
+    try (and where it finds nothing and `second`, the second) with the frame's limits in pixels,
+    or None. Its corners are the whole frame's: ArUco's thresholds, contours and corner
+    refinement are local to the marker, and the square holds all they see (tests/test_vision.py
+    compares the two on every frame of logs)."""
+    sq = region(near, gray.shape)
     if sq is None:
         return None
     x0, y0, R = sq

@@ -52,9 +52,8 @@ def test_the_square_s_second_try_reads_what_the_frame_s_second_try_reads():
 
 
 def test_the_square_round_the_last_marker_reads_what_the_whole_frame_reads():
-    """detect(near=...) searches the square round the marker of the frame before first (NEXT_SIDES
-    marker sides and the margin; one frame in three, so the block moves three frames' worth): on
-    a sim session at 1280x720 it finds the marker on the frames the whole frame does, with its
+    """detect(near=...) searches the square round the marker of the frame before first: on a
+    sim session at 1280x720 it finds the marker on the frames the whole frame does, with its
     corners within 1e-3 px (float32 rounding of the square's offset); a marker far from `near`
     (out of the square) is still found, from the whole frame, and a frame without the marker
     gives None either way."""
@@ -69,10 +68,8 @@ def test_the_square_round_the_last_marker_reads_what_the_whole_frame_reads():
         full = vision.detect(det, gray, mid)
         assert full is not None
         if last is not None:
-            near = vision.detect_near(det, gray, mid, last, sides=vision.NEXT_SIDES)  # the square detect searches first
+            near = vision.detect_near(det, gray, mid, last)
             region += near is not None
-            assert near is None or np.abs(near.corners - full.corners).max() < 1e-3
-            assert vision.detect_near(det, gray, mid, last) is not None  # the wider square round a marker seen earlier
             m = vision.detect(det, gray, mid, near=last)
             assert np.abs(m.corners - full.corners).max() < 1e-3
             far = last + np.float32([[-500, 0]]) if last[0, 0] > 640 else last + np.float32([[500, 0]])

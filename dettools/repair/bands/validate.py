@@ -48,7 +48,7 @@ FG_DIFF = 30  # a pixel this far from the brightness-matched plate is foreground
 # the others leave it where the frame beside the stretch shows it, and are searched round it
 MOVING = ("out-of-frame", "shake")
 # the box round the block where a stretch's random damage is drawn: the square ArUco searches
-# round a marker seen before (vision.region: 2 marker sides and 48 px each way), which holds the partial view's disc and
+# (vision.region: 2 marker sides and 48 px each way), which holds the partial view's disc and
 # shifts (2 x (1.5 sides + 8 px)) and the frame repair's window (3 sides), and BOX_MARGIN px
 # more each way for the block's motion over a stretch
 BOX_MARGIN = 32
@@ -294,7 +294,7 @@ def _degrade(st: Stretch, scene: _Scene, angle: np.ndarray, valid: np.ndarray, s
         i, bad = item
         enc = messages.encode_image(int(times[i]), bad, quality)
         gray = messages.decode_gray(enc)  # its luma, as track reads
-        m = vision.detect_near(detector, gray, int(fit["marker_id_used"]), near, second=True) if local else vision.detect(detector, gray, fit.get("marker_id_used"), near, vision.REGION_SIDES)
+        m = vision.detect_near(detector, gray, int(fit["marker_id_used"]), near, second=True) if local else vision.detect(detector, gray, fit.get("marker_id_used"), near)
         return i, enc, m
     for i, enc, m in ahead_map(read, degraded(), workers):
         st.jpeg[i] = jpeg[i] = enc

@@ -160,7 +160,7 @@ def read_restored(detector, marker_id, img: np.ndarray, ref: np.ndarray | None, 
         if local and near is not None and marker_id is not None:
             m = vision.detect_near(detector, gray, marker_id, near, second=True)
         else:
-            m = vision.detect(detector, gray, marker_id, near, vision.REGION_SIDES)  # near: read frames ago
+            m = vision.detect(detector, gray, marker_id, near)
         if m is not None:
             return m.angle_deg, name, m.center
     return None
