@@ -109,7 +109,9 @@ def _costs(region: np.ndarray, inside: np.ndarray, tpl: Template, yaws: np.ndarr
     S = (R - P) // 2
     at = np.flatnonzero(tpl.disc)[::every]  # the compared pixels, flat in the P x P template (|disc|,)
     rows, cols = np.divmod(at, P)
-    idx = (S + shifts[:, 1, None] + rows) * R + (S + shifts[:, 0, None] + cols)  # the same pixels of each shifted view, flat in the region (k, |disc|)
+    # the same pixels of each shifted view, flat in the region (k, |disc|): the unshifted view's
+    # place plus each shift's offset
+    idx = ((S + rows) * R + (S + cols))[None, :] + (shifts[:, 1] * R + shifts[:, 0])[:, None]
     cost, inl, vis = (np.empty((len(yaws), len(shifts))) for _ in range(3))
     # (3, k, |disc|) uint8, channel-major and contiguous, so that the largest over the channels is
     # two elementwise maxima and every operation below runs on whole rows (np.take: fancy
