@@ -290,17 +290,3 @@ def test_through_a_lens_a_block_half_out_of_the_frame_is_read_in_the_top_down_vi
     al = Alignment(1, 0.0, lens, float(vision.side(m.corners)))
     assert on_screen is not None and abs(float(al.angle(on_screen[0], lens.to_camera(centre[None])[0])) - 22.0) > 3.0
 
-
-def test_the_theil_sen_line_is_scipys():
-    """readings.theil_sen gives scipy.stats.theilslopes's slope and intercept, exactly, on
-    reject's neighbourhoods: up to nine frames, some missing, a misread among them."""
-    from scipy.stats import theilslopes
-
-    from dettools.repair.evidence.readings import theil_sen
-
-    rng = np.random.default_rng(5)
-    for _ in range(200):
-        x = np.sort(rng.choice(np.arange(40.0, 49.0), size=int(rng.integers(2, 10)), replace=False))
-        y = 0.7 * x + rng.normal(0, 0.5, len(x))
-        y[rng.integers(len(y))] += rng.choice([0.0, 30.0])
-        assert theil_sen(x, y) == tuple(float(v) for v in theilslopes(y, x)[:2])

@@ -99,18 +99,6 @@ def restore_gain(img: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return cv2.convertScaleAbs(img, alpha=gain)
 
 
-def theil_sen(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """(slope, intercept) of the Theil-Sen line through (x, y) (n,): the median of the slopes
-    between every two points, and the median of y less the slope times the median of x. The
-    same numbers as scipy.stats.theilslopes (its default, method 'separate'; tests/test_repair_evidence.py),
-    without the confidence interval it also computes, which made it 6x slower on reject's
-    nine points."""
-    dx, dy = x[:, None] - x, y[:, None] - y
-    pos = dx > 0
-    slope = float(np.median(dy[pos] / dx[pos]))
-    return slope, float(np.median(y) - slope * np.median(x))
-
-
 def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
     """(n,) bool: readings the trajectory contradicts. line: the straight line between the valid
     frames around each reading (n,) deg; valid: the valid frames' tracked angles (n,) deg, NaN
@@ -120,6 +108,8 @@ def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.
     the block turns smoothly, so a reading off its neighbours' line by more than K_SIGMA of its
     own deviation (and 2 deg) is a misread. Only near neighbours: a line drawn across the
     hidden middle of an interval says nothing about a reading at its end."""
+    from scipy.stats import theilslopes  # here: a log with nothing to repair needs no scipy (baselines.py)
+
     have = ~np.isnan(angle)
     out = have & (np.abs(angle - line) > REJECT_DEG)
     obs = np.full(len(angle), np.nan) if valid is None else valid.astype(float).copy()
@@ -128,7 +118,7 @@ def reject(angle: np.ndarray, variance: np.ndarray, line: np.ndarray, valid: np.
         near = np.arange(max(0, i - NEIGHBOURS), min(len(obs), i + NEIGHBOURS + 1))
         near = near[(near != i) & ~np.isnan(obs[near])]
         if near.size >= 2:
-            slope, icept = theil_sen(near.astype(float), obs[near])  # robust to a misread among them
+            slope, icept = theilslopes(obs[near], near.astype(float))[:2]  # robust to a misread among them
             out[i] = abs(angle[i] - (slope * i + icept)) > max(K_SIGMA * np.sqrt(variance[i]), 2.0)
     return out
 
