@@ -63,3 +63,35 @@ def test_other_kernels_keep_sklearns_own_search():
     assert gp_lml.optimizer(RBF(1.0) + WhiteKernel(0.1), t, y) == "fmin_l_bfgs_b"
     assert gp_lml.kind_of(ConstantKernel(1.0) * Matern(1.0, nu=1.5) + WhiteKernel(0.1)) is None
     assert gp_lml.kind_of(ConstantKernel(1.0, "fixed") * Matern(1.0, nu=2.5) + WhiteKernel(0.1)) is None
+
+
+def test_every_blas_library_is_on_one_thread_from_the_first_fit():
+    """baselines.gp loads scikit-learn (and SciPy's OpenBLAS) before it limits BLAS to one
+    thread (threadpoolctl limits only the libraries loaded when it is entered): in a fresh
+    process that has not loaded SciPy, no BLAS library is loaded during the first fit, and
+    every one loaded is on one thread in it."""
+    import json
+    import subprocess
+    import sys
+
+    code = """
+import json, sys
+import numpy as np
+from threadpoolctl import threadpool_info
+from dettools.repair.series import baselines as b
+assert 'scipy.linalg' not in sys.modules
+blas = lambda: {i['filepath']: i['num_threads'] for i in threadpool_info() if i['user_api'] == 'blas'}
+seen = {}
+real = b._gp
+def spy(*a):
+    seen['in'] = blas()
+    return real(*a)
+b._gp = spy
+t = np.arange(40) / 30.0
+b.gp(t, np.sin(t), t[:3])
+seen['after'] = sorted(blas())
+print(json.dumps(seen))
+"""
+    seen = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert sorted(seen["in"]) == seen["after"]  # nothing loaded inside the limit
+    assert set(seen["in"].values()) == {1}

@@ -259,6 +259,9 @@ def gp(t, y, tq, restarts: int = 0, seed: int = 0, var=None, return_std=False):
     condition it with their variance on the diagonal (in the regressor's normalised units).
     return_std: also the posterior predictive standard deviation at tq (the fitted white noise
     included)."""
+    # scikit-learn (and with it SciPy's OpenBLAS) loaded before the limit: threadpoolctl limits
+    # the libraries loaded when it is entered, and one loaded inside runs on every core
+    from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     # one BLAS thread: the fits' matrices are small (at most a few hundred samples), and on 2
