@@ -18,13 +18,12 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import Any
 
 from dettools.errors import DetError, InputError, OutputError
 from dettools.log.reader import LogReader
-from dettools.log.writer import LogWriter, file_sha256, provenance
+from dettools.log.writer import LogWriter, provenance
 
 
 def _hinted(topics_: dict[str, str] | Iterable[str]) -> dict[str, str]:
@@ -105,8 +104,7 @@ class Pass:
         for pl in plans:
             if not set(pl.topics) <= set(self.adds):
                 raise DetError(f"{self.tool}: a plan writes {sorted(set(pl.topics) - set(self.adds))}, which the pass does not add")
-        sha = cache(file_sha256)  # each input hashed once, whatever the plans share
-        provs = [provenance(self.tool, pl.params, [self.origin, *pl.models], sha256=sha) for pl in plans]
+        provs = [provenance(self.tool, pl.params, [self.origin, *pl.models]) for pl in plans]  # each input hashed once (file_sha256)
         need = int(max(pl.size_factor for pl in plans) * self.log.stat().st_size)
         with LogWriter(self.out, force=self.force, provenance=provs[0], inputs=[self.log], expected_bytes=need) as w:
             w.topic_provenance.update({t: prov for pl, prov in zip(plans, provs) for t in pl.topics})

@@ -109,9 +109,9 @@ def file_sha256(path: str | Path) -> str:
     return _HASHED[key]
 
 
-def provenance(tool: str, parameters: dict, inputs: list[str | Path] = (), sha256=file_sha256) -> dict[str, str]:
-    """Channel metadata recording which tool made a channel, with what, from which file (sha256:
-    the hash of a file, file_sha256 or a cache of it)."""
+def provenance(tool: str, parameters: dict, inputs: list[str | Path] = ()) -> dict[str, str]:
+    """Channel metadata recording which tool made a channel, with what, from which files (their
+    file_sha256)."""
     meta = {
         topics.PROV_TOOL: tool,
         topics.PROV_VERSION: __version__,
@@ -119,7 +119,7 @@ def provenance(tool: str, parameters: dict, inputs: list[str | Path] = (), sha25
     }
     if inputs:
         meta[topics.PROV_INPUT] = ",".join(Path(p).name for p in inputs)
-        meta[topics.PROV_INPUT_SHA256] = ",".join(sha256(p) for p in inputs)
+        meta[topics.PROV_INPUT_SHA256] = ",".join(file_sha256(p) for p in inputs)
     return meta
 
 
